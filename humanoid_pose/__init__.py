@@ -1,0 +1,38 @@
+"""humanoid-pose: teach a simulated humanoid what a posture word means.
+
+Pipeline (one module per stage): keyword -> images (:mod:`~humanoid_pose.sources`)
+-> 2D skeletons (:mod:`~humanoid_pose.estimation`) -> plausibility filter and
+features (:mod:`~humanoid_pose.skeleton`) -> hierarchical binary clustering and
+approximate pose (:mod:`~humanoid_pose.clustering`) -> 3D skeleton
+(:mod:`~humanoid_pose.lifting`) -> mink IK (:mod:`~humanoid_pose.retarget`) ->
+balance and joint-limit check (:mod:`~humanoid_pose.physics`) -> off-screen video
+(:mod:`~humanoid_pose.render`).
+"""
+
+from __future__ import annotations
+
+from humanoid_pose.errors import (
+    EstimationError,
+    HumanoidPoseError,
+    InvalidKeypointsError,
+    InvalidModelError,
+    RenderError,
+    SourceError,
+    UnknownNameError,
+)
+from humanoid_pose.skeleton import KEYPOINTS, PARTS
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "__version__",
+    "KEYPOINTS",
+    "PARTS",
+    "EstimationError",
+    "HumanoidPoseError",
+    "InvalidKeypointsError",
+    "InvalidModelError",
+    "RenderError",
+    "SourceError",
+    "UnknownNameError",
+]
