@@ -1,0 +1,455 @@
+"""The run report: the paper's figures for one run, and more, as PNG and HTML.
+
+Every figure function is pure: arrays in, a PNG file out (matplotlib's Agg
+backend, no display). :func:`write_report` assembles them into one
+self-contained ``report.html`` (figures embedded as base64 PNG) and also leaves
+each PNG beside it.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from humanoid_pose.skeleton import KEYPOINT_INDEX, PARTS, as_keypoints
+
+__all__ = [
+    "BONES",
+    "Figure",
+    "ReportContent",
+    "draw_skeleton",
+    "plot_pca",
+    "plot_silhouettes",
+    "plot_level_poses",
+    "contact_sheet",
+    "plot_views_3d",
+    "plot_balance",
+    "save_image",
+    "write_report",
+]
+
+# Segments drawn for a skeleton: the 10 parts plus the shoulder and hip girdles,
+# which the parts leave out but which make a drawing read as a body.
+BONES: tuple[tuple[str, str], ...] = tuple((p.proximal, p.distal) for p in PARTS) + (
+    ("left_shoulder", "right_shoulder"),
+    ("left_hip", "right_hip"),
+    ("neck", "left_shoulder"),
+    ("neck", "right_shoulder"),
+)
+
+_LEFT_COLOUR = (0.15, 0.45, 0.95)
+_RIGHT_COLOUR = (0.95, 0.35, 0.15)
+_CENTRE_COLOUR = (0.2, 0.7, 0.3)
+
+
+def _point(keypoints: np.ndarray, name: str) -> np.ndarray:
+    if name == "mid_hip":
+        return 0.5 * (
+            keypoints[KEYPOINT_INDEX["left_hip"]] + keypoints[KEYPOINT_INDEX["right_hip"]]
+        )
+    return keypoints[KEYPOINT_INDEX[name]]
+
+
+def _bone_colour(a: str, b: str) -> tuple[float, float, float]:
+    if a.startswith("left") or b.startswith("left"):
+        return _LEFT_COLOUR
+    if a.startswith("right") or b.startswith("right"):
+        return _RIGHT_COLOUR
+    return _CENTRE_COLOUR
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One figure of the report."""
+
+    title: str
+    path: Path
+    caption: str = ""
+
+
+def draw_skeleton(
+    image_rgb: np.ndarray, keypoints: npt.ArrayLike, thickness: int = 2
+) -> np.ndarray:
+    """Draw a 2D skeleton on a copy of an image.
+
+    Args:
+        image_rgb: RGB uint8 image (H, W, 3).
+        keypoints: (14, 2) in [px]; NaN keypoints and their bones are skipped.
+        thickness: Line width in [px].
+
+    Returns:
+        A new RGB uint8 image (H, W, 3).
+    """
+    import cv2
+
+    kp, _ = as_keypoints(keypoints, dim=2)
+    kp = kp[0]
+    out = np.ascontiguousarray(image_rgb.copy())
+    for a, b in BONES:
+        pa, pb = _point(kp, a), _point(kp, b)
+        if not (np.isfinite(pa).all() and np.isfinite(pb).all()):
+            continue
+        colour = tuple(int(255 * c) for c in _bone_colour(a, b))
+        cv2.line(
+            out,
+            tuple(int(v) for v in pa),
+            tuple(int(v) for v in pb),
+            colour,
+            thickness,
+            cv2.LINE_AA,
+        )
+    for p in kp:
+        if np.isfinite(p).all():
+            cv2.circle(
+                out, tuple(int(v) for v in p), thickness + 1, (255, 255, 255), -1, cv2.LINE_AA
+            )
+    return out
+
+
+def _plot_skeleton_2d(ax, keypoints: np.ndarray, alpha: float = 1.0, lw: float = 2.0) -> None:
+    for a, b in BONES:
+        pa, pb = _point(keypoints, a), _point(keypoints, b)
+        if np.isfinite(pa).all() and np.isfinite(pb).all():
+            ax.plot([pa[0], pb[0]], [pa[1], pb[1]], color=_bone_colour(a, b), lw=lw, alpha=alpha)
+    ax.scatter(keypoints[:, 0], keypoints[:, 1], s=8, c="k", alpha=alpha, zorder=3)
+
+
+def plot_pca(features: npt.ArrayLike, kept: npt.ArrayLike, path: str | Path) -> Path:
+    """First three principal components of the features, kept vs discarded (Fig. 4).
+
+    Args:
+        features: (N, 28) feature vectors of the plausible poses.
+        kept: (N,) boolean mask of the poses in the final cluster.
+        path: PNG file to write.
+
+    Returns:
+        The path written.
+    """
+    plt = _pyplot()
+    x = np.asarray(features, dtype=float)
+    kept = np.asarray(kept, dtype=bool)
+    xc = x - x.mean(axis=0)
+    n_comp = min(3, *xc.shape)
+    if n_comp > 0 and len(xc) > 1:
+        _, _, vt = np.linalg.svd(xc, full_matrices=False)
+        pcs = xc @ vt[:n_comp].T
+    else:
+        pcs = np.zeros((len(xc), n_comp))
+    pcs = np.pad(pcs, ((0, 0), (0, 3 - n_comp)))
+    fig = plt.figure(figsize=(5.5, 4.5))
+    ax = fig.add_subplot(projection="3d")
+    ax.scatter(*pcs[~kept].T, s=6, c="0.6", alpha=0.6, label=f"discarded ({(~kept).sum()})")
+    ax.scatter(*pcs[kept].T, s=8, c="tab:blue", alpha=0.9, label=f"final cluster ({kept.sum()})")
+    ax.set_xlabel("PC 1")
+    ax.set_ylabel("PC 2")
+    ax.set_zlabel("PC 3")
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_silhouettes(
+    kept: Sequence[float], discarded: Sequence[float], threshold: float, path: str | Path
+) -> Path:
+    """Average silhouette per level, selected and discarded clusters (Fig. 10).
+
+    Args:
+        kept: Average silhouette of the selected cluster at each level.
+        discarded: Average silhouette of the discarded cluster at each level.
+        threshold: The stop threshold (a horizontal line).
+        path: PNG file to write.
+
+    Returns:
+        The path written.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    levels = np.arange(1, len(kept) + 1)
+    ax.plot(levels, kept, "o-", label="selected cluster")
+    ax.plot(levels, discarded, "s--", label="discarded cluster")
+    ax.axhline(threshold, color="k", lw=1, ls=":", label=f"threshold {threshold:g}")
+    ax.set_xlabel("clustering level")
+    ax.set_ylabel("average silhouette")
+    ax.set_ylim(-1.0, 1.0)
+    ax.set_xticks(levels)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_level_poses(
+    poses: Sequence[np.ndarray], path: str | Path, labels: Sequence[str] | None = None
+) -> Path:
+    """The approximate pose at every clustering level (Figs. 6-8).
+
+    Args:
+        poses: One (14, 2) approximate pose per level, in the normalized box (y down).
+        path: PNG file to write.
+        labels: One title per pose; defaults to "level k".
+
+    Returns:
+        The path written.
+    """
+    plt = _pyplot()
+    n = max(len(poses), 1)
+    cols = min(n, 5)
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(2.0 * cols, 2.6 * rows), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for i, pose in enumerate(poses):
+        ax = axes.ravel()[i]
+        _plot_skeleton_2d(ax, np.asarray(pose, dtype=float))
+        ax.set_xlim(-0.05, 1.05)
+        ax.set_ylim(1.05, -0.05)
+        ax.set_aspect("equal")
+        ax.set_title(labels[i] if labels else f"level {i + 1}", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def contact_sheet(
+    images: Sequence[np.ndarray],
+    keypoints: Sequence[np.ndarray | None],
+    path: str | Path,
+    *,
+    tile: int = 160,
+    columns: int = 8,
+    labels: Sequence[str] | None = None,
+) -> Path:
+    """A grid of thumbnails, each with its detected skeleton drawn on it.
+
+    Args:
+        images: RGB uint8 images of any size.
+        keypoints: For each image its (14, 2) skeleton in that image's [px], or None.
+        path: PNG file to write.
+        tile: Thumbnail side in [px].
+        columns: Thumbnails per row.
+        labels: Optional caption per thumbnail (drawn at the bottom).
+
+    Returns:
+        The path written.
+    """
+    import cv2
+
+    n = len(images)
+    rows = max(1, int(np.ceil(n / columns)))
+    sheet = np.full((rows * tile, min(max(n, 1), columns) * tile, 3), 255, np.uint8)
+    for i, (img, kp) in enumerate(zip(images, keypoints)):
+        drawn = (
+            draw_skeleton(img, kp, thickness=max(2, img.shape[1] // 200)) if kp is not None else img
+        )
+        h, w = drawn.shape[:2]
+        s = tile / max(h, w)
+        small = cv2.resize(
+            drawn, (max(1, int(w * s)), max(1, int(h * s))), interpolation=cv2.INTER_AREA
+        )
+        r, c = divmod(i, columns)
+        y0 = r * tile + (tile - small.shape[0]) // 2
+        x0 = c * tile + (tile - small.shape[1]) // 2
+        sheet[y0 : y0 + small.shape[0], x0 : x0 + small.shape[1]] = small
+        if labels:
+            cv2.putText(
+                sheet,
+                labels[i][:22],
+                (c * tile + 3, (r + 1) * tile - 5),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.35,
+                (0, 0, 0),
+                1,
+                cv2.LINE_AA,
+            )
+    return save_image(sheet, path)
+
+
+def plot_views_3d(keypoints_3d: npt.ArrayLike, path: str | Path) -> Path:
+    """The 3D skeleton from the front, the side and above (Fig. 9).
+
+    Args:
+        keypoints_3d: (14, 3) in [m], body frame (x forward, y left, z up).
+        path: PNG file to write.
+
+    Returns:
+        The path written.
+    """
+    plt = _pyplot()
+    kp, _ = as_keypoints(keypoints_3d, dim=3)
+    kp = kp[0]
+    views = (
+        ("front (looking along -x)", lambda p: (p[..., 1], p[..., 2])),
+        ("side (looking along +y)", lambda p: (p[..., 0], p[..., 2])),
+        ("top (looking down)", lambda p: (-p[..., 1], p[..., 0])),
+    )
+    fig, axes = plt.subplots(1, 3, figsize=(9, 3.6))
+    for ax, (title, proj) in zip(axes, views):
+        u, v = proj(kp)
+        flat = np.stack([u, v], axis=-1)
+        for a, b in BONES:
+            pa, pb = _point(flat, a), _point(flat, b)
+            ax.plot([pa[0], pb[0]], [pa[1], pb[1]], color=_bone_colour(a, b), lw=2)
+        ax.scatter(u, v, s=8, c="k", zorder=3)
+        # One scale for all three views, so lengths compare across panels.
+        half = 0.55 * max(np.ptp(kp, axis=0).max(), 1e-6)
+        ax.set_xlim(u.mean() - half, u.mean() + half)
+        ax.set_ylim(v.mean() - half, v.mean() + half)
+        ax.set_aspect("equal")
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("[m]")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_balance(
+    time: npt.ArrayLike,
+    torso_height: npt.ArrayLike,
+    tilt: npt.ArrayLike,
+    com_margin: npt.ArrayLike,
+    path: str | Path,
+    *,
+    height_floor: float | None = None,
+    tilt_limit_deg: float | None = None,
+) -> Path:
+    """Torso height, torso tilt and CoM margin over the simulated time.
+
+    Args:
+        time: (T,) in [s].
+        torso_height: (T,) in [m].
+        tilt: (T,) torso tilt from vertical in [rad].
+        com_margin: (T,) signed distance of the CoM to the support polygon edge in [m].
+        path: PNG file to write.
+        height_floor: Height [m] below which the humanoid counts as fallen (a line).
+        tilt_limit_deg: Tilt [deg] above which it counts as fallen (a line).
+
+    Returns:
+        The path written.
+    """
+    plt = _pyplot()
+    t = np.asarray(time, dtype=float)
+    fig, axes = plt.subplots(3, 1, figsize=(5.5, 5.5), sharex=True)
+    axes[0].plot(t, np.asarray(torso_height) * 1.0)
+    axes[0].set_ylabel("torso height [m]")
+    if height_floor is not None:
+        axes[0].axhline(height_floor, color="r", ls=":", lw=1)
+    axes[1].plot(t, np.degrees(np.asarray(tilt, dtype=float)))
+    axes[1].set_ylabel("tilt [deg]")
+    if tilt_limit_deg is not None:
+        axes[1].axhline(tilt_limit_deg, color="r", ls=":", lw=1)
+    axes[2].plot(t, np.asarray(com_margin, dtype=float) * 100.0)
+    axes[2].axhline(0.0, color="r", ls=":", lw=1)
+    axes[2].set_ylabel("CoM margin [cm]")
+    axes[2].set_xlabel("simulated time [s]")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def save_image(image_rgb: np.ndarray, path: str | Path) -> Path:
+    """Write an RGB uint8 image as PNG, creating the folder."""
+    import cv2
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), np.ascontiguousarray(image_rgb[:, :, ::-1])):
+        raise OSError(f"Could not write {path}.")
+    return path
+
+
+def _save(fig, path: str | Path) -> Path:
+    plt = _pyplot()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _img_tag(figure: Figure) -> str:
+    data = base64.b64encode(Path(figure.path).read_bytes()).decode("ascii")
+    alt = html.escape(figure.title)
+    cap = html.escape(figure.caption)
+    return (
+        f'<figure><img alt="{alt}" src="data:image/png;base64,{data}">'
+        f"<figcaption><b>{alt}</b>{'. ' + cap if cap else ''}</figcaption></figure>"
+    )
+
+
+def _table(rows: Mapping[str, object]) -> str:
+    body = "".join(
+        f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>"
+        for k, v in rows.items()
+    )
+    return f"<table>{body}</table>"
+
+
+@dataclass
+class ReportContent:
+    """What :func:`write_report` puts on the page, in order."""
+
+    title: str
+    summary: dict[str, object] = field(default_factory=dict)
+    figures: list[Figure] = field(default_factory=list)
+    attributions: list[dict[str, object]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+def write_report(content: ReportContent, path: str | Path) -> Path:
+    """Write a self-contained HTML report (figures embedded as base64 PNG).
+
+    Args:
+        content: Title, summary table, figures, attribution list and notes.
+        path: The ``report.html`` to write.
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    parts = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        f"<title>{html.escape(content.title)}</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
+        "table{border-collapse:collapse}th,td{border:1px solid #ccc;padding:3px 8px;"
+        "text-align:left;font-size:14px}figure{display:inline-block;margin:1em 1em 1em 0;"
+        "vertical-align:top}img{max-width:100%}figcaption{font-size:13px;color:#333;"
+        "max-width:640px}</style></head><body>",
+        f"<h1>{html.escape(content.title)}</h1>",
+    ]
+    for note in content.notes:
+        parts.append(f"<p>{html.escape(note)}</p>")
+    if content.summary:
+        parts.append("<h2>Summary</h2>" + _table(content.summary))
+    if content.figures:
+        parts.append("<h2>Figures</h2>")
+        parts.extend(_img_tag(f) for f in content.figures)
+    parts.append("<h2>Images and attribution</h2>")
+    if content.attributions:
+        items = []
+        for a in content.attributions:
+            url = a.get("url")
+            link = f" <a href='{html.escape(str(url))}'>{html.escape(str(url))}</a>" if url else ""
+            items.append(
+                f"<li>{html.escape(str(a.get('id', '')))}: {html.escape(str(a.get('licence', '')))}"
+                f", {html.escape(str(a.get('attribution', '')))}{link}</li>"
+            )
+        parts.append("<ol>" + "".join(items) + "</ol>")
+    else:
+        parts.append("<p>No images were used.</p>")
+    parts.append("</body></html>")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".html.tmp")
+    tmp.write_text("\n".join(parts), encoding="utf-8")
+    tmp.replace(path)
+    return path
