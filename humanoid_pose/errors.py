@@ -52,3 +52,7 @@ class EstimationError(HumanoidPoseError):
 
 class RenderError(HumanoidPoseError):
     """No OpenGL backend works, or rendering failed."""
+
+
+class InvalidFeaturesError(HumanoidPoseError, ValueError):
+    """Pose feature arrays of the wrong shape, with NaNs, or too few rows."""
