@@ -1,0 +1,727 @@
+"""One careful HTTP client for the web image sources, with an on-disk cache.
+
+Every web request of the package goes through :class:`HttpClient`, a thin layer
+over a :class:`requests.Session` that adds what a polite, robust crawler needs:
+
+* a descriptive User-Agent (:data:`DEFAULT_USER_AGENT`; Wikimedia asks for one
+  with a contact, set ``HUMANOID_POSE_CONTACT`` to add yours);
+* ``(connect, read)`` timeouts and retries with exponential backoff on 429, 5xx,
+  connection errors, timeouts and bodies cut short, honouring ``Retry-After``
+  (seconds or HTTP-date, capped by ``max_wait``);
+* redirects followed by hand so the scheme of *every* hop is checked: only
+  http/https, a redirect to ``file://`` or ``ftp://`` is refused;
+* streaming downloads that stop as soon as the body passes ``max_bytes`` (the
+  ``Content-Length`` header is checked first but never trusted);
+* content-type checks (``image/*`` for images, JSON for API calls) and a pixel
+  cap read from the image header before any pixel is decoded
+  (:func:`~humanoid_pose.sources.base.decode_image`);
+* an on-disk cache keyed by the SHA-256 of the request URL, for API pages and for
+  image bytes, written atomically (temporary file in the same directory, fsync,
+  :func:`os.replace`), so an interrupted run resumes without downloading again.
+
+Failures raise :class:`HttpError` subclasses of
+:class:`~humanoid_pose.errors.SourceError` carrying the url, the HTTP status (when
+there was one) and a reason; no raw ``requests`` exception escapes.
+
+Records cross process pools, a client does not: :class:`WebImageLoader` holds the
+URL and the client's :class:`ClientSettings` (plain, picklable values) and builds
+its own client in the process that loads the pixels.
+"""
+
+from __future__ import annotations
+
+import email.utils
+import hashlib
+import json
+import logging
+import os
+import tempfile
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+from urllib.parse import urljoin, urlsplit
+
+import numpy as np
+import requests
+
+from humanoid_pose import __version__
+from humanoid_pose.errors import SourceError, UnknownNameError
+from humanoid_pose.sources.base import DEFAULT_MAX_BYTES, DEFAULT_MAX_PIXELS, decode_image
+
+__all__ = [
+    "DEFAULT_USER_AGENT",
+    "DEFAULT_TIMEOUT",
+    "SUPPORTED_SCHEMES",
+    "HttpError",
+    "NetworkError",
+    "HttpStatusError",
+    "DisallowedSchemeError",
+    "InvalidUrlError",
+    "TooManyRedirectsError",
+    "ContentTypeError",
+    "ResponseTooLargeError",
+    "InvalidResponseError",
+    "ClientSettings",
+    "ClientStats",
+    "HttpClient",
+    "WebImageLoader",
+    "default_cache_dir",
+    "parse_retry_after",
+]
+
+logger = logging.getLogger(__name__)
+
+PROJECT_URL = "https://github.com/humanoid-pose/humanoid-pose"
+"""Where the User-Agent points server operators to."""
+
+
+def _default_user_agent() -> str:
+    contact = os.environ.get("HUMANOID_POSE_CONTACT", "").strip()
+    extra = f"; {contact}" if contact else ""
+    return (
+        f"humanoid-pose/{__version__} ({PROJECT_URL}; posture research image search{extra}) "
+        f"python-requests/{requests.__version__}"
+    )
+
+
+DEFAULT_USER_AGENT = _default_user_agent()
+"""Descriptive User-Agent: project name/version, project URL, purpose, library."""
+
+DEFAULT_TIMEOUT = (5.0, 30.0)
+"""(connect, read) timeouts in [s]; the read timeout bounds each wait for data."""
+
+SUPPORTED_SCHEMES = ("http", "https")
+"""The only URL schemes the client will ever fetch."""
+
+_RETRY_STATUS_MIN = 500  # Every 5xx is retried, together with 429 Too Many Requests.
+_TOO_MANY_REQUESTS = 429
+_REDIRECT_STATUSES = frozenset({301, 302, 303, 307, 308})
+_CHUNK_BYTES = 64 * 1024  # Streaming read size.
+_CACHE_KINDS = ("json", "image")
+
+
+# --------------------------------------------------------------------------- errors
+
+
+class HttpError(SourceError):
+    """A web request failed; keeps the url, the status (if any) and the reason.
+
+    Attributes:
+        url: The URL that failed (the last hop, after redirects).
+        status: HTTP status code, or None when no response came (network error).
+        reason: Human-readable cause.
+    """
+
+    def __init__(self, url: str, reason: str, status: int | None = None) -> None:
+        self.url = url
+        self.status = status
+        self.reason = reason
+        where = f"HTTP {status} from {url}" if status is not None else url
+        super().__init__(f"{reason} ({where})")
+
+    def __reduce__(self):  # Exceptions cross process pools; keep the fields.
+        return (type(self), (self.url, self.reason, self.status))
+
+
+class NetworkError(HttpError):
+    """No usable response: connection refused, DNS failure, timeout, body cut short."""
+
+
+class HttpStatusError(HttpError):
+    """The server answered with an error status (after any retries)."""
+
+
+class DisallowedSchemeError(HttpError):
+    """A URL, or a redirect, with a scheme other than the allowed ones."""
+
+
+class InvalidUrlError(HttpError):
+    """A URL that cannot be parsed or has no host."""
+
+
+class TooManyRedirectsError(HttpError):
+    """More redirects than ``max_redirects``, or a redirect without a Location."""
+
+
+class ContentTypeError(HttpError):
+    """The response's Content-Type is not what was asked for (e.g. HTML as an image)."""
+
+
+class ResponseTooLargeError(HttpError):
+    """The body is larger than ``max_bytes``."""
+
+
+class InvalidResponseError(HttpError):
+    """A response that cannot be used: malformed JSON, unexpected structure."""
+
+
+# ------------------------------------------------------------------------ settings
+
+
+@dataclass(frozen=True)
+class ClientSettings:
+    """Everything needed to rebuild an :class:`HttpClient`; plain and picklable.
+
+    Attributes:
+        cache_dir: Cache directory, or None for no cache.
+        user_agent: User-Agent header.
+        timeout: (connect, read) timeouts in [s].
+        max_retries: Retries after the first attempt (0 = try once).
+        backoff: Base of the exponential backoff in [s]: attempt k waits
+            ``backoff * 2**k`` unless Retry-After asks for longer.
+        max_wait: Longest single wait between attempts in [s], also capping Retry-After.
+        max_bytes: Largest body accepted in [bytes] (after content decoding).
+        max_pixels: Largest image accepted, width x height in [px].
+        allowed_schemes: URL schemes allowed on every hop, a subset of http/https.
+        max_redirects: Redirects followed before giving up.
+    """
+
+    cache_dir: str | None = None
+    user_agent: str = DEFAULT_USER_AGENT
+    timeout: tuple[float, float] = DEFAULT_TIMEOUT
+    max_retries: int = 3
+    backoff: float = 0.5
+    max_wait: float = 60.0
+    max_bytes: int = DEFAULT_MAX_BYTES
+    max_pixels: int = DEFAULT_MAX_PIXELS
+    allowed_schemes: tuple[str, ...] = SUPPORTED_SCHEMES
+    max_redirects: int = 10
+
+    def __post_init__(self) -> None:
+        timeout = self.timeout
+        if isinstance(timeout, int | float):
+            timeout = (timeout, timeout)
+        timeout = tuple(float(t) for t in timeout)
+        if len(timeout) != 2 or not all(np.isfinite(t) and t > 0 for t in timeout):
+            raise ValueError(
+                f"timeout must be a positive number or (connect, read) pair in [s]. "
+                f"Got {self.timeout!r}."
+            )
+        object.__setattr__(self, "timeout", timeout)
+        if self.cache_dir is not None:
+            object.__setattr__(self, "cache_dir", str(self.cache_dir))
+        schemes = tuple(s.lower() for s in self.allowed_schemes)
+        if not schemes:
+            raise ValueError(f"allowed_schemes must name at least one of {SUPPORTED_SCHEMES}.")
+        for s in schemes:
+            if s not in SUPPORTED_SCHEMES:
+                raise UnknownNameError("URL scheme", s, SUPPORTED_SCHEMES)
+        object.__setattr__(self, "allowed_schemes", schemes)
+        for name in ("max_retries", "max_redirects"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name} must be an integer >= 0. Got {value!r}.")
+        for name in ("max_bytes", "max_pixels"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value <= 0:
+                raise ValueError(f"{name} must be an integer > 0. Got {value!r}.")
+        for name in ("backoff", "max_wait"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be a finite number >= 0 in [s]. Got {value!r}.")
+        if not self.user_agent.strip():
+            raise ValueError("user_agent must not be empty.")
+
+
+@dataclass
+class ClientStats:
+    """Counters of one client's work (this process only).
+
+    Attributes:
+        requests: HTTP requests sent (each retry and each redirect hop counts).
+        retries: Attempts repeated after a retryable failure.
+        cache_hits: Answers served from the disk cache.
+        bytes_downloaded: Body bytes received in [bytes].
+        waited: Total time slept between attempts in [s].
+    """
+
+    requests: int = 0
+    retries: int = 0
+    cache_hits: int = 0
+    bytes_downloaded: int = 0
+    waited: float = 0.0
+
+
+def default_cache_dir() -> Path:
+    """The web cache used when none is given.
+
+    ``$HUMANOID_POSE_CACHE/web`` when that variable is set, else
+    ``$XDG_CACHE_HOME/humanoid-pose/web`` (``~/.cache/humanoid-pose/web``).
+    """
+    root = os.environ.get("HUMANOID_POSE_CACHE")
+    if root:
+        return Path(root).expanduser() / "web"
+    xdg = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(xdg).expanduser() / "humanoid-pose" / "web"
+
+
+def parse_retry_after(value: str | None, now: datetime | None = None) -> float | None:
+    """Seconds to wait from a ``Retry-After`` header.
+
+    Args:
+        value: The header: delay-seconds (``"120"``) or an HTTP-date
+            (``"Wed, 21 Oct 2015 07:28:00 GMT"``).
+        now: The current time (aware); defaults to the clock. For tests.
+
+    Returns:
+        The wait in [s] (0 for a date in the past), or None when the header is
+        missing or unreadable.
+    """
+    if value is None:
+        return None
+    value = value.strip()
+    if not value:
+        return None
+    try:
+        seconds = float(value)
+    except ValueError:
+        pass
+    else:
+        return max(0.0, seconds) if np.isfinite(seconds) else None
+    try:
+        when = email.utils.parsedate_to_datetime(value)
+    except (TypeError, ValueError, IndexError):
+        return None
+    if when.tzinfo is None:  # HTTP-dates are GMT by definition.
+        when = when.replace(tzinfo=UTC)
+    now = now or datetime.now(UTC)
+    return max(0.0, (when - now).total_seconds())
+
+
+# --------------------------------------------------------------------------- cache
+
+
+class _DiskCache:
+    """Files under ``root/<kind>/<key[:2]>/<key>``, written atomically."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+
+    def path(self, kind: str, key: str) -> Path:
+        return self.root / kind / key[:2] / key
+
+    def get(self, kind: str, key: str) -> bytes | None:
+        try:
+            return self.path(kind, key).read_bytes()
+        except FileNotFoundError:
+            return None
+        except OSError as exc:  # An unreadable entry is a miss, not a failure.
+            logger.warning("Cache entry %s unreadable (%s); fetching again.", key, exc)
+            return None
+
+    def put(self, kind: str, key: str, data: bytes) -> None:
+        final = self.path(kind, key)
+        try:
+            final.parent.mkdir(parents=True, exist_ok=True)
+            # Same directory as the final file, so os.replace is an atomic rename: a
+            # reader sees the old entry, or none, or the whole new one, never a part.
+            fd, tmp = tempfile.mkstemp(dir=final.parent, prefix=".tmp-", suffix=".part")
+        except OSError as exc:
+            logger.warning("Cannot write the cache under %s (%s); not caching.", self.root, exc)
+            return
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, final)
+        except BaseException:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+            raise
+
+    def remove(self, kind: str, key: str) -> None:
+        try:
+            self.path(kind, key).unlink()
+        except OSError:
+            pass
+
+
+def _canonical_url(url: str, params: Mapping[str, Any] | None) -> str:
+    """The URL with its query parameters, sorted so equal requests share a key."""
+    items = sorted((str(k), v) for k, v in (params or {}).items() if v is not None)
+    try:
+        return requests.Request("GET", url, params=items).prepare().url
+    except (requests.exceptions.RequestException, ValueError) as exc:
+        raise InvalidUrlError(str(url), f"invalid URL ({_short(exc)})") from None
+
+
+def _cache_key(url: str) -> str:
+    return hashlib.sha256(url.encode("utf-8")).hexdigest()
+
+
+def _mime(content_type: str | None) -> str:
+    return (content_type or "").split(";", 1)[0].strip().lower()
+
+
+def _is_json(mime: str) -> bool:
+    return mime in ("application/json", "text/json") or mime.endswith("+json")
+
+
+def _is_image(mime: str) -> bool:
+    # SVG is markup, not pixels: OpenCV cannot decode it.
+    return mime.startswith("image/") and mime != "image/svg+xml"
+
+
+# -------------------------------------------------------------------------- client
+
+
+class HttpClient:
+    """A polite HTTP client with retries, caps, checked redirects and a disk cache.
+
+    Args:
+        cache_dir: Directory of the on-disk cache (created when needed), or None for
+            no cache.
+        user_agent: User-Agent header (:data:`DEFAULT_USER_AGENT`).
+        timeout: (connect, read) timeouts in [s], or one number for both.
+        max_retries: Retries after the first attempt on 429, 5xx, connection errors,
+            timeouts and truncated bodies.
+        backoff: Base of the exponential backoff in [s] (``backoff * 2**attempt``).
+        max_wait: Longest wait between attempts in [s]; caps Retry-After too.
+        max_bytes: Largest response body in [bytes].
+        max_pixels: Largest decoded image, width x height in [px].
+        allowed_schemes: Schemes allowed on every hop, a subset of ("http", "https").
+        max_redirects: Redirects followed before giving up.
+
+    Raises:
+        ValueError: For out-of-range settings.
+        UnknownNameError: For a scheme other than http/https.
+    """
+
+    def __init__(
+        self,
+        cache_dir: str | os.PathLike | None,
+        *,
+        user_agent: str = DEFAULT_USER_AGENT,
+        timeout: float | tuple[float, float] = DEFAULT_TIMEOUT,
+        max_retries: int = 3,
+        backoff: float = 0.5,
+        max_wait: float = 60.0,
+        max_bytes: int = DEFAULT_MAX_BYTES,
+        max_pixels: int = DEFAULT_MAX_PIXELS,
+        allowed_schemes: tuple[str, ...] = SUPPORTED_SCHEMES,
+        max_redirects: int = 10,
+    ) -> None:
+        settings = ClientSettings(
+            cache_dir=None if cache_dir is None else os.fspath(cache_dir),
+            user_agent=user_agent,
+            timeout=timeout,
+            max_retries=max_retries,
+            backoff=backoff,
+            max_wait=max_wait,
+            max_bytes=max_bytes,
+            max_pixels=max_pixels,
+            allowed_schemes=tuple(allowed_schemes),
+            max_redirects=max_redirects,
+        )
+        self._init(settings)
+
+    @classmethod
+    def from_settings(cls, settings: ClientSettings) -> HttpClient:
+        """Build a client from :attr:`settings` (e.g. in a worker process)."""
+        client = cls.__new__(cls)
+        client._init(settings)
+        return client
+
+    def _init(self, settings: ClientSettings) -> None:
+        self.settings = settings
+        self.stats = ClientStats()
+        self._cache = _DiskCache(Path(settings.cache_dir)) if settings.cache_dir else None
+        self._session = requests.Session()
+        self._session.headers["User-Agent"] = settings.user_agent
+        self._sleep = time.sleep
+
+    def __reduce__(self):  # A Session does not pickle; the settings do.
+        return (HttpClient.from_settings, (self.settings,))
+
+    def __repr__(self) -> str:
+        return f"HttpClient(cache_dir={self.settings.cache_dir!r})"
+
+    @property
+    def cache_dir(self) -> Path | None:
+        """The cache directory, or None."""
+        return None if self._cache is None else self._cache.root
+
+    def close(self) -> None:
+        """Close pooled connections."""
+        self._session.close()
+
+    def __enter__(self) -> HttpClient:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- public API ------------------------------------------------------------------
+
+    def get_json(self, url: str, params: Mapping[str, Any] | None = None) -> Any:
+        """GET a JSON API page, from the cache when it was fetched before.
+
+        Args:
+            url: Endpoint URL (http or https).
+            params: Query parameters; None values are dropped. Their order does not
+                matter for the cache.
+
+        Returns:
+            The decoded JSON value.
+
+        Raises:
+            HttpError: A subclass naming the url, status and reason: network failure,
+                error status, disallowed scheme, non-JSON content type, body too
+                large or malformed JSON.
+        """
+        self._check_scheme(url)
+        full = _canonical_url(url, params)
+        key = _cache_key(full)
+        cached = self._cache.get("json", key) if self._cache else None
+        if cached is not None:
+            try:
+                value = json.loads(cached)
+            except ValueError:
+                logger.warning("Cached API page for %s is not JSON; fetching again.", full)
+                self._cache.remove("json", key)
+            else:
+                self.stats.cache_hits += 1
+                return value
+        body, final_url = self._fetch(full, expect="json")
+        try:
+            value = json.loads(body)
+        except ValueError as exc:
+            raise InvalidResponseError(final_url, f"malformed JSON ({exc})") from None
+        if self._cache:
+            self._cache.put("json", key, body)
+        return value
+
+    def get_image_bytes(self, url: str) -> bytes:
+        """GET the encoded bytes of an image, from the cache when fetched before.
+
+        Only a complete body with an ``image/*`` content type (not SVG) within
+        ``max_bytes`` is returned and cached; the pixels are not checked here (see
+        :meth:`get_image`).
+
+        Args:
+            url: Image URL (http or https).
+
+        Returns:
+            The encoded image bytes.
+
+        Raises:
+            HttpError: A subclass naming the url, status and reason.
+        """
+        self._check_scheme(url)
+        full = _canonical_url(url, None)
+        key = _cache_key(full)
+        cached = self._cache.get("image", key) if self._cache else None
+        if cached is not None:
+            self.stats.cache_hits += 1
+            return cached
+        body, _ = self._fetch(full, expect="image")
+        if self._cache:
+            self._cache.put("image", key, body)
+        return body
+
+    def get_image(self, url: str) -> np.ndarray:
+        """GET and decode an image, refusing headers that claim over ``max_pixels``.
+
+        Args:
+            url: Image URL (http or https).
+
+        Returns:
+            RGB uint8 pixels of shape (H, W, 3).
+
+        Raises:
+            HttpError: When the download fails.
+            UnreadableImageError: Truncated, undecodable or over the pixel cap.
+        """
+        data = self.get_image_bytes(url)
+        return decode_image(
+            data, max_pixels=self.settings.max_pixels, max_bytes=self.settings.max_bytes, name=url
+        )
+
+    def is_cached(self, url: str, params: Mapping[str, Any] | None = None, *, kind: str) -> bool:
+        """Whether a response for ``url`` is in the cache.
+
+        Args:
+            url: The URL as passed to :meth:`get_json` or :meth:`get_image_bytes`.
+            params: Query parameters (for ``kind="json"``).
+            kind: ``"json"`` or ``"image"``.
+        """
+        if kind not in _CACHE_KINDS:
+            raise UnknownNameError("cache kind", kind, _CACHE_KINDS)
+        if self._cache is None:
+            return False
+        return self._cache.path(kind, _cache_key(_canonical_url(url, params))).is_file()
+
+    # -- internals -------------------------------------------------------------------
+
+    def _check_scheme(self, url: str) -> None:
+        try:
+            parts = urlsplit(url)
+            parts.hostname  # noqa: B018 (parses the netloc, which may raise)
+        except (ValueError, TypeError) as exc:
+            raise InvalidUrlError(str(url), f"invalid URL ({exc})") from None
+        scheme = parts.scheme.lower()
+        if scheme not in self.settings.allowed_schemes:
+            allowed = ", ".join(self.settings.allowed_schemes)
+            raise DisallowedSchemeError(
+                url, f"scheme {scheme or '(none)'!r} is not allowed (allowed: {allowed})"
+            )
+        if not parts.hostname:
+            raise InvalidUrlError(url, "URL has no host")
+
+    def _fetch(self, url: str, *, expect: str) -> tuple[bytes, str]:
+        """Follow redirects by hand and return (body, final url)."""
+        self._check_scheme(url)
+        current = url
+        for _ in range(self.settings.max_redirects + 1):
+            location, body = self._fetch_hop(current, expect=expect)
+            if location is None:
+                return body, current
+            target = urljoin(current, location)
+            # Checked before anything is sent: a redirect to file:// or ftp:// stops here.
+            self._check_scheme(target)
+            logger.debug("Redirect %s -> %s", current, target)
+            current = target
+        raise TooManyRedirectsError(url, f"more than {self.settings.max_redirects} redirects")
+
+    def _fetch_hop(self, url: str, *, expect: str) -> tuple[str | None, bytes]:
+        """One URL, with retries. Returns (redirect location, b"") or (None, body)."""
+        s = self.settings
+        accept = "application/json" if expect == "json" else "image/*"
+        for attempt in range(s.max_retries + 1):
+            last = attempt == s.max_retries
+            retry_after: float | None = None
+            self.stats.requests += 1
+            try:
+                resp = self._session.get(
+                    url,
+                    headers={"Accept": accept},
+                    timeout=s.timeout,
+                    allow_redirects=False,
+                    stream=True,
+                )
+            except requests.exceptions.Timeout as exc:
+                failure: HttpError = NetworkError(url, f"timed out after {s.timeout} s ({exc})")
+            except requests.exceptions.RequestException as exc:
+                failure = NetworkError(url, f"connection failed ({_short(exc)})")
+            else:
+                with resp:
+                    status = resp.status_code
+                    if status in _REDIRECT_STATUSES:
+                        location = resp.headers.get("Location")
+                        if not location:
+                            raise TooManyRedirectsError(url, "redirect without Location", status)
+                        return location, b""
+                    if status == _TOO_MANY_REQUESTS or status >= _RETRY_STATUS_MIN:
+                        retry_after = parse_retry_after(resp.headers.get("Retry-After"))
+                        failure = HttpStatusError(url, resp.reason or "server error", status)
+                    elif not 200 <= status < 300:
+                        raise HttpStatusError(url, resp.reason or "request failed", status)
+                    else:
+                        self._check_content_type(url, resp, expect)
+                        try:
+                            return None, self._read_body(url, resp)
+                        except requests.exceptions.RequestException as exc:
+                            # Body cut short (connection closed before Content-Length
+                            # bytes arrived) or a read timeout mid-body: transient.
+                            failure = NetworkError(url, f"incomplete body ({_short(exc)})")
+            if last:
+                raise failure
+            wait = min(s.backoff * 2.0**attempt, s.max_wait)
+            if retry_after is not None:
+                wait = min(max(wait, retry_after), s.max_wait)
+            logger.info(
+                "%s; retry %d/%d in %.2f s.", failure, attempt + 1, s.max_retries, wait
+            )
+            self.stats.retries += 1
+            self.stats.waited += wait
+            self._sleep(wait)
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def _check_content_type(self, url: str, resp: requests.Response, expect: str) -> None:
+        mime = _mime(resp.headers.get("Content-Type"))
+        ok = _is_json(mime) if expect == "json" else _is_image(mime)
+        if not ok:
+            wanted = "JSON" if expect == "json" else "an image (image/*, not SVG)"
+            raise ContentTypeError(
+                url, f"content type {mime or '(none)'!r} is not {wanted}", resp.status_code
+            )
+
+    def _read_body(self, url: str, resp: requests.Response) -> bytes:
+        cap = self.settings.max_bytes
+        declared = resp.headers.get("Content-Length", "")
+        if declared.strip().isdigit() and int(declared) > cap:
+            raise ResponseTooLargeError(
+                url, f"Content-Length {int(declared)} exceeds the cap of {cap} bytes",
+                resp.status_code,
+            )
+        chunks: list[bytes] = []
+        received = 0
+        # Counted as it arrives (after gzip decoding), so a missing or lying
+        # Content-Length, or a compression bomb, stops at the cap.
+        for chunk in resp.iter_content(_CHUNK_BYTES):
+            received += len(chunk)
+            self.stats.bytes_downloaded += len(chunk)
+            if received > cap:
+                raise ResponseTooLargeError(
+                    url, f"body exceeds the cap of {cap} bytes", resp.status_code
+                )
+            chunks.append(chunk)
+        return b"".join(chunks)
+
+
+def _short(exc: BaseException) -> str:
+    """The innermost message of a requests/urllib3 exception chain, one line."""
+    text = f"{type(exc).__name__}: {exc}"
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
+# -------------------------------------------------------------------------- loader
+
+_CLIENTS: dict[tuple[int, ClientSettings], HttpClient] = {}
+
+
+def _client_for(settings: ClientSettings) -> HttpClient:
+    # One client per process and settings: connections are reused between images,
+    # and a forked worker never shares the parent's sockets (keyed by pid).
+    key = (os.getpid(), settings)
+    client = _CLIENTS.get(key)
+    if client is None:
+        client = _CLIENTS[key] = HttpClient.from_settings(settings)
+    return client
+
+
+@dataclass(frozen=True)
+class WebImageLoader:
+    """Picklable loader of one web image (see :class:`~humanoid_pose.sources.base.ImageRecord`).
+
+    It holds only the URL and the client settings; in whichever process it is
+    called it builds (once per process) its own :class:`HttpClient`, reads the
+    bytes from the disk cache or downloads them, and decodes them.
+
+    Attributes:
+        url: Image URL.
+        settings: Settings of the client to build.
+    """
+
+    url: str
+    settings: ClientSettings = field(default_factory=ClientSettings)
+
+    def __call__(self) -> np.ndarray:
+        """Return RGB uint8 pixels of shape (H, W, 3).
+
+        Raises:
+            HttpError: Download failed (a :class:`~humanoid_pose.errors.SourceError`).
+            UnreadableImageError: Truncated, undecodable or over the caps.
+        """
+        return _client_for(self.settings).get_image(self.url)
+
+    def fetch_bytes(self) -> bytes:
+        """The encoded bytes (cached), e.g. to hash the content before decoding."""
+        return _client_for(self.settings).get_image_bytes(self.url)
+
