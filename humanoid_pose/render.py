@@ -1,0 +1,830 @@
+"""Off-screen rendering: stills, orbiting videos and an exact pinhole projection.
+
+MuJoCo reads ``MUJOCO_GL`` once, when it is first imported, so this module picks
+the OpenGL backend *before* importing mujoco:
+
+* ``MUJOCO_GL`` already set: it is used as given.
+* unset: EGL is probed in a short subprocess (a failed EGL or OSMesa start can
+  abort the importing process, so the probe cannot run in-process); when EGL
+  fails, OSMesa is probed and used with a warning; when neither works,
+  ``MUJOCO_GL`` is left unset and every render raises :class:`RenderError`
+  with both probes' reasons. The choice is written to ``os.environ`` so worker
+  processes inherit it without probing again.
+* mujoco already imported by someone else: nothing can change any more; the
+  backend it picked is used (see :data:`GL_BACKEND`).
+
+Import this module (or set ``MUJOCO_GL=egl``) before anything imports mujoco.
+
+Cameras are described by :class:`Camera` (MuJoCo's free-camera parameters) and
+turn into a :class:`Projection` (intrinsics and extrinsics) that maps world
+points to the exact pixel where the renderer draws them.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import subprocess
+import sys
+import warnings
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from humanoid_pose.errors import RenderError
+
+__all__ = [
+    "DEFAULT_WIDTH",
+    "DEFAULT_HEIGHT",
+    "DEFAULT_FPS",
+    "GL_BACKEND",
+    "GL_PROBE_ERRORS",
+    "configure_gl",
+    "Camera",
+    "Projection",
+    "SceneRenderer",
+    "default_camera",
+    "render_still",
+    "render_trajectory",
+    "iter_trajectory_frames",
+    "write_video",
+    "render_video",
+    "read_video",
+    "frame_times",
+]
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_WIDTH = 640
+"""Default image width in [px]."""
+DEFAULT_HEIGHT = 480
+"""Default image height in [px]."""
+DEFAULT_FPS = 30
+"""Default video frame rate in [frames/s]."""
+
+_PROBE_TIMEOUT = 60.0  # Seconds a backend probe may take before it counts as failed.
+_PROBE_SCRIPT = """
+import mujoco
+m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size="1"/></worldbody></mujoco>')
+d = mujoco.MjData(m)
+with mujoco.Renderer(m, 8, 8) as r:
+    r.update_scene(d)
+    r.render()
+"""
+
+
+def _probe_backend(backend: str) -> str | None:
+    """Try ``backend`` in a subprocess; return None when it works, else the reason."""
+    env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-c", _PROBE_SCRIPT],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=_PROBE_TIMEOUT,
+        )
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"{type(exc).__name__}: {exc}"
+    if proc.returncode == 0:
+        return None
+    lines = (proc.stderr or proc.stdout or f"exit status {proc.returncode}").strip().splitlines()
+    return lines[-1] if lines else f"exit status {proc.returncode}"
+
+
+GL_PROBE_ERRORS: dict[str, str] = {}
+"""Why each probed backend failed (empty when nothing was probed or all worked)."""
+
+
+def configure_gl() -> str | None:
+    """Choose the OpenGL backend before mujoco is imported (see the module docstring).
+
+    Returns:
+        The backend in use (``"egl"``, ``"osmesa"``, ``"glfw"``, ...), or None when
+        no backend works.
+    """
+    chosen = os.environ.get("MUJOCO_GL")
+    if chosen or "mujoco" in sys.modules:
+        return chosen or "glfw"  # mujoco's own default when MUJOCO_GL is unset.
+    for backend in ("egl", "osmesa"):
+        reason = _probe_backend(backend)
+        if reason is None:
+            os.environ["MUJOCO_GL"] = backend
+            os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+            if backend != "egl":
+                warnings.warn(
+                    f"EGL rendering failed ({GL_PROBE_ERRORS['egl']}); "
+                    f"falling back to {backend} (slow software rendering).",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+            return backend
+        GL_PROBE_ERRORS[backend] = reason
+    # Disabling GL keeps ``import mujoco`` from aborting; renders then raise RenderError.
+    os.environ["MUJOCO_GL"] = "disable"
+    return None
+
+
+GL_BACKEND: str | None = configure_gl()
+"""The OpenGL backend mujoco renders with, None when no backend works."""
+
+import mujoco  # noqa: E402  (must follow configure_gl: MUJOCO_GL is read at import)
+
+
+def _no_gl_message() -> str:
+    reasons = "; ".join(f"{k}: {v}" for k, v in GL_PROBE_ERRORS.items()) or "not probed"
+    return (
+        f"No OpenGL backend for off-screen rendering works (MUJOCO_GL="
+        f"{os.environ.get('MUJOCO_GL', '')!r}; probes: {reasons}). Install EGL "
+        "(apt-get install libegl1 libgl1) or OSMesa (libosmesa6) and set MUJOCO_GL=egl "
+        "or MUJOCO_GL=osmesa before Python imports mujoco."
+    )
+
+
+# ---------------------------------------------------------------------------
+# Cameras and projection.
+
+
+def _vec3(value: npt.ArrayLike, name: str) -> np.ndarray:
+    arr = np.array(value, dtype=float)
+    if arr.shape != (3,):
+        raise ValueError(f"{name} must have shape (3,). Got {arr.shape}.")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite. Got {arr.tolist()}.")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class Projection:
+    """A pinhole camera: world points in [m] to pixels in [px].
+
+    Pixel coordinates follow OpenCV: x to the right, y down, the *centre* of the
+    top-left pixel at (0, 0). The camera frame is OpenCV's too: x right, y down,
+    z along the viewing direction.
+
+    Attributes:
+        fx: Focal length along x in [px].
+        fy: Focal length along y in [px].
+        cx: Principal point x in [px].
+        cy: Principal point y in [px].
+        rotation_world_to_camera: (3, 3) rotation R with p_cam = R p_world + t.
+        translation_world_to_camera: (3,) translation t in [m].
+        width: Image width in [px].
+        height: Image height in [px].
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    rotation_world_to_camera: np.ndarray
+    translation_world_to_camera: np.ndarray
+    width: int
+    height: int
+
+    def __post_init__(self) -> None:
+        rot = np.array(self.rotation_world_to_camera, dtype=float)
+        if rot.shape != (3, 3):
+            raise ValueError(f"rotation_world_to_camera must have shape (3, 3). Got {rot.shape}.")
+        if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6):
+            raise ValueError("rotation_world_to_camera must be a rotation matrix.")
+        rot.setflags(write=False)
+        object.__setattr__(self, "rotation_world_to_camera", rot)
+        trans = _vec3(self.translation_world_to_camera, "translation_world_to_camera")
+        object.__setattr__(self, "translation_world_to_camera", trans)
+        if not (self.fx > 0 and self.fy > 0):
+            raise ValueError(f"Focal lengths must be positive. Got fx={self.fx}, fy={self.fy}.")
+        if int(self.width) <= 0 or int(self.height) <= 0:
+            raise ValueError(f"Image size must be positive. Got {self.width}x{self.height}.")
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """The (3, 3) camera matrix K in [px]."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def extrinsics(self) -> np.ndarray:
+        """The (3, 4) matrix [R | t] mapping homogeneous world points to the camera frame."""
+        return np.hstack([self.rotation_world_to_camera, self.translation_world_to_camera[:, None]])
+
+    def to_camera(self, points_world: npt.ArrayLike) -> np.ndarray:
+        """World points (..., 3) in [m] to the camera frame (..., 3) in [m]."""
+        pts = np.asarray(points_world, dtype=float)
+        if pts.shape[-1:] != (3,):
+            raise ValueError(f"points_world must have shape (..., 3). Got {pts.shape}.")
+        return pts @ self.rotation_world_to_camera.T + self.translation_world_to_camera
+
+    def project(self, points_world: npt.ArrayLike) -> np.ndarray:
+        """Project world points to pixels.
+
+        Args:
+            points_world: (..., 3) in [m].
+
+        Returns:
+            (..., 2) in [px]; NaN for points on or behind the camera plane.
+        """
+        pc = self.to_camera(points_world)
+        z = pc[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.fx * pc[..., 0] / z + self.cx
+            v = self.fy * pc[..., 1] / z + self.cy
+        out = np.stack([u, v], axis=-1)
+        out[~(z > 1e-9)] = np.nan
+        return out
+
+    def in_frame(self, pixels: npt.ArrayLike) -> np.ndarray:
+        """Whether pixel coordinates (..., 2) fall inside the image (NaN -> False)."""
+        px = np.asarray(pixels, dtype=float)
+        with np.errstate(invalid="ignore"):
+            return (
+                (px[..., 0] >= -0.5)
+                & (px[..., 0] <= self.width - 0.5)
+                & (px[..., 1] >= -0.5)
+                & (px[..., 1] <= self.height - 0.5)
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready description (lists, floats)."""
+        return {
+            "fx": float(self.fx),
+            "fy": float(self.fy),
+            "cx": float(self.cx),
+            "cy": float(self.cy),
+            "rotation_world_to_camera": self.rotation_world_to_camera.tolist(),
+            "translation_world_to_camera": self.translation_world_to_camera.tolist(),
+            "width": int(self.width),
+            "height": int(self.height),
+        }
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A look-at camera with MuJoCo's free-camera parameters.
+
+    The camera sits ``distance`` from ``lookat`` and looks at it along the
+    direction (cos(el) cos(az), cos(el) sin(az), sin(el)): ``azimuth=180`` looks
+    along -x, so it sees the front of a humanoid at identity orientation (which
+    faces +x); ``elevation < 0`` puts the camera above ``lookat``, looking down.
+
+    Attributes:
+        azimuth: Horizontal viewing direction in [deg], MuJoCo convention.
+        elevation: Vertical viewing angle in [deg]; negative looks down.
+        distance: Distance from the camera to ``lookat`` in [m].
+        lookat: (3,) point the camera looks at, world frame, in [m].
+        fovy: Vertical field of view in [deg].
+    """
+
+    azimuth: float = 160.0
+    elevation: float = -10.0
+    distance: float = 4.0
+    lookat: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.9]))
+    fovy: float = 45.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "lookat", _vec3(self.lookat, "lookat"))
+        for name in ("azimuth", "elevation", "distance", "fovy"):
+            value = float(getattr(self, name))
+            if not np.isfinite(value):
+                raise ValueError(f"{name} must be finite. Got {value!r}.")
+            object.__setattr__(self, name, value)
+        if not self.distance > 0:
+            raise ValueError(f"distance must be positive [m]. Got {self.distance}.")
+        if not 0 < self.fovy < 180:
+            raise ValueError(f"fovy must be in (0, 180) [deg]. Got {self.fovy}.")
+        if not -90 < self.elevation < 90:
+            raise ValueError(f"elevation must be in (-90, 90) [deg]. Got {self.elevation}.")
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Camera):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+    def __hash__(self) -> int:
+        return hash(tuple(self.lookat.tolist()) + (self.azimuth, self.elevation, self.distance))
+
+    def _axes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        az, el = np.deg2rad(self.azimuth), np.deg2rad(self.elevation)
+        forward = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        up = np.array([-np.sin(el) * np.cos(az), -np.sin(el) * np.sin(az), np.cos(el)])
+        right = np.cross(forward, up)
+        return forward, up, right
+
+    @property
+    def position(self) -> np.ndarray:
+        """(3,) camera position in the world frame in [m]."""
+        forward, _, _ = self._axes()
+        return self.lookat - self.distance * forward
+
+    @property
+    def rotation_camera_to_world(self) -> np.ndarray:
+        """(3, 3) rotation whose columns are the OpenCV camera axes (right, down, forward)."""
+        forward, up, right = self._axes()
+        return np.stack([right, -up, forward], axis=1)
+
+    def projection(self, width: int = DEFAULT_WIDTH, height: int = DEFAULT_HEIGHT) -> Projection:
+        """The pinhole model of this camera for a ``width`` x ``height`` image.
+
+        MuJoCo's free camera has square pixels and a symmetric frustum set by
+        the vertical field of view, so fy = fx = (height / 2) / tan(fovy / 2).
+        """
+        focal = 0.5 * height / np.tan(np.deg2rad(self.fovy) / 2.0)
+        rot = self.rotation_camera_to_world.T
+        return Projection(
+            fx=focal,
+            fy=focal,
+            cx=0.5 * width - 0.5,
+            cy=0.5 * height - 0.5,
+            rotation_world_to_camera=rot,
+            translation_world_to_camera=-rot @ self.position,
+            width=int(width),
+            height=int(height),
+        )
+
+    def to_mjv(self) -> mujoco.MjvCamera:
+        """The equivalent ``mujoco.MjvCamera`` (free camera). ``fovy`` is not part of it."""
+        cam = mujoco.MjvCamera()
+        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+        cam.azimuth = self.azimuth
+        cam.elevation = self.elevation
+        cam.distance = self.distance
+        cam.lookat[:] = self.lookat
+        return cam
+
+    def replace(self, **changes: Any) -> Camera:
+        """A copy with some fields changed, e.g. ``cam.replace(azimuth=90)``."""
+        values = {
+            "azimuth": self.azimuth,
+            "elevation": self.elevation,
+            "distance": self.distance,
+            "lookat": self.lookat,
+            "fovy": self.fovy,
+        }
+        unknown = set(changes) - set(values)
+        if unknown:
+            raise TypeError(f"Unknown Camera fields {sorted(unknown)}. Fields: {sorted(values)}.")
+        values.update(changes)
+        return Camera(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready description (lists, floats)."""
+        return {
+            "azimuth": self.azimuth,
+            "elevation": self.elevation,
+            "distance": self.distance,
+            "lookat": self.lookat.tolist(),
+            "fovy": self.fovy,
+        }
+
+
+# ---------------------------------------------------------------------------
+# Rendering.
+
+
+def _as_model(humanoid_or_model: Any) -> mujoco.MjModel:
+    if isinstance(humanoid_or_model, mujoco.MjModel):
+        return humanoid_or_model
+    model = getattr(humanoid_or_model, "model", None)
+    if isinstance(model, mujoco.MjModel):
+        return model
+    raise TypeError(
+        "Expected a mujoco.MjModel or an object with a .model MjModel (a Humanoid). "
+        f"Got {type(humanoid_or_model).__name__}."
+    )
+
+
+def _as_qpos(qpos: npt.ArrayLike, nq: int, name: str = "qpos") -> np.ndarray:
+    arr = np.asarray(qpos, dtype=float)
+    if arr.shape != (nq,):
+        raise ValueError(f"{name} must have shape ({nq},) for this model. Got {arr.shape}.")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains NaN or infinite values.")
+    return arr
+
+
+class SceneRenderer:
+    """A reusable off-screen renderer for one model (wraps ``mujoco.Renderer``).
+
+    Creating the GL context costs tens of milliseconds, so keep one per model and
+    process and call :meth:`render` many times. Sites are hidden (keypoint sites
+    are for kinematics, not for pictures).
+
+    Args:
+        model: The model; its off-screen buffer is enlarged when smaller than
+            the requested image.
+        width: Image width in [px].
+        height: Image height in [px].
+        shadows: Render shadows (about 3x slower on a CPU renderer).
+        reflections: Render floor reflections.
+        skybox: Render the skybox (when the model has one).
+
+    Raises:
+        RenderError: When no OpenGL backend works or the context cannot be made.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        width: int = DEFAULT_WIDTH,
+        height: int = DEFAULT_HEIGHT,
+        *,
+        shadows: bool = False,
+        reflections: bool = False,
+        skybox: bool = True,
+    ) -> None:
+        if int(width) <= 0 or int(height) <= 0:
+            raise ValueError(f"width and height must be positive [px]. Got {width}x{height}.")
+        self.model = model
+        self.width = int(width)
+        self.height = int(height)
+        self.data = mujoco.MjData(model)
+        if GL_BACKEND is None:
+            raise RenderError(_no_gl_message())
+        # The off-screen framebuffer is sized from the model: grow it when needed.
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        try:
+            self._renderer = mujoco.Renderer(model, self.height, self.width)
+        except Exception as exc:  # EGL/OSMesa raise a zoo of types (ImportError, GLError, ...).
+            raise RenderError(f"{_no_gl_message()} Context creation said: {exc}") from exc
+        flags = self._renderer.scene.flags
+        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(shadows)
+        flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = bool(reflections)
+        flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = bool(skybox)
+        self.option = mujoco.MjvOption()
+        self.option.sitegroup[:] = 0
+
+    def render_data(self, data: mujoco.MjData, camera: Camera) -> np.ndarray:
+        """Render ``data`` (kinematics already computed) from ``camera``.
+
+        Returns:
+            RGB uint8 array of shape (height, width, 3).
+        """
+        vis = self.model.vis.global_
+        saved_fovy = vis.fovy
+        vis.fovy = camera.fovy  # The free camera's frustum is read from the model.
+        try:
+            self._renderer.update_scene(data, camera.to_mjv(), self.option)
+        finally:
+            vis.fovy = saved_fovy
+        return self._renderer.render()
+
+    def render(self, qpos: npt.ArrayLike | None, camera: Camera) -> np.ndarray:
+        """Render the model at ``qpos`` (None: the model's reference pose).
+
+        Returns:
+            RGB uint8 array of shape (height, width, 3).
+        """
+        if qpos is None:
+            self.data.qpos[:] = self.model.qpos0
+        else:
+            self.data.qpos[:] = _as_qpos(qpos, self.model.nq)
+        mujoco.mj_forward(self.model, self.data)
+        return self.render_data(self.data, camera)
+
+    def close(self) -> None:
+        """Free the GL context."""
+        renderer = getattr(self, "_renderer", None)
+        if renderer is not None:
+            renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> SceneRenderer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _root_body(model: mujoco.MjModel) -> int:
+    """The first body below the world (the humanoid's root), 0 for an empty world."""
+    return 1 if model.nbody > 1 else 0
+
+
+def default_camera(model: mujoco.MjModel, data: mujoco.MjData, azimuth: float = 160.0) -> Camera:
+    """A camera that frames the whole humanoid at its current pose.
+
+    Looks at the centre of mass of the root's subtree, at the height of the
+    body's vertical middle, from a distance that fits a 2 m tall person.
+    """
+    root = _root_body(model)
+    com = np.array(data.subtree_com[root])
+    return Camera(azimuth=azimuth, elevation=-10.0, distance=4.0, lookat=(com[0], com[1], 0.9))
+
+
+def render_still(
+    humanoid_or_model: Any,
+    qpos: npt.ArrayLike | None = None,
+    path: str | os.PathLike | None = None,
+    *,
+    camera: Camera | None = None,
+    width: int = DEFAULT_WIDTH,
+    height: int = DEFAULT_HEIGHT,
+    shadows: bool = True,
+) -> np.ndarray:
+    """Render one picture, and save it as PNG when ``path`` is given.
+
+    Args:
+        humanoid_or_model: A ``mujoco.MjModel`` or a Humanoid (anything with ``.model``).
+        qpos: (nq,) configuration; None renders the model's reference pose.
+        path: Where to write a PNG (parent folders are created).
+        camera: The view; by default a frontal-left camera framing the body.
+        width: Image width in [px].
+        height: Image height in [px].
+        shadows: Render shadows.
+
+    Returns:
+        RGB uint8 array of shape (height, width, 3).
+
+    Raises:
+        RenderError: When no OpenGL backend works.
+        ValueError: On a qpos of the wrong shape or with NaN.
+    """
+    model = _as_model(humanoid_or_model)
+    with SceneRenderer(model, width, height, shadows=shadows) as renderer:
+        data = renderer.data
+        data.qpos[:] = model.qpos0 if qpos is None else _as_qpos(qpos, model.nq)
+        mujoco.mj_forward(model, data)
+        cam = camera if camera is not None else default_camera(model, data)
+        image = renderer.render_data(data, cam)
+    if path is not None:
+        _write_png(image, Path(path))
+    return image
+
+
+def _write_png(image: np.ndarray, path: Path) -> None:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), np.ascontiguousarray(image[:, :, ::-1])):
+        raise RenderError(f"Could not write PNG to {path}.")
+
+
+def frame_times(times: npt.ArrayLike, fps: float) -> np.ndarray:
+    """Indices of the samples nearest to each video frame time.
+
+    Args:
+        times: (T,) increasing sample times in [s].
+        fps: Video frame rate in [frames/s].
+
+    Returns:
+        (F,) integer indices into ``times``, one per frame from ``times[0]`` to
+        ``times[-1]`` inclusive, F = floor((t_end - t_start) * fps) + 1.
+    """
+    t = np.asarray(times, dtype=float)
+    if t.ndim != 1 or t.size == 0:
+        raise ValueError(f"times must have shape (T,) with T >= 1. Got {t.shape}.")
+    if np.any(np.diff(t) < 0):
+        raise ValueError("times must be non-decreasing.")
+    if not fps > 0:
+        raise ValueError(f"fps must be positive. Got {fps}.")
+    n = int(np.floor((t[-1] - t[0]) * fps + 1e-9)) + 1
+    wanted = t[0] + np.arange(n) / fps
+    idx = np.clip(np.searchsorted(t, wanted), 1, len(t) - 1) if len(t) > 1 else np.zeros(n, int)
+    if len(t) > 1:
+        left_closer = (wanted - t[idx - 1]) <= (t[idx] - wanted)
+        idx = np.where(left_closer, idx - 1, idx)
+    return idx.astype(int)
+
+
+def _trajectory_frames(trajectory: Any, nq: int, fps: float) -> np.ndarray:
+    """qpos per video frame (F, nq) from a Trajectory (time, qpos) or a qpos sequence."""
+    if hasattr(trajectory, "qpos") and hasattr(trajectory, "time"):
+        qpos = np.asarray(trajectory.qpos, dtype=float)
+        if qpos.ndim != 2 or qpos.shape[1] != nq:
+            raise ValueError(f"trajectory.qpos must have shape (T, {nq}). Got {qpos.shape}.")
+        qpos = qpos[frame_times(trajectory.time, fps)]
+    else:
+        qpos = np.asarray(trajectory, dtype=float)
+        if qpos.ndim != 2 or qpos.shape[1] != nq or len(qpos) == 0:
+            raise ValueError(
+                f"trajectory_or_qpos_seq must be a Trajectory or have shape (F, {nq}) with "
+                f"F >= 1 (one row per frame). Got {qpos.shape}."
+            )
+    if not np.isfinite(qpos).all():
+        raise ValueError("The trajectory contains NaN or infinite qpos values.")
+    return qpos
+
+
+def iter_trajectory_frames(
+    humanoid: Any,
+    trajectory_or_qpos_seq: Any,
+    *,
+    fps: float = DEFAULT_FPS,
+    orbit_deg_per_s: float = 12.0,
+    width: int = DEFAULT_WIDTH,
+    height: int = DEFAULT_HEIGHT,
+    shadows: bool = True,
+    camera: Camera | None = None,
+    track: bool = True,
+) -> Iterator[np.ndarray]:
+    """Yield video frames one by one (bounded memory); see :func:`render_trajectory`."""
+    model = _as_model(humanoid)
+    frames = _trajectory_frames(trajectory_or_qpos_seq, model.nq, fps)
+    with SceneRenderer(model, width, height, shadows=shadows) as renderer:
+        data = renderer.data
+        data.qpos[:] = frames[0]
+        mujoco.mj_forward(model, data)
+        cam0 = camera if camera is not None else default_camera(model, data)
+        root = _root_body(model)
+        for i, q in enumerate(frames):
+            data.qpos[:] = q
+            mujoco.mj_forward(model, data)
+            cam = cam0.replace(azimuth=cam0.azimuth + orbit_deg_per_s * i / fps)
+            if track:
+                com = data.subtree_com[root]
+                cam = cam.replace(lookat=(com[0], com[1], cam0.lookat[2]))
+            yield renderer.render_data(data, cam)
+
+
+def render_trajectory(
+    humanoid: Any,
+    trajectory_or_qpos_seq: Any,
+    *,
+    fps: float = DEFAULT_FPS,
+    orbit_deg_per_s: float = 12.0,
+    width: int = DEFAULT_WIDTH,
+    height: int = DEFAULT_HEIGHT,
+    shadows: bool = True,
+    camera: Camera | None = None,
+    track: bool = True,
+) -> np.ndarray:
+    """Render a motion as video frames while the camera orbits.
+
+    Args:
+        humanoid: A Humanoid (``.model``) or a ``mujoco.MjModel``.
+        trajectory_or_qpos_seq: A trajectory with ``time`` (T,) [s] and ``qpos``
+            (T, nq), resampled to ``fps`` by nearest sample; or an array (F, nq)
+            taken as one configuration per frame.
+        fps: Frame rate in [frames/s].
+        orbit_deg_per_s: Camera orbit speed about the vertical in [deg/s].
+        width: Frame width in [px].
+        height: Frame height in [px].
+        shadows: Render shadows (about 3x slower on a CPU renderer).
+        camera: Start view; by default frontal-left, framing the body.
+        track: Keep the body's centre of mass in the middle (horizontally).
+
+    Returns:
+        (F, height, width, 3) uint8 frames.
+
+    Raises:
+        RenderError: When no OpenGL backend works.
+        ValueError: On a trajectory of the wrong shape or with NaN.
+    """
+    return np.stack(
+        list(
+            iter_trajectory_frames(
+                humanoid,
+                trajectory_or_qpos_seq,
+                fps=fps,
+                orbit_deg_per_s=orbit_deg_per_s,
+                width=width,
+                height=height,
+                shadows=shadows,
+                camera=camera,
+                track=track,
+            )
+        )
+    )
+
+
+def _configure_ffmpeg() -> None:
+    import imageio_ffmpeg
+    import mediapy
+
+    mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
+
+
+def write_video(
+    frames: Iterable[np.ndarray] | np.ndarray,
+    path: str | os.PathLike,
+    fps: float = DEFAULT_FPS,
+    *,
+    crf: float = 20.0,
+) -> Path:
+    """Encode frames as an MP4 (H.264, yuv420p) with the ffmpeg of ``imageio-ffmpeg``.
+
+    Frames are streamed to ffmpeg, so a generator keeps memory bounded.
+
+    Args:
+        frames: (F, H, W, 3) uint8 array or an iterable of (H, W, 3) uint8 frames
+            of one size. H.264 needs even sizes.
+        path: Output file (``.mp4``); parent folders are created.
+        fps: Frame rate in [frames/s].
+        crf: H.264 constant rate factor (lower: better quality, larger file).
+
+    Returns:
+        The path written.
+
+    Raises:
+        ValueError: No frames, frames of different shapes, or odd sizes.
+        RenderError: When ffmpeg fails.
+    """
+    import mediapy
+
+    if not fps > 0:
+        raise ValueError(f"fps must be positive. Got {fps}.")
+    _configure_ffmpeg()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    iterator = iter(frames)
+    first = next(iterator, None)
+    if first is None:
+        raise ValueError("write_video needs at least one frame.")
+    first = np.asarray(first)
+    if first.ndim != 3 or first.shape[2] != 3 or first.dtype != np.uint8:
+        raise ValueError(
+            f"Frames must be uint8 of shape (H, W, 3). Got {first.dtype} {first.shape}."
+        )
+    shape = first.shape[:2]
+    if shape[0] % 2 or shape[1] % 2:
+        raise ValueError(f"H.264 needs an even frame size. Got {shape[1]}x{shape[0]}.")
+    count = 0
+    try:
+        with mediapy.VideoWriter(path, shape, fps=fps, codec="h264", crf=crf) as writer:
+            for frame in _chain(first, iterator):
+                frame = np.asarray(frame)
+                if frame.shape[:2] != shape or frame.shape[2:] != (3,):
+                    raise ValueError(
+                        f"Frame {count} has shape {frame.shape}; the first had {first.shape}."
+                    )
+                writer.add_image(frame)
+                count += 1
+    except (RuntimeError, OSError, BrokenPipeError) as exc:
+        raise RenderError(f"ffmpeg failed writing {path}: {exc}") from exc
+    logger.info("Wrote %d frames to %s", count, path)
+    return path
+
+
+def _chain(first: np.ndarray, rest: Iterator[np.ndarray]) -> Iterator[np.ndarray]:
+    yield first
+    yield from rest
+
+
+def render_video(
+    humanoid: Any,
+    trajectory_or_qpos_seq: Any,
+    path: str | os.PathLike,
+    *,
+    fps: float = DEFAULT_FPS,
+    orbit_deg_per_s: float = 12.0,
+    width: int = DEFAULT_WIDTH,
+    height: int = DEFAULT_HEIGHT,
+    shadows: bool = True,
+    camera: Camera | None = None,
+) -> Path:
+    """Render a motion straight into an MP4 without holding all frames in memory.
+
+    Arguments as in :func:`render_trajectory`; returns the path written.
+    """
+    frames = iter_trajectory_frames(
+        humanoid,
+        trajectory_or_qpos_seq,
+        fps=fps,
+        orbit_deg_per_s=orbit_deg_per_s,
+        width=width,
+        height=height,
+        shadows=shadows,
+        camera=camera,
+    )
+    return write_video(frames, path, fps)
+
+
+def read_video(path: str | os.PathLike) -> tuple[np.ndarray, float]:
+    """Decode a video file (e.g. one :func:`write_video` wrote) with OpenCV.
+
+    ``mediapy.read_video`` 1.2.7 passes ``-vsync`` to ffmpeg, an option that the
+    ffmpeg 9 shipped by ``imageio-ffmpeg`` no longer has, so reading goes
+    through OpenCV's own decoder instead.
+
+    Args:
+        path: Video file.
+
+    Returns:
+        ``(frames, fps)``: (F, H, W, 3) uint8 RGB frames and the frame rate in [frames/s].
+
+    Raises:
+        RenderError: When the file cannot be opened or holds no frame.
+    """
+    import cv2
+
+    capture = cv2.VideoCapture(str(path))
+    if not capture.isOpened():
+        raise RenderError(f"Cannot open video {path}.")
+    try:
+        fps = float(capture.get(cv2.CAP_PROP_FPS))
+        frames = []
+        while True:
+            ok, frame = capture.read()
+            if not ok:
+                break
+            frames.append(frame[:, :, ::-1])
+    finally:
+        capture.release()
+    if not frames:
+        raise RenderError(f"Video {path} holds no decodable frame.")
+    return np.ascontiguousarray(np.stack(frames)), fps

@@ -1,0 +1,299 @@
+"""Tests for humanoid_pose.render: projection, stills, trajectories, MP4."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from humanoid_pose import render
+from humanoid_pose.errors import RenderError
+from tests.utils import assert_close
+
+mujoco = pytest.importorskip("mujoco")
+
+needs_gl = pytest.mark.skipif(
+    render.GL_BACKEND is None, reason=f"No OpenGL backend: {render.GL_PROBE_ERRORS}"
+)
+
+# A small world: floor, light, a box "torso" and a hinged "arm" so a qpos change moves pixels.
+_TOY_XML = """
+<mujoco>
+  <visual><global offwidth="64" offheight="64"/></visual>
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1=".6 .6 .6" rgb2=".4 .4 .4"
+             width="64" height="64"/>
+    <material name="grid" texture="grid" texrepeat="4 4"/>
+  </asset>
+  <worldbody>
+    <light pos="0 0 4" dir="0 0 -1" directional="true"/>
+    <geom type="plane" size="5 5 .1" material="grid"/>
+    <body name="torso" pos="0 0 1">
+      <freejoint/>
+      <geom type="box" size=".15 .2 .4" rgba=".2 .3 .8 1"/>
+      <body name="arm" pos="0 .3 .3">
+        <joint name="shoulder" axis="1 0 0" range="-180 180"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -.6" size=".06" rgba=".9 .6 .5 1"/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+# Marker points [m] and a dark, emissive-marker world for the projection test.
+_MARKERS = np.array([[0, 0, 1.0], [0.3, 0.5, 1.5], [-0.4, -0.6, 0.3], [0.2, 0.9, 0.2]])
+
+
+def _marker_model(points: np.ndarray) -> mujoco.MjModel:
+    geoms = "".join(
+        f"<geom type='sphere' size='0.008' pos='{x} {y} {z}' material='glow'/>"
+        for x, y, z in points
+    )
+    xml = (
+        "<mujoco><visual><headlight ambient='0 0 0' diffuse='0 0 0' specular='0 0 0'/></visual>"
+        "<asset><material name='glow' emission='1' rgba='1 1 1 1'/></asset>"
+        f"<worldbody>{geoms}</worldbody></mujoco>"
+    )
+    return mujoco.MjModel.from_xml_string(xml)
+
+
+@pytest.fixture(scope="module")
+def toy() -> mujoco.MjModel:
+    return mujoco.MjModel.from_xml_string(_TOY_XML)
+
+
+class TestCamera:
+    def test_lookat_projects_to_principal_point(self):
+        cam = render.Camera(azimuth=33, elevation=-20, distance=3, lookat=(0.1, -0.2, 1.1))
+        proj = cam.projection(640, 480)
+        assert_close(proj.project(cam.lookat), [319.5, 239.5], 1e-9, "lookat pixel")
+
+    def test_position_is_distance_from_lookat(self):
+        cam = render.Camera(azimuth=200, elevation=15, distance=2.5, lookat=(1, 2, 3))
+        assert np.linalg.norm(cam.position - cam.lookat) == pytest.approx(2.5, abs=1e-12)
+        # azimuth 180 (looking along -x) puts the camera on the +x side of lookat.
+        front = render.Camera(azimuth=180, elevation=0, distance=4, lookat=(0, 0, 1))
+        assert_close(front.position, [4, 0, 1], 1e-12, "frontal camera position")
+
+    def test_extrinsics_are_a_rigid_transform(self):
+        cam = render.Camera(azimuth=70, elevation=-35, distance=5)
+        proj = cam.projection()
+        rot = proj.rotation_world_to_camera
+        assert_close(rot @ rot.T, np.eye(3), 1e-12, "R R^T")
+        assert np.linalg.det(rot) == pytest.approx(1.0, abs=1e-12)
+        # The camera centre maps to the camera-frame origin.
+        assert_close(proj.to_camera(cam.position), np.zeros(3), 1e-12, "camera centre")
+        K = proj.intrinsics
+        homog = (K @ proj.extrinsics @ np.append(_MARKERS[1], 1.0))
+        assert_close(homog[:2] / homog[2], proj.project(_MARKERS[1]), 1e-9, "K[R|t] vs project")
+
+    def test_point_behind_camera_is_nan(self):
+        cam = render.Camera(azimuth=180, elevation=0, distance=4, lookat=(0, 0, 1))
+        px = cam.projection().project([[10.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+        assert np.isnan(px[0]).all() and np.isfinite(px[1]).all()
+
+    def test_frontal_view_puts_the_bodys_left_on_image_right(self):
+        cam = render.Camera(azimuth=180, elevation=0, distance=4, lookat=(0, 0, 1))
+        left, right = cam.projection().project([[0, 0.3, 1], [0, -0.3, 1]])
+        assert left[0] > 319.5 > right[0]
+
+    def test_replace_and_dict(self):
+        cam = render.Camera()
+        moved = cam.replace(azimuth=10.0)
+        assert moved.azimuth == 10.0 and moved.distance == cam.distance
+        assert render.Camera(**cam.to_dict()) == cam
+        with pytest.raises(TypeError, match="Fields"):
+            cam.replace(zoom=2)
+
+    @pytest.mark.parametrize(
+        "kwargs",
+        [
+            {"distance": 0.0},
+            {"fovy": 180.0},
+            {"elevation": 90.0},
+            {"azimuth": float("nan")},
+            {"lookat": (0, 0)},
+        ],
+    )
+    def test_bad_camera(self, kwargs):
+        with pytest.raises(ValueError):
+            render.Camera(**kwargs)
+
+    def test_bad_projection_rotation(self):
+        with pytest.raises(ValueError, match="rotation"):
+            render.Projection(1, 1, 0, 0, np.ones((3, 3)), np.zeros(3), 10, 10)
+        with pytest.raises(ValueError, match=r"\(3, 3\)"):
+            render.Projection(1, 1, 0, 0, np.eye(2), np.zeros(3), 10, 10)
+
+
+@needs_gl
+class TestProjectionMatchesPixels:
+    @pytest.mark.parametrize(
+        "cam, size",
+        [
+            (render.Camera(), (640, 480)),
+            (render.Camera(azimuth=37, elevation=15, distance=3, lookat=(0.1, 0.2, 0.8), fovy=60),
+             (640, 480)),
+            (render.Camera(azimuth=-60, elevation=-30, distance=4, fovy=35), (320, 400)),
+        ],
+    )
+    def test_marker_centroids(self, cam, size):
+        """Small emissive spheres appear where the projection says, within 0.5 px."""
+        from scipy import ndimage
+
+        width, height = size
+        model = _marker_model(_MARKERS)
+        image = render.render_still(model, camera=cam, width=width, height=height, shadows=False)
+        gray = image.astype(float).sum(axis=-1)
+        labels, count = ndimage.label(gray > 100)
+        centroids = np.array(ndimage.center_of_mass(gray, labels, range(1, count + 1)))[:, ::-1]
+        proj = cam.projection(width, height)
+        expected = proj.project(_MARKERS)
+        visible = expected[proj.in_frame(expected)]
+        assert count == len(visible) >= 3, "each visible marker is one separate blob"
+        for px in visible:
+            nearest = centroids[np.argmin(np.linalg.norm(centroids - px, axis=1))]
+            assert_close(nearest, px, 0.5, f"marker at {px}")
+
+
+@needs_gl
+class TestStills:
+    def test_shape_and_not_blank(self, toy, tmp_path):
+        import cv2
+
+        path = tmp_path / "sub" / "still.png"
+        img = render.render_still(toy, None, path, width=160, height=120)
+        assert img.shape == (120, 160, 3) and img.dtype == np.uint8
+        assert img.std() > 10, "image is blank"
+        back = cv2.imread(str(path))[:, :, ::-1]
+        np.testing.assert_array_equal(back, img)
+
+    def test_pixels_change_with_the_scene(self, toy):
+        cam = render.Camera(azimuth=180, elevation=-5, distance=3, lookat=(0, 0, 1))
+        q = toy.qpos0.copy()
+        a = render.render_still(toy, q, camera=cam, width=160, height=120, shadows=False)
+        q[7] = np.pi / 2  # Raise the arm sideways.
+        b = render.render_still(toy, q, camera=cam, width=160, height=120, shadows=False)
+        changed = np.abs(a.astype(int) - b.astype(int)).sum(-1) > 30
+        assert changed.mean() > 0.01
+        c = render.render_still(toy, q, camera=cam, width=160, height=120, shadows=False)
+        np.testing.assert_array_equal(b, c)  # Same scene, same pixels.
+
+    def test_framebuffer_grows_for_large_images(self, toy):
+        img = render.render_still(toy, None, width=200, height=100, shadows=False)
+        assert img.shape == (100, 200, 3)
+
+    def test_renderer_reuse(self, toy):
+        cam = render.Camera(lookat=(0, 0, 1))
+        with render.SceneRenderer(toy, 96, 64) as r:
+            first = r.render(None, cam)
+            second = r.render(toy.qpos0, cam.replace(azimuth=90))
+        assert first.shape == second.shape == (64, 96, 3)
+        assert not np.array_equal(first, second)
+
+    def test_humanoid_object_accepted(self, toy):
+        class Holder:
+            model = toy
+
+        assert render.render_still(Holder(), width=32, height=32, shadows=False).shape == (
+            32,
+            32,
+            3,
+        )
+
+    @pytest.mark.parametrize("qpos", [np.zeros(3), np.full(8, np.nan)])
+    def test_bad_qpos(self, toy, qpos):
+        with pytest.raises(ValueError, match="qpos"):
+            render.render_still(toy, qpos, width=32, height=32)
+
+    def test_bad_model(self):
+        with pytest.raises(TypeError, match="MjModel"):
+            render.render_still("not a model")
+
+
+class TestFrameTimes:
+    def test_nearest_samples(self):
+        t = np.arange(0, 1.0001, 0.01)  # 100 Hz for 1 s.
+        idx = render.frame_times(t, 10)
+        assert_close(t[idx], np.arange(11) / 10, 1e-9, "frame times")
+
+    def test_single_sample(self):
+        np.testing.assert_array_equal(render.frame_times([0.0], 30), [0])
+
+    @pytest.mark.parametrize("times, fps", [([], 30), ([1.0, 0.5], 30), ([0.0, 1.0], 0)])
+    def test_bad(self, times, fps):
+        with pytest.raises(ValueError):
+            render.frame_times(times, fps)
+
+
+class _Trajectory:
+    """A stand-in with the two fields render_trajectory reads (time, qpos)."""
+
+    def __init__(self, time, qpos):
+        self.time, self.qpos = time, qpos
+
+
+@needs_gl
+class TestVideo:
+    def test_trajectory_frames_and_mp4(self, toy, tmp_path):
+        time = np.linspace(0.0, 1.0, 501)  # 1 s at 500 Hz, like physics output.
+        qpos = np.tile(toy.qpos0, (len(time), 1))
+        qpos[:, 7] = np.linspace(0, np.pi / 2, len(time))
+        frames = render.render_trajectory(
+            toy, _Trajectory(time, qpos), fps=30, width=96, height=64, shadows=False
+        )
+        assert frames.shape == (31, 64, 96, 3) and frames.dtype == np.uint8
+        assert frames.std() > 10
+        assert not np.array_equal(frames[0], frames[-1])
+        path = render.write_video(frames, tmp_path / "clip.mp4", fps=30)
+        video, fps = render.read_video(path)
+        assert video.shape == (31, 64, 96, 3)
+        assert fps == pytest.approx(30)
+        # H.264 is lossy: mean absolute error stays small.
+        assert np.abs(video.astype(float) - frames).mean() < 8
+
+    def test_render_video_streams(self, toy, tmp_path):
+        seq = np.tile(toy.qpos0, (12, 1))
+        path = render.render_video(toy, seq, tmp_path / "v.mp4", width=64, height=48, fps=12)
+        video, fps = render.read_video(path)
+        assert video.shape[0] == 12 and fps == pytest.approx(12)
+
+    def test_orbit_moves_the_camera(self, toy):
+        seq = np.tile(toy.qpos0, (2, 1))
+        frames = render.render_trajectory(
+            toy, seq, fps=1, orbit_deg_per_s=90, width=64, height=48, shadows=False
+        )
+        assert not np.array_equal(frames[0], frames[1])
+
+    def test_bad_inputs(self, toy, tmp_path):
+        with pytest.raises(ValueError, match="at least one frame"):
+            render.write_video([], tmp_path / "a.mp4")
+        with pytest.raises(ValueError, match="even"):
+            render.write_video(np.zeros((2, 11, 10, 3), np.uint8), tmp_path / "b.mp4")
+        with pytest.raises(ValueError, match="uint8"):
+            render.write_video(np.zeros((2, 10, 10, 3)), tmp_path / "c.mp4")
+        with pytest.raises(ValueError, match="shape"):
+            frames = [np.zeros((10, 10, 3), np.uint8), np.zeros((12, 10, 3), np.uint8)]
+            render.write_video(frames, tmp_path / "d.mp4")
+        with pytest.raises(ValueError, match="trajectory"):
+            render.render_trajectory(toy, np.zeros((3, 2)))
+
+
+def test_read_video_missing_file(tmp_path):
+    with pytest.raises(RenderError, match="Cannot open"):
+        render.read_video(tmp_path / "missing.mp4")
+
+
+def test_no_gl_message_names_fixes():
+    msg = render._no_gl_message()
+    assert "MUJOCO_GL" in msg and "egl" in msg and "osmesa" in msg
+
+
+def test_probe_reports_a_bad_backend():
+    reason = render._probe_backend("no-such-backend")
+    assert reason and "MUJOCO_GL" in reason
+
+
+def test_render_error_is_a_humanoid_pose_error():
+    from humanoid_pose.errors import HumanoidPoseError
+
+    assert issubclass(RenderError, HumanoidPoseError)
