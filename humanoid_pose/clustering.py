@@ -1,0 +1,901 @@
+"""Hierarchical binary clustering and the approximate pose (paper section 4).
+
+The paper (Al-Hami & Lakaemper, section 4 and Figure 5) filters the plausible
+poses of a query down to one *consistent* cluster:
+
+1. split the current set of poses in two with k-means (``n_clusters=2``) on the
+   28-value feature vectors (Table 2);
+2. compute the silhouette value of every member (equation 3, Euclidean)
+   ``s_i = (b_i - a_i) / max(a_i, b_i)``, with ``a_i`` the mean distance to the
+   other members of its own cluster and ``b_i`` the mean distance to the members
+   of the other cluster, and average it per cluster;
+3. keep the cluster with the higher average ("more consistent"), discard the
+   other, and repeat on the kept cluster until its average silhouette is at
+   least the threshold ``t`` (0.8 in the paper).
+
+Reading of the paper, made precise here:
+
+* The stopping value is the kept cluster's average silhouette *on the split that
+  produced it* (Figure 10 plots, per level, the average silhouettes of the
+  selected and the discarded cluster, and the process stops at the first level
+  whose selected value exceeds 0.8). The kept cluster is not re-split to judge it.
+* "Exceeds" is taken as ``>=``.
+* A member of a singleton cluster has silhouette 0 (the convention of
+  :func:`sklearn.metrics.silhouette_samples`), so a split that peels off one pose
+  gives that pose's cluster an average of 0.
+* Ties between the two cluster averages keep the larger cluster, then the one
+  holding the lowest input row.
+* Two more stops make every run end: a split whose kept cluster would have fewer
+  than ``min_cluster_size`` poses is refused (the result is the set before that
+  split, not converged), and at most ``max_levels`` splits are made. A set whose
+  poses are all identical cannot be split; it is returned as trivially
+  consistent (converged).
+
+At the paper's scale (hundreds to a few thousand poses) the silhouette is exact.
+For up to millions of poses, no N x N matrix is formed: the *sampled* silhouette
+evaluates an exact silhouette for a seeded random sample of up to
+``sample_size`` members *per cluster* (stratified by cluster), each against the
+full clusters (``a_i`` and ``b_i`` are exact for the sampled members; cost
+O(m N) instead of O(N^2)). The cluster average is then the sample mean, an
+unbiased estimate whose standard error (with the finite-population correction)
+is stored with each level.
+
+The approximate pose (section 4.3) summarises a cluster: each part's median
+orientation (a circular median) and median length, independently per part,
+rebuilt from the torso down the tree of Table 1. See :func:`approximate_pose`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial.distance import cdist
+from sklearn.cluster import KMeans
+from threadpoolctl import threadpool_limits
+
+from humanoid_pose.errors import InvalidFeaturesError, InvalidKeypointsError
+from humanoid_pose.skeleton import (
+    KEYPOINT_INDEX,
+    KEYPOINTS,
+    MID_HIP,
+    NUM_KEYPOINTS,
+    NUM_PARTS,
+    PART_INDEX,
+    PARTS,
+    as_keypoints,
+    normalize,
+    part_endpoints,
+)
+
+__all__ = [
+    "SILHOUETTE_METHODS",
+    "DEFAULT_THRESHOLD",
+    "DEFAULT_MIN_CLUSTER_SIZE",
+    "DEFAULT_MAX_LEVELS",
+    "DEFAULT_SAMPLE_SIZE",
+    "DEFAULT_EXACT_LIMIT",
+    "ClusterSilhouettes",
+    "ClusteringLevel",
+    "ClusteringResult",
+    "ApproximatePose",
+    "silhouette_samples",
+    "cluster_silhouettes",
+    "binary_silhouette_clustering",
+    "circular_median",
+    "approximate_pose",
+    "approximate_poses_per_level",
+]
+
+_log = logging.getLogger(__name__)
+
+SILHOUETTE_METHODS = ("auto", "exact", "sampled")
+DEFAULT_THRESHOLD = 0.8  # The paper's stopping silhouette (section 5, Figure 10).
+DEFAULT_MIN_CLUSTER_SIZE = 5  # Fewer poses than this make no representative cluster.
+DEFAULT_MAX_LEVELS = 20  # The paper needed at most 9 levels.
+DEFAULT_SAMPLE_SIZE = 1000  # Members per cluster for the sampled silhouette.
+DEFAULT_EXACT_LIMIT = 10_000  # "auto" uses the exact silhouette up to this many poses.
+
+# Bytes of one block of pairwise distances; bounds the silhouette's working memory.
+_BLOCK_BYTES = 32 * 2**20
+# Column block of the sampled kernel: (m x 1024) float64 blocks stay cache-friendly.
+_SAMPLED_BLOCK = 1024
+# k-means restarts when n_init is None: a few on small sets, one above this size
+# (a 2-means split of a million 28-D poses takes ~2 s per restart on 2 cores).
+_N_INIT_SMALL = 4
+_N_INIT_LARGE_ABOVE = 100_000
+# Up to this many poses a level runs single-threaded: on small sets OpenMP/BLAS
+# thread start-up and spin-waiting cost more than the work (k-means of 1,000 poses
+# measured 30x slower with 2 threads on 2 busy cores).
+_SINGLE_THREAD_UP_TO = 100_000
+
+
+def _readonly(arr: np.ndarray) -> np.ndarray:
+    arr = np.array(arr)  # Own copy, so freezing it never touches a caller's array.
+    arr.setflags(write=False)
+    return arr
+
+
+def _as_features(features: npt.ArrayLike, name: str = "features") -> np.ndarray:
+    arr = np.asarray(features, dtype=float)
+    if arr.ndim != 2:
+        raise InvalidFeaturesError(
+            f"{name} must have shape (N, D), one row per pose. Got {arr.shape}."
+        )
+    if arr.shape[0] < 2:
+        raise InvalidFeaturesError(
+            f"{name} must hold at least 2 poses to be split in two. Got {arr.shape[0]}."
+        )
+    if arr.shape[1] == 0:
+        raise InvalidFeaturesError(f"{name} must have at least one column. Got {arr.shape}.")
+    finite = np.isfinite(arr).all(axis=1)
+    if not finite.all():
+        bad = np.flatnonzero(~finite)
+        raise InvalidFeaturesError(
+            f"{name} must be finite: {len(bad)} rows hold NaN or inf "
+            f"(first: {bad[:5].tolist()}). Drop implausible poses first."
+        )
+    return arr
+
+
+def _as_labels(labels: npt.ArrayLike, n: int) -> tuple[np.ndarray, int]:
+    lab = np.asarray(labels)
+    if lab.shape != (n,):
+        raise InvalidFeaturesError(f"labels must have shape ({n},). Got {lab.shape}.")
+    uniq, codes = np.unique(lab, return_inverse=True)
+    if not 2 <= len(uniq) <= n - 1:
+        raise InvalidFeaturesError(
+            f"labels must name between 2 and N-1={n - 1} clusters. Got {len(uniq)}."
+        )
+    return codes.astype(np.intp), len(uniq)
+
+
+def _silhouette_from_sums(sums: np.ndarray, own: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Equation 3 from per-cluster distance sums.
+
+    Args:
+        sums: (m, k) sum of distances from each evaluated point to each cluster.
+        own: (m,) cluster of each evaluated point.
+        counts: (k,) cluster sizes.
+
+    Returns:
+        (m,) silhouette values; 0 for members of singleton clusters.
+    """
+    m = len(own)
+    rows = np.arange(m)
+    own_count = counts[own]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = sums[rows, own] / (own_count - 1)
+        means = sums / counts[None, :]
+    means[rows, own] = np.inf
+    b = means.min(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (b - a) / np.maximum(a, b)
+    s[own_count == 1] = 0.0
+    # a == b == 0 (identical points split apart) is no evidence either way.
+    return np.nan_to_num(s, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+def silhouette_samples(
+    features: npt.ArrayLike, labels: npt.ArrayLike, *, block_bytes: int = _BLOCK_BYTES
+) -> np.ndarray:
+    """Exact silhouette value of every sample (equation 3, Euclidean).
+
+    Matches :func:`sklearn.metrics.silhouette_samples` (members of singleton
+    clusters get 0), computed in blocks of at most ``block_bytes`` of distances,
+    so memory stays O(N D + block) for any N; time is O(N^2 D). Distances are
+    evaluated from coordinate differences (:func:`scipy.spatial.distance.cdist`),
+    not from ``|x|^2 + |y|^2 - 2 x.y``, so duplicates are exactly 0 apart.
+
+    Args:
+        features: (N, D) feature vectors, N >= 3.
+        labels: (N,) cluster labels, between 2 and N-1 distinct values.
+        block_bytes: Upper bound of one distance block in [bytes].
+
+    Returns:
+        (N,) silhouette values in [-1, 1].
+
+    Raises:
+        InvalidFeaturesError: On a wrong shape, non-finite values, or labels that
+            name fewer than 2 or more than N-1 clusters.
+    """
+    x = _as_features(features)
+    codes, k = _as_labels(labels, len(x))
+    counts = np.bincount(codes, minlength=k)
+    sums = _cluster_distance_sums_exact(x, codes, k, np.arange(len(x)), block_bytes)
+    return _silhouette_from_sums(sums, codes, counts)
+
+
+def _cluster_distance_sums_exact(
+    x: np.ndarray, codes: np.ndarray, k: int, rows: np.ndarray, block_bytes: int
+) -> np.ndarray:
+    """(len(rows), k) sums of exact distances from x[rows] to every cluster."""
+    n = len(x)
+    onehot = np.zeros((n, k))
+    onehot[np.arange(n), codes] = 1.0
+    sums = np.zeros((len(rows), k))
+    row_chunk = min(len(rows), 4096)
+    col_block = max(64, block_bytes // (8 * max(row_chunk, 1)))
+    for r0 in range(0, len(rows), row_chunk):
+        xr = x[rows[r0 : r0 + row_chunk]]
+        for c0 in range(0, n, col_block):
+            d = cdist(xr, x[c0 : c0 + col_block])
+            sums[r0 : r0 + row_chunk] += d @ onehot[c0 : c0 + col_block]
+    return sums
+
+
+def _cluster_distance_sums_fast(
+    x: np.ndarray, codes: np.ndarray, k: int, rows: np.ndarray
+) -> np.ndarray:
+    """(len(rows), k) sums of distances from x[rows] to every cluster, via BLAS.
+
+    Squared distances come from one matrix product of augmented, centred
+    coordinates ``[y, |y|^2, 1] . [-2 z, 1, |z|^2]``; centring keeps the
+    cancellation error of ``|y - z|^2`` near machine precision of the data's
+    spread. A point's distance to itself is set to exactly 0.
+    """
+    n = len(x)
+    mu = x.mean(axis=0)
+    y = x[rows] - mu
+    ya = np.hstack([y, (y * y).sum(axis=1, keepdims=True), np.ones((len(y), 1))])
+    sums = np.zeros((len(rows), k))
+    # Column position of each evaluated row, to zero its self-distance.
+    order = np.argsort(rows, kind="stable")
+    sorted_rows = rows[order]
+    block = np.empty((len(rows), _SAMPLED_BLOCK))
+    for c0 in range(0, n, _SAMPLED_BLOCK):
+        z = x[c0 : c0 + _SAMPLED_BLOCK] - mu
+        za = np.hstack([-2.0 * z, np.ones((len(z), 1)), (z * z).sum(axis=1, keepdims=True)])
+        d = block[:, : len(z)]
+        np.matmul(ya, za.T, out=d)
+        np.maximum(d, 0.0, out=d)
+        np.sqrt(d, out=d)
+        lo, hi = np.searchsorted(sorted_rows, [c0, c0 + len(z)])
+        self_rows = order[lo:hi]
+        d[self_rows, rows[self_rows] - c0] = 0.0
+        onehot = np.zeros((len(z), k))
+        onehot[np.arange(len(z)), codes[c0 : c0 + len(z)]] = 1.0
+        sums += d @ onehot
+    return sums
+
+
+class ClusterSilhouettes(NamedTuple):
+    """Average silhouette of each cluster of a partition."""
+
+    mean: np.ndarray
+    """(k,) average silhouette of each cluster (exact, or the sample mean)."""
+    standard_error: np.ndarray
+    """(k,) standard error of ``mean``: 0 where every member was evaluated."""
+    n_evaluated: np.ndarray
+    """(k,) number of members whose silhouette was computed."""
+    method: str
+    """``"exact"`` or ``"sampled"``."""
+
+
+def cluster_silhouettes(
+    features: npt.ArrayLike,
+    labels: npt.ArrayLike,
+    *,
+    method: str = "exact",
+    sample_size: int = DEFAULT_SAMPLE_SIZE,
+    random_state: int | None = 0,
+) -> ClusterSilhouettes:
+    """Average silhouette per cluster, exact or estimated from a sample.
+
+    ``"exact"`` averages :func:`silhouette_samples` over each cluster.
+    ``"sampled"`` draws, per cluster, a seeded random sample of
+    ``min(sample_size, n_c)`` members without replacement, computes their exact
+    silhouettes against the *full* clusters (O(m N D) time, O(m * 1024) memory)
+    and returns the sample mean with standard error
+    ``std(s) / sqrt(m) * sqrt((n_c - m) / (n_c - 1))``. The distances of the
+    sampled kernel come from a BLAS product and agree with exact differences to
+    ~1e-12 relative except between near-duplicates (absolute error up to
+    ~1e-8 times the data's spread there).
+
+    Args:
+        features: (N, D) feature vectors, N >= 3.
+        labels: (N,) cluster labels (2 to N-1 distinct values).
+        method: ``"exact"`` or ``"sampled"``.
+        sample_size: Members evaluated per cluster by ``"sampled"``, >= 2.
+        random_state: Seed of the sample.
+
+    Returns:
+        A :class:`ClusterSilhouettes`, clusters ordered as ``np.unique(labels)``.
+
+    Raises:
+        InvalidFeaturesError: On bad features or labels.
+        ValueError: On an unknown method or a bad sample size.
+    """
+    if method not in ("exact", "sampled"):
+        raise ValueError(f"method must be one of 'exact', 'sampled'. Got {method!r}.")
+    _check_sample_size(sample_size)
+    x = _as_features(features)
+    codes, k = _as_labels(labels, len(x))
+    rng = np.random.default_rng(random_state)
+    return _cluster_silhouettes(x, codes, k, method, sample_size, rng)
+
+
+def _check_sample_size(sample_size: int) -> None:
+    if not (isinstance(sample_size, int | np.integer) and sample_size >= 2):
+        raise ValueError(f"sample_size must be an integer >= 2. Got {sample_size!r}.")
+
+
+def _cluster_silhouettes(
+    x: np.ndarray,
+    codes: np.ndarray,
+    k: int,
+    method: str,
+    sample_size: int,
+    rng: np.random.Generator,
+) -> ClusterSilhouettes:
+    counts = np.bincount(codes, minlength=k)
+    if method == "exact":
+        s = _silhouette_from_sums(
+            _cluster_distance_sums_exact(x, codes, k, np.arange(len(x)), _BLOCK_BYTES),
+            codes,
+            counts,
+        )
+        mean = np.bincount(codes, weights=s, minlength=k) / counts
+        return ClusterSilhouettes(mean, np.zeros(k), counts.copy(), "exact")
+    rows = []
+    for c in range(k):
+        members = np.flatnonzero(codes == c)
+        m = min(sample_size, len(members))
+        rows.append(np.sort(rng.choice(members, size=m, replace=False)))
+    rows_all = np.concatenate(rows)
+    s = _silhouette_from_sums(
+        _cluster_distance_sums_fast(x, codes, k, rows_all), codes[rows_all], counts
+    )
+    mean, se, n_eval = np.zeros(k), np.zeros(k), np.zeros(k, dtype=int)
+    start = 0
+    for c in range(k):
+        m = len(rows[c])
+        sc = s[start : start + m]
+        start += m
+        n_eval[c] = m
+        mean[c] = sc.mean()
+        if 1 < m < counts[c]:
+            fpc = (counts[c] - m) / (counts[c] - 1)
+            se[c] = sc.std(ddof=1) / math.sqrt(m) * math.sqrt(fpc)
+    return ClusterSilhouettes(mean, se, n_eval, "sampled")
+
+
+@dataclass(frozen=True)
+class ClusteringLevel:
+    """One split of the hierarchical binary clustering (one level of Figure 5)."""
+
+    level: int
+    """1-based level number."""
+    kept_indices: np.ndarray
+    """(n_kept,) sorted input rows of the selected (more consistent) cluster."""
+    discarded_indices: np.ndarray
+    """(n_discarded,) sorted input rows of the discarded cluster."""
+    kept_silhouette: float
+    """Average silhouette of the kept cluster on this split, in [-1, 1]."""
+    discarded_silhouette: float
+    """Average silhouette of the discarded cluster on this split, in [-1, 1]."""
+    silhouette_method: str
+    """``"exact"`` or ``"sampled"``."""
+    sample_size: int
+    """Number of members whose silhouette was evaluated (both clusters)."""
+    kept_silhouette_se: float = 0.0
+    """Standard error of ``kept_silhouette`` (0 when exact)."""
+    discarded_silhouette_se: float = 0.0
+    """Standard error of ``discarded_silhouette`` (0 when exact)."""
+
+    def __post_init__(self) -> None:
+        for name in ("kept_indices", "discarded_indices"):
+            arr = np.asarray(getattr(self, name))
+            if arr.ndim != 1 or not np.issubdtype(arr.dtype, np.integer):
+                raise ValueError(
+                    f"{name} must be a 1-D integer array. Got shape {arr.shape}, {arr.dtype}."
+                )
+            object.__setattr__(self, name, _readonly(arr))
+        if self.silhouette_method not in ("exact", "sampled"):
+            raise ValueError(
+                f"silhouette_method must be 'exact' or 'sampled'. Got {self.silhouette_method!r}."
+            )
+
+    @property
+    def kept_size(self) -> int:
+        """Number of poses in the kept cluster."""
+        return len(self.kept_indices)
+
+    @property
+    def discarded_size(self) -> int:
+        """Number of poses in the discarded cluster."""
+        return len(self.discarded_indices)
+
+
+@dataclass(frozen=True)
+class ClusteringResult:
+    """Outcome of :func:`binary_silhouette_clustering`.
+
+    A failure is an answer: when no consistent cluster was found, ``converged``
+    is False, ``reason`` says why, and ``indices`` is the last kept set.
+    """
+
+    indices: np.ndarray
+    """(n_final,) sorted input rows of the final cluster."""
+    levels: tuple[ClusteringLevel, ...]
+    """Accepted splits, level 1 first."""
+    converged: bool
+    """Whether the final cluster's average silhouette reached ``threshold``."""
+    threshold: float
+    """Silhouette threshold used."""
+    reason: str
+    """Why the clustering stopped, in words."""
+    n_input: int
+    """Number of input poses."""
+    rejected: ClusteringLevel | None = field(default=None)
+    """The last split computed but refused (its kept cluster was smaller than
+    ``min_cluster_size``), kept for debugging; None otherwise."""
+
+    def __post_init__(self) -> None:
+        idx = np.asarray(self.indices)
+        if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer):
+            raise ValueError(f"indices must be a 1-D integer array. Got {idx.shape} {idx.dtype}.")
+        if idx.size and (idx.min() < 0 or idx.max() >= self.n_input):
+            raise ValueError(f"indices must lie in [0, n_input={self.n_input}).")
+        object.__setattr__(self, "indices", _readonly(idx))
+        object.__setattr__(self, "levels", tuple(self.levels))
+
+    @property
+    def n_levels(self) -> int:
+        """Number of accepted splits."""
+        return len(self.levels)
+
+    @property
+    def silhouette(self) -> float:
+        """Average silhouette of the final cluster (NaN when no split was accepted)."""
+        return self.levels[-1].kept_silhouette if self.levels else float("nan")
+
+    @property
+    def kept_silhouettes(self) -> np.ndarray:
+        """(n_levels,) kept-cluster silhouette per level (Figure 10, selected)."""
+        return np.array([lv.kept_silhouette for lv in self.levels])
+
+    @property
+    def discarded_silhouettes(self) -> np.ndarray:
+        """(n_levels,) discarded-cluster silhouette per level (Figure 10, discarded)."""
+        return np.array([lv.discarded_silhouette for lv in self.levels])
+
+
+def binary_silhouette_clustering(
+    features: npt.ArrayLike,
+    threshold: float = DEFAULT_THRESHOLD,
+    min_cluster_size: int = DEFAULT_MIN_CLUSTER_SIZE,
+    max_levels: int = DEFAULT_MAX_LEVELS,
+    random_state: int = 0,
+    *,
+    silhouette: str = "auto",
+    sample_size: int = DEFAULT_SAMPLE_SIZE,
+    exact_limit: int = DEFAULT_EXACT_LIMIT,
+    n_init: int | None = None,
+) -> ClusteringResult:
+    """Hierarchical binary clustering with the silhouette criterion (Figure 5).
+
+    At each level the current set is split by ``KMeans(n_clusters=2)``; the
+    cluster with the higher average silhouette is kept, the other discarded.
+    The run stops when the kept cluster's average silhouette (on the split that
+    produced it) is at least ``threshold`` (converged), when the kept cluster
+    would have fewer than ``min_cluster_size`` poses (that split is refused and
+    stored in ``rejected``), after ``max_levels`` splits, or when the remaining
+    poses are all identical (converged: trivially consistent). See the module
+    docstring for the exact reading of the paper.
+
+    Args:
+        features: (N, D) pose feature vectors, e.g. :func:`~humanoid_pose.skeleton.feature_vector`
+            of normalized poses, N >= 2, all finite.
+        threshold: Average silhouette at which a kept cluster is consistent, in [-1, 1].
+        min_cluster_size: Smallest kept cluster a split may produce, >= 1.
+        max_levels: Largest number of splits, >= 1.
+        random_state: Seed for k-means and the silhouette samples; the same seed
+            gives the same result.
+        silhouette: ``"exact"``, ``"sampled"`` (see :func:`cluster_silhouettes`),
+            or ``"auto"``: exact while the set being split has at most
+            ``exact_limit`` poses, sampled above.
+        sample_size: Members per cluster evaluated by the sampled silhouette.
+        exact_limit: Largest set for which ``"auto"`` uses the exact silhouette.
+        n_init: k-means restarts per split; None picks 4 up to 100,000 poses and
+            1 above (plain Lloyd k-means with k-means++ seeding at every size).
+
+    Returns:
+        A :class:`ClusteringResult`.
+
+    Raises:
+        InvalidFeaturesError: On features of a wrong shape, with fewer than 2
+            rows, or with non-finite values.
+        ValueError: On out-of-range parameters or an unknown silhouette method.
+    """
+    x = _as_features(features)
+    if not (np.isfinite(threshold) and -1.0 <= threshold <= 1.0):
+        raise ValueError(f"threshold must be a silhouette value in [-1, 1]. Got {threshold!r}.")
+    for name, value in (("min_cluster_size", min_cluster_size), ("max_levels", max_levels)):
+        if not (isinstance(value, int | np.integer) and value >= 1):
+            raise ValueError(f"{name} must be an integer >= 1. Got {value!r}.")
+    if silhouette not in SILHOUETTE_METHODS:
+        raise ValueError(
+            f"silhouette must be one of {', '.join(map(repr, SILHOUETTE_METHODS))}. "
+            f"Got {silhouette!r}."
+        )
+    _check_sample_size(sample_size)
+    if not (isinstance(exact_limit, int | np.integer) and exact_limit >= 0):
+        raise ValueError(f"exact_limit must be an integer >= 0. Got {exact_limit!r}.")
+    if n_init is not None and not (isinstance(n_init, int | np.integer) and n_init >= 1):
+        raise ValueError(f"n_init must be None or an integer >= 1. Got {n_init!r}.")
+
+    rng = np.random.default_rng(random_state)
+    current = np.arange(len(x))
+    levels: list[ClusteringLevel] = []
+    threshold = float(threshold)
+
+    def result(converged: bool, reason: str, rejected: ClusteringLevel | None = None):
+        _log.info("Binary clustering of %d poses: %s", len(x), reason)
+        return ClusteringResult(
+            current, tuple(levels), converged, threshold, reason, len(x), rejected
+        )
+
+    for level in range(1, max_levels + 1):
+        xc = x[current]
+        if len(current) < 2:
+            return result(False, f"cannot split fewer than 2 poses at level {level}")
+        if not np.ptp(xc, axis=0).any():
+            return result(
+                True,
+                f"the {len(current)} remaining poses are identical at level {level}: "
+                "trivially consistent",
+            )
+        seed = int(rng.integers(2**31 - 1))
+        inits = (
+            n_init
+            if n_init is not None
+            else (_N_INIT_SMALL if len(current) <= _N_INIT_LARGE_ABOVE else 1)
+        )
+        method = silhouette
+        if method == "auto":
+            method = "exact" if len(current) <= exact_limit else "sampled"
+        threads = 1 if len(current) <= _SINGLE_THREAD_UP_TO else None
+        with threadpool_limits(limits=threads):
+            kmeans = KMeans(n_clusters=2, n_init=inits, random_state=seed)
+            codes = kmeans.fit_predict(xc).astype(np.intp)
+            counts = np.bincount(codes, minlength=2)
+            if counts.min() == 0:  # Only when fewer than 2 distinct points remain.
+                return result(True, f"k-means found one cluster at level {level}: consistent")
+            rng_level = np.random.default_rng(seed)
+            sil = _cluster_silhouettes(xc, codes, 2, method, sample_size, rng_level)
+        keep = _choose_kept(sil.mean, counts, codes)
+        lv = ClusteringLevel(
+            level=level,
+            kept_indices=current[codes == keep],
+            discarded_indices=current[codes != keep],
+            kept_silhouette=float(sil.mean[keep]),
+            discarded_silhouette=float(sil.mean[1 - keep]),
+            silhouette_method=method,
+            sample_size=int(sil.n_evaluated.sum()),
+            kept_silhouette_se=float(sil.standard_error[keep]),
+            discarded_silhouette_se=float(sil.standard_error[1 - keep]),
+        )
+        if lv.kept_size < min_cluster_size:
+            return result(
+                False,
+                f"cluster would fall below min_cluster_size={min_cluster_size} at level "
+                f"{level} (kept {lv.kept_size} of {len(current)} poses, silhouette "
+                f"{lv.kept_silhouette:.3f} vs threshold {threshold})",
+                rejected=lv,
+            )
+        levels.append(lv)
+        current = lv.kept_indices
+        if lv.kept_silhouette >= threshold:
+            return result(
+                True,
+                f"converged at level {level} (kept silhouette {lv.kept_silhouette:.3f} "
+                f">= threshold {threshold})",
+            )
+    return result(
+        False,
+        f"max_levels={max_levels} reached (kept silhouette {levels[-1].kept_silhouette:.3f} "
+        f"< threshold {threshold})",
+    )
+
+
+def _choose_kept(mean: np.ndarray, counts: np.ndarray, codes: np.ndarray) -> int:
+    """The cluster to keep: higher average silhouette, then larger, then lowest row."""
+    if mean[0] != mean[1]:
+        return int(np.argmax(mean))
+    if counts[0] != counts[1]:
+        return int(np.argmax(counts))
+    return int(codes[0])
+
+
+def _wrap(angle: np.ndarray | float) -> np.ndarray:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _arc_cost(angles: np.ndarray, at: float) -> float:
+    return float(np.abs(_wrap(angles - at)).sum())
+
+
+def circular_median(angles: npt.ArrayLike) -> float:
+    """Circular median: the angle minimising the sum of arc distances to ``angles``.
+
+    The cost ``sum_j |wrap(alpha - theta_j)|`` is piecewise linear in ``alpha``
+    with convex kinks only at the data, so a minimiser is always a data angle;
+    it is found exactly in O(n log n) from prefix sums over the sorted angles.
+    When several data angles tie (an even count, like the linear median), the
+    circular mean of the tied angles is returned if it is itself a minimiser
+    (the middle of a flat stretch), otherwise the tied angle nearest the data's
+    circular mean (then the smallest). So ``circular_median(pi - a)`` is
+    ``pi - circular_median(a)`` (mirror symmetry) and a shift of all angles
+    shifts the median.
+
+    Args:
+        angles: Angles in [rad], any shape, at least one, all finite.
+
+    Returns:
+        The median in [rad], in [-pi, pi).
+
+    Raises:
+        ValueError: If ``angles`` is empty or not finite.
+    """
+    a = np.asarray(angles, dtype=float).ravel()
+    if a.size == 0:
+        raise ValueError("angles must hold at least one angle. Got an empty array.")
+    if not np.isfinite(a).all():
+        raise ValueError("angles must be finite.")
+    s = np.sort(_wrap(a))
+    n = len(s)
+    prefix = np.concatenate([[0.0], np.cumsum(s)])
+    two_pi = 2.0 * np.pi
+    # Partition the sorted data around each candidate c = s[k] into
+    # [.., c-pi) | [c-pi, c) | [c, c+pi] | (c+pi, ..); each block has one arc formula.
+    i_a = np.searchsorted(s, s - np.pi, side="left")
+    i_c = np.searchsorted(s, s, side="left")
+    i_b = np.searchsorted(s, s + np.pi, side="right")
+    n_l2, s_l2 = i_a, prefix[i_a]
+    n_l1, s_l1 = i_c - i_a, prefix[i_c] - prefix[i_a]
+    n_r1, s_r1 = i_b - i_c, prefix[i_b] - prefix[i_c]
+    n_r2, s_r2 = n - i_b, prefix[n] - prefix[i_b]
+    cost = (
+        (s * n_l1 - s_l1)
+        + (s_r1 - s * n_r1)
+        + (two_pi * n_r2 - s_r2 + s * n_r2)
+        + (two_pi * n_l2 - s * n_l2 + s_l2)
+    )
+    tol = 1e-10 * n * np.pi
+    best = cost.min()
+    tied = np.unique(s[cost <= best + tol])
+    if len(tied) == 1:
+        return float(tied[0])
+    mean_tied = np.arctan2(np.sin(tied).sum(), np.cos(tied).sum())
+    if np.hypot(np.sin(tied).sum(), np.cos(tied).sum()) > 1e-9 and (
+        _arc_cost(s, mean_tied) <= best + tol
+    ):
+        return float(_wrap(mean_tied))
+    sin_all, cos_all = np.sin(s).sum(), np.cos(s).sum()
+    if np.hypot(sin_all, cos_all) > 1e-9:
+        centre = np.arctan2(sin_all, cos_all)
+        return float(tied[np.argmin(np.abs(_wrap(tied - centre)))])
+    return float(tied[0])
+
+
+@dataclass(frozen=True)
+class ApproximatePose:
+    """The approximate pose of a cluster (paper section 4.3), in the normalized box.
+
+    All coordinates are in normalized box units (see
+    :func:`~humanoid_pose.skeleton.normalize`), image axes (x right, y down).
+    """
+
+    keypoints: np.ndarray
+    """(14, 2) the pose rebuilt from the median part orientations and lengths."""
+    median_keypoints: np.ndarray
+    """(14, 2) per-keypoint, per-coordinate median position over the members."""
+    part_angles: np.ndarray
+    """(10,) circular median orientation of each part (proximal -> distal), in
+    [rad] in image axes (``atan2(dy, dx)``, y down), in Table 1's order."""
+    part_lengths: np.ndarray
+    """(10,) median length of each part, in box units."""
+    member_indices: np.ndarray
+    """(n,) input rows of the members."""
+    member_distances: np.ndarray
+    """(n,) RMS keypoint distance of each normalized member to ``keypoints``, in
+    box units: ``sqrt(mean_k |p_k - q_k|^2)`` over the 14 keypoints."""
+
+    def __post_init__(self) -> None:
+        shapes = {
+            "keypoints": (NUM_KEYPOINTS, 2),
+            "median_keypoints": (NUM_KEYPOINTS, 2),
+            "part_angles": (NUM_PARTS,),
+            "part_lengths": (NUM_PARTS,),
+        }
+        for name, shape in shapes.items():
+            arr = np.asarray(getattr(self, name), dtype=float)
+            if arr.shape != shape:
+                raise ValueError(f"{name} must have shape {shape}. Got {arr.shape}.")
+            object.__setattr__(self, name, _readonly(arr))
+        idx = np.asarray(self.member_indices)
+        dist = np.asarray(self.member_distances, dtype=float)
+        if idx.ndim != 1 or idx.size == 0 or not np.issubdtype(idx.dtype, np.integer):
+            raise ValueError(
+                "member_indices must be a non-empty 1-D integer array. "
+                f"Got shape {idx.shape}, {idx.dtype}."
+            )
+        if dist.shape != idx.shape:
+            raise ValueError(
+                f"member_distances must have shape {idx.shape} like member_indices. "
+                f"Got {dist.shape}."
+            )
+        object.__setattr__(self, "member_indices", _readonly(idx))
+        object.__setattr__(self, "member_distances", _readonly(dist))
+
+    def ranking(self) -> np.ndarray:
+        """(n,) member input rows, closest to the approximate pose first (stable on ties)."""
+        return self.member_indices[np.argsort(self.member_distances, kind="stable")]
+
+    def closest(self, k: int = 1) -> np.ndarray:
+        """The input rows of the ``k`` members closest to the approximate pose.
+
+        Raises:
+            ValueError: If ``k`` is not an integer in [1, n].
+        """
+        n = len(self.member_indices)
+        if not (isinstance(k, int | np.integer) and 1 <= k <= n):
+            raise ValueError(f"k must be an integer in [1, {n}]. Got {k!r}.")
+        return self.ranking()[:k]
+
+
+_NECK = KEYPOINT_INDEX["neck"]
+_SHOULDERS = np.array([KEYPOINT_INDEX["left_shoulder"], KEYPOINT_INDEX["right_shoulder"]])
+_HIPS = np.array([KEYPOINT_INDEX["left_hip"], KEYPOINT_INDEX["right_hip"]])
+_TORSO = PART_INDEX["torso"]
+
+
+def _torso_frame(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit torso axis u (neck -> mid-hip) and its perpendicular w = rot90(u), (..., 2) each."""
+    norm = np.linalg.norm(direction, axis=-1, keepdims=True)
+    u = np.divide(direction, norm, out=np.zeros_like(direction), where=norm > 0)
+    u[(norm[..., 0] == 0)] = (0.0, 1.0)  # A zero torso points down the image.
+    w = np.stack([-u[..., 1], u[..., 0]], axis=-1)
+    return u, w
+
+
+def approximate_pose(
+    keypoints: npt.ArrayLike, indices: npt.ArrayLike | None = None
+) -> ApproximatePose:
+    """The approximate pose of a cluster (section 4.3).
+
+    Every member is first normalized (:func:`~humanoid_pose.skeleton.normalize`,
+    which leaves already-normalized poses unchanged). Then, independently per
+    part, the circular median (:func:`circular_median`) of the part's absolute
+    orientation in the image and the median of its length are taken. The pose
+    is rebuilt from the torso down Table 1's tree:
+
+    * the neck at the members' median neck position; the mid-hip at the torso's
+      median orientation and length from it;
+    * shoulders and hips are not ends of the 10 parts, so each is placed at the
+      median of its offset (from the neck, resp. the mid-hip) measured in each
+      member's torso frame (axis neck -> mid-hip and its perpendicular), so a
+      tilted torso carries them along;
+    * every other part from its (already placed) proximal end, e.g. the elbow
+      from the shoulder, the wrist from the elbow, the head from the neck.
+
+    Args:
+        keypoints: (N, 14, 2) poses, in [px] or normalized; the members must
+            have no missing keypoint.
+        indices: (n,) input rows of the cluster members (e.g.
+            :attr:`ClusteringResult.indices`); None takes all rows.
+
+    Returns:
+        An :class:`ApproximatePose`. For one member it equals that member.
+
+    Raises:
+        InvalidKeypointsError: On a wrong shape, or members with NaN/inf or
+            collapsed keypoints.
+        ValueError: On empty, non-integer or out-of-range indices.
+    """
+    arr, _ = as_keypoints(keypoints, dim=2)
+    if indices is None:
+        idx = np.arange(len(arr))
+    else:
+        idx = np.asarray(indices)
+        if idx.ndim != 1 or idx.size == 0 or not np.issubdtype(idx.dtype, np.integer):
+            raise ValueError(
+                f"indices must be a non-empty 1-D integer array. Got shape {idx.shape}, "
+                f"dtype {idx.dtype}."
+            )
+        if idx.min() < 0 or idx.max() >= len(arr):
+            raise ValueError(
+                f"indices must lie in [0, {len(arr)}) for {len(arr)} poses. "
+                f"Got values in [{idx.min()}, {idx.max()}]."
+            )
+    members = arr[idx]
+    finite = np.isfinite(members).all(axis=(1, 2))
+    if not finite.all():
+        bad = idx[~finite][:5].tolist()
+        raise InvalidKeypointsError(
+            f"Cluster members must have all 14 keypoints; rows {bad} hold NaN or inf."
+        )
+    members = normalize(members)
+    ends = part_endpoints(members)  # (n, 10, 2, 2)
+    vec = ends[:, :, 1] - ends[:, :, 0]
+    angles_all = np.arctan2(vec[..., 1], vec[..., 0])
+    lengths_all = np.linalg.norm(vec, axis=-1)
+    part_angles = np.array([circular_median(angles_all[:, p]) for p in range(NUM_PARTS)])
+    part_lengths = np.median(lengths_all, axis=0)
+    directions = np.stack([np.cos(part_angles), np.sin(part_angles)], axis=-1)
+
+    # Offsets of shoulders from the neck and hips from the mid-hip, in each member's torso frame.
+    neck_m = members[:, _NECK]
+    mid_hip_m = ends[:, _TORSO, 1]
+    u_m, w_m = _torso_frame(mid_hip_m - neck_m)
+
+    def median_offset(points: np.ndarray, origin: np.ndarray) -> np.ndarray:
+        off = points - origin[:, None]
+        local = np.stack([(off * u_m[:, None]).sum(-1), (off * w_m[:, None]).sum(-1)], axis=-1)
+        return np.median(local, axis=0)  # (2, 2): per keypoint (along u, along w)
+
+    shoulder_off = median_offset(members[:, _SHOULDERS], neck_m)
+    hip_off = median_offset(members[:, _HIPS], mid_hip_m)
+
+    out = np.full((NUM_KEYPOINTS, 2), np.nan)
+    placed = {"neck": np.median(neck_m, axis=0)}
+    out[_NECK] = placed["neck"]
+    placed[MID_HIP] = placed["neck"] + part_lengths[_TORSO] * directions[_TORSO]
+    u, w = _torso_frame(directions[_TORSO])
+    for kp, off, origin in zip(
+        (*_SHOULDERS, *_HIPS), (*shoulder_off, *hip_off), ("neck", "neck", MID_HIP, MID_HIP)
+    ):
+        out[kp] = placed[origin] + off[0] * u + off[1] * w
+        placed[KEYPOINTS[kp]] = out[kp]
+    for p, part in enumerate(PARTS):  # Parents precede children in Table 1's order.
+        if part.parent is None:
+            continue
+        placed[part.distal] = placed[part.proximal] + part_lengths[p] * directions[p]
+        out[KEYPOINT_INDEX[part.distal]] = placed[part.distal]
+
+    diff = members - out[None]
+    member_distances = np.sqrt((diff**2).sum(-1).mean(-1))
+    return ApproximatePose(
+        keypoints=out,
+        median_keypoints=np.median(members, axis=0),
+        part_angles=part_angles,
+        part_lengths=part_lengths,
+        member_indices=idx,
+        member_distances=member_distances,
+    )
+
+
+def approximate_poses_per_level(
+    keypoints: npt.ArrayLike, result: ClusteringResult
+) -> list[ApproximatePose]:
+    """One approximate pose per clustering level, to show it sharpen (Figures 6-8).
+
+    Element ``i`` summarises the cluster kept at level ``i + 1``
+    (``result.levels[i].kept_indices``). The pose of all inputs, before any
+    split, is ``approximate_pose(keypoints)``.
+
+    Args:
+        keypoints: (N, 14, 2) the poses whose features were clustered, in the
+            same row order (N = ``result.n_input``).
+        result: The clustering of those poses.
+
+    Returns:
+        A list of ``len(result.levels)`` :class:`ApproximatePose`.
+
+    Raises:
+        InvalidKeypointsError: On a wrong shape or a row count other than
+            ``result.n_input``.
+    """
+    arr, batched = as_keypoints(keypoints, dim=2)
+    if not batched or len(arr) != result.n_input:
+        raise InvalidKeypointsError(
+            f"keypoints must have shape ({result.n_input}, 14, 2), the clustered poses. "
+            f"Got {np.shape(keypoints)}."
+        )
+    return [approximate_pose(arr, lv.kept_indices) for lv in result.levels]
