@@ -385,6 +385,39 @@ def test_corrupt_cached_json_is_fetched_again(web, tmp_path):
     assert web.hits["/api"] == 2
 
 
+def test_permanent_image_failures_are_remembered_transient_ones_not(web, tmp_path):
+    web.routes["/page.jpg"] = [Reply(body=b"<html></html>", content_type="text/html")]
+    web.routes["/gone.jpg"] = [Reply(status=404, content_type="text/plain")]
+    web.routes["/busy.jpg"] = [Reply(status=503, content_type="text/plain")]
+    first = client(tmp_path, max_retries=0)
+    for path, error in (("/page.jpg", ContentTypeError), ("/gone.jpg", HttpStatusError),
+                        ("/busy.jpg", HttpStatusError)):
+        with pytest.raises(error):
+            first.get_image_bytes(web.url(path))
+    # The next run does not ask again for what cannot change...
+    second = client(tmp_path, max_retries=0)
+    with pytest.raises(ContentTypeError, match="remembered") as info:
+        second.get_image_bytes(web.url("/page.jpg"))
+    assert info.value.url == web.url("/page.jpg")
+    with pytest.raises(HttpStatusError, match="remembered") as info:
+        second.get_image_bytes(web.url("/gone.jpg"))
+    assert info.value.status == 404
+    # ...but retries what may have been passing trouble.
+    with pytest.raises(HttpStatusError):
+        second.get_image_bytes(web.url("/busy.jpg"))
+    assert [web.hits[p] for p in ("/page.jpg", "/gone.jpg", "/busy.jpg")] == [1, 1, 2]
+    assert second.forget_failures() == 2
+    with pytest.raises(ContentTypeError):
+        second.get_image_bytes(web.url("/page.jpg"))
+    assert web.hits["/page.jpg"] == 2
+    off = client(tmp_path, max_retries=0, cache_failures=False)
+    off.forget_failures()
+    for _ in range(2):
+        with pytest.raises(ContentTypeError):
+            off.get_image_bytes(web.url("/page.jpg"))
+    assert web.hits["/page.jpg"] == 4
+
+
 def test_no_cache_dir_always_downloads(web, tmp_path):
     web.routes["/a.png"] = [image_reply(PNG)]
     c = HttpClient(None, backoff=0.01)

@@ -37,8 +37,8 @@ import logging
 import os
 import tempfile
 import time
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -49,7 +49,13 @@ import requests
 
 from humanoid_pose import __version__
 from humanoid_pose.errors import SourceError, UnknownNameError
-from humanoid_pose.sources.base import DEFAULT_MAX_BYTES, DEFAULT_MAX_PIXELS, decode_image
+from humanoid_pose.sources.base import (
+    DEFAULT_MAX_BYTES,
+    DEFAULT_MAX_PIXELS,
+    ImageRecord,
+    content_hash,
+    decode_image,
+)
 
 __all__ = [
     "DEFAULT_USER_AGENT",
@@ -64,12 +70,15 @@ __all__ = [
     "ContentTypeError",
     "ResponseTooLargeError",
     "InvalidResponseError",
+    "InvalidQueryError",
     "ClientSettings",
     "ClientStats",
     "HttpClient",
     "WebImageLoader",
     "default_cache_dir",
     "parse_retry_after",
+    "unique_records",
+    "check_query",
 ]
 
 logger = logging.getLogger(__name__)
@@ -158,6 +167,10 @@ class InvalidResponseError(HttpError):
     """A response that cannot be used: malformed JSON, unexpected structure."""
 
 
+class InvalidQueryError(SourceError, ValueError):
+    """A search with an empty query or a bad limit."""
+
+
 # ------------------------------------------------------------------------ settings
 
 
@@ -177,6 +190,10 @@ class ClientSettings:
         max_pixels: Largest image accepted, width x height in [px].
         allowed_schemes: URL schemes allowed on every hop, a subset of http/https.
         max_redirects: Redirects followed before giving up.
+        cache_failures: Remember permanent image failures (wrong content type, over
+            the size cap, 4xx other than 408/429, disallowed redirect) in the cache,
+            so a resumed run does not ask again; transient ones (5xx, 429, network)
+            are always retried on the next run.
     """
 
     cache_dir: str | None = None
@@ -189,6 +206,7 @@ class ClientSettings:
     max_pixels: int = DEFAULT_MAX_PIXELS
     allowed_schemes: tuple[str, ...] = SUPPORTED_SCHEMES
     max_redirects: int = 10
+    cache_failures: bool = True
 
     def __post_init__(self) -> None:
         timeout = self.timeout
@@ -387,6 +405,8 @@ class HttpClient:
         max_pixels: Largest decoded image, width x height in [px].
         allowed_schemes: Schemes allowed on every hop, a subset of ("http", "https").
         max_redirects: Redirects followed before giving up.
+        cache_failures: Remember permanent image failures in the cache (see
+            :class:`ClientSettings`); :meth:`forget_failures` clears them.
 
     Raises:
         ValueError: For out-of-range settings.
@@ -406,6 +426,7 @@ class HttpClient:
         max_pixels: int = DEFAULT_MAX_PIXELS,
         allowed_schemes: tuple[str, ...] = SUPPORTED_SCHEMES,
         max_redirects: int = 10,
+        cache_failures: bool = True,
     ) -> None:
         settings = ClientSettings(
             cache_dir=None if cache_dir is None else os.fspath(cache_dir),
@@ -418,6 +439,7 @@ class HttpClient:
             max_pixels=max_pixels,
             allowed_schemes=tuple(allowed_schemes),
             max_redirects=max_redirects,
+            cache_failures=cache_failures,
         )
         self._init(settings)
 
@@ -520,10 +542,35 @@ class HttpClient:
         if cached is not None:
             self.stats.cache_hits += 1
             return cached
-        body, _ = self._fetch(full, expect="image")
+        remember = self._cache is not None and self.settings.cache_failures
+        failed = self._cache.get("failed", key) if remember else None
+        if failed is not None:
+            self.stats.cache_hits += 1
+            raise _cached_failure(failed, full)
+        try:
+            body, _ = self._fetch(full, expect="image")
+        except HttpError as exc:
+            if remember and _is_permanent(exc):
+                self._cache.put("failed", key, _failure_record(exc))
+            raise
         if self._cache:
             self._cache.put("image", key, body)
         return body
+
+    def forget_failures(self) -> int:
+        """Delete the remembered permanent failures, so those URLs are tried again.
+
+        Returns:
+            How many were forgotten.
+        """
+        if self._cache is None:
+            return 0
+        count = 0
+        for path in (self._cache.root / "failed").rglob("*"):
+            if path.is_file():
+                path.unlink(missing_ok=True)
+                count += 1
+        return count
 
     def get_image(self, url: str) -> np.ndarray:
         """GET and decode an image, refusing headers that claim over ``max_pixels``.
@@ -675,6 +722,43 @@ class HttpClient:
         return b"".join(chunks)
 
 
+_PERMANENT_ERRORS = (
+    ContentTypeError,
+    ResponseTooLargeError,
+    DisallowedSchemeError,
+    TooManyRedirectsError,
+    InvalidUrlError,
+)
+_TRANSIENT_CLIENT_STATUSES = frozenset({408, 429})  # Request Timeout, Too Many Requests.
+
+
+def _is_permanent(exc: HttpError) -> bool:
+    if isinstance(exc, _PERMANENT_ERRORS):
+        return True
+    return (
+        isinstance(exc, HttpStatusError)
+        and exc.status is not None
+        and 400 <= exc.status < 500
+        and exc.status not in _TRANSIENT_CLIENT_STATUSES
+    )
+
+
+def _failure_record(exc: HttpError) -> bytes:
+    fields = {"error": type(exc).__name__, "url": exc.url, "reason": exc.reason,
+              "status": exc.status}
+    return json.dumps(fields).encode()
+
+
+def _cached_failure(data: bytes, url: str) -> HttpError:
+    try:
+        fields = json.loads(data)
+        cls = {c.__name__: c for c in (*_PERMANENT_ERRORS, HttpStatusError)}[fields["error"]]
+        return cls(fields["url"], f"{fields['reason']} [remembered from an earlier run]",
+                   fields["status"])
+    except (ValueError, KeyError, TypeError):
+        return HttpError(url, "remembered failure from an earlier run")
+
+
 def _short(exc: BaseException) -> str:
     """The innermost message of a requests/urllib3 exception chain, one line."""
     text = f"{type(exc).__name__}: {exc}"
@@ -725,3 +809,81 @@ class WebImageLoader:
         """The encoded bytes (cached), e.g. to hash the content before decoding."""
         return _client_for(self.settings).get_image_bytes(self.url)
 
+
+
+# ------------------------------------------------------------------ de-duplication
+
+
+def unique_records(
+    records: Iterable[ImageRecord],
+    client: HttpClient,
+    limit: int,
+    *,
+    dedupe_content: bool = True,
+) -> Iterator[ImageRecord]:
+    """Up to ``limit`` records, without repeated URLs and (optionally) repeated bytes.
+
+    The web sources hand their candidate records through here, lazily, so API
+    pages are only requested while more records are needed.
+
+    With ``dedupe_content`` each image is downloaded here, in the searching
+    process, through ``client`` (so into its disk cache, where the record's
+    loader later finds it without a second download); a record whose bytes equal
+    an earlier one's (SHA-256, :func:`~humanoid_pose.sources.base.content_hash` of
+    the encoded bytes) is skipped, and one whose download fails is skipped with a
+    logged warning. Kept records carry ``metadata["content_hash"]``. Without it,
+    only URLs are compared here and nothing is downloaded; the pose database,
+    keyed by content hash, still estimates equal images once.
+
+    Args:
+        records: Candidate records, best first, each with a ``url``.
+        client: Client whose cache the loaders share.
+        limit: Most records yielded.
+        dedupe_content: Download and compare content hashes.
+
+    Yields:
+        Unique records, in the order given.
+    """
+    seen_urls: set[str] = set()
+    seen_hashes: dict[str, str] = {}
+    count = 0
+    if limit <= 0:
+        return
+    for record in records:
+        url = record.url or ""
+        if url in seen_urls:
+            logger.debug("Skipping %s %s: URL already seen.", record.source, url)
+            continue
+        seen_urls.add(url)
+        if dedupe_content:
+            try:
+                data = client.get_image_bytes(url)
+            except SourceError as exc:
+                logger.warning("Skipping %s image %s: %s", record.source, record.id, exc)
+                continue
+            digest = content_hash(data)
+            if digest in seen_hashes:
+                logger.info(
+                    "Skipping %s image %s: same content as %s.",
+                    record.source, url, seen_hashes[digest],
+                )
+                continue
+            seen_hashes[digest] = url
+            record = replace(record, metadata={**record.metadata, "content_hash": digest})
+        yield record
+        count += 1
+        if count >= limit:
+            return
+
+
+def check_query(query: str, limit: int) -> str:
+    """Validate ``search`` arguments; returns the stripped query.
+
+    Raises:
+        InvalidQueryError: Empty or non-string query, negative or non-integer limit.
+    """
+    if not isinstance(query, str) or not query.strip():
+        raise InvalidQueryError(f"query must be a non-empty string. Got {query!r}.")
+    if isinstance(limit, bool) or not isinstance(limit, int | np.integer) or limit < 0:
+        raise InvalidQueryError(f"limit must be an integer >= 0. Got {limit!r}.")
+    return query.strip()
