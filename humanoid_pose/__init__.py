@@ -14,6 +14,7 @@ from __future__ import annotations
 from humanoid_pose.errors import (
     EstimationError,
     HumanoidPoseError,
+    InvalidFeaturesError,
     InvalidKeypointsError,
     InvalidModelError,
     RenderError,
@@ -30,6 +31,7 @@ __all__ = [
     "PARTS",
     "EstimationError",
     "HumanoidPoseError",
+    "InvalidFeaturesError",
     "InvalidKeypointsError",
     "InvalidModelError",
     "RenderError",
