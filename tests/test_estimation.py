@@ -1,0 +1,256 @@
+"""Tests of humanoid_pose.estimation: BlazePose on real photographs, small people,
+the 33 -> 14 landmark mapping, input validation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from humanoid_pose.errors import EstimationError, InvalidKeypointsError
+from humanoid_pose.estimation import (
+    BLAZEPOSE_TO_KEYPOINTS,
+    WORLD_FROM_BLAZEPOSE,
+    BlazePoseEstimator,
+    PoseDetection,
+    PoseEstimator,
+    blazepose_to_keypoints,
+    validate_image,
+)
+from tests.utils import kp
+
+_SMALL_PERSON_TOL_PX = 8.0  # Median keypoint error of the second pass vs the reference.
+
+
+@pytest.fixture(scope="module")
+def estimator():
+    est = BlazePoseEstimator()
+    yield est
+    est.close()
+
+
+def _read_rgb(path: Path) -> np.ndarray:
+    return np.ascontiguousarray(cv2.imread(str(path))[:, :, ::-1])
+
+
+def _photos(real_people_dir: Path) -> list[Path]:
+    return sorted(real_people_dir.glob("*.jpg"))
+
+
+def _small_person_canvas(image, det, height_px, x0, y0, size=(640, 480)):
+    """The person of ``image`` cropped, shrunk to ``height_px`` and pasted at (x0, y0)
+    on a background made from the photo's top-left corner; the reference keypoints
+    follow the same transform."""
+    pts = det.keypoints
+    lo, hi = np.nanmin(pts, axis=0), np.nanmax(pts, axis=0)
+    margin = 0.15 * (hi[1] - lo[1])
+    lo = np.maximum(lo - margin, 0).astype(int)
+    hi = np.minimum(hi + margin, [image.shape[1], image.shape[0]]).astype(int)
+    scale = height_px / (hi[1] - lo[1])
+    small = cv2.resize(image[lo[1] : hi[1], lo[0] : hi[0]], None, fx=scale, fy=scale,
+                       interpolation=cv2.INTER_AREA)
+    canvas = np.ascontiguousarray(cv2.resize(image[:80, :80], size))
+    canvas[y0 : y0 + small.shape[0], x0 : x0 + small.shape[1]] = small
+    return canvas, (pts - lo) * scale + [x0, y0]
+
+
+def test_is_a_pose_estimator(estimator):
+    assert isinstance(estimator, PoseEstimator)
+    assert estimator.name == "blazepose"
+    assert "complexity=1" in estimator.version and "mediapipe-" in estimator.version
+
+
+def test_real_photographs(estimator, real_people_dir):
+    photos = _photos(real_people_dir)
+    assert len(photos) >= 6
+    for path in photos:
+        image = _read_rgb(path)
+        before = image.copy()
+        dets = estimator.estimate(image)
+        np.testing.assert_array_equal(image, before)  # Input left unmodified.
+        assert len(dets) == 1, path.name
+        det = dets[0]
+        assert det.image_size == (image.shape[1], image.shape[0])
+        assert det.present.all(), f"{path.name}: missing {np.flatnonzero(~det.present)}"
+        assert np.all((det.confidence >= 0) & (det.confidence <= 1))
+        y = det.keypoints[:, 1]  # Image y grows downwards.
+        hips = max(y[kp("left_hip")], y[kp("right_hip")])
+        assert y[kp("head")] < y[kp("neck")] < min(y[kp("left_hip")], y[kp("right_hip")])
+        for side in ("left", "right"):
+            assert hips - 5 < y[kp(f"{side}_knee")] < y[kp(f"{side}_ankle")], path.name
+        # A standing person is tall: taller than wide, and over 20 % of the frame.
+        extent = np.ptp(det.keypoints, axis=0)
+        assert extent[1] > extent[0] and extent[1] > 0.2 * image.shape[0]
+        # World keypoints in [m], z up, origin at mid-hip; a person is 1.2-2.2 m.
+        world = det.world_keypoints
+        assert world.shape == (14, 3)
+        np.testing.assert_allclose(0.5 * (world[kp("left_hip")] + world[kp("right_hip")]), 0,
+                                   atol=1e-9)
+        assert world[kp("head")][2] > world[kp("neck")][2] > 0 > world[kp("left_ankle")][2]
+        assert 1.0 < world[kp("head"), 2] - world[[kp("left_ankle"), kp("right_ankle")], 2].min()
+        assert world[kp("head"), 2] < 2.2
+
+
+def test_blank_frame_gives_no_detection(estimator):
+    assert estimator.estimate(np.zeros((480, 640, 3), np.uint8)) == []
+    noise = np.random.default_rng(0).integers(0, 256, (240, 320, 3), dtype=np.uint8)
+    assert estimator.estimate(noise) == []
+
+
+def test_second_pass_finds_small_person(estimator, real_people_dir):
+    """A person 110 px tall in a 640x480 frame: missed by the full-frame pass, found
+    by the tiles within a few pixels of the estimate on the full-size photograph."""
+    missed_then_found = 0
+    for name, (x0, y0) in (("pose2sim_cam01_0.jpg", (40, 300)),
+                           ("pose2sim_cam02_2.jpg", (480, 40))):
+        image = _read_rgb(real_people_dir / name)
+        [reference] = estimator.estimate(image)
+        canvas, truth = _small_person_canvas(image, reference, 110, x0, y0)
+        first = estimator.estimate_full_frame(canvas)
+        dets = estimator.estimate(canvas)
+        assert len(dets) == 1, name
+        err = np.nanmedian(np.linalg.norm(dets[0].keypoints - truth, axis=1))
+        assert err < _SMALL_PERSON_TOL_PX, f"{name}: median error {err:.1f} px"
+        missed_then_found += (not first) and dets[0].stage == "tile"
+    assert missed_then_found == 2
+    without = BlazePoseEstimator(small_person_search=False)
+    try:
+        assert without.estimate(canvas) == []
+        assert "tiles=0" in without.version and without.version != estimator.version
+    finally:
+        without.close()
+
+
+def test_two_small_people(real_people_dir):
+    image = _read_rgb(real_people_dir / "pose2sim_cam01_0.jpg")
+    with BlazePoseEstimator(max_people=3) as est:
+        [reference] = est.estimate(image)
+        canvas, truth_a = _small_person_canvas(image, reference, 120, 60, 250)
+        person = canvas[250:370, 60:200].copy()
+        canvas[60:180, 450:590] = person
+        truth_b = truth_a + [390, -190]
+        dets = est.estimate(canvas)
+    assert len(dets) == 2
+    centres = sorted(np.nanmedian(d.keypoints, axis=0)[0] for d in dets)
+    assert centres[0] < 320 < centres[1]
+    for det in dets:
+        truth = truth_a if np.nanmedian(det.keypoints[:, 0]) < 320 else truth_b
+        assert np.nanmedian(np.linalg.norm(det.keypoints - truth, axis=1)) < 10
+
+
+def test_mapping_known_answer():
+    rng = np.random.default_rng(3)
+    lm = np.column_stack([rng.uniform(0.2, 0.8, (33, 2)), np.ones(33)])
+    world = rng.normal(size=(33, 3))
+    det = blazepose_to_keypoints(lm, (200, 100), world, offset=(10, 20), frame_size=(400, 300))
+    px = lm[:, :2] * [200, 100] + [10, 20]
+    np.testing.assert_allclose(det.keypoints[kp("neck")], px[[11, 12]].mean(axis=0))
+    np.testing.assert_allclose(det.keypoints[kp("head")], px[[7, 8]].mean(axis=0))
+    for name, (index, *rest) in BLAZEPOSE_TO_KEYPOINTS.items():
+        if not rest:
+            np.testing.assert_allclose(det.keypoints[kp(name)], px[index])
+    assert det.image_size == (400, 300)
+    # World: x right -> y, y down -> -z, z away from camera -> -x; origin at mid-hip.
+    mapped = world[[25, 26]] @ WORLD_FROM_BLAZEPOSE.T
+    hip = 0.5 * (world[23] + world[24]) @ WORLD_FROM_BLAZEPOSE.T
+    np.testing.assert_allclose(det.world_keypoints[[kp("left_knee"), kp("right_knee")]],
+                               mapped - hip, atol=1e-12)
+    np.testing.assert_allclose(WORLD_FROM_BLAZEPOSE @ [1, 0, 0], [0, 1, 0])
+    np.testing.assert_allclose(WORLD_FROM_BLAZEPOSE @ [0, -1, 0], [0, 0, 1])
+    np.testing.assert_allclose(WORLD_FROM_BLAZEPOSE @ [0, 0, -1], [1, 0, 0])
+    assert np.isclose(np.linalg.det(WORLD_FROM_BLAZEPOSE), 1.0)
+
+
+def test_mapping_confidence_and_rejection():
+    lm = np.column_stack([np.full((33, 2), 0.5), np.ones(33)])
+    lm[15, 2] = 0.2  # left wrist unsure
+    lm[7, 2] = 0.1  # one ear unsure: the other still places the head
+    det = blazepose_to_keypoints(lm, (100, 100), min_keypoint_confidence=0.5)
+    assert np.isnan(det.keypoints[kp("left_wrist")]).all()
+    assert det.confidence[kp("left_wrist")] == pytest.approx(0.2)
+    assert det.confidence[kp("head")] == 1.0 and det.present[kp("head")]
+    assert det.world_keypoints is None
+    lm[12, 2] = 0.3  # right shoulder unsure: the neck too, and the torso is required
+    assert blazepose_to_keypoints(lm, (100, 100), min_keypoint_confidence=0.5) is None
+    assert blazepose_to_keypoints(lm, (100, 100), min_keypoint_confidence=0.5,
+                                  required=("left_hip",)) is not None
+    with pytest.raises(InvalidKeypointsError, match=r"\(33, 3\)"):
+        blazepose_to_keypoints(np.zeros((17, 3)), (100, 100))
+
+
+@pytest.mark.parametrize(
+    ("image", "match"),
+    [
+        (np.zeros((100, 100, 3), np.float32), "dtype uint8"),
+        (np.zeros((100, 100), np.uint8), r"shape \(H, W, 3\)"),
+        (np.zeros((100, 100, 4), np.uint8), r"Got \(100, 100, 4\)"),
+        (np.zeros((8, 100, 3), np.uint8), "at least 16 px"),
+        ([[0, 0, 0]], "numpy array"),
+    ],
+)
+def test_bad_images(estimator, image, match):
+    with pytest.raises(EstimationError, match=match):
+        estimator.estimate(image)
+
+
+def test_validate_image_makes_contiguous():
+    image = np.zeros((40, 60, 3), np.uint8)[:, ::-1]
+    assert validate_image(image).flags.c_contiguous
+
+
+def test_other_model_complexity_is_refused_without_download(monkeypatch):
+    import urllib.request
+
+    def no_network(*args, **kwargs):
+        raise AssertionError("BlazePoseEstimator tried to download a model")
+
+    monkeypatch.setattr(urllib.request, "urlopen", no_network)
+    import mediapipe as mp
+
+    model_dir = Path(mp.__file__).parent / "modules" / "pose_landmark"
+    before = sorted(p.name for p in model_dir.iterdir())
+    for complexity in (0, 2):
+        if (model_dir / ("pose_landmark_lite.tflite", "", "pose_landmark_heavy.tflite")[
+                complexity]).exists():
+            continue  # Installed by the user: then it is allowed.
+        with pytest.raises(EstimationError, match="only the full model"):
+            BlazePoseEstimator(model_complexity=complexity)
+    assert sorted(p.name for p in model_dir.iterdir()) == before
+    with pytest.raises(EstimationError, match="0, 1 or 2"):
+        BlazePoseEstimator(model_complexity=3)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"min_detection_confidence": 1.5}, {"min_keypoint_confidence": -0.1}, {"max_people": 0},
+     {"required_keypoints": ("nose",)}],
+)
+def test_bad_arguments(kwargs):
+    with pytest.raises(EstimationError):
+        BlazePoseEstimator(**kwargs)
+
+
+def test_closed_estimator_raises():
+    est = BlazePoseEstimator()
+    est.close()
+    est.close()  # Idempotent.
+    with pytest.raises(EstimationError, match="closed"):
+        est.estimate(np.zeros((64, 64, 3), np.uint8))
+
+
+def test_pose_detection_validation():
+    good = dict(keypoints=np.zeros((14, 2)), confidence=np.ones(14), image_size=(10, 10))
+    det = PoseDetection(**good)
+    assert not det.keypoints.flags.writeable
+    for bad, match in (
+        ({"keypoints": np.zeros((13, 2))}, r"\(14, 2\)"),
+        ({"confidence": np.ones(3)}, r"\(14,\)"),
+        ({"confidence": np.full(14, 2.0)}, r"\[0, 1\]"),
+        ({"image_size": (0, 10)}, "image_size"),
+        ({"world_keypoints": np.zeros((14, 2))}, r"\(14, 3\)"),
+        ({"keypoints": np.array([[np.nan, 1.0]] + [[0.0, 0.0]] * 13)}, "both coordinates"),
+    ):
+        with pytest.raises(InvalidKeypointsError, match=match):
+            PoseDetection(**{**good, **bad})
