@@ -1,0 +1,799 @@
+"""MuJoCo humanoids: the project's own model and any MJCF humanoid through a keypoint map.
+
+A :class:`Humanoid` wraps a compiled ``mujoco.MjModel`` with what the pipeline
+needs: a site at each of the 14 keypoints of :mod:`humanoid_pose.skeleton`
+(named exactly as :data:`~humanoid_pose.skeleton.KEYPOINTS`), the actuated hinge
+joints and their ranges, the feet and their soles (for support polygons), and
+forward kinematics helpers.
+
+Conventions: world frame z up, [m]; at identity root orientation our humanoid
+faces +x and its left is +y. ``qpos`` is MuJoCo's generalised position; the root
+is a free joint ``(x, y, z, qw, qx, qy, qz)``.
+
+Any other MJCF humanoid is used through a :data:`KeypointMap`: keypoint name ->
+:class:`KeypointSite` (a body name and an offset in that body's frame). Sites are
+added with ``mujoco.MjSpec`` before compiling. A model without a free joint gets
+one on its root body.
+"""
+
+from __future__ import annotations
+
+import functools
+import threading
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial import ConvexHull, QhullError
+
+from humanoid_pose._paths import HUMANOID_XML, SCENE_XML
+from humanoid_pose.errors import InvalidModelError, UnknownNameError
+from humanoid_pose.skeleton import KEYPOINTS, NUM_KEYPOINTS
+
+__all__ = [
+    "KeypointSite",
+    "KeypointMap",
+    "Foot",
+    "Humanoid",
+    "HUMANOID_KEYPOINT_MAP",
+    "DM_SUITE_KEYPOINT_MAP",
+    "CMU_KEYPOINT_MAP",
+    "MODEL_NAMES",
+    "SUPPORTS",
+    "load_humanoid",
+    "model_path",
+]
+
+SUPPORTS = ("both", "left", "right", "seated")
+"""Valid support modes: which feet carry the body ("seated": the lowest geom does)."""
+
+Support = Literal["both", "left", "right", "seated"]
+
+
+@dataclass(frozen=True)
+class KeypointSite:
+    """Where a keypoint sits on a robot: a body and an offset in its frame.
+
+    Attributes:
+        body: Name of the MJCF body the keypoint is attached to.
+        offset: Position of the keypoint in the body's frame [m].
+    """
+
+    body: str
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        offset = np.asarray(self.offset, dtype=float)
+        if offset.shape != (3,) or not np.isfinite(offset).all():
+            raise ValueError(
+                f"offset must be 3 finite numbers of shape (3,). Got {np.shape(self.offset)}: "
+                f"{self.offset!r}."
+            )
+        object.__setattr__(self, "offset", tuple(float(v) for v in offset))
+
+
+KeypointMap = Mapping[str, KeypointSite]
+"""Keypoint name (one of :data:`~humanoid_pose.skeleton.KEYPOINTS`) -> :class:`KeypointSite`."""
+
+
+@dataclass(frozen=True)
+class Foot:
+    """A foot of the humanoid.
+
+    Attributes:
+        side: "left" or "right".
+        body: Name of the foot body (the ankle keypoint's body).
+        sole_geoms: Names of the geoms that touch the floor when standing (the
+            colliding geoms of the foot body and its descendants, e.g. toes).
+    """
+
+    side: str
+    body: str
+    sole_geoms: tuple[str, ...]
+
+
+def _site(body: str, *offset: float) -> KeypointSite:
+    return KeypointSite(body, offset if offset else (0.0, 0.0, 0.0))
+
+
+HUMANOID_KEYPOINT_MAP: KeypointMap = {
+    "head": _site("head", 0, 0, 0.15),
+    "neck": _site("torso", 0, 0, 0.34),
+    "left_shoulder": _site("left_upper_arm"),
+    "right_shoulder": _site("right_upper_arm"),
+    "left_elbow": _site("left_lower_arm"),
+    "right_elbow": _site("right_lower_arm"),
+    "left_wrist": _site("left_lower_arm", 0, 0, -0.25),
+    "right_wrist": _site("right_lower_arm", 0, 0, -0.25),
+    "left_hip": _site("left_thigh"),
+    "right_hip": _site("right_thigh"),
+    "left_knee": _site("left_shin"),
+    "right_knee": _site("right_shin"),
+    "left_ankle": _site("left_foot"),
+    "right_ankle": _site("right_foot"),
+}
+"""Keypoint map of ``models/humanoid.xml`` (its sites already sit at these places)."""
+
+# dm_control suite humanoid (suite/humanoid.xml): the arm bodies' frames are not
+# along the limbs; elbow and hand positions are the lower arm / hand body origins.
+DM_SUITE_KEYPOINT_MAP: KeypointMap = {
+    "head": _site("head"),
+    "neck": _site("torso", 0, 0, 0.06),
+    "left_shoulder": _site("left_upper_arm"),
+    "right_shoulder": _site("right_upper_arm"),
+    "left_elbow": _site("left_lower_arm"),
+    "right_elbow": _site("right_lower_arm"),
+    "left_wrist": _site("left_hand"),
+    "right_wrist": _site("right_hand"),
+    "left_hip": _site("left_thigh"),
+    "right_hip": _site("right_thigh"),
+    "left_knee": _site("left_shin"),
+    "right_knee": _site("right_shin"),
+    "left_ankle": _site("left_foot"),
+    "right_ankle": _site("right_foot"),
+}
+"""Keypoint map of the dm_control suite humanoid (``dm_control/suite/humanoid.xml``)."""
+
+# CMU humanoid (locomotion/walkers/assets/humanoid_CMU_V2020.xml): mocap-derived,
+# bodies are y-up in the model's own frame; joint centres are the body origins.
+CMU_KEYPOINT_MAP: KeypointMap = {
+    "head": _site("head", 0, 0.07, 0),
+    "neck": _site("thorax", 0, 0.2039, 0.0154),  # Midpoint of the humerus heads.
+    "left_shoulder": _site("lhumerus"),
+    "right_shoulder": _site("rhumerus"),
+    "left_elbow": _site("lradius"),
+    "right_elbow": _site("rradius"),
+    "left_wrist": _site("lwrist"),
+    "right_wrist": _site("rwrist"),
+    "left_hip": _site("lfemur"),
+    "right_hip": _site("rfemur"),
+    "left_knee": _site("ltibia"),
+    "right_knee": _site("rtibia"),
+    "left_ankle": _site("lfoot"),
+    "right_ankle": _site("rfoot"),
+}
+"""Keypoint map of the dm_control CMU humanoid (``humanoid_CMU_V2020.xml``)."""
+
+
+def _dm_control_dir() -> Path:
+    import importlib.util
+
+    spec = importlib.util.find_spec("dm_control")
+    if spec is None or not spec.submodule_search_locations:
+        raise InvalidModelError("dm_control is not installed: the dm_suite and cmu models need it.")
+    return Path(next(iter(spec.submodule_search_locations)))
+
+
+# Root pose that stands the CMU model (y-up mocap frame) upright, from
+# dm_control.locomotion.walkers.cmu_humanoid (_UPRIGHT_QUAT).
+_CMU_UPRIGHT_QUAT = np.array([0.859, 1.0, 1.0, 0.859]) / np.linalg.norm([0.859, 1.0, 1.0, 0.859])
+
+MODEL_NAMES = ("humanoid", "dm_suite", "cmu")
+"""Built-in model names accepted by :func:`load_humanoid`."""
+
+
+def model_path(model: str | Path | None = None, *, scene: bool = True) -> Path:
+    """Path of a built-in model's MJCF file, or ``model`` itself as a path.
+
+    Args:
+        model: None or "humanoid" (ours), "dm_suite", "cmu", or a path.
+        scene: For our model, the scene file (floor, lights) instead of the bare body.
+
+    Returns:
+        The MJCF path.
+
+    Raises:
+        UnknownNameError: For a name that is neither built in nor an existing file.
+    """
+    if model is None or model == "humanoid":
+        return SCENE_XML if scene else HUMANOID_XML
+    if model == "dm_suite":
+        return _dm_control_dir() / "suite" / "humanoid.xml"
+    if model == "cmu":
+        return _dm_control_dir() / "locomotion" / "walkers" / "assets" / "humanoid_CMU_V2020.xml"
+    path = Path(model)
+    if isinstance(model, str) and not path.suffix and not path.exists():
+        raise UnknownNameError("model", model, MODEL_NAMES, hint="Or give a path to an MJCF file.")
+    return path
+
+
+_DEFAULT_MAPS: dict[str, KeypointMap] = {
+    "humanoid": HUMANOID_KEYPOINT_MAP,
+    "dm_suite": DM_SUITE_KEYPOINT_MAP,
+    "cmu": CMU_KEYPOINT_MAP,
+}
+
+
+def _spec_body_names(spec: mujoco.MjSpec) -> list[str]:
+    return [b.name for b in spec.bodies if b.name and b.name != "world"]
+
+
+def _add_scene(spec: mujoco.MjSpec) -> None:
+    """Give a bare model a floor, lights and a sky (what models/scene.xml adds to ours)."""
+    has_plane = any(g.type == mujoco.mjtGeom.mjGEOM_PLANE for g in spec.worldbody.geoms)
+    if has_plane:
+        return
+    spec.add_texture(
+        name="hp_grid",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+        rgb1=[0.62, 0.6, 0.56],
+        rgb2=[0.52, 0.5, 0.47],
+        width=256,
+        height=256,
+    )
+    mat = spec.add_material(name="hp_floor")
+    mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "hp_grid"
+    mat.texrepeat = [8, 8]
+    mat.texuniform = True
+    spec.worldbody.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[0, 0, 0.05],
+        material="hp_floor",
+        contype=1,
+        conaffinity=1,
+        friction=[1.0, 0.005, 0.0001],
+    )
+    spec.worldbody.add_light(
+        name="hp_key", pos=[2, -2, 4], dir=[-0.45, 0.45, -0.77], diffuse=[0.6, 0.6, 0.6]
+    )
+    spec.visual.global_.offwidth = max(spec.visual.global_.offwidth, 1920)
+    spec.visual.global_.offheight = max(spec.visual.global_.offheight, 1080)
+
+
+def _add_keypoint_sites(spec: mujoco.MjSpec, keypoint_map: KeypointMap, replace: bool) -> None:
+    missing_kp = [k for k in KEYPOINTS if k not in keypoint_map]
+    if missing_kp:
+        raise InvalidModelError(
+            f"keypoint_map lacks keypoints {missing_kp}. It needs all of: {', '.join(KEYPOINTS)}."
+        )
+    extra = sorted(set(keypoint_map) - set(KEYPOINTS))
+    if extra:
+        raise UnknownNameError("keypoint", extra[0], KEYPOINTS)
+    bodies = _spec_body_names(spec)
+    for name in KEYPOINTS:
+        kp = keypoint_map[name]
+        body = spec.body(kp.body)
+        if body is None:
+            raise InvalidModelError(
+                f"keypoint_map puts {name!r} on body {kp.body!r}, which the model lacks. "
+                f"Bodies: {', '.join(bodies)}."
+            )
+        existing = spec.site(name)
+        if existing is not None:
+            if not replace:
+                continue
+            spec.delete(existing)
+        body.add_site(
+            name=name,
+            pos=list(kp.offset),
+            size=[0.012, 0.012, 0.012],
+            rgba=[1, 0.1, 0.1, 1],
+            group=4,
+        )
+
+
+def _ensure_free_root(spec: mujoco.MjSpec) -> None:
+    if any(j.type == mujoco.mjtJoint.mjJNT_FREE for j in spec.joints):
+        return
+    roots = [b for b in spec.worldbody.bodies]
+    if not roots:
+        raise InvalidModelError("The model has no body under the worldbody.")
+    roots[0].add_freejoint(name="root")
+
+
+def _sample_geom_points(model: mujoco.MjModel, data: mujoco.MjData, gid: int) -> np.ndarray:
+    """World points on a geom that include its lowest point and cover its base.
+
+    Boxes (and meshes, through their bounding box) give their 8 corners, spheres
+    their bottom point, capsules the bottom points of their end spheres,
+    ellipsoids their lowest point, cylinders their rim.
+    """
+    kind = model.geom_type[gid]
+    pos = data.geom_xpos[gid]
+    rot = data.geom_xmat[gid].reshape(3, 3)
+    size = model.geom_size[gid]
+    down = np.array([0.0, 0.0, 1.0])
+    if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+        return (pos - size[0] * down)[None]
+    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        ends = pos + np.outer([-1.0, 1.0], rot[:, 2] * size[1])
+        return ends - size[0] * down
+    if kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
+        shape = rot @ np.diag(size**2) @ rot.T
+        extreme = shape @ down / np.sqrt(down @ shape @ down)
+        return (pos - extreme)[None]
+    if kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        angles = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+        rim = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], 1) * size[0]
+        pts = [pos + rot @ (rim[i] + [0, 0, s * size[1]]) for s in (-1, 1) for i in range(12)]
+        return np.asarray(pts)
+    if kind == mujoco.mjtGeom.mjGEOM_BOX:
+        centre, half = np.zeros(3), size[:3]
+    elif kind == mujoco.mjtGeom.mjGEOM_PLANE:
+        return np.empty((0, 3))
+    else:  # Mesh, hfield, sdf: their local bounding box.
+        aabb = model.geom_aabb[gid]
+        centre, half = aabb[:3], aabb[3:]
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    return pos + (centre + signs * half) @ rot.T
+
+
+class Humanoid:
+    """A compiled humanoid with keypoint sites, joints, feet and kinematics helpers.
+
+    Treat it as immutable. Its methods share one private ``MjData`` for forward
+    kinematics, so one instance must not be used from several threads at once
+    (processes are fine: each unpickles its own).
+
+    Attributes:
+        model: The compiled ``mujoco.MjModel``.
+        name: "humanoid", "dm_suite", "cmu", or the MJCF file's stem.
+        path: The MJCF file it was loaded from.
+        keypoint_map: The map used to place the keypoint sites.
+        keypoint_site_ids: (14,) site ids in :data:`~humanoid_pose.skeleton.KEYPOINTS` order.
+        joint_names: Names of the actuated hinge joints (all hinges if none is actuated).
+        joint_ids: (J,) their joint ids.
+        joint_ranges: (J, 2) their ranges [rad] (unlimited joints: [-pi, pi]).
+        qpos_adr: (J,) their addresses in ``qpos``.
+        dof_adr: (J,) their addresses in ``qvel``.
+        actuator_joint: Actuator name -> joint name, for actuators driving a joint.
+        root_body: Name of the body carrying the free joint.
+        root_qpos_adr: Address of the free joint's 7 values in ``qpos``.
+        feet: "left" and "right" -> :class:`Foot`.
+        floor_geom: Id of the floor plane geom, or -1 when the model has none.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        name: str,
+        path: Path,
+        keypoint_map: KeypointMap,
+        neutral_root_quat: npt.ArrayLike | None = None,
+        scene: bool = True,
+    ) -> None:
+        self.model = model
+        self.name = name
+        self.path = Path(path)
+        self.keypoint_map = dict(keypoint_map)
+        self.scene = scene
+        self._data = mujoco.MjData(model)
+        self._lock = threading.Lock()
+
+        self.keypoint_site_ids = np.array(
+            [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, k) for k in KEYPOINTS]
+        )
+        free = np.flatnonzero(model.jnt_type == mujoco.mjtJoint.mjJNT_FREE)
+        if len(free) == 0:
+            raise InvalidModelError(f"Model {name!r} has no free joint for its root.")
+        root_joint = int(free[0])
+        self.root_qpos_adr = int(model.jnt_qposadr[root_joint])
+        self._root_body_id = int(model.jnt_bodyid[root_joint])
+        self.root_body = model.body(self._root_body_id).name
+
+        hinge = model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE
+        self.actuator_joint: dict[str, str] = {}
+        actuated: set[int] = set()
+        for a in range(model.nu):
+            if model.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT:
+                j = int(model.actuator_trnid[a, 0])
+                self.actuator_joint[model.actuator(a).name or f"actuator{a}"] = model.joint(j).name
+                actuated.add(j)
+        ids = [j for j in range(model.njnt) if hinge[j] and (j in actuated or not actuated)]
+        self.joint_ids = np.array(ids, dtype=int)
+        self.joint_names: tuple[str, ...] = tuple(model.joint(j).name for j in ids)
+        ranges = model.jnt_range[self.joint_ids].copy()
+        unlimited = ~model.jnt_limited[self.joint_ids].astype(bool)
+        ranges[unlimited] = (-np.pi, np.pi)
+        self.joint_ranges = ranges
+        self.qpos_adr = model.jnt_qposadr[self.joint_ids].copy()
+        self.dof_adr = model.jnt_dofadr[self.joint_ids].copy()
+        self._joint_index = {n: i for i, n in enumerate(self.joint_names)}
+        for arr in (self.keypoint_site_ids, self.joint_ids, self.joint_ranges, self.qpos_adr):
+            arr.setflags(write=False)
+
+        self.feet = {side: self._make_foot(side) for side in ("left", "right")}
+        floors = [
+            g
+            for g in range(model.ngeom)
+            if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE and model.geom_bodyid[g] == 0
+        ]
+        self.floor_geom = floors[0] if floors else -1
+
+        root = model.qpos0[self.root_qpos_adr : self.root_qpos_adr + 7].copy()
+        if neutral_root_quat is not None:
+            root[3:] = neutral_root_quat
+        self._neutral_root = root
+
+    def _make_foot(self, side: str) -> Foot:
+        model = self.model
+        site = self.keypoint_site_ids[KEYPOINTS.index(f"{side}_ankle")]
+        body = int(model.site_bodyid[site])
+        subtree = {body}
+        for b in range(body + 1, model.nbody):
+            if model.body_parentid[b] in subtree:
+                subtree.add(b)
+        geoms = tuple(
+            model.geom(g).name or f"geom{g}"
+            for g in range(model.ngeom)
+            if model.geom_bodyid[g] in subtree
+            and (model.geom_contype[g] or model.geom_conaffinity[g])
+        )
+        if not geoms:
+            raise InvalidModelError(
+                f"The {side} foot (body {model.body(body).name!r}) has no colliding geom "
+                "to serve as a sole."
+            )
+        self.__dict__.setdefault("_sole_ids", {})[side] = np.array(
+            [g for g in range(model.ngeom) if (model.geom(g).name or f"geom{g}") in geoms]
+        )
+        return Foot(side=side, body=model.body(body).name, sole_geoms=geoms)
+
+    def __repr__(self) -> str:
+        return (
+            f"Humanoid(name={self.name!r}, path={str(self.path)!r}, "
+            f"joints={len(self.joint_names)}, mass={self.total_mass:.1f} kg)"
+        )
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        del state["_data"], state["_lock"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._data = mujoco.MjData(self.model)
+        self._lock = threading.Lock()
+
+    # ----------------------------------------------------------------- basics
+    @property
+    def total_mass(self) -> float:
+        """Mass of the humanoid [kg]."""
+        return float(self.model.body_subtreemass[self._root_body_id])
+
+    @property
+    def nq(self) -> int:
+        return int(self.model.nq)
+
+    def joint_index(self, name: str) -> int:
+        """Index of an actuated joint in :attr:`joint_names`.
+
+        Raises:
+            UnknownNameError: For a name that is not an actuated joint.
+        """
+        try:
+            return self._joint_index[name]
+        except KeyError:
+            raise UnknownNameError("joint", name, self.joint_names) from None
+
+    def _check_qpos(self, qpos: npt.ArrayLike, name: str = "qpos") -> np.ndarray:
+        arr = np.array(qpos, dtype=float)
+        if arr.ndim not in (1, 2) or arr.shape[-1] != self.model.nq:
+            raise ValueError(
+                f"{name} must have shape ({self.model.nq},) or (N, {self.model.nq}). "
+                f"Got {arr.shape}."
+            )
+        if not np.isfinite(arr).all():
+            raise ValueError(f"{name} contains NaN or infinite values.")
+        return arr
+
+    def _kinematics(self, qpos: np.ndarray) -> mujoco.MjData:
+        data = self._data
+        data.qpos[:] = qpos
+        mujoco.mj_kinematics(self.model, data)
+        return data
+
+    # ------------------------------------------------------------ qpos helpers
+    def neutral_qpos(self) -> np.ndarray:
+        """Standing qpos: every joint at its neutral value, root upright, feet on the floor.
+
+        Returns:
+            (nq,) qpos.
+        """
+        qpos = self.model.qpos0.copy()
+        qpos[self.root_qpos_adr : self.root_qpos_adr + 7] = self._neutral_root
+        return self.place_on_floor(qpos, support="both")
+
+    def qpos_from_joints(
+        self,
+        joints: Mapping[str, float],
+        root: npt.ArrayLike | None = None,
+        *,
+        clip: bool = False,
+    ) -> np.ndarray:
+        """qpos from named joint angles; unnamed joints keep their neutral value.
+
+        Args:
+            joints: Joint name -> angle [rad], for actuated hinge joints.
+            root: (7,) free-joint pose ``(x, y, z, qw, qx, qy, qz)`` [m, unit quaternion];
+                None keeps the neutral root (upright at the origin, not yet on the floor:
+                call :meth:`place_on_floor`).
+            clip: Clip angles to the joint ranges instead of using them as given.
+
+        Returns:
+            (nq,) qpos.
+
+        Raises:
+            UnknownNameError: For a joint that is not actuated.
+            ValueError: For a non-finite angle or a root of the wrong shape.
+        """
+        qpos = self.model.qpos0.copy()
+        qpos[self.root_qpos_adr : self.root_qpos_adr + 7] = self._neutral_root
+        if root is not None:
+            r = np.asarray(root, dtype=float)
+            if r.shape != (7,) or not np.isfinite(r).all():
+                raise ValueError(f"root must be 7 finite numbers of shape (7,). Got {r.shape}.")
+            norm = np.linalg.norm(r[3:])
+            if norm < 1e-9:
+                raise ValueError("root quaternion must not be zero.")
+            qpos[self.root_qpos_adr : self.root_qpos_adr + 3] = r[:3]
+            qpos[self.root_qpos_adr + 3 : self.root_qpos_adr + 7] = r[3:] / norm
+        for name, value in joints.items():
+            i = self.joint_index(name)
+            value = float(value)
+            if not np.isfinite(value):
+                raise ValueError(f"Joint {name!r} has a non-finite angle {value!r}.")
+            if clip:
+                value = float(np.clip(value, *self.joint_ranges[i]))
+            qpos[self.qpos_adr[i]] = value
+        return qpos
+
+    def joints_from_qpos(self, qpos: npt.ArrayLike) -> dict[str, float]:
+        """Actuated joint angles of a qpos.
+
+        Args:
+            qpos: (nq,).
+
+        Returns:
+            Joint name -> angle [rad], in :attr:`joint_names` order.
+        """
+        arr = self._check_qpos(qpos)
+        if arr.ndim != 1:
+            raise ValueError(f"qpos must have shape ({self.model.nq},). Got {arr.shape}.")
+        return {n: float(arr[a]) for n, a in zip(self.joint_names, self.qpos_adr)}
+
+    def joint_vector(self, qpos: npt.ArrayLike) -> np.ndarray:
+        """Actuated joint angles of a qpos as a (J,) or (N, J) array [rad]."""
+        arr = self._check_qpos(qpos)
+        return arr[..., self.qpos_adr]
+
+    # -------------------------------------------------------------- kinematics
+    def keypoint_positions(self, qpos: npt.ArrayLike) -> np.ndarray:
+        """World positions of the 14 keypoint sites (forward kinematics).
+
+        Args:
+            qpos: (nq,) or (N, nq).
+
+        Returns:
+            (14, 3) or (N, 14, 3) [m], in :data:`~humanoid_pose.skeleton.KEYPOINTS` order.
+        """
+        arr = self._check_qpos(qpos)
+        batch = np.atleast_2d(arr)
+        out = np.empty((len(batch), NUM_KEYPOINTS, 3))
+        with self._lock:
+            for i, q in enumerate(batch):
+                out[i] = self._kinematics(q).site_xpos[self.keypoint_site_ids]
+        return out if arr.ndim == 2 else out[0]
+
+    def com(self, qpos: npt.ArrayLike) -> np.ndarray:
+        """Centre of mass of the humanoid [m], (3,)."""
+        arr = self._check_qpos(qpos)
+        if arr.ndim != 1:
+            raise ValueError(f"qpos must have shape ({self.model.nq},). Got {arr.shape}.")
+        with self._lock:
+            data = self._kinematics(arr)
+            mujoco.mj_comPos(self.model, data)
+            return data.subtree_com[self._root_body_id].copy()
+
+    def _feet_for(self, support: Support | Sequence[str] | str) -> tuple[str, ...]:
+        if isinstance(support, str):
+            if support not in SUPPORTS:
+                raise UnknownNameError("support", support, SUPPORTS)
+            return {"both": ("left", "right"), "left": ("left",), "right": ("right",)}.get(
+                support, ()
+            )
+        feet = tuple(support)
+        for f in feet:
+            if f not in self.feet:
+                raise UnknownNameError("foot", str(f), self.feet)
+        if not feet:
+            raise ValueError("support names no foot; use 'seated' for a pose without foot support.")
+        return feet
+
+    def _points(self, data: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
+        pts = [_sample_geom_points(self.model, data, int(g)) for g in geoms]
+        return np.concatenate(pts) if pts else np.empty((0, 3))
+
+    def _body_geoms(self) -> np.ndarray:
+        model = self.model
+        return np.array(
+            [
+                g
+                for g in range(model.ngeom)
+                if model.geom_bodyid[g] != 0
+                and (model.geom_contype[g] or model.geom_conaffinity[g])
+                and model.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE
+            ]
+        )
+
+    def sole_points(
+        self, qpos: npt.ArrayLike, feet: Sequence[str] = ("left", "right")
+    ) -> np.ndarray:
+        """World points on the soles of ``feet`` (box corners, capsule bottoms, ...).
+
+        Returns:
+            (P, 3) [m].
+        """
+        arr = self._check_qpos(qpos)
+        with self._lock:
+            data = self._kinematics(arr)
+            return self._points(data, np.concatenate([self._sole_ids[f] for f in feet]))
+
+    def place_on_floor(
+        self, qpos: npt.ArrayLike, support: Support | Sequence[str] = "both"
+    ) -> np.ndarray:
+        """Shift the root vertically so the body rests on the floor (z = 0).
+
+        The lowest point of the whole body is brought to z = 0, so nothing
+        interpenetrates the floor. For a pose meant to stand on ``support``, that
+        lowest point is a support sole; :meth:`support_gap` says how far the
+        support soles hover when it is not.
+
+        Args:
+            qpos: (nq,).
+            support: "both", "left", "right", "seated", or a sequence of foot sides
+                (validated; the body's lowest point decides the height).
+
+        Returns:
+            (nq,) a new qpos; only the root's z changes.
+        """
+        arr = self._check_qpos(qpos)
+        if arr.ndim != 1:
+            raise ValueError(f"qpos must have shape ({self.model.nq},). Got {arr.shape}.")
+        self._feet_for(support)
+        out = arr.copy()
+        with self._lock:
+            data = self._kinematics(arr)
+            lowest = self._points(data, self._body_geoms())[:, 2].min()
+        out[self.root_qpos_adr + 2] -= lowest
+        return out
+
+    def support_gap(self, qpos: npt.ArrayLike, support: Support | Sequence[str] = "both") -> float:
+        """Height of the highest support foot's lowest sole point above the body's lowest point.
+
+        0 when every support foot touches the floor after :meth:`place_on_floor` [m].
+        """
+        arr = self._check_qpos(qpos)
+        feet = self._feet_for(support)
+        if not feet:
+            return 0.0
+        with self._lock:
+            data = self._kinematics(arr)
+            lowest = self._points(data, self._body_geoms())[:, 2].min()
+            gaps = [self._points(data, self._sole_ids[f])[:, 2].min() - lowest for f in feet]
+        return float(max(gaps))
+
+    def support_polygon(
+        self,
+        qpos: npt.ArrayLike,
+        feet: Support | Sequence[str] = "both",
+        *,
+        contact_tol: float = 0.02,
+    ) -> np.ndarray:
+        """Convex hull, in xy, of the sole points of ``feet`` near the lowest one.
+
+        Args:
+            qpos: (nq,).
+            feet: "both", "left", "right" or a sequence of foot sides.
+            contact_tol: Sole points up to this height above the lowest one count
+                as touching [m].
+
+        Returns:
+            (K, 2) hull vertices, counter-clockwise [m]. Degenerate hulls (a line or
+            a point) are returned as their extreme points.
+        """
+        sides = self._feet_for(feet)
+        if not sides:
+            raise ValueError("support_polygon needs feet; 'seated' has no foot support polygon.")
+        pts = self.sole_points(qpos, sides)
+        low = pts[pts[:, 2] <= pts[:, 2].min() + contact_tol, :2]
+        return _convex_hull(low)
+
+
+def _convex_hull(points: np.ndarray) -> np.ndarray:
+    uniq = np.unique(np.round(points, 9), axis=0)
+    if len(uniq) < 3:
+        return uniq
+    try:
+        hull = ConvexHull(uniq)
+    except QhullError:  # Collinear points: keep the two extremes.
+        d = uniq - uniq.mean(0)
+        axis = np.linalg.svd(d)[2][0]
+        t = d @ axis
+        return uniq[[np.argmin(t), np.argmax(t)]]
+    return uniq[hull.vertices]
+
+
+@functools.lru_cache(maxsize=8)
+def _load_cached(
+    path_str: str, name: str, map_items: tuple, replace: bool, scene: bool
+) -> Humanoid:
+    path = Path(path_str)
+    keypoint_map = {k: KeypointSite(b, o) for k, b, o in map_items}
+    if not path.is_file():
+        raise InvalidModelError(f"MJCF file {str(path)!r} does not exist.")
+    try:
+        spec = mujoco.MjSpec.from_file(str(path))
+    except Exception as exc:  # mujoco raises ValueError with the parser's message.
+        raise InvalidModelError(f"Cannot read MJCF {str(path)!r}: {exc}") from exc
+    have_all = all(spec.site(k) is not None for k in KEYPOINTS)
+    if keypoint_map:
+        _add_keypoint_sites(spec, keypoint_map, replace=replace)
+    elif not have_all:
+        missing = [k for k in KEYPOINTS if spec.site(k) is None]
+        raise InvalidModelError(
+            f"Model {str(path)!r} has no sites {missing} and no keypoint_map was given. "
+            f"Pass keypoint_map={{keypoint: KeypointSite(body, offset)}}; bodies: "
+            f"{', '.join(_spec_body_names(spec))}."
+        )
+    _ensure_free_root(spec)
+    if scene:
+        _add_scene(spec)
+    try:
+        model = spec.compile()
+    except Exception as exc:
+        raise InvalidModelError(f"Cannot compile MJCF {str(path)!r}: {exc}") from exc
+    quat = _CMU_UPRIGHT_QUAT if name == "cmu" else None
+    return Humanoid(model, name, path, keypoint_map, neutral_root_quat=quat, scene=scene)
+
+
+def load_humanoid(
+    model: str | Path | None = None,
+    keypoint_map: KeypointMap | None = None,
+    *,
+    scene: bool = True,
+) -> Humanoid:
+    """Load a humanoid and make sure it has the 14 keypoint sites.
+
+    Loads are cached (same arguments -> the same :class:`Humanoid` object).
+
+    Args:
+        model: None or "humanoid" for ``models/humanoid.xml``, "dm_suite" for the
+            dm_control suite humanoid, "cmu" for the dm_control CMU humanoid, or a
+            path to any MJCF humanoid.
+        keypoint_map: Where the keypoints sit on the model's bodies. Defaults to the
+            shipped map for a built-in model; for a path, the model must then
+            already have sites named as the keypoints. Given explicitly, it
+            replaces any such sites.
+        scene: Load with a floor, lights and sky (our model: ``models/scene.xml``;
+            others get a floor added when they have none).
+
+    Returns:
+        The :class:`Humanoid`.
+
+    Raises:
+        InvalidModelError: For an unreadable or invalid MJCF, a keypoint map naming
+            a body the model lacks (the message lists the bodies), or missing sites.
+        UnknownNameError: For an unknown built-in model name.
+    """
+    path = model_path(model, scene=scene)
+    if model is None or model in MODEL_NAMES:
+        name = "humanoid" if model is None else str(model)
+    else:
+        name = path.stem
+    replace = keypoint_map is not None
+    if keypoint_map is None:
+        keypoint_map = _DEFAULT_MAPS.get(name, {})
+    items = tuple(
+        (k, v.body, tuple(v.offset)) for k, v in sorted(keypoint_map.items(), key=lambda kv: kv[0])
+    )
+    for k, v in keypoint_map.items():
+        if not isinstance(v, KeypointSite):
+            raise ValueError(f"keypoint_map[{k!r}] must be a KeypointSite. Got {type(v).__name__}.")
+    return _load_cached(str(path.resolve()), name, items, replace, scene)
