@@ -36,6 +36,9 @@ class Reply:
         content_length: "auto" sends the true length, None sends no header (body
             ends when the connection closes), an int sends that number (a lie
             when it differs from the body).
+        trickle: Pause between 1 KiB pieces of the body in [s] (a slow server).
+        chunked: Send the body with ``Transfer-Encoding: chunked`` (1 KiB chunks,
+            no Content-Length).
     """
 
     status: int = 200
@@ -44,6 +47,8 @@ class Reply:
     headers: dict[str, str] = field(default_factory=dict)
     delay: float = 0.0
     content_length: int | str | None = "auto"
+    trickle: float = 0.0
+    chunked: bool = False
 
 
 def json_reply(value, **kw) -> Reply:
@@ -94,14 +99,26 @@ class FakeWeb:
                     self.send_response(reply.status)
                     if reply.content_type is not None:
                         self.send_header("Content-Type", reply.content_type)
-                    if reply.content_length == "auto":
+                    if reply.chunked:
+                        self.send_header("Transfer-Encoding", "chunked")
+                    elif reply.content_length == "auto":
                         self.send_header("Content-Length", str(len(reply.body)))
                     elif reply.content_length is not None:
                         self.send_header("Content-Length", str(reply.content_length))
                     for k, v in reply.headers.items():
                         self.send_header(k, v)
                     self.end_headers()
-                    self.wfile.write(reply.body)
+                    if reply.chunked:
+                        for start in range(0, len(reply.body), 1024):
+                            piece = reply.body[start : start + 1024]
+                            self.wfile.write(b"%x\r\n%s\r\n" % (len(piece), piece))
+                        self.wfile.write(b"0\r\n\r\n")
+                    elif not reply.trickle:
+                        self.wfile.write(reply.body)
+                    for start in range(0, len(reply.body) if reply.trickle else 0, 1024):
+                        self.wfile.write(reply.body[start : start + 1024])
+                        self.wfile.flush()
+                        time.sleep(reply.trickle)
                 except (BrokenPipeError, ConnectionResetError):
                     pass  # The client gave up (a cap or a timeout): expected.
 

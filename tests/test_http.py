@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import os
 import pickle
 import struct
@@ -267,6 +268,16 @@ def test_undeclared_oversize_stops_at_the_cap(web, tmp_path):
     assert not c.is_cached(web.url("/big.png"), kind="image")
 
 
+def test_chunked_transfers_download_and_are_capped(web, tmp_path):
+    big = make_image(3, size=(400, 400))
+    web.routes["/a.png"] = [image_reply(PNG, chunked=True)]
+    web.routes["/big.png"] = [image_reply(big, chunked=True)]
+    c = client(tmp_path, max_bytes=100_000)
+    assert c.get_image_bytes(web.url("/a.png")) == PNG
+    with pytest.raises(ResponseTooLargeError, match="exceeds the cap"):
+        c.get_image_bytes(web.url("/big.png"))
+
+
 def test_content_length_that_understates_cannot_pass_the_cap(web, tmp_path):
     # A lying small Content-Length: the client reads only that many bytes, so what
     # it keeps is small (and, being a cut file, refused when decoded).
@@ -276,6 +287,28 @@ def test_content_length_that_understates_cannot_pass_the_cap(web, tmp_path):
     assert len(data) == 100
     with pytest.raises(UnreadableImageError):
         c.get_image(web.url("/lie.png"))
+
+
+def test_gzip_bomb_stops_at_the_cap(web, tmp_path):
+    # 50 MB of zeros gzip to about 50 kB: the cap counts decoded bytes.
+    bomb = gzip.compress(bytes(50_000_000))
+    assert len(bomb) < 100_000
+    web.routes["/bomb.png"] = [image_reply(bomb, headers={"Content-Encoding": "gzip"})]
+    c = client(tmp_path, max_bytes=1_000_000)
+    with pytest.raises(ResponseTooLargeError, match="exceeds the cap"):
+        c.get_image_bytes(web.url("/bomb.png"))
+    assert c.stats.bytes_downloaded <= 1_000_000 + 64 * 1024
+
+
+def test_slow_trickle_is_stopped_by_max_time(web, tmp_path):
+    # Each piece arrives well within the read timeout; the whole body would not.
+    web.routes["/slow.png"] = [image_reply(bytes(20 * 1024), trickle=0.05)]
+    c = client(tmp_path, timeout=(1.0, 1.0), max_time=0.3)
+    start = time.monotonic()
+    with pytest.raises(NetworkError, match="max_time"):
+        c.get_image_bytes(web.url("/slow.png"))
+    assert time.monotonic() - start < 0.8
+    assert web.hits["/slow.png"] == 1  # Not retried.
 
 
 def test_pixel_cap_refuses_a_huge_header(web, tmp_path):
@@ -375,6 +408,20 @@ def test_interrupted_cache_write_leaves_no_entry(web, tmp_path, monkeypatch):
     assert web.hits["/a.png"] == 2
 
 
+def test_json_max_age_refetches_old_pages_only(web, tmp_path):
+    web.routes["/api"] = lambda q: json_reply({"n": len(web.log)})
+    c = client(tmp_path, json_max_age=3600)
+    assert c.get_json(web.url("/api")) == {"n": 1}
+    assert c.get_json(web.url("/api")) == {"n": 1}  # Fresh: from the cache.
+    (entry,) = [p for p in (tmp_path / "cache" / "json").rglob("*") if p.is_file()]
+    old = time.time() - 7200
+    os.utime(entry, (old, old))
+    assert c.get_json(web.url("/api")) == {"n": 2}
+    os.utime(entry, (old, old))
+    assert client(tmp_path).get_json(web.url("/api")) == {"n": 2}  # Default: never expires.
+    assert web.hits["/api"] == 2
+
+
 def test_corrupt_cached_json_is_fetched_again(web, tmp_path):
     web.routes["/api"] = [json_reply({"v": 1})]
     c = client(tmp_path)
@@ -468,6 +515,8 @@ def test_errors_pickle_with_their_fields():
         {"backoff": float("nan")},
         {"allowed_schemes": ()},
         {"user_agent": "  "},
+        {"max_time": 0},
+        {"json_max_age": -1.0},
     ],
 )
 def test_bad_settings_raise_value_error(kw):

@@ -36,6 +36,7 @@ import json
 import logging
 import os
 import tempfile
+import threading
 import time
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
@@ -46,6 +47,7 @@ from urllib.parse import urljoin, urlsplit
 
 import numpy as np
 import requests
+import urllib3
 
 from humanoid_pose import __version__
 from humanoid_pose.errors import SourceError, UnknownNameError
@@ -108,7 +110,8 @@ SUPPORTED_SCHEMES = ("http", "https")
 _RETRY_STATUS_MIN = 500  # Every 5xx is retried, together with 429 Too Many Requests.
 _TOO_MANY_REQUESTS = 429
 _REDIRECT_STATUSES = frozenset({301, 302, 303, 307, 308})
-_CHUNK_BYTES = 64 * 1024  # Streaming read size.
+_CHUNK_BYTES = 64 * 1024  # Largest piece read at once.
+_SMALL_CHUNK_BYTES = 8 * 1024  # Piece size for chunked transfers (see _iter_body).
 _CACHE_KINDS = ("json", "image")
 
 
@@ -194,6 +197,11 @@ class ClientSettings:
             the size cap, 4xx other than 408/429, disallowed redirect) in the cache,
             so a resumed run does not ask again; transient ones (5xx, 429, network)
             are always retried on the next run.
+        max_time: Longest time to receive one body in [s] (a slow trickle is
+            stopped; not retried).
+        json_max_age: Age in [s] past which a cached API page is fetched again, or
+            None to keep API pages forever (a resumed search then sees the same
+            results). Images never expire.
     """
 
     cache_dir: str | None = None
@@ -207,6 +215,8 @@ class ClientSettings:
     allowed_schemes: tuple[str, ...] = SUPPORTED_SCHEMES
     max_redirects: int = 10
     cache_failures: bool = True
+    max_time: float = 120.0
+    json_max_age: float | None = None
 
     def __post_init__(self) -> None:
         timeout = self.timeout
@@ -240,6 +250,12 @@ class ClientSettings:
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be a finite number >= 0 in [s]. Got {value!r}.")
+        if not np.isfinite(self.max_time) or self.max_time <= 0:
+            raise ValueError(f"max_time must be a finite number > 0 in [s]. Got {self.max_time!r}.")
+        if self.json_max_age is not None and not self.json_max_age >= 0:
+            raise ValueError(
+                f"json_max_age must be >= 0 in [s] or None. Got {self.json_max_age!r}."
+            )
         if not self.user_agent.strip():
             raise ValueError("user_agent must not be empty.")
 
@@ -321,9 +337,12 @@ class _DiskCache:
     def path(self, kind: str, key: str) -> Path:
         return self.root / kind / key[:2] / key
 
-    def get(self, kind: str, key: str) -> bytes | None:
+    def get(self, kind: str, key: str, max_age: float | None = None) -> bytes | None:
+        path = self.path(kind, key)
         try:
-            return self.path(kind, key).read_bytes()
+            if max_age is not None and time.time() - path.stat().st_mtime > max_age:
+                return None
+            return path.read_bytes()
         except FileNotFoundError:
             return None
         except OSError as exc:  # An unreadable entry is a miss, not a failure.
@@ -407,6 +426,9 @@ class HttpClient:
         max_redirects: Redirects followed before giving up.
         cache_failures: Remember permanent image failures in the cache (see
             :class:`ClientSettings`); :meth:`forget_failures` clears them.
+        max_time: Longest time to receive one body in [s].
+        json_max_age: Age in [s] past which a cached API page is refetched, or None
+            for never.
 
     Raises:
         ValueError: For out-of-range settings.
@@ -427,6 +449,8 @@ class HttpClient:
         allowed_schemes: tuple[str, ...] = SUPPORTED_SCHEMES,
         max_redirects: int = 10,
         cache_failures: bool = True,
+        max_time: float = 120.0,
+        json_max_age: float | None = None,
     ) -> None:
         settings = ClientSettings(
             cache_dir=None if cache_dir is None else os.fspath(cache_dir),
@@ -440,6 +464,8 @@ class HttpClient:
             allowed_schemes=tuple(allowed_schemes),
             max_redirects=max_redirects,
             cache_failures=cache_failures,
+            max_time=max_time,
+            json_max_age=json_max_age,
         )
         self._init(settings)
 
@@ -500,7 +526,11 @@ class HttpClient:
         self._check_scheme(url)
         full = _canonical_url(url, params)
         key = _cache_key(full)
-        cached = self._cache.get("json", key) if self._cache else None
+        cached = (
+            self._cache.get("json", key, max_age=self.settings.json_max_age)
+            if self._cache
+            else None
+        )
         if cached is not None:
             try:
                 value = json.loads(cached)
@@ -709,17 +739,47 @@ class HttpClient:
             )
         chunks: list[bytes] = []
         received = 0
+        # The read timeout bounds each wait for data, not the whole body: a server
+        # trickling a byte at a time is stopped by this deadline.
+        deadline = time.monotonic() + self.settings.max_time
         # Counted as it arrives (after gzip decoding), so a missing or lying
         # Content-Length, or a compression bomb, stops at the cap.
-        for chunk in resp.iter_content(_CHUNK_BYTES):
+        for chunk in _iter_body(resp):
             received += len(chunk)
             self.stats.bytes_downloaded += len(chunk)
             if received > cap:
                 raise ResponseTooLargeError(
                     url, f"body exceeds the cap of {cap} bytes", resp.status_code
                 )
+            if time.monotonic() > deadline:
+                raise NetworkError(
+                    url, f"download took longer than max_time={self.settings.max_time} s "
+                    f"({received} bytes received)", resp.status_code,
+                )
             chunks.append(chunk)
         return b"".join(chunks)
+
+
+def _iter_body(resp: requests.Response) -> Iterator[bytes]:
+    """Decoded body pieces as they arrive (not waiting for a full chunk).
+
+    ``iter_content`` blocks until a whole chunk has arrived, so a deadline could
+    only be checked between chunks; ``read1`` returns what the socket has.
+    Chunked transfers go through ``iter_content`` with small chunks.
+    """
+    raw = resp.raw
+    if getattr(raw, "chunked", False) or not hasattr(raw, "read1"):
+        yield from resp.iter_content(_SMALL_CHUNK_BYTES)
+        return
+    while True:
+        try:
+            chunk = raw.read1(_CHUNK_BYTES, decode_content=True)
+        except (urllib3.exceptions.HTTPError, OSError) as exc:
+            # Same meaning as in iter_content: the body could not be read in full.
+            raise requests.exceptions.ConnectionError(exc) from exc
+        if not chunk:
+            return
+        yield chunk
 
 
 _PERMANENT_ERRORS = (
@@ -767,13 +827,14 @@ def _short(exc: BaseException) -> str:
 
 # -------------------------------------------------------------------------- loader
 
-_CLIENTS: dict[tuple[int, ClientSettings], HttpClient] = {}
+_CLIENTS: dict[tuple[int, int, ClientSettings], HttpClient] = {}
 
 
 def _client_for(settings: ClientSettings) -> HttpClient:
-    # One client per process and settings: connections are reused between images,
-    # and a forked worker never shares the parent's sockets (keyed by pid).
-    key = (os.getpid(), settings)
+    # One client per process, thread and settings: connections are reused between
+    # images, a forked worker never shares the parent's sockets (keyed by pid), and
+    # threaded workers (e.g. Dask's) do not share one Session.
+    key = (os.getpid(), threading.get_ident(), settings)
     client = _CLIENTS.get(key)
     if client is None:
         client = _CLIENTS[key] = HttpClient.from_settings(settings)
