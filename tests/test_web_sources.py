@@ -6,6 +6,8 @@ import logging
 import math
 import pickle
 import random
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 
@@ -117,9 +119,10 @@ def openverse(web, tmp_path, **kw) -> OpenverseSource:
     return OpenverseSource(fast_client(tmp_path), base_url=web.url("/v1/"), **kw)
 
 
-def test_openverse_pages_to_the_limit_and_deduplicates(web, tmp_path, caplog):
+@pytest.mark.parametrize("workers", [1, 3])
+def test_openverse_pages_to_the_limit_and_deduplicates(web, tmp_path, caplog, workers):
     serve_openverse(web)
-    source = openverse(web, tmp_path)
+    source = openverse(web, tmp_path, download_workers=workers)
     assert isinstance(source, ImageSource) and source.name == "openverse"
     with caplog.at_level(logging.INFO):
         records = list(source.search("tree pose", limit=100))
@@ -141,11 +144,16 @@ def test_openverse_pages_to_the_limit_and_deduplicates(web, tmp_path, caplog):
     assert "svg" in caplog.text and "over the cap" in caplog.text
 
 
-def test_openverse_stops_requesting_pages_at_the_limit(web, tmp_path):
+@pytest.mark.parametrize("workers", [1, 4])
+def test_openverse_stops_requesting_pages_at_the_limit(web, tmp_path, workers):
     serve_openverse(web)
-    records = list(openverse(web, tmp_path).search("tree pose", limit=3))
+    records = list(openverse(web, tmp_path, download_workers=workers).search("x", limit=3))
     assert [r.id for r in records] == ["uuid-00", "uuid-01", "uuid-02"]
     assert web.hits["/v1/images/"] == 1
+    # Nothing past the limit was downloaded, even with threads fetching ahead.
+    assert sorted(p for p in web.hits if p.startswith("/img/")) == [
+        "/img/0.png", "/img/1.png", "/img/2.png"
+    ]
     assert list(openverse(web, tmp_path).search("tree pose", limit=0)) == []
 
 
@@ -180,7 +188,8 @@ def test_openverse_loader_returns_the_pixels_from_the_cache(web, tmp_path):
 
 def test_openverse_interrupted_search_resumes_from_the_cache(web, tmp_path):
     serve_openverse(web)
-    it = openverse(web, tmp_path).search("tree pose", limit=100)
+    # One download thread, so "killed after two records" means exactly that.
+    it = openverse(web, tmp_path, download_workers=1).search("tree pose", limit=100)
     first = [next(it), next(it)]  # The run is killed here.
     del it
     assert web.hits["/v1/images/"] == 1
@@ -195,6 +204,21 @@ def test_openverse_interrupted_search_resumes_from_the_cache(web, tmp_path):
     third = list(openverse(web, tmp_path).search("tree pose", limit=100))
     assert [r.id for r in third] == [r.id for r in again]
     assert sum(web.hits.values()) == before
+
+
+def test_closing_a_search_midway_stops_its_download_threads(web, tmp_path):
+    serve_openverse(web)
+    it = openverse(web, tmp_path, download_workers=4).search("x", limit=100)
+    assert next(it).id == "uuid-00"
+    it.close()
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline and any(
+        t.name.startswith("humanoid-pose-fetch") for t in threading.enumerate()
+    ):
+        time.sleep(0.02)
+    assert not any(t.name.startswith("humanoid-pose-fetch") for t in threading.enumerate())
+    with pytest.raises(ValueError, match="download_workers"):
+        OpenverseSource(HttpClient(None), download_workers=0)
 
 
 def test_openverse_without_content_dedup_downloads_nothing_in_the_iterator(web, tmp_path):

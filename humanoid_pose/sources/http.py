@@ -32,13 +32,16 @@ from __future__ import annotations
 
 import email.utils
 import hashlib
+import itertools
 import json
 import logging
 import os
 import tempfile
 import threading
 import time
-from collections.abc import Iterable, Iterator, Mapping
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -881,6 +884,7 @@ def unique_records(
     limit: int,
     *,
     dedupe_content: bool = True,
+    workers: int = 1,
 ) -> Iterator[ImageRecord]:
     """Up to ``limit`` records, without repeated URLs and (optionally) repeated bytes.
 
@@ -888,53 +892,118 @@ def unique_records(
     pages are only requested while more records are needed.
 
     With ``dedupe_content`` each image is downloaded here, in the searching
-    process, through ``client`` (so into its disk cache, where the record's
-    loader later finds it without a second download); a record whose bytes equal
-    an earlier one's (SHA-256, :func:`~humanoid_pose.sources.base.content_hash` of
-    the encoded bytes) is skipped, and one whose download fails is skipped with a
-    logged warning. Kept records carry ``metadata["content_hash"]``. Without it,
-    only URLs are compared here and nothing is downloaded; the pose database,
-    keyed by content hash, still estimates equal images once.
+    process, into ``client``'s disk cache (where the record's loader later finds
+    it without a second download); a record whose bytes equal an earlier one's
+    (SHA-256, :func:`~humanoid_pose.sources.base.content_hash` of the encoded
+    bytes) is skipped, and one whose download fails is skipped with a logged
+    warning. Kept records carry ``metadata["content_hash"]``. Without it, only
+    URLs are compared here and nothing is downloaded; the pose database, keyed by
+    content hash, still estimates equal images once.
 
     Args:
         records: Candidate records, best first, each with a ``url``.
-        client: Client whose cache the loaders share.
+        client: Client whose cache the loaders share (and whose settings the
+            download threads use).
         limit: Most records yielded.
         dedupe_content: Download and compare content hashes.
+        workers: Download threads. With more than one, up to ``2 * workers``
+            images ahead (never more than are still needed to reach ``limit``)
+            are fetched while earlier ones are handed out, each
+            thread with its own client built from ``client.settings`` (their
+            requests are not counted in ``client.stats``); order is kept.
 
     Yields:
         Unique records, in the order given.
+
+    Raises:
+        ValueError: For ``workers`` < 1.
     """
-    seen_urls: set[str] = set()
-    seen_hashes: dict[str, str] = {}
-    count = 0
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1. Got {workers!r}.")
     if limit <= 0:
         return
-    for record in records:
-        url = record.url or ""
-        if url in seen_urls:
-            logger.debug("Skipping %s %s: URL already seen.", record.source, url)
+    fresh = _new_urls(records)
+    if not dedupe_content:
+        yield from itertools.islice(fresh, limit)
+        return
+    if workers == 1:
+        fetched: Iterator[tuple[ImageRecord, str | SourceError]] = (
+            (r, _hash_of(client.get_image_bytes, r)) for r in fresh
+        )
+    else:
+        fetched = _prefetch(fresh, client.settings, workers, lambda: limit - count)
+    seen_hashes: dict[str, str] = {}
+    count = 0
+    for record, outcome in fetched:
+        if isinstance(outcome, SourceError):
+            logger.warning("Skipping %s image %s: %s", record.source, record.id, outcome)
             continue
-        seen_urls.add(url)
-        if dedupe_content:
-            try:
-                data = client.get_image_bytes(url)
-            except SourceError as exc:
-                logger.warning("Skipping %s image %s: %s", record.source, record.id, exc)
-                continue
-            digest = content_hash(data)
-            if digest in seen_hashes:
-                logger.info(
-                    "Skipping %s image %s: same content as %s.",
-                    record.source, url, seen_hashes[digest],
-                )
-                continue
-            seen_hashes[digest] = url
-            record = replace(record, metadata={**record.metadata, "content_hash": digest})
-        yield record
+        if outcome in seen_hashes:
+            logger.info(
+                "Skipping %s image %s: same content as %s.",
+                record.source, record.url, seen_hashes[outcome],
+            )
+            continue
+        seen_hashes[outcome] = record.url or ""
+        yield replace(record, metadata={**record.metadata, "content_hash": outcome})
         count += 1
         if count >= limit:
             return
+
+
+def _new_urls(records: Iterable[ImageRecord]) -> Iterator[ImageRecord]:
+    seen: set[str] = set()
+    for record in records:
+        url = record.url or ""
+        if url in seen:
+            logger.debug("Skipping %s %s: URL already seen.", record.source, url)
+            continue
+        seen.add(url)
+        yield record
+
+
+def _hash_of(fetch, record: ImageRecord) -> str | SourceError:
+    # Failures travel as values so one bad image never ends the search.
+    try:
+        return content_hash(fetch(record.url or ""))
+    except SourceError as exc:
+        return exc
+
+
+def _prefetch(
+    records: Iterator[ImageRecord],
+    settings: ClientSettings,
+    workers: int,
+    still_needed: Callable[[], int],
+) -> Iterator[tuple[ImageRecord, str | SourceError]]:
+    local = threading.local()
+
+    def fetch(url: str) -> bytes:
+        client = getattr(local, "client", None)
+        if client is None:
+            client = local.client = HttpClient.from_settings(settings)
+        return client.get_image_bytes(url)
+
+    pool = ThreadPoolExecutor(workers, thread_name_prefix="humanoid-pose-fetch")
+    pending: deque[tuple[ImageRecord, Future]] = deque()
+    exhausted = False
+    try:
+        while True:
+            # Candidates (and so API pages) are pulled here, in the caller's thread,
+            # never more than may still be needed: nothing past the limit is fetched.
+            while not exhausted and len(pending) < min(2 * workers, still_needed()):
+                record = next(records, None)
+                if record is None:
+                    exhausted = True
+                else:
+                    pending.append((record, pool.submit(_hash_of, fetch, record)))
+            if not pending:
+                return
+            record, future = pending.popleft()
+            yield record, future.result()
+    finally:
+        # Downloads already running finish into the cache; queued ones are dropped.
+        pool.shutdown(wait=False, cancel_futures=True)
 
 
 def check_query(query: str, limit: int) -> str:

@@ -89,6 +89,8 @@ class OpenverseSource:
         page_size: Results per API page, 1 to 20.
         dedupe_content: Download in the iterator and skip repeated content (see
             :func:`~humanoid_pose.sources.http.unique_records`).
+        download_workers: Threads downloading images for ``dedupe_content``
+            (4 by default: the images live on many providers' hosts).
         use_thumbnail: Load Openverse's thumbnail instead of the full image
             (smaller, faster; may be too small for people far away).
 
@@ -110,10 +112,13 @@ class OpenverseSource:
         category: str | None = "photograph",
         page_size: int = _MAX_PAGE_SIZE,
         dedupe_content: bool = True,
+        download_workers: int = 4,
         use_thumbnail: bool = False,
     ) -> None:
         if client is not None and cache_dir is not None:
             raise ValueError("Give either client or cache_dir, not both.")
+        if not isinstance(download_workers, int) or download_workers < 1:
+            raise ValueError(f"download_workers must be an integer >= 1. Got {download_workers!r}.")
         if license_type is not None and license_type not in LICENSE_TYPES:
             raise UnknownNameError("Openverse license_type", license_type, LICENSE_TYPES)
         if category is not None and category not in CATEGORIES:
@@ -128,6 +133,7 @@ class OpenverseSource:
         self.category = category
         self.page_size = page_size
         self.dedupe_content = dedupe_content
+        self.download_workers = download_workers
         self.use_thumbnail = use_thumbnail
 
     def __repr__(self) -> str:
@@ -154,7 +160,11 @@ class OpenverseSource:
         """
         query = check_query(query, limit)
         return unique_records(
-            self._candidates(query), self.client, limit, dedupe_content=self.dedupe_content
+            self._candidates(query),
+            self.client,
+            limit,
+            dedupe_content=self.dedupe_content,
+            workers=self.download_workers,
         )
 
     def _page_params(self, query: str, page: int) -> dict[str, Any]:

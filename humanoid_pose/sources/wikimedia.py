@@ -114,6 +114,8 @@ class WikimediaSource:
         batch_size: Files per API request, 1 to 50.
         dedupe_content: Download in the iterator and skip repeated content (see
             :func:`~humanoid_pose.sources.http.unique_records`).
+        download_workers: Threads downloading images for ``dedupe_content``
+            (1 by default: Wikimedia asks crawlers to send requests one at a time).
 
     Raises:
         ValueError: Bad ``thumb_width`` or ``batch_size``, or both ``client`` and
@@ -131,9 +133,12 @@ class WikimediaSource:
         thumb_width: int | None = 1024,
         batch_size: int = _MAX_BATCH,
         dedupe_content: bool = True,
+        download_workers: int = 1,
     ) -> None:
         if client is not None and cache_dir is not None:
             raise ValueError("Give either client or cache_dir, not both.")
+        if not isinstance(download_workers, int) or download_workers < 1:
+            raise ValueError(f"download_workers must be an integer >= 1. Got {download_workers!r}.")
         if thumb_width is not None and (not isinstance(thumb_width, int) or thumb_width <= 0):
             raise ValueError(f"thumb_width must be a positive integer in [px] or None. "
                              f"Got {thumb_width!r}.")
@@ -145,6 +150,7 @@ class WikimediaSource:
         self.thumb_width = thumb_width
         self.batch_size = batch_size
         self.dedupe_content = dedupe_content
+        self.download_workers = download_workers
 
     def __repr__(self) -> str:
         return f"WikimediaSource(api_url={self.api_url!r}, client={self.client!r})"
@@ -173,7 +179,11 @@ class WikimediaSource:
         """
         query = check_query(query, limit)
         return unique_records(
-            self._candidates(query), self.client, limit, dedupe_content=self.dedupe_content
+            self._candidates(query),
+            self.client,
+            limit,
+            dedupe_content=self.dedupe_content,
+            workers=self.download_workers,
         )
 
     def _params(self, query: str) -> dict[str, Any]:
