@@ -1,0 +1,346 @@
+"""Tests for humanoid_pose.sources.library (the rendered image library)."""
+
+from __future__ import annotations
+
+import dataclasses
+import pickle
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from humanoid_pose import render
+from humanoid_pose.catalog import CATALOG, posture_qpos, related_postures
+from humanoid_pose.errors import UnknownNameError
+from humanoid_pose.skeleton import KEYPOINT_INDEX
+from humanoid_pose.sources import ImageSource, get_source
+from humanoid_pose.sources.library import (
+    GROUPS,
+    LICENCE,
+    LibraryImageLoader,
+    RenderedLibrary,
+    _variant,
+)
+
+needs_gl = pytest.mark.skipif(
+    render.GL_BACKEND is None, reason=f"No OpenGL backend: {render.GL_PROBE_ERRORS}"
+)
+
+N_MIX = 200  # Records per mixture check (metadata only, no pixels).
+MIX_TOL = 0.04  # Largest allowed |share - parameter| over N_MIX records.
+
+
+@pytest.fixture(scope="module")
+def lib() -> RenderedLibrary:
+    return RenderedLibrary(seed=0)
+
+
+@pytest.fixture(scope="module")
+def tree_records(lib):
+    return list(lib.search("tree pose", N_MIX))
+
+
+def _truth(record):
+    return record.metadata["ground_truth"]
+
+
+class TestProtocol:
+    def test_is_an_image_source(self, lib):
+        assert isinstance(lib, ImageSource)
+        assert lib.name == "library"
+        assert isinstance(get_source("library", seed=3), RenderedLibrary)
+
+    def test_record_provenance(self, tree_records):
+        rec = tree_records[0]
+        assert rec.source == "library"
+        assert rec.licence == LICENCE
+        assert rec.attribution == "humanoid-pose rendered library"
+        assert rec.id == "tree pose/seed0/000000"
+        assert len({r.id for r in tree_records}) == len(tree_records)
+
+    def test_unknown_keyword_lists_catalog_and_sources(self, lib):
+        with pytest.raises(UnknownNameError) as info:
+            lib.search("breakdance", 10)
+        msg = str(info.value)
+        for name in CATALOG:
+            assert name in msg
+        for source in ("folder:PATH", "openverse", "wikimedia", "coco:PATH"):
+            assert source in msg
+
+    def test_synonyms_and_case(self, lib):
+        ids = [r.id for r in lib.search("Vrksasana", 5)]
+        assert ids == [r.id for r in lib.search("TREE_POSE", 5)]
+        assert ids[0].startswith("tree pose/")
+
+    @pytest.mark.parametrize("limit", [-1, 2.5])
+    def test_bad_limit(self, lib, limit):
+        with pytest.raises(ValueError, match="limit"):
+            lib.search("squat", limit)
+
+    def test_zero_limit(self, lib):
+        assert list(lib.search("squat", 0)) == []
+
+    @pytest.mark.parametrize(
+        "kwargs",
+        [
+            {"strong": 0.5},  # Mixture sums to 0.95.
+            {"strong": -0.1, "weak": 0.9},
+            {"no_person": 1.5},
+            {"joint_noise_deg": float("nan")},
+            {"proportion_jitter": 0.6},
+            {"width": 4},
+            {"n_variants": 0},
+            {"seed": -1},
+            {"small_person_share": 0.6, "crop_share": 0.6},
+        ],
+    )
+    def test_bad_parameters(self, kwargs):
+        with pytest.raises(ValueError):
+            RenderedLibrary(**kwargs)
+
+    def test_unknown_body_model(self):
+        with pytest.raises(UnknownNameError, match="humanoid"):
+            RenderedLibrary(body_model="robot")
+
+
+class TestDeterminism:
+    def test_same_seed_same_records(self, lib, tree_records):
+        again = list(RenderedLibrary(seed=0).search("tree pose", 30))
+        for a, b in zip(tree_records[:30], again):
+            assert a.id == b.id
+            ta, tb = _truth(a), _truth(b)
+            assert ta["group"] == tb["group"] and ta["posture"] == tb["posture"]
+            np.testing.assert_array_equal(ta["keypoints_2d"], tb["keypoints_2d"])
+            assert a.loader == b.loader
+
+    def test_prefix_does_not_depend_on_limit(self, lib, tree_records):
+        short = list(lib.search("tree pose", 7))
+        assert [r.id for r in short] == [r.id for r in tree_records[:7]]
+        np.testing.assert_array_equal(
+            _truth(short[6])["keypoints_3d"], _truth(tree_records[6])["keypoints_3d"]
+        )
+
+    def test_other_seed_differs(self, tree_records):
+        other = list(RenderedLibrary(seed=1).search("tree pose", 20))
+        same = [
+            np.allclose(_truth(a)["keypoints_2d"], _truth(b)["keypoints_2d"], equal_nan=True)
+            for a, b in zip(other, tree_records)
+        ]
+        assert not any(same)
+        assert other[0].id == "tree pose/seed1/000000"
+
+    def test_non_default_config_changes_ids(self):
+        rec = next(RenderedLibrary(seed=0, joint_noise_deg=5).search("squat", 1))
+        assert rec.id.startswith("squat/seed0-") and rec.id.endswith("/000000")
+
+    def test_random_access_matches_search(self, lib, tree_records):
+        rec = lib.record("tree", 12)
+        assert rec.id == tree_records[12].id
+        np.testing.assert_array_equal(rec.loader.spec.qpos, tree_records[12].loader.spec.qpos)
+
+
+class TestMixture:
+    @staticmethod
+    def _shares(records) -> dict[str, float]:
+        counts = Counter(_truth(r)["group"] for r in records)
+        return {g: counts[g] / len(records) for g in GROUPS}
+
+    def test_default_mixture(self, tree_records):
+        shares = self._shares(tree_records)
+        want = {"strong": 0.55, "weak": 0.25, "outlier": 0.20 * 0.75, "empty": 0.20 * 0.25}
+        for g in GROUPS:
+            assert abs(shares[g] - want[g]) <= MIX_TOL, (g, shares[g], want[g])
+
+    def test_custom_mixture(self):
+        lib = RenderedLibrary(seed=5, strong=0.3, weak=0.3, outlier=0.4, no_person=0.5)
+        shares = self._shares(list(lib.search("squat", N_MIX)))
+        want = {"strong": 0.3, "weak": 0.3, "outlier": 0.2, "empty": 0.2}
+        for g in GROUPS:
+            assert abs(shares[g] - want[g]) <= MIX_TOL, (g, shares[g], want[g])
+
+    def test_all_strong(self):
+        lib = RenderedLibrary(strong=1.0, weak=0.0, outlier=0.0)
+        assert {_truth(r)["group"] for r in lib.search("star", 50)} == {"strong"}
+
+    def test_groups_show_the_right_postures(self, tree_records):
+        related = {p.name for p in related_postures("tree pose")}
+        for rec in tree_records:
+            t = _truth(rec)
+            if t["group"] == "strong":
+                assert t["posture"] == "tree pose"
+            elif t["group"] == "weak":
+                assert t["posture"] in related
+            else:
+                assert t["posture"] is None
+            if t["group"] == "empty":
+                assert np.isnan(t["keypoints_3d"]).all() and np.isnan(t["keypoints_2d"]).all()
+                assert t["qpos"] is None and t["person_height_px"] == 0.0
+            else:
+                assert np.isfinite(t["keypoints_3d"]).all()
+
+    def test_mirroring_only_where_the_posture_has_sides(self, tree_records, lib):
+        mirrored = [_truth(r)["mirrored"] for r in tree_records if _truth(r)["group"] == "strong"]
+        assert 0.3 < np.mean(mirrored) < 0.7
+        standing = [_truth(r) for r in lib.search("standing", 60)]
+        assert not any(t["mirrored"] for t in standing if t["posture"] == "standing")
+
+    def test_views_and_framings(self, tree_records):
+        views = Counter(_truth(r)["view"] for r in tree_records)
+        framings = Counter(_truth(r)["framing"] for r in tree_records)
+        assert 0.05 < views["side"] / N_MIX < 0.3
+        assert framings["small"] > 5 and framings["crop"] > 5
+        for rec in tree_records:
+            cam = _truth(rec)["camera"]
+            assert -20.0 <= cam.elevation <= 10.0  # MuJoCo sign: 10 deg below to 20 above.
+
+
+class TestProportionVariants:
+    @staticmethod
+    def _bones(humanoid) -> np.ndarray:
+        kp = humanoid.keypoint_positions(humanoid.neutral_qpos())
+        k = KEYPOINT_INDEX
+        pairs = [("left_hip", "left_knee"), ("left_knee", "left_ankle"),
+                 ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
+                 ("neck", "left_hip")]
+        return np.array([np.linalg.norm(kp[k[a]] - kp[k[b]]) for a, b in pairs])
+
+    def test_variant_zero_is_the_model_as_shipped(self):
+        from humanoid_pose.model import load_humanoid
+
+        shipped = self._bones(load_humanoid())
+        np.testing.assert_allclose(self._bones(_variant("humanoid", 0.1, 0, 640, 480).humanoid),
+                                   shipped, atol=1e-9)
+
+    def test_variants_differ_within_the_jitter(self):
+        base = self._bones(_variant("humanoid", 0.1, 0, 640, 480).humanoid)
+        ratios = np.array([self._bones(_variant("humanoid", 0.1, v, 640, 480).humanoid) / base
+                           for v in (1, 2, 3)])
+        assert np.abs(ratios - 1).max() <= 0.1 + 1e-6  # Lengths within +-10 %.
+        assert np.abs(ratios - 1).max() > 0.01  # And they do vary.
+        # Symmetric: the left and right legs keep equal lengths within a variant.
+        h = _variant("humanoid", 0.1, 2, 640, 480).humanoid
+        kp = h.keypoint_positions(h.neutral_qpos())
+        k = KEYPOINT_INDEX
+        assert np.linalg.norm(kp[k["left_hip"]] - kp[k["left_ankle"]]) == pytest.approx(
+            np.linalg.norm(kp[k["right_hip"]] - kp[k["right_ankle"]]), abs=1e-9)
+
+
+class TestGroundTruth:
+    def test_joint_noise_is_bounded(self, lib, tree_records):
+        cfg = lib.config
+        for rec in tree_records[:60]:
+            t = _truth(rec)
+            if t["group"] != "strong":
+                continue
+            h = _variant(cfg.body_model, cfg.proportion_jitter, t["variant"], cfg.width,
+                         cfg.height).humanoid
+            clean = posture_qpos("tree pose", h, mirrored=t["mirrored"])
+            delta = np.rad2deg(np.abs(t["qpos"][h.qpos_adr] - clean[h.qpos_adr]))
+            assert delta.max() <= cfg.joint_noise_deg + 1e-6
+            assert delta.mean() > 1.0  # Noise is there.
+            lo, hi = h.joint_ranges.T
+            q = t["qpos"][h.qpos_adr]
+            assert np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9)
+
+    def test_bodies_rest_on_the_floor(self, lib, tree_records):
+        cfg = lib.config
+        for rec in tree_records[:40]:
+            t = _truth(rec)
+            if t["group"] == "empty":
+                continue
+            h = _variant(cfg.body_model, cfg.proportion_jitter, t["variant"], cfg.width,
+                         cfg.height).humanoid
+            lowest = h.place_on_floor(t["qpos"], support="seated")[h.root_qpos_adr + 2]
+            assert lowest == pytest.approx(t["qpos"][h.root_qpos_adr + 2], abs=1e-6)
+
+    def test_projection_is_consistent(self, tree_records):
+        for rec in tree_records[:40]:
+            t = _truth(rec)
+            proj = t["projection"]
+            again = t["camera"].projection(proj.width, proj.height).project(t["keypoints_3d"])
+            np.testing.assert_allclose(again, t["keypoints_2d_unclipped"], equal_nan=True)
+            inside = proj.in_frame(t["keypoints_2d_unclipped"])
+            assert np.isnan(t["keypoints_2d"][~inside]).all()
+            assert np.isfinite(t["keypoints_2d"][inside]).all()
+
+    def test_frontal_views_show_the_left_on_image_right(self, tree_records):
+        """Within +-45 deg of the body's front, its left shoulder is right of its right one."""
+        checked = ok = 0
+        for rec in tree_records:
+            t = _truth(rec)
+            if t["group"] == "strong" and t["view"] == "front":
+                px = t["keypoints_2d_unclipped"]
+                checked += 1
+                left, right = KEYPOINT_INDEX["left_shoulder"], KEYPOINT_INDEX["right_shoulder"]
+                ok += px[left, 0] > px[right, 0]
+        assert checked > 50 and ok / checked > 0.95
+
+    def test_person_size_follows_framing(self, tree_records):
+        heights = {"small": [], "full": [], "crop": []}
+        for rec in tree_records:
+            t = _truth(rec)
+            if t["group"] in ("strong", "weak"):
+                heights[t["framing"]].append(t["person_height_px"] / 480)
+        assert max(heights["small"]) < 0.3
+        assert np.median(heights["full"]) > 0.35
+        assert np.median(heights["crop"]) > np.median(heights["full"])
+
+
+@pytest.fixture(scope="module")
+def small_lib() -> RenderedLibrary:
+    return RenderedLibrary(seed=2, width=320, height=240, n_variants=2)
+
+
+@needs_gl
+class TestPixels:
+    def test_shape_and_not_blank(self, small_lib):
+        recs = list(small_lib.search("warrior ii", 6))
+        for rec in recs:
+            img = rec.load()
+            assert img.shape == (240, 320, 3) and img.dtype == np.uint8
+            assert img.std() > 5
+
+    def test_same_record_same_pixels_and_pickles(self, small_lib):
+        rec = small_lib.record("squat", 3)
+        first = rec.load()
+        clone = pickle.loads(pickle.dumps(rec))
+        np.testing.assert_array_equal(clone.load(), first)
+        np.testing.assert_array_equal(RenderedLibrary(seed=2, width=320, height=240,
+                                                      n_variants=2).record("squat", 3).load(),
+                                      first)
+
+    def test_keypoints_fall_on_the_rendered_body(self, small_lib):
+        """Silhouette check: the person's pixels are where an empty render of the same
+        view differs; in-frame projected keypoints (inside the limbs) must lie on them."""
+        import cv2
+
+        on_body = total = 0
+        for rec in small_lib.search("t-pose", 16):
+            t = _truth(rec)
+            if t["group"] == "empty":
+                continue
+            loader = rec.loader
+            empty = LibraryImageLoader(loader.config, dataclasses.replace(loader.spec,
+                                                                          group="empty"))
+            diff = np.abs(rec.load().astype(int) - empty().astype(int)).sum(-1) > 12
+            mask = cv2.dilate(diff.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+            for x, y in t["keypoints_2d"]:
+                if np.isfinite(x):
+                    total += 1
+                    on_body += bool(mask[int(round(y)), int(round(x))])
+            # And the silhouette sits in the projected keypoint box, grown by a limb width.
+            ys, xs = np.nonzero(diff)
+            if len(xs) > 50 and t["framing"] != "crop":
+                x0, y0, x1, y1 = t["bbox_px"]
+                grow = 0.25 * t["person_height_px"] + 6
+                assert x0 - grow <= np.percentile(xs, 2) and np.percentile(xs, 98) <= x1 + grow
+                assert y0 - grow <= np.percentile(ys, 2) and np.percentile(ys, 98) <= y1 + grow
+        assert total > 100
+        assert on_body / total > 0.97
+
+    def test_empty_frames_show_no_person(self, small_lib):
+        rec = next(r for r in small_lib.search("squat", 60) if _truth(r)["group"] == "empty")
+        spec = rec.loader.spec
+        person = LibraryImageLoader(rec.loader.config, dataclasses.replace(spec, group="outlier"))
+        # Rendering the same spec with the body shown changes pixels; empty equals itself.
+        assert not np.array_equal(person(), rec.load())
