@@ -1,0 +1,570 @@
+"""The extraction stage: image records -> pose database, on one machine or a cluster.
+
+:func:`extract_poses` streams records through an :class:`Executor` whose workers
+each hold one estimator, and writes every result to a :class:`PoseDatabase` from
+the calling process, committing every ``batch_size`` results.
+
+Content hash (the database key): ``record.metadata["content_hash"]`` when the
+source provides one (e.g. from annotations or a render spec), else the SHA-256 of
+the decoded pixels (:func:`~humanoid_pose.sources.base.content_hash`), computed in
+the worker that loads them, so the pixels never travel. Pixels rather than encoded
+bytes, because every source produces pixels and only some have bytes. Work is
+skipped before any loading when the record itself, ``(source, id)``, is already
+in the database for this estimator; and after loading, before estimation, when
+the worker can read the database file and the pixels' hash is already there (the
+same picture under another name).
+
+Records whose metadata carries ``"detections"`` (a sequence of
+:class:`~humanoid_pose.estimation.PoseDetection`, e.g. COCO annotations) are
+stored as they are, without loading or estimating, under the estimator name
+:data:`ANNOTATION_ESTIMATOR` and the version ``metadata["annotation_version"]``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import copy
+import logging
+import multiprocessing
+import os
+import re
+import threading
+import time
+import uuid
+from collections import Counter
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from humanoid_pose.errors import HumanoidPoseError
+from humanoid_pose.estimation import PoseDetection, PoseEstimator, validate_image
+from humanoid_pose.posedb import (
+    STATUS_NO_PERSON,
+    STATUS_OK,
+    STATUS_SKIPPED,
+    PoseDatabase,
+    StoredResult,
+    open_read_only,
+    unloadable_hash,
+)
+from humanoid_pose.sources.base import ImageRecord, UnreadableImageError, content_hash
+
+__all__ = [
+    "ANNOTATION_ESTIMATOR",
+    "DETECTIONS_KEY",
+    "CONTENT_HASH_KEY",
+    "ANNOTATION_VERSION_KEY",
+    "ExtractionSummary",
+    "Executor",
+    "WorkerTask",
+    "LocalExecutor",
+    "DaskExecutor",
+    "extract_poses",
+]
+
+logger = logging.getLogger(__name__)
+
+ANNOTATION_ESTIMATOR = "annotation"
+"""Estimator name under which records' ready-made detections are stored."""
+DETECTIONS_KEY = "detections"
+"""Metadata key of a record's ready-made detections (a sequence of PoseDetection)."""
+CONTENT_HASH_KEY = "content_hash"
+"""Metadata key of a content hash the source computed itself."""
+ANNOTATION_VERSION_KEY = "annotation_version"
+"""Metadata key of the version ready-made detections are stored under."""
+
+_OBJECT_REPR = re.compile(r" ?<[\w.]+ object at 0x[0-9a-fA-F]+>")  # Noise in PIL's messages.
+_DEFAULT_BATCH = 32  # Results per commit: a crash loses at most this many.
+_IN_FLIGHT_PER_WORKER = 4  # Futures queued per worker: keeps workers busy, memory bounded.
+
+
+@dataclass(frozen=True)
+class ExtractionSummary:
+    """What :func:`extract_poses` did.
+
+    Every record is counted once in ``estimated``, ``cached``, ``annotated`` or
+    ``skipped`` (how it was handled this run), and once in ``with_person``,
+    ``no_person`` or ``skipped`` (its outcome, also for cached records).
+
+    Attributes:
+        total: Records seen.
+        estimated: Records the estimator ran on this run.
+        cached: Records answered from the database (done before, maybe under
+            another record with the same content).
+        annotated: Records stored from their ready-made detections.
+        with_person: Records with at least one person.
+        no_person: Records where nobody was found.
+        skipped: Records that could not be loaded or estimated (new or cached).
+        skip_reasons: Number of skipped records per reason kind.
+        estimator: Name of the estimator.
+        version: Its version.
+        seconds: Wall-clock time of the run in [s].
+    """
+
+    total: int
+    estimated: int
+    cached: int
+    annotated: int
+    with_person: int
+    no_person: int
+    skipped: int
+    skip_reasons: Mapping[str, int] = field(default_factory=dict)
+    estimator: str = ""
+    version: str = ""
+    seconds: float = 0.0
+
+    def __str__(self) -> str:
+        reasons = ", ".join(f"{k}: {v}" for k, v in sorted(self.skip_reasons.items()))
+        return (
+            f"{self.total} images: {self.estimated} estimated, {self.cached} cached, "
+            f"{self.annotated} annotated; {self.with_person} with a person, {self.no_person} "
+            f"without, {self.skipped} skipped{f' ({reasons})' if reasons else ''}; "
+            f"{self.seconds:.1f} s"
+        )
+
+
+class WorkerTask(Protocol):
+    """Picklable work an executor runs: ``setup()`` once per worker, then calls."""
+
+    def setup(self) -> None:
+        """Create the worker's state (e.g. its estimator)."""
+        ...
+
+    def __call__(self, item: Any) -> Any:
+        """Process one item in the worker."""
+        ...
+
+    def teardown(self) -> None:
+        """Release the worker's state."""
+        ...
+
+
+class Executor(Protocol):
+    """Runs a :class:`WorkerTask` over a stream of items, yielding results as they finish.
+
+    Implementations keep at most ``max_in_flight`` items queued, so an endless
+    stream costs bounded memory.
+    """
+
+    workers: int
+
+    def map_unordered(
+        self, task: WorkerTask, items: Iterable[Any], max_in_flight: int | None = None
+    ) -> Iterator[Any]:
+        """Yield ``task(item)`` for every item, in completion order."""
+        ...
+
+
+# -- local executor ------------------------------------------------------------------
+
+_WORKER_TASK: WorkerTask | None = None
+
+
+def _init_worker(task: WorkerTask) -> None:
+    global _WORKER_TASK
+    task.setup()
+    _WORKER_TASK = task
+
+
+def _call_worker(item: Any) -> Any:
+    return _WORKER_TASK(item)
+
+
+class LocalExecutor:
+    """A process pool on this machine, one task state (estimator) per process.
+
+    Args:
+        workers: Number of worker processes; 0 runs everything in the calling
+            process (no pickling, handy for debugging); None uses every core.
+        start_method: multiprocessing start method. ``"spawn"`` by default: MediaPipe
+            runs threads, and forking a process that holds them is unsafe.
+    """
+
+    def __init__(self, workers: int | None = None, *, start_method: str = "spawn") -> None:
+        if workers is None:
+            workers = os.cpu_count() or 1
+        if workers < 0:
+            raise ValueError(f"workers must be >= 0. Got {workers}.")
+        self.workers = int(workers)
+        self.start_method = start_method
+
+    def __repr__(self) -> str:
+        return f"LocalExecutor(workers={self.workers})"
+
+    def map_unordered(
+        self, task: WorkerTask, items: Iterable[Any], max_in_flight: int | None = None
+    ) -> Iterator[Any]:
+        if self.workers == 0:
+            task.setup()
+            try:
+                for item in items:
+                    yield task(item)
+            finally:
+                task.teardown()
+            return
+        limit = max_in_flight or _IN_FLIGHT_PER_WORKER * self.workers
+        pool = cf.ProcessPoolExecutor(
+            self.workers,
+            mp_context=multiprocessing.get_context(self.start_method),
+            initializer=_init_worker,
+            initargs=(task,),
+        )
+        try:
+            pending: set[cf.Future] = set()
+            for item in items:
+                pending.add(pool.submit(_call_worker, item))
+                if len(pending) >= limit:
+                    done, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+                    for fut in done:
+                        yield fut.result()
+            for fut in cf.as_completed(pending):
+                yield fut.result()
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+# -- Dask executor -------------------------------------------------------------------
+
+_DASK_STATE: dict[tuple[str, int], WorkerTask] = {}
+_DASK_LOCK = threading.Lock()
+
+
+def _dask_call(token: str, task: WorkerTask, item: Any) -> Any:
+    # One task state per worker thread (estimators are not thread-safe), made on its
+    # first item of this run.
+    key = (token, threading.get_ident())
+    state = _DASK_STATE.get(key)
+    if state is None:
+        state = copy.copy(task)
+        state.setup()
+        with _DASK_LOCK:
+            for old in [k for k in _DASK_STATE if k[0] != token]:  # Earlier runs' estimators.
+                _DASK_STATE.pop(old).teardown()
+            _DASK_STATE[key] = state
+    return state(item)
+
+
+class DaskExecutor:
+    """Runs the extraction on a Dask cluster (``pip install 'humanoid-pose[distributed]'``).
+
+    Each Dask worker process builds one task state (estimator) on its first item
+    and keeps it. Records travel to the workers pickled, so their loaders must
+    work there (paths on a shared filesystem, URLs); results come back to the
+    caller, which alone writes the pose database.
+
+    Args:
+        address_or_client: A scheduler address (``"tcp://host:8786"``) or a
+            ``distributed.Client``.
+        timeout: How long to wait for the scheduler in [s].
+
+    Raises:
+        HumanoidPoseError: When dask.distributed is not installed.
+        OSError: When no scheduler answers at the address in time.
+    """
+
+    def __init__(self, address_or_client: Any, *, timeout: float = 30.0) -> None:
+        try:
+            import distributed
+        except ImportError as exc:
+            raise HumanoidPoseError(
+                "DaskExecutor needs dask.distributed: pip install 'humanoid-pose[distributed]'."
+            ) from exc
+        self._distributed = distributed
+        if isinstance(address_or_client, distributed.Client):
+            self.client = address_or_client
+            self._owns_client = False
+        else:
+            self.client = distributed.Client(address_or_client, timeout=timeout)
+            self._owns_client = True
+
+    @property
+    def workers(self) -> int:
+        return max(1, sum(self.client.nthreads().values()))
+
+    def __repr__(self) -> str:
+        return f"DaskExecutor({self.client.scheduler.address!r}, workers={self.workers})"
+
+    def close(self) -> None:
+        """Close the client if this executor opened it."""
+        if self._owns_client:
+            self.client.close()
+
+    def map_unordered(
+        self, task: WorkerTask, items: Iterable[Any], max_in_flight: int | None = None
+    ) -> Iterator[Any]:
+        limit = max_in_flight or _IN_FLIGHT_PER_WORKER * self.workers
+        token = uuid.uuid4().hex
+        [task_future] = self.client.scatter([task], broadcast=True)
+        pending = set()
+        try:
+            for item in items:
+                pending.add(self.client.submit(_dask_call, token, task_future, item, pure=False))
+                if len(pending) >= limit:
+                    done, pending = self._distributed.wait(pending, return_when="FIRST_COMPLETED")
+                    for fut in done:
+                        yield fut.result()
+            for fut in self._distributed.as_completed(pending):
+                yield fut.result()
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+
+# -- the extraction task -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Outcome:
+    index: int
+    content_hash: str
+    status: str
+    detections: tuple[PoseDetection, ...] = ()
+    image_size: tuple[int, int] | None = None
+    seconds: float = 0.0
+    estimated: bool = False
+    cached: bool = False
+
+
+class _ExtractTask:
+    """Load, hash, (look up), estimate. Runs in the workers."""
+
+    def __init__(
+        self, estimator_factory: Callable[[], PoseEstimator], db_path: str | None,
+        name: str, version: str,
+    ) -> None:
+        self.estimator_factory = estimator_factory
+        self.db_path = db_path
+        self.name = name
+        self.version = version
+        self._estimator: PoseEstimator | None = None
+        self._db = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_estimator": None, "_db": None}
+
+    def setup(self) -> None:
+        if self._estimator is None:
+            self._estimator = self.estimator_factory()
+        if self.db_path is not None and Path(self.db_path).exists():
+            try:
+                self._db = open_read_only(self.db_path)
+            except Exception:  # Not reachable from this worker: estimate everything.
+                self._db = None
+
+    def teardown(self) -> None:
+        if self._estimator is not None:
+            self._estimator.close()
+        if self._db is not None:
+            self._db.close()
+        self._estimator = self._db = None
+
+    def adopt(self, estimator: PoseEstimator) -> None:
+        """Use an estimator already built (in-process runs need not build another)."""
+        self._estimator = estimator
+
+    def _known(self, content_hash: str) -> str | None:
+        if self._db is None:
+            return None
+        try:
+            row = self._db.execute(
+                "SELECT status FROM results WHERE content_hash=? AND estimator=? AND version=?",
+                (content_hash, self.name, self.version),
+            ).fetchone()
+        except Exception:
+            return None
+        return None if row is None else row[0]
+
+    def __call__(self, item: tuple[int, ImageRecord]) -> _Outcome:
+        index, record = item
+        start = time.perf_counter()
+        try:
+            image = validate_image(record.load(), name=f"image of {record.id!r}")
+        except Exception as exc:  # Any failure to produce pixels is a skip, never a crash.
+            return _Outcome(index, unloadable_hash(record.source, record.id),
+                            _skip_status("load", exc), seconds=time.perf_counter() - start)
+        digest = record.metadata.get(CONTENT_HASH_KEY) or content_hash(image)
+        known = self._known(digest)
+        if known is not None:
+            return _Outcome(index, digest, known, cached=True)
+        size = (image.shape[1], image.shape[0])
+        try:
+            detections = tuple(self._estimator.estimate(image))
+        except Exception as exc:
+            return _Outcome(index, digest, _skip_status("estimate", exc), image_size=size,
+                            seconds=time.perf_counter() - start, estimated=True)
+        status = STATUS_OK if detections else STATUS_NO_PERSON
+        return _Outcome(index, digest, status, detections, size,
+                        time.perf_counter() - start, estimated=True)
+
+
+def _skip_status(stage: str, exc: BaseException) -> str:
+    if isinstance(exc, UnreadableImageError):
+        kind = "unreadable image"
+    elif isinstance(exc, HumanoidPoseError):
+        kind = f"{stage} failed"
+    else:  # Not one of ours: keep the type, it points at a bug or an odd file.
+        kind = f"{stage} failed ({type(exc).__name__})"
+    message = " ".join(_OBJECT_REPR.sub("", str(exc)).split()) or type(exc).__name__
+    return f"{STATUS_SKIPPED}: {kind}: {message}"
+
+
+def _skip_kind(status: str) -> str:
+    return status[len(STATUS_SKIPPED) + 2 :].split(":", 1)[0]
+
+
+def _estimator_identity(estimator: PoseEstimator) -> tuple[str, str]:
+    name, version = getattr(estimator, "name", None), getattr(estimator, "version", None)
+    if not isinstance(name, str) or not isinstance(version, str) or not name:
+        raise HumanoidPoseError(
+            f"{estimator!r} is not a PoseEstimator: it needs str attributes name and version."
+        )
+    return name, version
+
+
+def extract_poses(
+    records: Iterable[ImageRecord],
+    estimator_factory: Callable[[], PoseEstimator],
+    db: PoseDatabase,
+    *,
+    executor: Executor | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+    tag: str | None = None,
+    batch_size: int = _DEFAULT_BATCH,
+    retry_skipped: bool = False,
+) -> ExtractionSummary:
+    """Estimate the poses of image records into the pose database, skipping work done.
+
+    Args:
+        records: The images, e.g. ``source.search(query, limit)``; consumed lazily.
+        estimator_factory: Picklable callable building a :class:`PoseEstimator`,
+            e.g. ``BlazePoseEstimator`` or ``functools.partial(BlazePoseEstimator,
+            max_people=3)``. Called once here (for its name and version) and once
+            per worker.
+        db: Where results go; only this process writes to it.
+        executor: Where to run; by default ``LocalExecutor(workers)``.
+        workers: Worker processes of the default executor (None: every core).
+        progress: Show a tqdm progress bar.
+        tag: Search query to tag the records with (see :meth:`PoseDatabase.query`).
+        batch_size: Results per commit.
+        retry_skipped: Process records again that were skipped before (e.g. after
+            a network failure) instead of counting them as done.
+
+    Worker processes are started with ``spawn``, which re-imports the calling
+    script's main module: call this from under ``if __name__ == "__main__":``.
+
+    Returns:
+        The :class:`ExtractionSummary`.
+
+    Raises:
+        HumanoidPoseError: When the factory does not build a valid estimator.
+    """
+    from tqdm.auto import tqdm
+
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1. Got {batch_size}.")
+    start = time.perf_counter()
+    executor = executor if executor is not None else LocalExecutor(workers)
+    probe = estimator_factory()
+    name, version = _estimator_identity(probe)
+    task = _ExtractTask(estimator_factory, str(db.path), name, version)
+    if isinstance(executor, LocalExecutor) and executor.workers == 0:
+        task.adopt(probe)  # Runs here: use the probe, closed by the task's teardown.
+    else:
+        probe.close()
+    counts: Counter[str] = Counter()
+    reasons: Counter[str] = Counter()
+    pending_records: dict[int, ImageRecord] = {}
+    since_commit = 0
+
+    def outcome(status: str) -> None:
+        if status == STATUS_OK:
+            counts["with_person"] += 1
+        elif status == STATUS_NO_PERSON:
+            counts["no_person"] += 1
+        else:
+            counts["skipped"] += 1
+            reasons[_skip_kind(status)] += 1
+
+    def to_do() -> Iterator[tuple[int, ImageRecord]]:
+        nonlocal since_commit
+        for index, record in enumerate(records):
+            counts["total"] += 1
+            detections = record.metadata.get(DETECTIONS_KEY)
+            if detections is not None:
+                _store_annotated(db, record, detections, tag)
+                counts["annotated"] += 1
+                outcome(STATUS_OK if detections else STATUS_NO_PERSON)
+                since_commit += 1
+                bar.update()
+                continue
+            done = db.record_status(record.source, record.id, name, version)
+            if done is not None and not (retry_skipped and done[1].startswith(STATUS_SKIPPED)):
+                if tag is not None:
+                    db.add_record(record.provenance(), done[0], tag)
+                counts["cached"] += 1
+                outcome(done[1])
+                bar.update()
+                continue
+            pending_records[index] = record
+            yield index, record
+
+    total = len(records) if hasattr(records, "__len__") else None
+    bar = tqdm(total=total, disable=not progress, unit="img", desc=f"{name} poses")
+    try:
+        for out in executor.map_unordered(task, to_do()):
+            record = pending_records.pop(out.index)
+            if out.status.startswith(STATUS_SKIPPED):
+                logger.warning("Skipped %s %r: %s", record.source, record.id, out.status)
+            if out.cached:
+                counts["cached"] += 1
+            elif out.estimated or out.status.startswith(STATUS_SKIPPED):
+                if out.estimated:
+                    counts["estimated"] += 1
+                db.add_result(StoredResult(out.content_hash, name, version, out.status,
+                                           out.image_size, out.detections, out.seconds))
+            db.add_record(record.provenance(), out.content_hash, tag)
+            outcome(out.status)
+            since_commit += 1
+            if since_commit >= batch_size:
+                db.commit()
+                since_commit = 0
+            bar.update()
+    finally:
+        db.commit()
+        bar.close()
+    summary = ExtractionSummary(
+        total=counts["total"],
+        estimated=counts["estimated"],
+        cached=counts["cached"],
+        annotated=counts["annotated"],
+        with_person=counts["with_person"],
+        no_person=counts["no_person"],
+        skipped=counts["skipped"],
+        skip_reasons=dict(reasons),
+        estimator=name,
+        version=version,
+        seconds=time.perf_counter() - start,
+    )
+    logger.info("Extraction: %s", summary)
+    return summary
+
+
+def _store_annotated(
+    db: PoseDatabase, record: ImageRecord, detections: Iterable[PoseDetection], tag: str | None
+) -> None:
+    detections = tuple(detections)
+    for det in detections:
+        if not isinstance(det, PoseDetection):
+            raise HumanoidPoseError(
+                f"Record {record.id!r}: metadata[{DETECTIONS_KEY!r}] must hold PoseDetection "
+                f"objects. Got {type(det).__name__}."
+            )
+    digest = record.metadata.get(CONTENT_HASH_KEY) or unloadable_hash(record.source, record.id)
+    version = str(record.metadata.get(ANNOTATION_VERSION_KEY, record.source))
+    size = detections[0].image_size if detections else record.metadata.get("image_size")
+    status = STATUS_OK if detections else STATUS_NO_PERSON
+    db.add_result(StoredResult(digest, ANNOTATION_ESTIMATOR, version, status,
+                               None if size is None else tuple(size), detections))
+    db.add_record(record.provenance(), digest, tag)

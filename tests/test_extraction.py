@@ -1,0 +1,316 @@
+"""Tests of humanoid_pose.extraction: skips, caching, resuming after SIGKILL, the
+local process pool and the Dask executor."""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from humanoid_pose.errors import HumanoidPoseError
+from humanoid_pose.estimation import BlazePoseEstimator, PoseDetection
+from humanoid_pose.extraction import (
+    ANNOTATION_ESTIMATOR,
+    DETECTIONS_KEY,
+    DaskExecutor,
+    LocalExecutor,
+    extract_poses,
+)
+from humanoid_pose.posedb import PoseDatabase, open_read_only
+from humanoid_pose.sources.base import ImageRecord, content_hash
+from humanoid_pose.sources.folder import FileLoader, LocalFolderSource
+from tests.test_folder_source import write_bad_files
+from tests.utils import STANDING_2D
+
+REPO = Path(__file__).resolve().parents[1]
+_FAST = functools.partial(BlazePoseEstimator, small_person_search=False)
+
+
+class LoggingEstimator:
+    """BlazePose that appends the content hash of every image it estimates to a file."""
+
+    def __init__(self, log_path: str, delay: float = 0.0) -> None:
+        self._inner = BlazePoseEstimator(small_person_search=False)
+        self.name = self._inner.name
+        self.version = self._inner.version
+        self._log = open(log_path, "a", buffering=1)  # noqa: SIM115  closed in close()
+        self._delay = delay
+
+    def estimate(self, image_rgb):
+        self._log.write(content_hash(image_rgb) + "\n")  # Line-buffered: survives SIGKILL.
+        time.sleep(self._delay)
+        return self._inner.estimate(image_rgb)
+
+    def close(self):
+        self._inner.close()
+        self._log.close()
+
+
+def _variants(real_people_dir: Path, folder: Path, copies: int) -> list[Path]:
+    """Distinct JPEGs from the photographs: flipped and shrunk copies."""
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for path in sorted(real_people_dir.glob("*.jpg")):
+        image = cv2.imread(str(path))
+        for k in range(copies):
+            img = image[:, ::-1] if k % 2 else image
+            if k >= 2:
+                img = cv2.resize(img, None, fx=0.6, fy=0.6, interpolation=cv2.INTER_AREA)
+            dst = folder / f"{path.stem}_{k}.jpg"
+            cv2.imwrite(str(dst), img)
+            out.append(dst)
+    return out
+
+
+def _pixel_hash(path: Path) -> str:
+    return content_hash(FileLoader(str(path))())
+
+
+@pytest.fixture(scope="module")
+def photo_folder(real_people_dir, tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("photos")
+    _variants(real_people_dir, root / "walking", 2)
+    good = next(iter(sorted(real_people_dir.glob("*.jpg")))).read_bytes()
+    write_bad_files(root / "walking", good)
+    return root
+
+
+def test_skips_logged_and_cached(photo_folder, tmp_path, caplog):
+    src = LocalFolderSource(photo_folder)
+    db = PoseDatabase(tmp_path / "poses.sqlite")
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.extraction"):
+        summary = extract_poses(src.search("walking", 100), _FAST, db, workers=0,
+                                progress=False, tag="walking")
+    assert summary.total == 18
+    assert summary.estimated == 12 and summary.with_person == 12 and summary.cached == 0
+    assert summary.skipped == 6 and summary.skip_reasons == {"unreadable image": 6}
+    for name in ("empty.jpg", "truncated.jpg", "garbage.jpg", "html.png", "bomb.png",
+                 "huge.png"):
+        [line] = [r.getMessage() for r in caplog.records if name in r.getMessage()]
+        assert "skipped: unreadable image" in line
+    assert "object at 0x" not in caplog.text
+    poses = db.query(tag="walking")
+    assert len(poses) == 12 and np.isfinite(poses.keypoints).all()
+    assert sorted(poses.record_ids) == sorted(
+        f"walking/{p.name}" for p in (photo_folder / "walking").glob("pose2sim*.jpg"))
+    # A rerun estimates nothing and reports the same outcomes.
+    again = extract_poses(src.search("walking", 100), _FAST, db, workers=0, progress=False)
+    assert (again.estimated, again.cached, again.with_person, again.skipped) == (0, 18, 12, 6)
+    assert again.skip_reasons == {"unreadable image": 6}
+    # Skipped images are retried on request (still unreadable).
+    retry = extract_poses(src.search("walking", 100), _FAST, db, workers=0, progress=False,
+                          retry_skipped=True)
+    assert (retry.estimated, retry.cached, retry.skipped) == (0, 12, 6)
+    db.close()
+
+
+def test_same_content_under_another_name_is_not_estimated_again(real_people_dir, tmp_path):
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    photo = sorted(real_people_dir.glob("*.jpg"))[0].read_bytes()
+    for name in ("a.jpg", "b.jpg", "c.jpg"):
+        (folder / name).write_bytes(photo)
+    log = tmp_path / "log.txt"
+    db = PoseDatabase(tmp_path / "p.sqlite")
+    summary = extract_poses(LocalFolderSource(folder).search("", 10),
+                            functools.partial(LoggingEstimator, str(log)), db, workers=0,
+                            progress=False, batch_size=1)
+    assert (summary.estimated, summary.cached, summary.with_person) == (1, 2, 3)
+    assert len(log.read_text().split()) == 1
+    assert len(db) == 1 and len(db.query(source="folder", record_ids=["c.jpg"])) == 1
+    db.close()
+
+
+def test_annotated_records_skip_estimation(tmp_path):
+    det = PoseDetection(STANDING_2D, np.ones(14), (100, 200), None, 1.0, "annotation")
+    records = [
+        ImageRecord("a", "coco", FileLoader(str(tmp_path / "missing.jpg")),
+                    metadata={DETECTIONS_KEY: (det,), "content_hash": "coco:a",
+                              "annotation_version": "v1"}),
+        ImageRecord("b", "coco", FileLoader(str(tmp_path / "missing.jpg")),
+                    metadata={DETECTIONS_KEY: (), "content_hash": "coco:b"}),
+    ]
+    db = PoseDatabase(tmp_path / "p.sqlite")
+    summary = extract_poses(records, _FAST, db, workers=0, progress=False, tag="t")
+    assert (summary.annotated, summary.estimated, summary.with_person, summary.no_person) == (
+        2, 0, 1, 1)
+    poses = db.query(estimator=ANNOTATION_ESTIMATOR, tag="t")
+    np.testing.assert_array_equal(poses.keypoints[0], STANDING_2D)
+    assert db.status("coco:b", ANNOTATION_ESTIMATOR, "coco") == "no_person"
+    bad = [ImageRecord("c", "coco", FileLoader("x"), metadata={DETECTIONS_KEY: ("nope",)})]
+    with pytest.raises(HumanoidPoseError, match="PoseDetection"):
+        extract_poses(bad, _FAST, db, workers=0, progress=False)
+    db.close()
+
+
+class _NotAnEstimator:
+    def close(self):
+        pass
+
+
+def test_factory_must_build_an_estimator(tmp_path):
+    with PoseDatabase(tmp_path / "p.sqlite") as db, pytest.raises(HumanoidPoseError,
+                                                                   match="name and version"):
+        extract_poses([], _NotAnEstimator, db, workers=0, progress=False)
+
+
+class _Square:
+    """A picklable worker task for executor tests."""
+
+    def setup(self):
+        self.pid = os.getpid()
+
+    def __call__(self, item):
+        return item * item, self.pid
+
+    def teardown(self):
+        pass
+
+
+def test_local_executor_bounded_and_parallel():
+    pulled = []
+
+    def items():
+        for i in range(40):
+            pulled.append(i)
+            yield i
+
+    results = []
+    for value, _pid in LocalExecutor(2).map_unordered(_Square(), items(), max_in_flight=3):
+        results.append(value)
+        # Never more than max_in_flight items taken from the stream beyond those done.
+        assert len(pulled) - len(results) <= 3
+    assert sorted(results) == [i * i for i in range(40)]
+    pids = {pid for _, pid in LocalExecutor(2).map_unordered(_Square(), range(20))}
+    assert os.getpid() not in pids and 1 <= len(pids) <= 2
+    assert [v for v, _ in LocalExecutor(0).map_unordered(_Square(), range(3))] == [0, 1, 4]
+    with pytest.raises(ValueError):
+        LocalExecutor(-1)
+
+
+def _results(db: PoseDatabase) -> dict:
+    q = db.query()
+    return {h: (kp, c) for h, kp, c in zip(q.content_hashes, q.keypoints, q.confidence)}
+
+
+@pytest.mark.slow
+def test_process_pool_and_dask_match_in_process(photo_folder, tmp_path):
+    """The same database from the in-process run, a 2-process pool and a Dask
+    LocalCluster with 2 worker processes (keypoints equal within 1e-6 px)."""
+    distributed = pytest.importorskip("distributed")
+    src = LocalFolderSource(photo_folder)
+    dbs = {}
+    for name in ("serial", "pool", "dask"):
+        db = PoseDatabase(tmp_path / f"{name}.sqlite")
+        if name == "serial":
+            summary = extract_poses(src.search("walking", 100), _FAST, db, workers=0,
+                                    progress=False)
+        elif name == "pool":
+            summary = extract_poses(src.search("walking", 100), _FAST, db, workers=2,
+                                    progress=False)
+        else:
+            with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                          dashboard_address=None) as cluster, \
+                    distributed.Client(cluster) as client:
+                executor = DaskExecutor(client)
+                summary = extract_poses(src.search("walking", 100), _FAST, db,
+                                        executor=executor, progress=False)
+                assert executor.workers == 2
+        assert (summary.estimated, summary.with_person, summary.skipped) == (12, 12, 6), name
+        dbs[name] = db
+    reference = _results(dbs["serial"])
+    assert len(reference) == 12
+    for name in ("pool", "dask"):
+        got = _results(dbs[name])
+        assert got.keys() == reference.keys()
+        for h, (kp, conf) in reference.items():
+            np.testing.assert_allclose(got[h][0], kp, atol=1e-6, err_msg=name)
+            np.testing.assert_allclose(got[h][1], conf, atol=1e-6, err_msg=name)
+        assert dbs[name].counts() == dbs["serial"].counts()
+    for db in dbs.values():
+        db.close()
+
+
+def test_dask_executor_needs_a_scheduler():
+    pytest.importorskip("distributed")
+    with pytest.raises(OSError):
+        DaskExecutor("tcp://127.0.0.1:1", timeout=1)  # Nothing listens there.
+
+
+_KILLED_RUN = textwrap.dedent(
+    """
+    import functools, sys
+    sys.path.insert(0, {repo!r})
+    from humanoid_pose.extraction import extract_poses
+    from humanoid_pose.posedb import PoseDatabase
+    from humanoid_pose.sources.folder import LocalFolderSource
+    from tests.test_extraction import LoggingEstimator
+
+    if __name__ == "__main__":
+        folder, db_path, log = sys.argv[1:]
+        db = PoseDatabase(db_path)
+        extract_poses(LocalFolderSource(folder).search("", 1000),
+                      functools.partial(LoggingEstimator, log, 0.05), db, workers=0,
+                      progress=False, batch_size=3)
+    """
+)
+
+
+@pytest.mark.slow
+def test_killed_extraction_resumes_without_estimating_twice(real_people_dir, tmp_path):
+    images = _variants(real_people_dir, tmp_path / "imgs", 4)
+    all_hashes = {_pixel_hash(p) for p in images}
+    assert len(all_hashes) == 24
+    script = tmp_path / "run.py"
+    script.write_text(_KILLED_RUN.format(repo=str(REPO)))
+    db_path, log1 = tmp_path / "p.sqlite", tmp_path / "log1.txt"
+    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path / "imgs"), str(db_path),
+                             str(log1)], cwd=REPO, stderr=subprocess.DEVNULL)
+    committed: set[str] = set()
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if db_path.exists():
+                try:
+                    con = open_read_only(db_path)
+                    committed = {h for (h,) in con.execute("SELECT content_hash FROM results")}
+                    con.close()
+                except Exception:  # Schema not created yet.
+                    committed = set()
+                if len(committed) >= 6:
+                    break
+            time.sleep(0.02)
+        assert proc.poll() is None, "the run ended before it could be killed"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    con = open_read_only(db_path)
+    committed = {h for (h,) in con.execute("SELECT content_hash FROM results")}
+    con.close()
+    first_run = set(log1.read_text().split())
+    assert 6 <= len(committed) < 24
+    assert committed <= first_run
+    log2 = tmp_path / "log2.txt"
+    db = PoseDatabase(db_path)
+    summary = extract_poses(LocalFolderSource(tmp_path / "imgs").search("", 1000),
+                            functools.partial(LoggingEstimator, str(log2)), db, workers=0,
+                            progress=False)
+    second_run = log2.read_text().split()
+    assert len(second_run) == len(set(second_run))
+    assert not committed & set(second_run), "an image committed before the kill ran again"
+    assert committed | set(second_run) == all_hashes
+    assert summary.cached == len(committed) and summary.estimated == 24 - len(committed)
+    assert db.counts() == {"ok": 24} and len(db.query()) == 24
+    db.close()
