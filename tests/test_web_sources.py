@@ -130,7 +130,8 @@ def test_openverse_pages_to_the_limit_and_deduplicates(web, tmp_path, caplog, wo
     # 10 (over the pixel cap).
     assert [r.id for r in records] == [f"uuid-{i:02d}" for i in (0, 1, 2, 4, 6, 9, 11)]
     assert len({r.url for r in records}) == len(records)
-    hashes = [r.metadata["content_hash"] for r in records]
+    hashes = [r.metadata["bytes_sha256"] for r in records]
+    assert all("content_hash" not in r.metadata for r in records)  # The db hashes pixels.
     assert len(set(hashes)) == len(records)
     assert hashes[1] == content_hash(IMAGES[1])
     assert web.hits["/v1/images/"] == 3  # All pages, each once.

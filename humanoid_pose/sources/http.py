@@ -896,7 +896,9 @@ def unique_records(
     it without a second download); a record whose bytes equal an earlier one's
     (SHA-256, :func:`~humanoid_pose.sources.base.content_hash` of the encoded
     bytes) is skipped, and one whose download fails is skipped with a logged
-    warning. Kept records carry ``metadata["content_hash"]``. Without it, only
+    warning. Kept records carry ``metadata["bytes_sha256"]`` (named apart from
+    the extraction stage's ``content_hash`` key, which hashes decoded pixels so
+    that equal pictures from any source share one database row). Without it, only
     URLs are compared here and nothing is downloaded; the pose database, keyed by
     content hash, still estimates equal images once.
 
@@ -945,7 +947,7 @@ def unique_records(
             )
             continue
         seen_hashes[outcome] = record.url or ""
-        yield replace(record, metadata={**record.metadata, "content_hash": outcome})
+        yield replace(record, metadata={**record.metadata, "bytes_sha256": outcome})
         count += 1
         if count >= limit:
             return

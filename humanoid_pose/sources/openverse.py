@@ -151,7 +151,7 @@ class OpenverseSource:
             2.0"`` form), attribution, and metadata ``title``, ``creator``,
             ``creator_url``, ``landing_page``, ``license_url``, ``provider``,
             ``width``, ``height``, ``filetype``, ``query``, ``rank`` (and
-            ``content_hash`` with ``dedupe_content``).
+            ``bytes_sha256`` with ``dedupe_content``).
 
         Raises:
             InvalidQueryError: Empty query or bad limit.

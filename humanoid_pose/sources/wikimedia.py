@@ -168,7 +168,7 @@ class WikimediaSource:
             from ``LicenseShortName`` (``"unknown"`` without one), attribution, and
             metadata ``title``, ``description_url``, ``original_url``, ``mime``,
             ``width``, ``height``, ``artist``, ``credit``, ``license_url``,
-            ``description``, ``query``, ``rank`` (and ``content_hash`` with
+            ``description``, ``query``, ``rank`` (and ``bytes_sha256`` with
             ``dedupe_content``).
 
         Raises:
