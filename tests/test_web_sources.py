@@ -394,7 +394,7 @@ def test_wikimedia_pages_with_continue_and_keeps_only_images(web, tmp_path, capl
     offsets = [q.get("gsroffset") for p, q, _ in web.log if p == "/w/api.php"]
     assert offsets == [None, "4", "8"]
     first = web.log[0][1]
-    assert first["gsrsearch"] == "tree pose" and first["iiurlwidth"] == "64"
+    assert first["gsrsearch"] == "tree pose filetype:bitmap" and first["iiurlwidth"] == "64"
     assert "video/webm is not an image" in caplog.text
     assert "application/pdf is not an image" in caplog.text
     assert "without a raster thumbnail" in caplog.text
@@ -435,8 +435,9 @@ def test_wikimedia_limit_stops_batches_and_cache_resumes(web, tmp_path):
 
 def test_wikimedia_original_files_only_when_no_thumbnails(web, tmp_path):
     serve_commons(web)
-    records = list(wikimedia(web, tmp_path, thumb_width=None, dedupe_content=False)
-                   .search("tree pose", limit=50))
+    source = wikimedia(web, tmp_path, thumb_width=None, dedupe_content=False, search_filter=None)
+    records = list(source.search("tree pose", limit=50))
+    assert web.log[0][1]["gsrsearch"] == "tree pose"
     # The SVGs have no decodable original; the 4000x3000 JPEGs go by their originals.
     assert "File:b.svg" not in {r.id for r in records}
     assert all("/orig/" in r.url for r in records)

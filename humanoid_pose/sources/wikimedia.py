@@ -16,7 +16,9 @@ Licence is ``extmetadata.LicenseShortName``; attribution is the ``Artist`` (HTML
 stripped) and the ``Credit``, then the licence and "via Wikimedia Commons" with
 the file page, the form Commons itself suggests. Only image MIME types are kept;
 formats OpenCV cannot read (SVG, TIFF, ...) are loaded through the thumbnail,
-which Commons renders as PNG/JPEG, and skipped when there is none. De-duplication
+which Commons renders as PNG/JPEG, and skipped when there is none (the default
+``filetype:bitmap`` search keyword already keeps most non-raster files out).
+De-duplication
 as in :mod:`~humanoid_pose.sources.openverse`.
 """
 
@@ -112,6 +114,9 @@ class WikimediaSource:
         thumb_width: Width in [px] of the thumbnail to load, or None to load the
             original file (then only formats the decoder reads are kept).
         batch_size: Files per API request, 1 to 50.
+        search_filter: CirrusSearch keywords added to every query;
+            ``"filetype:bitmap"`` (the default) asks for raster images only, so
+            batches are not spent on drawings, PDFs and videos. None adds nothing.
         dedupe_content: Download in the iterator and skip repeated content (see
             :func:`~humanoid_pose.sources.http.unique_records`).
         download_workers: Threads downloading images for ``dedupe_content``
@@ -132,6 +137,7 @@ class WikimediaSource:
         api_url: str = DEFAULT_API_URL,
         thumb_width: int | None = 1024,
         batch_size: int = _MAX_BATCH,
+        search_filter: str | None = "filetype:bitmap",
         dedupe_content: bool = True,
         download_workers: int = 1,
     ) -> None:
@@ -149,6 +155,7 @@ class WikimediaSource:
         self.api_url = api_url
         self.thumb_width = thumb_width
         self.batch_size = batch_size
+        self.search_filter = search_filter.strip() if search_filter else None
         self.dedupe_content = dedupe_content
         self.download_workers = download_workers
 
@@ -190,7 +197,7 @@ class WikimediaSource:
         params: dict[str, Any] = {
             "action": "query",
             "generator": "search",
-            "gsrsearch": query,
+            "gsrsearch": f"{query} {self.search_filter}" if self.search_filter else query,
             "gsrnamespace": _FILE_NAMESPACE,
             "gsrlimit": self.batch_size,
             "prop": "imageinfo",
