@@ -18,8 +18,7 @@ the file page, the form Commons itself suggests. Only image MIME types are kept;
 formats OpenCV cannot read (SVG, TIFF, ...) are loaded through the thumbnail,
 which Commons renders as PNG/JPEG, and skipped when there is none (the default
 ``filetype:bitmap`` search keyword already keeps most non-raster files out).
-De-duplication
-as in :mod:`~humanoid_pose.sources.openverse`.
+De-duplication as in :mod:`~humanoid_pose.sources.openverse`.
 """
 
 from __future__ import annotations
