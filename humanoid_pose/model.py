@@ -287,12 +287,16 @@ def _ensure_free_root(spec: mujoco.MjSpec) -> None:
     roots[0].add_freejoint(name="root")
 
 
-def _sample_geom_points(model: mujoco.MjModel, data: mujoco.MjData, gid: int) -> np.ndarray:
+def _sample_geom_points(
+    model: mujoco.MjModel, data: mujoco.MjData, gid: int, sole: bool = False
+) -> np.ndarray:
     """World points on a geom that include its lowest point and cover its base.
 
     Boxes (and meshes, through their bounding box) give their 8 corners, spheres
     their bottom point, capsules the bottom points of their end spheres,
-    ellipsoids their lowest point, cylinders their rim.
+    ellipsoids their lowest point, cylinders their rim. With ``sole``, a box gives
+    only the 4 corners of its local -z face: a sole stands on its bottom face,
+    not on its toe or heel.
     """
     kind = model.geom_type[gid]
     pos = data.geom_xpos[gid]
@@ -321,6 +325,8 @@ def _sample_geom_points(model: mujoco.MjModel, data: mujoco.MjData, gid: int) ->
         aabb = model.geom_aabb[gid]
         centre, half = aabb[:3], aabb[3:]
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    if sole and kind == mujoco.mjtGeom.mjGEOM_BOX:
+        signs = signs[signs[:, 2] < 0]
     return pos + (centre + signs * half) @ rot.T
 
 
@@ -606,8 +612,8 @@ class Humanoid:
             raise ValueError("support names no foot; use 'seated' for a pose without foot support.")
         return feet
 
-    def _points(self, data: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
-        pts = [_sample_geom_points(self.model, data, int(g)) for g in geoms]
+    def _points(self, data: mujoco.MjData, geoms: np.ndarray, sole: bool = False) -> np.ndarray:
+        pts = [_sample_geom_points(self.model, data, int(g), sole) for g in geoms]
         return np.concatenate(pts) if pts else np.empty((0, 3))
 
     def _body_geoms(self) -> np.ndarray:
@@ -625,7 +631,7 @@ class Humanoid:
     def sole_points(
         self, qpos: npt.ArrayLike, feet: Sequence[str] = ("left", "right")
     ) -> np.ndarray:
-        """World points on the soles of ``feet`` (box corners, capsule bottoms, ...).
+        """World points on the soles of ``feet`` (bottom corners of boxes, capsule bottoms, ...).
 
         Returns:
             (P, 3) [m].
@@ -633,7 +639,9 @@ class Humanoid:
         arr = self._check_qpos(qpos)
         with self._lock:
             data = self._kinematics(arr)
-            return self._points(data, np.concatenate([self._sole_ids[f] for f in feet]))
+            return self._points(
+                data, np.concatenate([self._sole_ids[f] for f in feet]), sole=True
+            )
 
     def place_on_floor(
         self, qpos: npt.ArrayLike, support: Support | Sequence[str] = "both"
@@ -676,7 +684,10 @@ class Humanoid:
         with self._lock:
             data = self._kinematics(arr)
             lowest = self._points(data, self._body_geoms())[:, 2].min()
-            gaps = [self._points(data, self._sole_ids[f])[:, 2].min() - lowest for f in feet]
+            gaps = [
+                self._points(data, self._sole_ids[f], sole=True)[:, 2].min() - lowest
+                for f in feet
+            ]
         return float(max(gaps))
 
     def support_polygon(
@@ -690,18 +701,24 @@ class Humanoid:
 
         Args:
             qpos: (nq,).
-            feet: "both", "left", "right" or a sequence of foot sides.
-            contact_tol: Sole points up to this height above the lowest one count
-                as touching [m].
+            feet: "both", "left", "right", a sequence of foot sides, or "seated"
+                (then the points of every body geom near the lowest one count).
+            contact_tol: Points up to this height above the lowest one count as
+                touching [m].
 
         Returns:
             (K, 2) hull vertices, counter-clockwise [m]. Degenerate hulls (a line or
             a point) are returned as their extreme points.
         """
         sides = self._feet_for(feet)
-        if not sides:
-            raise ValueError("support_polygon needs feet; 'seated' has no foot support polygon.")
-        pts = self.sole_points(qpos, sides)
+        arr = self._check_qpos(qpos)
+        with self._lock:
+            data = self._kinematics(arr)
+            if sides:
+                ids = np.concatenate([self._sole_ids[f] for f in sides])
+            else:
+                ids = self._body_geoms()
+            pts = self._points(data, ids, sole=bool(sides))
         low = pts[pts[:, 2] <= pts[:, 2].min() + contact_tol, :2]
         return _convex_hull(low)
 

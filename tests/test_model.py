@@ -184,6 +184,8 @@ def test_support_polygon(humanoid):
     assert len(left) == 4 and np.all(left[:, 1] > 0)
     with pytest.raises(UnknownNameError, match="Available: both, left, right, seated"):
         humanoid.support_polygon(q, "middle")
+    seat = humanoid.support_polygon(humanoid.place_on_floor(q, "seated"), "seated")
+    assert len(seat) >= 3  # Standing, the lowest points are the soles.
     with pytest.raises(UnknownNameError, match="foot"):
         humanoid.support_polygon(q, ["tail"])
 
