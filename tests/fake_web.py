@@ -9,8 +9,10 @@ tests can assert retries, paging and cache reuse from the server's side.
 from __future__ import annotations
 
 import json
+import struct
 import threading
 import time
+import zlib
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -66,6 +68,16 @@ def make_image(seed: int, size: tuple[int, int] = (48, 64), ext: str = ".png") -
     ok, buf = cv2.imencode(ext, pixels)
     assert ok
     return buf.tobytes()
+
+
+def huge_header_png(width: int, height: int) -> bytes:
+    """A valid small PNG whose IHDR claims width x height (a decompression bomb's header)."""
+    data = bytearray(make_image(2, size=(4, 4)))
+    assert data[12:16] == b"IHDR"
+    ihdr = struct.pack(">II", width, height) + bytes(data[24:29])
+    data[16:29] = ihdr
+    data[29:33] = struct.pack(">I", zlib.crc32(b"IHDR" + ihdr) & 0xFFFFFFFF)
+    return bytes(data)
 
 
 def decoded(data: bytes) -> np.ndarray:

@@ -5,9 +5,7 @@ from __future__ import annotations
 import gzip
 import os
 import pickle
-import struct
 import time
-import zlib
 from datetime import UTC, datetime
 
 import numpy as np
@@ -32,7 +30,16 @@ from humanoid_pose.sources.http import (
     default_cache_dir,
     parse_retry_after,
 )
-from tests.fake_web import FakeWeb, Reply, closed_port, decoded, image_reply, json_reply, make_image
+from tests.fake_web import (
+    FakeWeb,
+    Reply,
+    closed_port,
+    decoded,
+    huge_header_png,
+    image_reply,
+    json_reply,
+    make_image,
+)
 
 
 @pytest.fixture(autouse=True)
@@ -57,16 +64,6 @@ def client(tmp_path, **kw) -> HttpClient:
 
 
 PNG = make_image(1)
-
-
-def huge_header_png(width: int, height: int) -> bytes:
-    """A valid small PNG whose IHDR claims width x height (a decompression bomb's header)."""
-    data = bytearray(make_image(2, size=(4, 4)))
-    assert data[12:16] == b"IHDR"
-    ihdr = struct.pack(">II", width, height) + bytes(data[24:29])
-    data[16:29] = ihdr
-    data[29:33] = struct.pack(">I", zlib.crc32(b"IHDR" + ihdr) & 0xFFFFFFFF)
-    return bytes(data)
 
 
 # ------------------------------------------------------------------ normal answers

@@ -27,7 +27,16 @@ from humanoid_pose.sources.http import (
 )
 from humanoid_pose.sources.openverse import OpenverseSource, format_licence
 from humanoid_pose.sources.wikimedia import WikimediaApiError, WikimediaSource, strip_html
-from tests.fake_web import FakeWeb, Reply, closed_port, decoded, image_reply, json_reply, make_image
+from tests.fake_web import (
+    FakeWeb,
+    Reply,
+    closed_port,
+    decoded,
+    huge_header_png,
+    image_reply,
+    json_reply,
+    make_image,
+)
 
 
 @pytest.fixture(autouse=True)
@@ -220,6 +229,18 @@ def test_closing_a_search_midway_stops_its_download_threads(web, tmp_path):
     assert not any(t.name.startswith("humanoid-pose-fetch") for t in threading.enumerate())
     with pytest.raises(ValueError, match="download_workers"):
         OpenverseSource(HttpClient(None), download_workers=0)
+
+
+def test_openverse_skips_an_image_whose_header_is_over_the_pixel_cap(web, tmp_path, caplog):
+    # The API says 64x48; the file's header says 9000x9000 (a decompression bomb).
+    serve_openverse(web, n=3)
+    web.routes["/img/1.png"] = [image_reply(huge_header_png(9000, 9000))]
+    source = openverse(web, tmp_path)
+    source.client = fast_client(tmp_path, max_pixels=10_000_000)
+    with caplog.at_level(logging.WARNING):
+        records = list(source.search("x", limit=5))
+    assert [r.id for r in records] == ["uuid-00", "uuid-02"]
+    assert "81000000 px exceeds the cap" in caplog.text
 
 
 def test_openverse_without_content_dedup_downloads_nothing_in_the_iterator(web, tmp_path):

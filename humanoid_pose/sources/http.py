@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import email.utils
 import hashlib
+import io
 import itertools
 import json
 import logging
@@ -53,11 +54,12 @@ import requests
 import urllib3
 
 from humanoid_pose import __version__
-from humanoid_pose.errors import SourceError, UnknownNameError
+from humanoid_pose.errors import HumanoidPoseError, SourceError, UnknownNameError
 from humanoid_pose.sources.base import (
     DEFAULT_MAX_BYTES,
     DEFAULT_MAX_PIXELS,
     ImageRecord,
+    UnreadableImageError,
     content_hash,
     decode_image,
 )
@@ -895,8 +897,9 @@ def unique_records(
     process, into ``client``'s disk cache (where the record's loader later finds
     it without a second download); a record whose bytes equal an earlier one's
     (SHA-256, :func:`~humanoid_pose.sources.base.content_hash` of the encoded
-    bytes) is skipped, and one whose download fails is skipped with a logged
-    warning. Kept records carry ``metadata["bytes_sha256"]`` (named apart from
+    bytes) is skipped, and one whose download fails, or whose header claims more
+    than the client's ``max_pixels``, is skipped with a logged warning. Kept
+    records carry ``metadata["bytes_sha256"]`` (named apart from
     the extraction stage's ``content_hash`` key, which hashes decoded pixels so
     that equal pictures from any source share one database row). Without it, only
     URLs are compared here and nothing is downloaded; the pose database, keyed by
@@ -929,15 +932,15 @@ def unique_records(
         yield from itertools.islice(fresh, limit)
         return
     if workers == 1:
-        fetched: Iterator[tuple[ImageRecord, str | SourceError]] = (
-            (r, _hash_of(client.get_image_bytes, r)) for r in fresh
+        fetched: Iterator[tuple[ImageRecord, str | HumanoidPoseError]] = (
+            (r, _hash_of(client.get_image_bytes, r, client.settings.max_pixels)) for r in fresh
         )
     else:
         fetched = _prefetch(fresh, client.settings, workers, lambda: limit - count)
     seen_hashes: dict[str, str] = {}
     count = 0
     for record, outcome in fetched:
-        if isinstance(outcome, SourceError):
+        if isinstance(outcome, HumanoidPoseError):
             logger.warning("Skipping %s image %s: %s", record.source, record.id, outcome)
             continue
         if outcome in seen_hashes:
@@ -964,12 +967,35 @@ def _new_urls(records: Iterable[ImageRecord]) -> Iterator[ImageRecord]:
         yield record
 
 
-def _hash_of(fetch, record: ImageRecord) -> str | SourceError:
+def _hash_of(fetch, record: ImageRecord, max_pixels: int) -> str | HumanoidPoseError:
     # Failures travel as values so one bad image never ends the search.
     try:
-        return content_hash(fetch(record.url or ""))
-    except SourceError as exc:
+        data = fetch(record.url or "")
+        _check_header(data, max_pixels, record.url or "")
+    except (SourceError, UnreadableImageError) as exc:
         return exc
+    return content_hash(data)
+
+
+def _check_header(data: bytes, max_pixels: int, name: str) -> None:
+    """Refuse, from the header alone (~0.1 ms), an image over the pixel cap.
+
+    So a search does not count, towards its limit, images that every loader would
+    refuse. Headers Pillow cannot parse pass: the decoder may still read them.
+    """
+    from PIL import Image
+
+    try:
+        with Image.open(io.BytesIO(data)) as header:
+            width, height = header.size
+    except Image.DecompressionBombError as exc:
+        raise UnreadableImageError(f"{name}: refused, {exc}") from None
+    except Exception:
+        return
+    if width * height > max_pixels:
+        raise UnreadableImageError(
+            f"{name}: {width}x{height} = {width * height} px exceeds the cap of {max_pixels} px."
+        )
 
 
 def _prefetch(
@@ -977,7 +1003,7 @@ def _prefetch(
     settings: ClientSettings,
     workers: int,
     still_needed: Callable[[], int],
-) -> Iterator[tuple[ImageRecord, str | SourceError]]:
+) -> Iterator[tuple[ImageRecord, str | HumanoidPoseError]]:
     local = threading.local()
 
     def fetch(url: str) -> bytes:
@@ -998,7 +1024,9 @@ def _prefetch(
                 if record is None:
                     exhausted = True
                 else:
-                    pending.append((record, pool.submit(_hash_of, fetch, record)))
+                    pending.append(
+                        (record, pool.submit(_hash_of, fetch, record, settings.max_pixels))
+                    )
             if not pending:
                 return
             record, future = pending.popleft()
