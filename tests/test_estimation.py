@@ -254,3 +254,39 @@ def test_pose_detection_validation():
     ):
         with pytest.raises(InvalidKeypointsError, match=match):
             PoseDetection(**{**good, **bad})
+
+
+_LIBRARY_TOL_PX = 12.0  # Median keypoint error vs the ground-truth projection [px].
+
+
+@pytest.mark.slow
+def test_rendered_library_frames(estimator):
+    """On the rendered library, most fully framed people are found within a few
+    pixels of the ground-truth projection, and empty frames give no detection."""
+    from humanoid_pose.errors import RenderError
+    from humanoid_pose.sources.library import RenderedLibrary
+
+    records = list(RenderedLibrary(seed=0).search("standing", 24))
+    errors, empty = [], 0
+    for record in records:
+        truth = record.metadata["ground_truth"]
+        if truth["group"] != "empty" and truth["framing"] != "full":
+            continue  # Small and cropped people are measured in the benchmark.
+        try:
+            image = record.load()
+        except RenderError as exc:  # No GL on this machine; CI has one.
+            pytest.skip(f"cannot render: {exc}")
+        dets = estimator.estimate(image)
+        if truth["group"] == "empty":
+            assert dets == [], record.id
+            empty += 1
+            continue
+        visible = np.isfinite(truth["keypoints_2d"][:, 0])
+        err = (np.nanmedian(np.linalg.norm(dets[0].keypoints - truth["keypoints_2d"], axis=1)
+                            [visible]) if dets else np.inf)
+        errors.append(err)
+    errors = np.array(errors)
+    assert empty >= 1 and len(errors) >= 10
+    good = errors < _LIBRARY_TOL_PX
+    # Outliers (random configurations) are allowed to fail; most frames must not.
+    assert good.mean() >= 0.75, f"median errors per frame [px]: {np.round(errors, 1)}"
