@@ -192,6 +192,8 @@ class TestMixture:
         for rec in tree_records:
             cam = _truth(rec)["camera"]
             assert -20.0 <= cam.elevation <= 10.0  # MuJoCo sign: 10 deg below to 20 above.
+            assert cam.position[2] >= 0.25 - 1e-9  # Never under the floor.
+            assert np.abs(cam.position[:2]).max() < 40.0  # Inside the room.
 
 
 class TestProportionVariants:

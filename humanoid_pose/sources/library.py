@@ -103,8 +103,10 @@ _STUDIO_GROUP = 3  # Geom group of the floor and walls (bodies use groups 0-2).
 _ROOM_HALF = 40.0  # Half the side of the square room [m]: beyond the farthest camera.
 _WALL_HEIGHT = 60.0  # [m], tall enough to fill the view behind small, distant people.
 _TEX = 256  # Procedural texture size [px].
+_FLOOR_GRID = 10.0  # Spacing of the floor plane's render grid [m]; a fine grid costs fill time.
 _FRAMING_MARGIN = 0.12  # Extra space around the keypoint box when framing [m].
 _HEAD_TOP = 0.13  # Head keypoint (head centre) to the top of the head [m].
+_MIN_CAMERA_HEIGHT = 0.25  # Lowest camera position above the floor [m].
 
 # Clothes and skin colours (linear RGB in [0, 1]); each image draws one of each
 # and jitters it slightly.
@@ -460,7 +462,7 @@ def _add_studio(spec: mujoco.MjSpec, width: int, height: int) -> tuple[int, int]
     world.add_geom(
         name="lib_floor",
         type=mujoco.mjtGeom.mjGEOM_PLANE,
-        size=[_ROOM_HALF, _ROOM_HALF, 0.1],
+        size=[_ROOM_HALF, _ROOM_HALF, _FLOOR_GRID],
         material=floor_mats[0],
         group=_STUDIO_GROUP,
         contype=0,
@@ -973,7 +975,11 @@ class RenderedLibrary:
         right /= np.linalg.norm(right)
         up = np.cross(right, forward)
         lookat = cam.lookat + 2 * shift[0] * half_w * right + 2 * shift[1] * half_h * up
-        return cam.replace(lookat=lookat), view, framing
+        cam = cam.replace(lookat=lookat)
+        if cam.position[2] < _MIN_CAMERA_HEIGHT:  # A far camera looking up sinks below the floor.
+            sin_el = (lookat[2] - _MIN_CAMERA_HEIGHT) / cam.distance
+            cam = cam.replace(elevation=float(np.rad2deg(np.arcsin(np.clip(sin_el, -0.99, 0.99)))))
+        return cam, view, framing
 
     @staticmethod
     def _colours(rng: np.random.Generator) -> np.ndarray:
