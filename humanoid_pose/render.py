@@ -27,7 +27,7 @@ import os
 import subprocess
 import sys
 import warnings
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, MutableMapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -100,21 +100,36 @@ GL_PROBE_ERRORS: dict[str, str] = {}
 """Why each probed backend failed (empty when nothing was probed or all worked)."""
 
 
-def configure_gl() -> str | None:
+def configure_gl(
+    environ: MutableMapping[str, str] | None = None,
+    *,
+    mujoco_imported: bool | None = None,
+    probe: Callable[[str], str | None] = _probe_backend,
+) -> str | None:
     """Choose the OpenGL backend before mujoco is imported (see the module docstring).
+
+    Args:
+        environ: Environment to read and update (default ``os.environ``).
+        mujoco_imported: Whether mujoco was already imported (default: look in
+            ``sys.modules``); then nothing can be changed.
+        probe: Backend -> None when it works, else the reason (default: a
+            subprocess that renders one tiny frame).
 
     Returns:
         The backend in use (``"egl"``, ``"osmesa"``, ``"glfw"``, ...), or None when
-        no backend works.
+        no backend works (``MUJOCO_GL`` is then set to ``"disable"``, so importing
+        mujoco still works and renders raise :class:`RenderError`).
     """
-    chosen = os.environ.get("MUJOCO_GL")
-    if chosen or "mujoco" in sys.modules:
+    env = os.environ if environ is None else environ
+    imported = "mujoco" in sys.modules if mujoco_imported is None else mujoco_imported
+    chosen = env.get("MUJOCO_GL")
+    if chosen or imported:
         return chosen or "glfw"  # mujoco's own default when MUJOCO_GL is unset.
     for backend in ("egl", "osmesa"):
-        reason = _probe_backend(backend)
+        reason = probe(backend)
         if reason is None:
-            os.environ["MUJOCO_GL"] = backend
-            os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+            env["MUJOCO_GL"] = backend
+            env["PYOPENGL_PLATFORM"] = backend
             if backend != "egl":
                 warnings.warn(
                     f"EGL rendering failed ({GL_PROBE_ERRORS['egl']}); "
@@ -123,9 +138,10 @@ def configure_gl() -> str | None:
                     stacklevel=2,
                 )
             return backend
+        if backend == "osmesa" and "glGetError" in reason:  # PyOpenGL found no libOSMesa.
+            reason = f"libOSMesa not found ({reason})"
         GL_PROBE_ERRORS[backend] = reason
-    # Disabling GL keeps ``import mujoco`` from aborting; renders then raise RenderError.
-    os.environ["MUJOCO_GL"] = "disable"
+    env["MUJOCO_GL"] = "disable"
     return None
 
 

@@ -283,6 +283,66 @@ def test_read_video_missing_file(tmp_path):
         render.read_video(tmp_path / "missing.mp4")
 
 
+class TestBackendChoice:
+    def test_user_choice_is_kept(self):
+        env = {"MUJOCO_GL": "osmesa"}
+        assert render.configure_gl(env, mujoco_imported=False, probe=_never) == "osmesa"
+
+    def test_egl_first(self):
+        env: dict[str, str] = {}
+        assert render.configure_gl(env, mujoco_imported=False, probe=lambda b: None) == "egl"
+        assert env == {"MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl"}
+
+    def test_osmesa_fallback_warns(self, monkeypatch):
+        monkeypatch.setattr(render, "GL_PROBE_ERRORS", {})
+        env = {"PYOPENGL_PLATFORM": "egl"}
+
+        def probe(backend):
+            return "no EGL device" if backend == "egl" else None
+
+        with pytest.warns(RuntimeWarning, match="no EGL device"):
+            assert render.configure_gl(env, mujoco_imported=False, probe=probe) == "osmesa"
+        assert env["MUJOCO_GL"] == env["PYOPENGL_PLATFORM"] == "osmesa"
+
+    def test_nothing_works(self, monkeypatch):
+        monkeypatch.setattr(render, "GL_PROBE_ERRORS", {})
+        env: dict[str, str] = {}
+        assert render.configure_gl(env, mujoco_imported=False, probe=_never) is None
+        assert env["MUJOCO_GL"] == "disable"
+        assert set(render.GL_PROBE_ERRORS) == {"egl", "osmesa"}
+
+    def test_too_late_after_mujoco_import(self):
+        assert render.configure_gl({}, mujoco_imported=True, probe=_never) == "glfw"
+
+    def test_no_gl_in_a_real_process_is_a_render_error(self):
+        """A process whose EGL finds no driver and that has no OSMesa gets a RenderError."""
+        import os
+        import subprocess
+        import sys
+
+        env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+        env["__EGL_VENDOR_LIBRARY_FILENAMES"] = "/nonexistent/egl_vendor.json"
+        code = (
+            "from humanoid_pose import render\n"
+            "import mujoco\n"
+            "if render.GL_BACKEND is not None: raise SystemExit(3)\n"
+            "try:\n"
+            "    render.render_still(mujoco.MjModel.from_xml_string('<mujoco/>'))\n"
+            "except render.RenderError as e:\n"
+            "    print('RenderError:', e)\n"
+        )
+        proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                              text=True, timeout=120)
+        if proc.returncode == 3:
+            pytest.skip("This machine renders without an EGL vendor file (e.g. OSMesa works).")
+        assert proc.returncode == 0, proc.stderr
+        assert "RenderError: No OpenGL backend" in proc.stdout and "egl" in proc.stdout
+
+
+def _never(backend: str) -> str:
+    return f"{backend} is broken"
+
+
 def test_no_gl_message_names_fixes():
     msg = render._no_gl_message()
     assert "MUJOCO_GL" in msg and "egl" in msg and "osmesa" in msg
