@@ -32,13 +32,21 @@ Reading of the paper, made precise here:
   consistent (converged).
 
 At the paper's scale (hundreds to a few thousand poses) the silhouette is exact.
-For up to millions of poses, no N x N matrix is formed: the *sampled* silhouette
-evaluates an exact silhouette for a seeded random sample of up to
-``sample_size`` members *per cluster* (stratified by cluster), each against the
-full clusters (``a_i`` and ``b_i`` are exact for the sampled members; cost
-O(m N) instead of O(N^2)). The cluster average is then the sample mean, an
-unbiased estimate whose standard error (with the finite-population correction)
-is stored with each level.
+For up to millions of poses no N x N matrix is formed: the *sampled* silhouette
+(:func:`cluster_silhouettes`) evaluates, per cluster (stratified), a seeded
+random sample of up to ``sample_size`` members, with ``a_i`` and ``b_i`` their
+mean distances to a seeded reference sample of up to ``reference_size`` members
+of each cluster (the full cluster when smaller, and then ``a_i``, ``b_i`` are
+exact). The cluster average is the sample mean; its standard error (evaluation
+sampling plus a jackknife for the reference sampling) is stored with each level,
+and the stopping test compares the estimate itself with the threshold. Cost per
+level: O(m R D) for the silhouette, independent of N once the clusters exceed
+the reference size.
+
+The split itself is scikit-learn's Lloyd ``KMeans(n_clusters=2)`` with k-means++
+seeding at every size (MiniBatchKMeans is not needed: one 2-means restart on a
+million 28-D poses took ~2 s on 2 cores, fewer than 10 iterations); restarts
+default to 4 up to 100,000 poses and 1 above.
 
 The approximate pose (section 4.3) summarises a cluster: each part's median
 orientation (a circular median) and median length, independently per part,
@@ -48,7 +56,6 @@ rebuilt from the torso down the tree of Table 1. See :func:`approximate_pose`.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -78,6 +85,7 @@ __all__ = [
     "DEFAULT_MIN_CLUSTER_SIZE",
     "DEFAULT_MAX_LEVELS",
     "DEFAULT_SAMPLE_SIZE",
+    "DEFAULT_REFERENCE_SIZE",
     "DEFAULT_EXACT_LIMIT",
     "ClusterSilhouettes",
     "ClusteringLevel",
@@ -97,11 +105,14 @@ SILHOUETTE_METHODS = ("auto", "exact", "sampled")
 DEFAULT_THRESHOLD = 0.8  # The paper's stopping silhouette (section 5, Figure 10).
 DEFAULT_MIN_CLUSTER_SIZE = 5  # Fewer poses than this make no representative cluster.
 DEFAULT_MAX_LEVELS = 20  # The paper needed at most 9 levels.
-DEFAULT_SAMPLE_SIZE = 1000  # Members per cluster for the sampled silhouette.
+DEFAULT_SAMPLE_SIZE = 1000  # Members per cluster whose silhouette the sampled method evaluates.
+DEFAULT_REFERENCE_SIZE = 20_000  # Members per cluster it averages distances over.
 DEFAULT_EXACT_LIMIT = 10_000  # "auto" uses the exact silhouette up to this many poses.
 
 # Bytes of one block of pairwise distances; bounds the silhouette's working memory.
 _BLOCK_BYTES = 32 * 2**20
+# Parts of a subsampled reference set for the jackknife standard error.
+_JACKKNIFE_PARTS = 10
 # Column block of the sampled kernel: (m x 1024) float64 blocks stay cache-friendly.
 _SAMPLED_BLOCK = 1024
 # k-means restarts when n_init is None: a few on small sets, one above this size
@@ -154,28 +165,32 @@ def _as_labels(labels: npt.ArrayLike, n: int) -> tuple[np.ndarray, int]:
     return codes.astype(np.intp), len(uniq)
 
 
-def _silhouette_from_sums(sums: np.ndarray, own: np.ndarray, counts: np.ndarray) -> np.ndarray:
+def _silhouette_from_sums(
+    sums: np.ndarray, own: np.ndarray, counts: np.ndarray, own_others: np.ndarray | None = None
+) -> np.ndarray:
     """Equation 3 from per-cluster distance sums.
 
     Args:
         sums: (m, k) sum of distances from each evaluated point to each cluster.
         own: (m,) cluster of each evaluated point.
-        counts: (k,) cluster sizes.
+        counts: (k,) number of points each sum runs over.
+        own_others: (m,) number of points other than itself in each point's own
+            sum; default ``counts[own] - 1`` (the point is among them).
 
     Returns:
-        (m,) silhouette values; 0 for members of singleton clusters.
+        (m,) silhouette values; 0 where a point has no other member in its cluster.
     """
     m = len(own)
     rows = np.arange(m)
-    own_count = counts[own]
+    own_count = counts[own] - 1 if own_others is None else own_others
     with np.errstate(divide="ignore", invalid="ignore"):
-        a = sums[rows, own] / (own_count - 1)
+        a = sums[rows, own] / own_count
         means = sums / counts[None, :]
     means[rows, own] = np.inf
     b = means.min(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         s = (b - a) / np.maximum(a, b)
-    s[own_count == 1] = 0.0
+    s[own_count == 0] = 0.0
     # a == b == 0 (identical points split apart) is no evidence either way.
     return np.nan_to_num(s, nan=0.0, posinf=0.0, neginf=0.0)
 
@@ -228,37 +243,39 @@ def _cluster_distance_sums_exact(
     return sums
 
 
-def _cluster_distance_sums_fast(
-    x: np.ndarray, codes: np.ndarray, k: int, rows: np.ndarray
+def _group_distance_sums_fast(
+    x: np.ndarray, rows: np.ndarray, cols: np.ndarray, groups: np.ndarray, n_groups: int
 ) -> np.ndarray:
-    """(len(rows), k) sums of distances from x[rows] to every cluster, via BLAS.
+    """(len(rows), n_groups) sums of distances from x[rows] to x[cols], per column group.
 
-    Squared distances come from one matrix product of augmented, centred
+    Squared distances come from one BLAS product of augmented, centred
     coordinates ``[y, |y|^2, 1] . [-2 z, 1, |z|^2]``; centring keeps the
     cancellation error of ``|y - z|^2`` near machine precision of the data's
-    spread. A point's distance to itself is set to exactly 0.
+    spread. A row's distance to itself (the same input row among ``cols``) is
+    set to exactly 0. Memory: one (len(rows), 1024) block.
     """
-    n = len(x)
-    mu = x.mean(axis=0)
+    mu = x[cols].mean(axis=0) if len(cols) < len(x) else x.mean(axis=0)
     y = x[rows] - mu
     ya = np.hstack([y, (y * y).sum(axis=1, keepdims=True), np.ones((len(y), 1))])
-    sums = np.zeros((len(rows), k))
-    # Column position of each evaluated row, to zero its self-distance.
-    order = np.argsort(rows, kind="stable")
+    sums = np.zeros((len(rows), n_groups))
+    order = np.argsort(rows, kind="stable")  # To find each row among the columns.
     sorted_rows = rows[order]
     block = np.empty((len(rows), _SAMPLED_BLOCK))
-    for c0 in range(0, n, _SAMPLED_BLOCK):
-        z = x[c0 : c0 + _SAMPLED_BLOCK] - mu
+    contiguous = len(cols) == len(x) and bool((cols == np.arange(len(x))).all())
+    for c0 in range(0, len(cols), _SAMPLED_BLOCK):
+        cb = cols[c0 : c0 + _SAMPLED_BLOCK]
+        z = (x[c0 : c0 + len(cb)] if contiguous else x[cb]) - mu
         za = np.hstack([-2.0 * z, np.ones((len(z), 1)), (z * z).sum(axis=1, keepdims=True)])
         d = block[:, : len(z)]
         np.matmul(ya, za.T, out=d)
         np.maximum(d, 0.0, out=d)
         np.sqrt(d, out=d)
-        lo, hi = np.searchsorted(sorted_rows, [c0, c0 + len(z)])
-        self_rows = order[lo:hi]
-        d[self_rows, rows[self_rows] - c0] = 0.0
-        onehot = np.zeros((len(z), k))
-        onehot[np.arange(len(z)), codes[c0 : c0 + len(z)]] = 1.0
+        # Columns equal to an evaluated row: zero that row's self-distance.
+        pos = np.searchsorted(sorted_rows, cb)
+        hit = (pos < len(rows)) & (sorted_rows[np.minimum(pos, len(rows) - 1)] == cb)
+        d[order[pos[hit]], np.flatnonzero(hit)] = 0.0
+        onehot = np.zeros((len(z), n_groups))
+        onehot[np.arange(len(z)), groups[c0 : c0 + len(z)]] = 1.0
         sums += d @ onehot
     return sums
 
@@ -272,6 +289,8 @@ class ClusterSilhouettes(NamedTuple):
     """(k,) standard error of ``mean``: 0 where every member was evaluated."""
     n_evaluated: np.ndarray
     """(k,) number of members whose silhouette was computed."""
+    n_reference: np.ndarray
+    """(k,) number of members the distances ``a_i``, ``b_i`` were averaged over."""
     method: str
     """``"exact"`` or ``"sampled"``."""
 
@@ -282,46 +301,61 @@ def cluster_silhouettes(
     *,
     method: str = "exact",
     sample_size: int = DEFAULT_SAMPLE_SIZE,
+    reference_size: int = DEFAULT_REFERENCE_SIZE,
     random_state: int | None = 0,
 ) -> ClusterSilhouettes:
-    """Average silhouette per cluster, exact or estimated from a sample.
+    """Average silhouette per cluster, exact or estimated from samples.
 
     ``"exact"`` averages :func:`silhouette_samples` over each cluster.
-    ``"sampled"`` draws, per cluster, a seeded random sample of
-    ``min(sample_size, n_c)`` members without replacement, computes their exact
-    silhouettes against the *full* clusters (O(m N D) time, O(m * 1024) memory)
-    and returns the sample mean with standard error
-    ``std(s) / sqrt(m) * sqrt((n_c - m) / (n_c - 1))``. The distances of the
-    sampled kernel come from a BLAS product and agree with exact differences to
-    ~1e-12 relative except between near-duplicates (absolute error up to
-    ~1e-8 times the data's spread there).
+
+    ``"sampled"`` never forms an N x N matrix. Per cluster ``c`` of size
+    ``n_c`` it draws (seeded, without replacement) a *reference* set of
+    ``r_c = min(reference_size, n_c)`` members and, inside it, an *evaluation*
+    set of ``m_c = min(sample_size, r_c)`` members. Each evaluated member's
+    ``a_i`` and ``b_i`` are its mean distances to the reference sets (its own
+    cluster's without itself), so they are exact whenever ``n_c <= reference_size``.
+    The cluster average is the mean of the evaluated silhouettes. Its standard
+    error combines the evaluation sampling,
+    ``std(s) / sqrt(m_c) * sqrt((n_c - m_c) / (n_c - 1))``, with the reference
+    sampling, estimated by a delete-a-group jackknife over 10 random parts of
+    every subsampled reference set. Cost: O(m R D) time for ``m`` evaluated and
+    ``R`` reference members in all, O(m * 1024) memory. Distances come from a
+    BLAS product: they agree with exact differences to ~1e-12 relative, except
+    between near-duplicates (absolute error up to ~1e-8 times the spread).
 
     Args:
         features: (N, D) feature vectors, N >= 3.
         labels: (N,) cluster labels (2 to N-1 distinct values).
         method: ``"exact"`` or ``"sampled"``.
         sample_size: Members evaluated per cluster by ``"sampled"``, >= 2.
-        random_state: Seed of the sample.
+        reference_size: Members per cluster the distances are averaged over by
+            ``"sampled"``, >= ``sample_size``.
+        random_state: Seed of the samples.
 
     Returns:
         A :class:`ClusterSilhouettes`, clusters ordered as ``np.unique(labels)``.
 
     Raises:
         InvalidFeaturesError: On bad features or labels.
-        ValueError: On an unknown method or a bad sample size.
+        ValueError: On an unknown method or bad sample sizes.
     """
     if method not in ("exact", "sampled"):
         raise ValueError(f"method must be one of 'exact', 'sampled'. Got {method!r}.")
-    _check_sample_size(sample_size)
+    _check_sample_sizes(sample_size, reference_size)
     x = _as_features(features)
     codes, k = _as_labels(labels, len(x))
     rng = np.random.default_rng(random_state)
-    return _cluster_silhouettes(x, codes, k, method, sample_size, rng)
+    return _cluster_silhouettes(x, codes, k, method, sample_size, reference_size, rng)
 
 
-def _check_sample_size(sample_size: int) -> None:
+def _check_sample_sizes(sample_size: int, reference_size: int) -> None:
     if not (isinstance(sample_size, int | np.integer) and sample_size >= 2):
         raise ValueError(f"sample_size must be an integer >= 2. Got {sample_size!r}.")
+    if not (isinstance(reference_size, int | np.integer) and reference_size >= sample_size):
+        raise ValueError(
+            f"reference_size must be an integer >= sample_size={sample_size}. "
+            f"Got {reference_size!r}."
+        )
 
 
 def _cluster_silhouettes(
@@ -330,6 +364,7 @@ def _cluster_silhouettes(
     k: int,
     method: str,
     sample_size: int,
+    reference_size: int,
     rng: np.random.Generator,
 ) -> ClusterSilhouettes:
     counts = np.bincount(codes, minlength=k)
@@ -340,28 +375,66 @@ def _cluster_silhouettes(
             counts,
         )
         mean = np.bincount(codes, weights=s, minlength=k) / counts
-        return ClusterSilhouettes(mean, np.zeros(k), counts.copy(), "exact")
-    rows = []
+        return ClusterSilhouettes(mean, np.zeros(k), counts.copy(), counts.copy(), "exact")
+
+    n_parts = _JACKKNIFE_PARTS
+    cols, groups, rows, row_cols = [], [], [], []
+    subsampled = np.zeros(k, dtype=bool)
+    offset = 0
     for c in range(k):
         members = np.flatnonzero(codes == c)
-        m = min(sample_size, len(members))
-        rows.append(np.sort(rng.choice(members, size=m, replace=False)))
-    rows_all = np.concatenate(rows)
-    s = _silhouette_from_sums(
-        _cluster_distance_sums_fast(x, codes, k, rows_all), codes[rows_all], counts
-    )
-    mean, se, n_eval = np.zeros(k), np.zeros(k), np.zeros(k, dtype=int)
-    start = 0
+        if len(members) > reference_size:
+            subsampled[c] = True
+            ref = np.sort(rng.choice(members, size=reference_size, replace=False))
+            part = rng.permutation(len(ref)) % n_parts
+        else:
+            ref = members
+            part = np.full(len(ref), n_parts)  # Slot n_parts: never left out.
+        pick = np.sort(rng.choice(len(ref), size=min(sample_size, len(ref)), replace=False))
+        cols.append(ref)
+        groups.append(c * (n_parts + 1) + part)
+        rows.append(ref[pick])
+        row_cols.append(offset + pick)
+        offset += len(ref)
+    cols_all, groups_all = np.concatenate(cols), np.concatenate(groups)
+    rows_all, row_cols_all = np.concatenate(rows), np.concatenate(row_cols)
+    own = codes[rows_all]
+    n_ref = np.array([len(r) for r in cols])
+    n_eval = np.array([len(r) for r in rows])
+
+    sums_g = _group_distance_sums_fast(
+        x, rows_all, cols_all, groups_all, k * (n_parts + 1)
+    ).reshape(len(rows_all), k, n_parts + 1)
+    sums = sums_g.sum(axis=-1)
+    s = _silhouette_from_sums(sums, own, n_ref)
+
+    def per_cluster_mean(values: np.ndarray) -> np.ndarray:
+        return np.bincount(own, weights=values, minlength=k) / n_eval
+
+    mean = per_cluster_mean(s)
+    se2 = np.zeros(k)
     for c in range(k):
-        m = len(rows[c])
-        sc = s[start : start + m]
-        start += m
-        n_eval[c] = m
-        mean[c] = sc.mean()
-        if 1 < m < counts[c]:
-            fpc = (counts[c] - m) / (counts[c] - 1)
-            se[c] = sc.std(ddof=1) / math.sqrt(m) * math.sqrt(fpc)
-    return ClusterSilhouettes(mean, se, n_eval, "sampled")
+        sc = s[own == c]
+        if 1 < len(sc) < counts[c]:
+            fpc = (counts[c] - len(sc)) / (counts[c] - 1)
+            se2[c] = sc.var(ddof=1) / len(sc) * fpc
+    if subsampled.any():
+        part_counts = np.stack(
+            [np.bincount(g % (n_parts + 1), minlength=n_parts + 1) for g in groups]
+        )
+        own_part = groups_all[row_cols_all] % (n_parts + 1)
+        replicates = np.empty((n_parts, k))
+        for b in range(n_parts):
+            keep = subsampled[:, None] & (np.arange(n_parts + 1) == b)[None, :]
+            counts_b = n_ref - (part_counts * keep).sum(axis=1)
+            sums_b = sums - (sums_g * keep[None]).sum(axis=-1)
+            # Left out with its part, a member is no longer among its own references.
+            own_others = counts_b[own] - np.where(subsampled[own] & (own_part == b), 0, 1)
+            replicates[b] = per_cluster_mean(
+                _silhouette_from_sums(sums_b, own, counts_b, own_others)
+            )
+        se2 += (n_parts - 1) / n_parts * ((replicates - replicates.mean(axis=0)) ** 2).sum(axis=0)
+    return ClusterSilhouettes(mean, np.sqrt(se2), n_eval, n_ref, "sampled")
 
 
 @dataclass(frozen=True)
@@ -382,6 +455,9 @@ class ClusteringLevel:
     """``"exact"`` or ``"sampled"``."""
     sample_size: int
     """Number of members whose silhouette was evaluated (both clusters)."""
+    reference_size: int = 0
+    """Number of members the distances were averaged over (both clusters); the
+    split's size when exact or when no cluster was subsampled."""
     kept_silhouette_se: float = 0.0
     """Standard error of ``kept_silhouette`` (0 when exact)."""
     discarded_silhouette_se: float = 0.0
@@ -474,6 +550,7 @@ def binary_silhouette_clustering(
     *,
     silhouette: str = "auto",
     sample_size: int = DEFAULT_SAMPLE_SIZE,
+    reference_size: int = DEFAULT_REFERENCE_SIZE,
     exact_limit: int = DEFAULT_EXACT_LIMIT,
     n_init: int | None = None,
 ) -> ClusteringResult:
@@ -500,6 +577,8 @@ def binary_silhouette_clustering(
             or ``"auto"``: exact while the set being split has at most
             ``exact_limit`` poses, sampled above.
         sample_size: Members per cluster evaluated by the sampled silhouette.
+        reference_size: Members per cluster the sampled silhouette averages
+            distances over (>= ``sample_size``).
         exact_limit: Largest set for which ``"auto"`` uses the exact silhouette.
         n_init: k-means restarts per split; None picks 4 up to 100,000 poses and
             1 above (plain Lloyd k-means with k-means++ seeding at every size).
@@ -523,7 +602,7 @@ def binary_silhouette_clustering(
             f"silhouette must be one of {', '.join(map(repr, SILHOUETTE_METHODS))}. "
             f"Got {silhouette!r}."
         )
-    _check_sample_size(sample_size)
+    _check_sample_sizes(sample_size, reference_size)
     if not (isinstance(exact_limit, int | np.integer) and exact_limit >= 0):
         raise ValueError(f"exact_limit must be an integer >= 0. Got {exact_limit!r}.")
     if n_init is not None and not (isinstance(n_init, int | np.integer) and n_init >= 1):
@@ -541,7 +620,7 @@ def binary_silhouette_clustering(
         )
 
     for level in range(1, max_levels + 1):
-        xc = x[current]
+        xc = x if len(current) == len(x) else x[current]  # No copy of a million rows.
         if len(current) < 2:
             return result(False, f"cannot split fewer than 2 poses at level {level}")
         if not np.ptp(xc, axis=0).any():
@@ -567,7 +646,7 @@ def binary_silhouette_clustering(
             if counts.min() == 0:  # Only when fewer than 2 distinct points remain.
                 return result(True, f"k-means found one cluster at level {level}: consistent")
             rng_level = np.random.default_rng(seed)
-            sil = _cluster_silhouettes(xc, codes, 2, method, sample_size, rng_level)
+            sil = _cluster_silhouettes(xc, codes, 2, method, sample_size, reference_size, rng_level)
         keep = _choose_kept(sil.mean, counts, codes)
         lv = ClusteringLevel(
             level=level,
@@ -577,6 +656,7 @@ def binary_silhouette_clustering(
             discarded_silhouette=float(sil.mean[1 - keep]),
             silhouette_method=method,
             sample_size=int(sil.n_evaluated.sum()),
+            reference_size=int(sil.n_reference.sum()),
             kept_silhouette_se=float(sil.standard_error[keep]),
             discarded_silhouette_se=float(sil.standard_error[1 - keep]),
         )

@@ -144,6 +144,15 @@ def test_sampled_silhouette_is_exact_when_sample_covers_clusters(rng):
     assert full.n_evaluated.tolist() == [400, 200]
 
 
+def test_sampled_kernel_is_precise_far_from_the_origin(rng):
+    # The BLAS kernel centres the data; without it |x|^2 ~ 3e11 would swamp distances ~7.
+    x = rng.normal(size=(500, 28)) + 1e5
+    labels = np.arange(500) < 200
+    exact = cluster_silhouettes(x, labels).mean
+    full = cluster_silhouettes(x, labels, method="sampled", sample_size=500).mean
+    assert_close(full, exact, 1e-9, "offset data")
+
+
 def test_sampled_silhouette_within_standard_errors_of_exact(rng):
     x = rng.normal(size=(4000, 28))
     x[:1500] += 0.8
@@ -155,6 +164,25 @@ def test_sampled_silhouette_within_standard_errors_of_exact(rng):
         assert (est.standard_error > 0).all() and (est.standard_error < 0.02).all()
         # Tolerance: 4 standard errors (a 1-in-15,000 miss for a normal estimate).
         assert (np.abs(est.mean - exact) <= 4 * est.standard_error).all(), (est, exact)
+
+
+def test_sampled_silhouette_standard_error_is_calibrated(rng):
+    x = rng.normal(size=(4000, 28))
+    x[:1500] += 0.8
+    labels = (x[:, :3].sum(axis=1) > 1.2).astype(int)
+    exact = cluster_silhouettes(x, labels).mean
+    z = []
+    for seed in range(12):
+        # Reference sets of 400 < cluster sizes: a_i, b_i are estimates too.
+        est = cluster_silhouettes(
+            x, labels, method="sampled", sample_size=100, reference_size=400, random_state=seed
+        )
+        assert (est.n_reference == 400).all() and (est.n_evaluated == 100).all()
+        z.append((est.mean - exact) / est.standard_error)
+    z = np.array(z)
+    # Every error within 4 standard errors; their RMS near 1 (a calibrated error bar).
+    assert np.abs(z).max() <= 4.0, z
+    assert 0.4 <= np.sqrt((z**2).mean()) <= 2.0, z
 
 
 # --- Hierarchical binary clustering ---
@@ -225,6 +253,17 @@ def test_singleton_split_keeps_the_blob(rng):
     assert first.discarded_indices.tolist() == [17]
     assert first.discarded_silhouette == 0.0  # Singleton convention.
     assert first.kept_silhouette > 0.99 and result.converged and result.n_levels == 1
+
+
+def test_two_poses():
+    features = np.array([[0.0, 0.0], [1.0, 1.0]])
+    result = binary_silhouette_clustering(features)
+    assert not result.converged and "min_cluster_size=5" in result.reason
+    assert result.rejected.kept_silhouette == 0.0  # Two singletons.
+    result = binary_silhouette_clustering(features, min_cluster_size=1)
+    assert not result.converged and result.n_levels == 1
+    assert result.reason == "cannot split fewer than 2 poses at level 2"
+    assert result.indices.tolist() == [0]  # Tie of singletons: the lowest row is kept.
 
 
 def test_identical_poses_are_trivially_consistent():
@@ -319,6 +358,7 @@ def test_clustering_rejects_bad_features(features, match):
         ({"max_levels": 2.5}, "max_levels must be an integer >= 1"),
         ({"silhouette": "fast"}, "'auto', 'exact', 'sampled'"),
         ({"sample_size": 1}, "sample_size must be an integer >= 2"),
+        ({"sample_size": 50, "reference_size": 20}, "reference_size must be an integer >= sample"),
         ({"n_init": 0}, "n_init"),
     ],
 )
