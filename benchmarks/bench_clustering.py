@@ -50,7 +50,9 @@ from humanoid_pose.skeleton import (  # noqa: E402
 SIZES = (1_000, 10_000, 100_000, 1_000_000)
 KINDS = ("random", "structured")
 EXACT_UP_TO = 10_000  # Exact silhouette is O(N^2): ~1e10 distances at 1e5 is too slow here.
-COMPARE_SAMPLE_SIZES = (1000, 200)
+# (sample_size, reference_size) of the sampled runs compared with the exact one:
+# the default (a_i, b_i exact at N <= 20,000) and a small one (a_i, b_i estimated).
+COMPARE_SAMPLES = ((1000, 20_000), (200, 2_000))
 GEN_CHUNK = 100_000  # Poses generated per chunk, to bound generation memory.
 
 # A frontal standing pose in [px], y down (the same as tests/utils.py).
@@ -135,14 +137,16 @@ def _rss_mib(field: str) -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def run_one(path: Path, silhouette: str, sample_size: int) -> dict:
+def run_one(path: Path, silhouette: str, sample_size: int, reference_size: int) -> dict:
     """One clustering run in this process on the features saved at ``path``."""
     features = np.load(path)
     n = len(features)
     rss_before = _rss_mib("VmRSS")
     tracemalloc.start()
     t0 = time.perf_counter()
-    result = binary_silhouette_clustering(features, silhouette=silhouette, sample_size=sample_size)
+    result = binary_silhouette_clustering(
+        features, silhouette=silhouette, sample_size=sample_size, reference_size=reference_size
+    )
     seconds = time.perf_counter() - t0
     _, traced_peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
@@ -150,6 +154,7 @@ def run_one(path: Path, silhouette: str, sample_size: int) -> dict:
         "n": n,
         "silhouette": silhouette,
         "sample_size": sample_size,
+        "reference_size": reference_size,
         "seconds": seconds,
         "traced_peak_mib": traced_peak / 2**20,
         "rss_peak_mib": _rss_mib("VmHWM"),
@@ -166,16 +171,25 @@ def run_one(path: Path, silhouette: str, sample_size: int) -> dict:
                 "kept_silhouette": lv.kept_silhouette,
                 "discarded_silhouette": lv.discarded_silhouette,
                 "kept_se": lv.kept_silhouette_se,
+                "discarded_se": lv.discarded_silhouette_se,
             }
             for lv in result.levels
         ],
     }
 
 
-def spawn(path: Path, silhouette: str, sample_size: int = 1000) -> dict:
+def spawn(path: Path, silhouette: str, sample_size: int = 1000, reference: int = 20_000) -> dict:
     """Run :func:`run_one` in a fresh interpreter so its peak RSS is its own."""
     out = subprocess.run(
-        [sys.executable, __file__, "--one", str(path), silhouette, str(sample_size)],
+        [
+            sys.executable,
+            __file__,
+            "--one",
+            str(path),
+            silhouette,
+            str(sample_size),
+            str(reference),
+        ],
         check=True,
         capture_output=True,
         text=True,
@@ -183,29 +197,30 @@ def spawn(path: Path, silhouette: str, sample_size: int = 1000) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def silhouette_difference(exact: dict, approx: dict) -> tuple[float, int]:
-    """Largest |exact - sampled| silhouette over the levels with identical splits."""
-    worst, common = 0.0, 0
+def silhouette_difference(exact: dict, approx: dict) -> tuple[float, float, int]:
+    """Largest |exact - sampled| silhouette, and in standard errors, over the
+    leading levels whose splits are identical in both runs."""
+    worst, worst_z, common = 0.0, 0.0, 0
     for le, la in zip(exact["levels"], approx["levels"]):
         if le["kept"] != la["kept"]:
             break  # The runs diverged (different kept cluster); later levels differ.
         common += 1
-        worst = max(
-            worst,
-            abs(le["kept_silhouette"] - la["kept_silhouette"]),
-            abs(le["discarded_silhouette"] - la["discarded_silhouette"]),
-        )
-    return worst, common
+        for key in ("kept", "discarded"):
+            diff = abs(le[f"{key}_silhouette"] - la[f"{key}_silhouette"])
+            worst = max(worst, diff)
+            if la[f"{key}_se"] > 0:
+                worst_z = max(worst_z, diff / la[f"{key}_se"])
+    return worst, worst_z, common
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="skip N = 1,000,000")
-    parser.add_argument("--one", nargs=3, metavar=("NPY", "SILHOUETTE", "SAMPLE"))
+    parser.add_argument("--one", nargs=4, metavar=("NPY", "SILHOUETTE", "SAMPLE", "REFERENCE"))
     args = parser.parse_args()
     if args.one:
-        path, sil, m = args.one
-        print(json.dumps(run_one(Path(path), sil, int(m))))
+        path, sil, m, r = args.one
+        print(json.dumps(run_one(Path(path), sil, int(m), int(r))))
         return
     with tempfile.TemporaryDirectory() as tmp:
         run_all(args.quick, Path(tmp))
@@ -220,7 +235,10 @@ def run_all(quick: bool, tmp: Path) -> None:
         for kind in KINDS:
             paths[n, kind] = tmp / f"{kind}_{n}.npy"
             np.save(paths[n, kind], make_features(n, kind))
-    print("Clustering runs (silhouette='auto', threshold 0.8, min_cluster_size 5):")
+    print(
+        "Clustering runs (silhouette='auto', threshold 0.8, min_cluster_size 5, "
+        "sample 1000 / reference 20000 per cluster):"
+    )
     print(
         f"{'N':>9} {'kind':>10} {'time[s]':>8} {'traced[MiB]':>11} {'RSS[MiB]':>9} "
         f"{'base[MiB]':>9} {'levels':>6} {'methods':>14}  outcome"
@@ -238,20 +256,20 @@ def run_all(quick: bool, tmp: Path) -> None:
 
     print("\nExact vs sampled silhouette on the same k-means splits:")
     print(
-        f"{'N':>9} {'kind':>10} {'sample':>6} {'exact[s]':>8} {'sampled[s]':>10} "
-        f"{'ratio':>6} {'max|diff|':>10} {'levels':>6} {'SE(level 1)':>11}"
+        f"{'N':>9} {'kind':>10} {'sample':>6} {'ref':>6} {'exact[s]':>8} {'sampled[s]':>10} "
+        f"{'ratio':>6} {'max|diff|':>10} {'max z':>6} {'levels':>6} {'SE(level 1)':>11}"
     )
     for n in [n for n in sizes if n <= EXACT_UP_TO]:
         for kind in KINDS:
             exact = spawn(paths[n, kind], "exact")
-            for m in COMPARE_SAMPLE_SIZES:
-                approx = spawn(paths[n, kind], "sampled", m)
-                diff, common = silhouette_difference(exact, approx)
+            for m, ref in COMPARE_SAMPLES:
+                approx = spawn(paths[n, kind], "sampled", m, ref)
+                diff, z, common = silhouette_difference(exact, approx)
                 se = approx["levels"][0]["kept_se"] if approx["levels"] else float("nan")
                 print(
-                    f"{n:>9,} {kind:>10} {m:>6} {exact['seconds']:>8.2f} "
+                    f"{n:>9,} {kind:>10} {m:>6} {ref:>6} {exact['seconds']:>8.2f} "
                     f"{approx['seconds']:>10.2f} {exact['seconds'] / approx['seconds']:>6.2f} "
-                    f"{diff:>10.2e} {common:>6} {se:>11.4f}",
+                    f"{diff:>10.2e} {z:>6.2f} {common:>6} {se:>11.4f}",
                     flush=True,
                 )
 
