@@ -45,8 +45,9 @@ the reference size.
 
 The split itself is scikit-learn's Lloyd ``KMeans(n_clusters=2)`` with k-means++
 seeding at every size (MiniBatchKMeans is not needed: one 2-means restart on a
-million 28-D poses took ~2 s on 2 cores, fewer than 10 iterations); restarts
-default to 4 up to 100,000 poses and 1 above.
+million 28-D poses took 1.3-2.8 s, 4-6 Lloyd iterations, on 2 shared cores,
+where MiniBatchKMeans took 8 s); restarts default to 4 up to 100,000 poses and
+1 above.
 
 The approximate pose (section 4.3) summarises a cluster: each part's median
 orientation (a circular median) and median length, independently per part,
@@ -659,6 +660,16 @@ def binary_silhouette_clustering(
             reference_size=int(sil.n_reference.sum()),
             kept_silhouette_se=float(sil.standard_error[keep]),
             discarded_silhouette_se=float(sil.standard_error[1 - keep]),
+        )
+        _log.debug(
+            "Level %d (%s): kept %d (silhouette %.3f +- %.3f), discarded %d (%.3f)",
+            level,
+            method,
+            lv.kept_size,
+            lv.kept_silhouette,
+            lv.kept_silhouette_se,
+            lv.discarded_size,
+            lv.discarded_silhouette,
         )
         if lv.kept_size < min_cluster_size:
             return result(
