@@ -110,6 +110,17 @@ def test_posed_keeps_part_lengths():
 # --- Silhouettes ---
 
 
+def test_silhouette_hand_computed():
+    x = np.array([[0.0], [1.0], [10.0], [11.0], [13.0]])
+    labels = [0, 0, 1, 1, 1]
+    got = silhouette_samples(x, labels)
+    # Point 0: a = 1, b = (10 + 11 + 13) / 3.  Point 2: a = (1 + 3) / 2, b = (10 + 9) / 2.
+    b0 = 34 / 3
+    assert got[0] == pytest.approx((b0 - 1) / b0, abs=1e-15)
+    assert got[2] == pytest.approx((9.5 - 2) / 9.5, abs=1e-15)
+    assert cluster_silhouettes(x, labels).mean[0] == pytest.approx(got[:2].mean(), abs=1e-15)
+
+
 @pytest.mark.parametrize("k", [2, 3])
 def test_exact_silhouette_matches_sklearn(rng, k):
     x = rng.normal(size=(400, 28))
@@ -197,6 +208,8 @@ def test_clustering_finds_target_among_outliers():
     assert result.converged, result.reason
     assert result.reason.startswith("converged at level")
     assert result.silhouette >= 0.8
+    # Judged on the split that produced each kept cluster: earlier levels fell short.
+    assert (result.kept_silhouettes[:-1] < 0.8).all()
     members = result.indices
     purity = is_target[members].mean()
     recall = is_target[members].sum() / is_target.sum()
