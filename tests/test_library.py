@@ -346,3 +346,38 @@ class TestPixels:
         person = LibraryImageLoader(rec.loader.config, dataclasses.replace(spec, group="outlier"))
         # Rendering the same spec with the body shown changes pixels; empty equals itself.
         assert not np.array_equal(person(), rec.load())
+
+
+class TestOtherBodies:
+    """Catalog postures retargeted (IK) onto the dm_control humanoids."""
+
+    @staticmethod
+    def _check(lib: RenderedLibrary, query: str) -> None:
+        cfg = lib.config
+        for rec in lib.search(query, 3):
+            t = _truth(rec)
+            assert t["group"] == "strong" and t["body_model"] == cfg.body_model
+            h = _variant(cfg.body_model, cfg.proportion_jitter, t["variant"], cfg.width,
+                         cfg.height).humanoid
+            np.testing.assert_allclose(h.keypoint_positions(t["qpos"]), t["keypoints_3d"])
+            assert np.isfinite(t["keypoints_3d"]).all()
+            # Upright: head above the hips above the ankles, feet near the floor.
+            kp = t["keypoints_3d"]
+            k = KEYPOINT_INDEX
+            assert kp[k["head"], 2] > kp[k["left_hip"], 2] > kp[k["left_ankle"], 2]
+            assert kp[[k["left_ankle"], k["right_ankle"]], 2].min() < 0.2
+            if render.GL_BACKEND is not None:
+                img = rec.load()
+                assert img.shape == (cfg.height, cfg.width, 3) and img.std() > 5
+
+    @pytest.mark.slow
+    def test_dm_suite(self):
+        lib = RenderedLibrary(body_model="dm_suite", strong=1.0, weak=0.0, outlier=0.0,
+                              n_variants=1, width=160, height=120)
+        self._check(lib, "t-pose")
+
+    @pytest.mark.slow
+    def test_cmu(self):
+        lib = RenderedLibrary(body_model="cmu", strong=1.0, weak=0.0, outlier=0.0,
+                              n_variants=1, width=160, height=120)
+        self._check(lib, "t-pose")

@@ -92,9 +92,20 @@ OTHER_SOURCES = ("folder:PATH", "openverse", "wikimedia", "coco:PATH")
 LICENCE = "CC0-1.0 (rendered by humanoid-pose)"
 ATTRIBUTION = "humanoid-pose rendered library"
 
-BODY_MODELS = ("humanoid",)
-"""Body models the library renders. The dm_suite and cmu humanoids need a retargeting
-of catalog postures onto their joints (IK), which the library does not do yet."""
+BODY_MODELS = ("humanoid", "dm_suite", "cmu")
+"""Body models the library renders. Catalog postures are joint angles of ``humanoid``;
+for the dm_control suite and CMU humanoids they are retargeted by IK
+(:func:`~humanoid_pose.retarget.solve_ik`, once per posture, side and variant and
+process, about a second each for cmu), then varied by joint noise as usual."""
+
+# Materials that take the sampled clothes/skin colours, by role; the dm_control
+# humanoids have one body material ("self"), which takes the shirt colour.
+_PERSON_MATERIALS = {
+    "shirt": ("shirt", "self"),
+    "trousers": ("trousers",),
+    "skin": ("skin",),
+    "hair": ("hair",),
+}
 
 _GOLDEN = 0.6180339887498949  # Weyl-sequence step: group draws spread evenly over any prefix.
 _BLOCK = 10  # Group draws are shuffled within blocks of this many records.
@@ -192,12 +203,7 @@ class LibraryConfig:
                 f"proportion_jitter must be in [0, 0.5). Got {self.proportion_jitter!r}."
             )
         if self.body_model not in BODY_MODELS:
-            raise UnknownNameError(
-                "library body model",
-                str(self.body_model),
-                BODY_MODELS,
-                hint="dm_suite and cmu need IK retargeting of the catalog, not supported yet.",
-            )
+            raise UnknownNameError("library body model", str(self.body_model), BODY_MODELS)
         if int(self.width) < 16 or int(self.height) < 16:
             raise ValueError(f"Image size must be at least 16x16. Got {self.width}x{self.height}.")
         if int(self.n_variants) < 1:
@@ -496,6 +502,10 @@ def _add_studio(spec: mujoco.MjSpec, width: int, height: int) -> tuple[int, int]
     vis = spec.visual
     vis.global_.offwidth = max(vis.global_.offwidth, width)
     vis.global_.offheight = max(vis.global_.offheight, height)
+    # Clip planes scale with the model extent, which the walls would inflate to ~180 m
+    # (near plane ~1 m from the lens): pin it to a person's size.
+    spec.stat.extent = 2.0
+    spec.stat.center = [0.0, 0.0, 0.9]
     vis.map.znear = 0.005  # x extent: near plane a centimetre from the lens.
     vis.map.zfar = 100.0  # x extent: far enough for the room's back wall.
     return len(floor_mats), len(wall_mats)
@@ -516,24 +526,50 @@ class _Variant:
     lights: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
 
 
+def _strip_scene(spec: mujoco.MjSpec) -> None:
+    """Remove a model's own floor planes and world lights (the studio brings its own)."""
+    for geom in list(spec.worldbody.geoms):
+        if geom.type == mujoco.mjtGeom.mjGEOM_PLANE:
+            spec.delete(geom)
+    for light in list(spec.worldbody.lights):
+        spec.delete(light)
+
+
 @functools.lru_cache(maxsize=16)
 def _variant(body_model: str, jitter: float, variant: int, width: int, height: int) -> _Variant:
-    from humanoid_pose.model import Humanoid, model_path
+    from humanoid_pose import model as hp_model
 
-    path = model_path(body_model, scene=False)
+    path = hp_model.model_path(body_model, scene=False)
     spec = mujoco.MjSpec.from_file(str(path))
+    keypoint_map = {
+        "humanoid": hp_model.HUMANOID_KEYPOINT_MAP,
+        "dm_suite": hp_model.DM_SUITE_KEYPOINT_MAP,
+        "cmu": hp_model.CMU_KEYPOINT_MAP,
+    }[body_model]
+    if body_model != "humanoid":
+        _strip_scene(spec)
+        for name, site in keypoint_map.items():
+            if spec.site(name) is None:
+                spec.body(site.body).add_site(name=name, pos=list(site.offset), group=4)
+        if not any(j.type == mujoco.mjtJoint.mjJNT_FREE for j in spec.joints):
+            spec.worldbody.first_body().add_freejoint(name="root")
     _scale_proportions(spec, _variant_scales(variant, jitter))
     n_floors, n_walls = _add_studio(spec, width, height)
     model = spec.compile()
-    humanoid = Humanoid(model, body_model, path, {}, scene=True)
+    shipped = hp_model.load_humanoid(body_model, scene=False)
+    upright = shipped.neutral_qpos()[shipped.root_qpos_adr + 3 : shipped.root_qpos_adr + 7]
+    humanoid = hp_model.Humanoid(model, body_model, path, keypoint_map, neutral_root_quat=upright)
 
     def ids(kind: mujoco.mjtObj, names: list[str]) -> np.ndarray:
         return np.array([mujoco.mj_name2id(model, kind, n) for n in names], dtype=int)
 
-    person_mats = {
-        k: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, k)
-        for k in ("shirt", "trousers", "skin", "hair")
-    }
+    person_mats = {}
+    for role, names in _PERSON_MATERIALS.items():
+        for name in names:
+            mat = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, name)
+            if mat >= 0:
+                person_mats[role] = mat
+                break
     return _Variant(
         humanoid=humanoid,
         n_floors=n_floors,
@@ -545,6 +581,27 @@ def _variant(body_model: str, jitter: float, variant: int, width: int, height: i
         person_mats={k: v for k, v in person_mats.items() if v >= 0},
         lights=ids(mujoco.mjtObj.mjOBJ_LIGHT, ["lib_key", "lib_fill"]),
     )
+
+
+@functools.lru_cache(maxsize=256)
+def _posture_qpos(
+    body_model: str, jitter: float, variant: int, width: int, height: int, posture: str,
+    mirrored: bool,
+) -> np.ndarray:
+    """A catalog posture on a body variant: its joint angles on ``humanoid``, by IK elsewhere."""
+    from humanoid_pose.catalog import posture_keypoints, posture_qpos, posture_support
+
+    humanoid = _variant(body_model, jitter, variant, width, height).humanoid
+    if body_model == "humanoid":
+        qpos = posture_qpos(posture, humanoid, mirrored=mirrored)
+    else:
+        from humanoid_pose.retarget import solve_ik
+
+        keypoints = posture_keypoints(posture, mirrored=mirrored)
+        support = posture_support(posture, mirrored=mirrored)
+        qpos = np.array(solve_ik(keypoints, humanoid, support=support).qpos)
+    qpos.setflags(write=False)
+    return qpos
 
 
 # Renderers are per process (GL contexts do not survive a fork): keyed by pid.
@@ -803,7 +860,7 @@ class RenderedLibrary:
 
     def record(self, query: str, index: int) -> ImageRecord:
         """The ``index``-th record for a query (random access, same as in :meth:`search`)."""
-        from humanoid_pose.catalog import posture_qpos, posture_support, related_postures
+        from humanoid_pose.catalog import posture_support, related_postures
 
         posture = self.posture_for(query)
         cfg = self.config
@@ -827,7 +884,10 @@ class RenderedLibrary:
                     related = tuple(p for p in CATALOG.values() if p.name != posture.name)
                 shown = related[int(rng.integers(len(related)))]
             mirrored = bool(shown.mirrorable and rng.random() < 0.5)
-            qpos = posture_qpos(shown, humanoid, mirrored=mirrored)
+            qpos = _posture_qpos(
+                cfg.body_model, cfg.proportion_jitter, variant, cfg.width, cfg.height,
+                shown.name, mirrored,
+            ).copy()
             noise = np.deg2rad(cfg.joint_noise_deg) * rng.uniform(-1, 1, len(humanoid.joint_names))
             joints = qpos[humanoid.qpos_adr] + noise
             qpos[humanoid.qpos_adr] = np.clip(
