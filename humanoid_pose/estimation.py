@@ -90,9 +90,8 @@ _NUM_LANDMARKS = 33
 _MIN_IMAGE_SIDE = 16  # Smaller images hold no person BlazePose could find [px].
 _MAX_IMAGE_PIXELS = 40_000_000  # Same cap as sources.base.DEFAULT_MAX_PIXELS [px].
 _MAPPING_VERSION = 1  # Bump when the 33 -> 14 mapping changes: it keys the pose database.
-# Tiles of the second pass: side = this fraction of the image's longest side, three
-# positions per axis (50 % overlap), so any person up to half a tile is wholly inside one.
-_TILE_FRACTION = 0.5
+# Tiles of the second pass: level k has sides of 2**-k of the image's longest side, at
+# strides of at most half a side, so any person up to half a tile is wholly inside one.
 _MIN_TILE_SIDE = 96  # Below this the tiles hold no more detail than the full frame [px].
 _TILE_EDGE_MARGIN = 0.02  # Detections this close to an inner tile edge are cut off [tile].
 _NMS_OVERLAP = 0.5  # Boxes sharing more than this of the smaller one: the same person.
@@ -334,13 +333,17 @@ def _non_max_suppression(detections: list[PoseDetection]) -> list[PoseDetection]
     return kept
 
 
-def _tiles(width: int, height: int) -> list[tuple[int, int, int]]:
-    """Square tiles ``(x0, y0, side)`` of the second pass, centre first."""
-    side = min(int(round(_TILE_FRACTION * max(width, height))), width, height)
+def _tiles(width: int, height: int, level: int = 1) -> list[tuple[int, int, int]]:
+    """Square tiles ``(x0, y0, side)`` of one level of the second pass, centre first."""
+    side = min(int(round(max(width, height) / 2**level)), width, height)
     if side < _MIN_TILE_SIDE:
         return []
-    xs = np.unique(np.linspace(0, width - side, 3).round().astype(int))
-    ys = np.unique(np.linspace(0, height - side, 3).round().astype(int))
+
+    def starts(extent: int) -> np.ndarray:
+        count = int(np.ceil((extent - side) / (side / 2))) + 1
+        return np.unique(np.linspace(0, extent - side, count).round().astype(int))
+
+    xs, ys = starts(width), starts(height)
     tiles = [(int(x), int(y), side) for y in ys for x in xs]
     cx, cy = 0.5 * (width - side), 0.5 * (height - side)
     tiles.sort(key=lambda t: (t[0] - cx) ** 2 + (t[1] - cy) ** 2)
@@ -355,18 +358,24 @@ class BlazePoseEstimator:
     A first pass runs on the full frame; a person it finds small (under 40 % of the
     image's longest side) is re-run on a crop twice its size around it, where
     BlazePose sees it at a better scale. When it finds nobody (or when more than
-    one person is wanted), a second pass runs on nine overlapping square tiles of
-    half the image's longest side: BlazePose's person detector sees the image
-    shrunk to 224 px, where a person 110 px tall in a 640x480 frame is a few dozen
-    pixels and often missed; in a tile it is twice as large. Tile detections cut
-    by an inner tile edge are dropped and duplicates merged by keypoint-box overlap.
+    one person is wanted), a second pass runs on overlapping square tiles of half
+    the image's longest side (six for 640x480): BlazePose's person detector sees
+    the image shrunk to 224 px, where a person 110 px tall in a 640x480 frame is a
+    few dozen pixels and often missed; in a tile it is twice as large. Tile
+    detections cut by an inner tile edge are dropped and duplicates merged by
+    keypoint-box overlap. With ``tile_levels=2``, quarter-size tiles follow when
+    the half-size ones find nobody.
 
     Args:
         min_detection_confidence: BlazePose's person-detector threshold in [0, 1].
         min_keypoint_confidence: Keypoints with visibility below this are NaN, in [0, 1].
         model_complexity: 1 (the full model, bundled). 0 and 2 need model files
             that are not bundled; they are refused instead of downloaded.
-        small_person_search: Run the tiled second pass when the first finds nobody.
+        small_person_search: Refine small full-frame detections and run the tiled
+            second pass when the first finds nobody.
+        tile_levels: Levels of tiles tried in turn while nobody is found: level 1
+            has tiles of half the longest side, level 2 of a quarter (for people
+            of about 60 px and less in a 640 px frame; about 4x the cost of level 1).
         max_people: Most people returned per image; above 1 the tiled pass always
             runs and its detections join the full-frame one.
         required_keypoints: Keypoints that must be confident for a detection to count.
@@ -384,6 +393,7 @@ class BlazePoseEstimator:
         min_keypoint_confidence: float = 0.5,
         model_complexity: int = 1,
         small_person_search: bool = True,
+        tile_levels: int = 1,
         max_people: int = 1,
         required_keypoints: tuple[str, ...] = REQUIRED_KEYPOINTS,
     ) -> None:
@@ -393,6 +403,8 @@ class BlazePoseEstimator:
         ):
             if not 0.0 <= value <= 1.0:
                 raise EstimationError(f"{arg} must lie in [0, 1]. Got {value!r}.")
+        if tile_levels < 1:
+            raise EstimationError(f"tile_levels must be at least 1. Got {tile_levels!r}.")
         if max_people < 1:
             raise EstimationError(f"max_people must be at least 1. Got {max_people!r}.")
         unknown = [k for k in required_keypoints if k not in KEYPOINT_INDEX]
@@ -421,11 +433,13 @@ class BlazePoseEstimator:
         self.model_complexity = int(model_complexity)
         self.small_person_search = bool(small_person_search)
         self.max_people = int(max_people)
+        self.tile_levels = int(tile_levels)
         self.required_keypoints = tuple(required_keypoints)
         self.version = (
             f"mediapipe-{mp.__version__};complexity={self.model_complexity};"
             f"det={self.min_detection_confidence:g};kp={self.min_keypoint_confidence:g};"
-            f"tiles={int(self.small_person_search)};people={self.max_people};"
+            f"tiles={self.tile_levels if self.small_person_search else 0};"
+            f"people={self.max_people};"
             f"required={','.join(self.required_keypoints)};map={_MAPPING_VERSION}"
         )
         self._pose = mp.solutions.pose.Pose(
@@ -483,12 +497,13 @@ class BlazePoseEstimator:
         det = self._run(image, (0, 0), (width, height), "full_frame")
         return [] if det is None else [det]
 
-    def estimate_tiles(self, image_rgb: np.ndarray) -> list[PoseDetection]:
-        """The second pass only: BlazePose on overlapping tiles, duplicates merged."""
+    def estimate_tiles(self, image_rgb: np.ndarray, level: int = 1) -> list[PoseDetection]:
+        """The second pass only: BlazePose on overlapping tiles of one level (sides of
+        2**-level of the longest image side), duplicates merged."""
         image = validate_image(image_rgb)
         height, width = image.shape[:2]
         found = []
-        for x0, y0, side in _tiles(width, height):
+        for x0, y0, side in _tiles(width, height, level):
             tile = np.ascontiguousarray(image[y0 : y0 + side, x0 : x0 + side])
             det = self._run(tile, (x0, y0), (width, height), "tile")
             if det is not None and not _cut_by_tile(det, x0, y0, side, width, height):
@@ -530,7 +545,11 @@ class BlazePoseEstimator:
         if self.small_person_search and found:
             found = [self._refine(image, found[0])]
         if self.small_person_search and (not found or self.max_people > 1):
-            found = _non_max_suppression(found + self.estimate_tiles(image))
+            for level in range(1, self.tile_levels + 1):
+                more = self.estimate_tiles(image, level)
+                found = _non_max_suppression(found + more)
+                if found and self.max_people == 1:
+                    break  # Finer levels cost more and are only for people still missed.
         return found[: self.max_people]
 
 

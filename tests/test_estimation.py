@@ -290,3 +290,25 @@ def test_rendered_library_frames(estimator):
     good = errors < _LIBRARY_TOL_PX
     # Outliers (random configurations) are allowed to fail; most frames must not.
     assert good.mean() >= 0.75, f"median errors per frame [px]: {np.round(errors, 1)}"
+
+
+def test_tiles_cover_the_frame():
+    """Every box up to half a tile's side lies wholly inside some tile, at each level."""
+    from humanoid_pose.estimation import _tiles
+
+    rng = np.random.default_rng(1)
+    for width, height in ((640, 480), (540, 960), (1000, 300)):
+        for level in (1, 2):
+            tiles = _tiles(width, height, level)
+            assert tiles, (width, height, level)
+            side = tiles[0][2]
+            assert all(t[2] == side and 0 <= t[0] <= width - side and 0 <= t[1] <= height - side
+                       for t in tiles)
+            for _ in range(200):
+                w, h = rng.uniform(1, side / 2, 2)
+                x, y = rng.uniform(0, width - w), rng.uniform(0, height - h)
+                assert any(t[0] <= x and x + w <= t[0] + side and t[1] <= y
+                           and y + h <= t[1] + side for t in tiles)
+    assert _tiles(100, 100, 1) == []  # Tiles under 96 px hold no more detail.
+    with pytest.raises(EstimationError, match="tile_levels"):
+        BlazePoseEstimator(tile_levels=0)
