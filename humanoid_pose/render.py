@@ -53,6 +53,7 @@ __all__ = [
     "iter_trajectory_frames",
     "write_video",
     "render_video",
+    "render_pose_video",
     "read_video",
     "frame_times",
 ]
@@ -808,6 +809,63 @@ def render_video(
         camera=camera,
     )
     return write_video(frames, path, fps)
+
+
+def render_pose_video(
+    ik_result: Any,
+    path: str | os.PathLike,
+    *,
+    humanoid: Any | None = None,
+    transition: float = 1.5,
+    hold: float = 3.0,
+    fps: float = DEFAULT_FPS,
+    orbit_deg_per_s: float = 15.0,
+    width: int = DEFAULT_WIDTH,
+    height: int = DEFAULT_HEIGHT,
+    shadows: bool = True,
+    camera: Camera | None = None,
+) -> tuple[Path, Any]:
+    """The pose video: from the neutral stance into an IK pose, in physics, then held.
+
+    The motion is simulated by :func:`humanoid_pose.physics.simulate_transition`
+    (interpolated joint targets, free root, gravity on) and sampled once per
+    frame; the camera tracks the body and orbits slowly about it.
+
+    Args:
+        ik_result: A :class:`~humanoid_pose.retarget.IKResult`.
+        path: Output ``.mp4``.
+        humanoid: The humanoid it was solved for (default: from ``ik_result``).
+        transition: Duration of the motion into the pose [s].
+        hold: How long the pose is held afterwards [s].
+        fps: Frame rate [frames/s] (also the physics recording rate).
+        orbit_deg_per_s: Camera orbit speed [deg/s].
+        width: Frame width [px].
+        height: Frame height [px].
+        shadows: Render shadows.
+        camera: Start view; default frontal-left.
+
+    Returns:
+        ``(path, trajectory)``: the MP4 written and the simulated
+        :class:`~humanoid_pose.physics.Trajectory`.
+    """
+    from humanoid_pose import physics
+
+    body = physics.humanoid_for(ik_result) if humanoid is None else humanoid
+    trajectory = physics.simulate_transition(
+        body, ik_result, transition=transition, hold=hold, sample_hz=fps
+    )
+    out = render_video(
+        body,
+        trajectory,
+        path,
+        fps=fps,
+        orbit_deg_per_s=orbit_deg_per_s,
+        width=width,
+        height=height,
+        shadows=shadows,
+        camera=camera,
+    )
+    return out, trajectory
 
 
 def read_video(path: str | os.PathLike) -> tuple[np.ndarray, float]:
