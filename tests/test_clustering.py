@@ -279,6 +279,15 @@ def test_two_poses():
     assert result.indices.tolist() == [0]  # Tie of singletons: the lowest row is kept.
 
 
+def test_tied_silhouettes_keep_the_larger_cluster():
+    features = np.array([[10.0], [0.0], [10.0], [0.0], [10.0]])
+    result = binary_silhouette_clustering(features, min_cluster_size=2)
+    first = result.levels[0]
+    assert first.kept_silhouette == first.discarded_silhouette == 1.0
+    assert first.kept_indices.tolist() == [0, 2, 4]
+    assert result.converged
+
+
 def test_identical_poses_are_trivially_consistent():
     features = np.tile(np.arange(28.0), (30, 1))
     result = binary_silhouette_clustering(features)
