@@ -1,19 +1,9 @@
 """Off-screen rendering: stills, orbiting videos and an exact pinhole projection.
 
-MuJoCo reads ``MUJOCO_GL`` once, when it is first imported, so this module picks
-the OpenGL backend *before* importing mujoco:
-
-* ``MUJOCO_GL`` already set: it is used as given.
-* unset: EGL is probed in a short subprocess (a failed EGL or OSMesa start can
-  abort the importing process, so the probe cannot run in-process); when EGL
-  fails, OSMesa is probed and used with a warning; when neither works,
-  ``MUJOCO_GL`` is left unset and every render raises :class:`RenderError`
-  with both probes' reasons. The choice is written to ``os.environ`` so worker
-  processes inherit it without probing again.
-* mujoco already imported by someone else: nothing can change any more; the
-  backend it picked is used (see :data:`GL_BACKEND`).
-
-Import this module (or set ``MUJOCO_GL=egl``) before anything imports mujoco.
+Rendering goes through ``mujoco.Renderer`` with the OpenGL backend chosen by
+:mod:`humanoid_pose._gl` before mujoco was imported: ``MUJOCO_GL`` as the user set
+it, else EGL, else OSMesa with a warning, else a :class:`RenderError` naming what
+failed (see :data:`GL_BACKEND`, :data:`GL_PROBE_ERRORS`).
 
 Cameras are described by :class:`Camera` (MuJoCo's free-camera parameters) and
 turn into a :class:`Projection` (intrinsics and extrinsics) that maps world
@@ -24,17 +14,19 @@ from __future__ import annotations
 
 import logging
 import os
-import subprocess
-import sys
-import warnings
-from collections.abc import Callable, Iterable, Iterator, MutableMapping
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from humanoid_pose import _gl  # First: it chooses MUJOCO_GL before mujoco is imported.
+
+# isort: split
+import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from humanoid_pose._gl import GL_BACKEND, GL_PROBE_ERRORS, configure_gl
 from humanoid_pose.errors import RenderError
 
 __all__ = [
@@ -67,93 +59,14 @@ DEFAULT_HEIGHT = 480
 DEFAULT_FPS = 30
 """Default video frame rate in [frames/s]."""
 
-_PROBE_TIMEOUT = 60.0  # Seconds a backend probe may take before it counts as failed.
-_PROBE_SCRIPT = """
-import mujoco
-m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size="1"/></worldbody></mujoco>')
-d = mujoco.MjData(m)
-with mujoco.Renderer(m, 8, 8) as r:
-    r.update_scene(d)
-    r.render()
-"""
-
-
-def _probe_backend(backend: str) -> str | None:
-    """Try ``backend`` in a subprocess; return None when it works, else the reason."""
-    env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
-    try:
-        proc = subprocess.run(
-            [sys.executable, "-c", _PROBE_SCRIPT],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=_PROBE_TIMEOUT,
-        )
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        return f"{type(exc).__name__}: {exc}"
-    if proc.returncode == 0:
-        return None
-    lines = (proc.stderr or proc.stdout or f"exit status {proc.returncode}").strip().splitlines()
-    return lines[-1] if lines else f"exit status {proc.returncode}"
-
-
-GL_PROBE_ERRORS: dict[str, str] = {}
-"""Why each probed backend failed (empty when nothing was probed or all worked)."""
-
-
-def configure_gl(
-    environ: MutableMapping[str, str] | None = None,
-    *,
-    mujoco_imported: bool | None = None,
-    probe: Callable[[str], str | None] = _probe_backend,
-) -> str | None:
-    """Choose the OpenGL backend before mujoco is imported (see the module docstring).
-
-    Args:
-        environ: Environment to read and update (default ``os.environ``).
-        mujoco_imported: Whether mujoco was already imported (default: look in
-            ``sys.modules``); then nothing can be changed.
-        probe: Backend -> None when it works, else the reason (default: a
-            subprocess that renders one tiny frame).
-
-    Returns:
-        The backend in use (``"egl"``, ``"osmesa"``, ``"glfw"``, ...), or None when
-        no backend works (``MUJOCO_GL`` is then set to ``"disable"``, so importing
-        mujoco still works and renders raise :class:`RenderError`).
-    """
-    env = os.environ if environ is None else environ
-    imported = "mujoco" in sys.modules if mujoco_imported is None else mujoco_imported
-    chosen = env.get("MUJOCO_GL")
-    if chosen or imported:
-        return chosen or "glfw"  # mujoco's own default when MUJOCO_GL is unset.
-    for backend in ("egl", "osmesa"):
-        reason = probe(backend)
-        if reason is None:
-            env["MUJOCO_GL"] = backend
-            env["PYOPENGL_PLATFORM"] = backend
-            if backend != "egl":
-                warnings.warn(
-                    f"EGL rendering failed ({GL_PROBE_ERRORS['egl']}); "
-                    f"falling back to {backend} (slow software rendering).",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
-            return backend
-        if backend == "osmesa" and "glGetError" in reason:  # PyOpenGL found no libOSMesa.
-            reason = f"libOSMesa not found ({reason})"
-        GL_PROBE_ERRORS[backend] = reason
-    env["MUJOCO_GL"] = "disable"
-    return None
-
-
-GL_BACKEND: str | None = configure_gl()
-"""The OpenGL backend mujoco renders with, None when no backend works."""
-
-import mujoco  # noqa: E402  (must follow configure_gl: MUJOCO_GL is read at import)
-
 
 def _no_gl_message() -> str:
-    reasons = "; ".join(f"{k}: {v}" for k, v in GL_PROBE_ERRORS.items()) or "not probed"
+    reasons = "; ".join(f"{k}: {v}" for k, v in _gl.GL_PROBE_ERRORS.items()) or "not probed"
+    if _gl.MUJOCO_IMPORTED_FIRST:
+        reasons += (
+            "; mujoco was imported before humanoid_pose with MUJOCO_GL unset, so it chose "
+            "GLFW, which needs a display"
+        )
     return (
         f"No OpenGL backend for off-screen rendering works (MUJOCO_GL="
         f"{os.environ.get('MUJOCO_GL', '')!r}; probes: {reasons}). Install EGL "
@@ -459,7 +372,7 @@ class SceneRenderer:
         self.width = int(width)
         self.height = int(height)
         self.data = mujoco.MjData(model)
-        if GL_BACKEND is None:
+        if _gl.GL_BACKEND is None:
             raise RenderError(_no_gl_message())
         # The off-screen framebuffer is sized from the model: grow it when needed.
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from humanoid_pose import render
+from humanoid_pose import _gl, render
 from humanoid_pose.errors import RenderError
 from tests.utils import assert_close
 
@@ -278,6 +278,29 @@ class TestVideo:
             render.render_trajectory(toy, np.zeros((3, 2)))
 
 
+@needs_gl
+@pytest.mark.slow
+def test_pose_video_from_ik_in_physics(tmp_path):
+    """Neutral stance -> IK pose (t-pose) in physics, held, as an MP4 of the right length."""
+    from humanoid_pose.catalog import posture_keypoints
+    from humanoid_pose.model import load_humanoid
+    from humanoid_pose.retarget import solve_ik
+
+    humanoid = load_humanoid()
+    ik = solve_ik(posture_keypoints("t-pose"), humanoid)
+    path, traj = render.render_pose_video(
+        ik, tmp_path / "pose.mp4", transition=0.6, hold=0.4, width=96, height=64, fps=30
+    )
+    video, fps = render.read_video(path)
+    assert fps == pytest.approx(30)
+    assert len(video) == len(render.frame_times(traj.time, 30)) >= 30
+    # The arms rise: the last frame differs from the first.
+    assert np.abs(video[-1].astype(int) - video[0].astype(int)).mean() > 2
+    # The simulated body reached the pose: shoulders abducted about 90 deg at the end.
+    final = humanoid.joints_from_qpos(traj.qpos[-1])
+    assert final["left_shoulder_x"] == pytest.approx(ik.joint_targets["left_shoulder_x"], abs=0.2)
+
+
 def test_read_video_missing_file(tmp_path):
     with pytest.raises(RenderError, match="Cannot open"):
         render.read_video(tmp_path / "missing.mp4")
@@ -294,7 +317,7 @@ class TestBackendChoice:
         assert env == {"MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl"}
 
     def test_osmesa_fallback_warns(self, monkeypatch):
-        monkeypatch.setattr(render, "GL_PROBE_ERRORS", {})
+        monkeypatch.setattr(_gl, "GL_PROBE_ERRORS", {})
         env = {"PYOPENGL_PLATFORM": "egl"}
 
         def probe(backend):
@@ -305,11 +328,11 @@ class TestBackendChoice:
         assert env["MUJOCO_GL"] == env["PYOPENGL_PLATFORM"] == "osmesa"
 
     def test_nothing_works(self, monkeypatch):
-        monkeypatch.setattr(render, "GL_PROBE_ERRORS", {})
+        monkeypatch.setattr(_gl, "GL_PROBE_ERRORS", {})
         env: dict[str, str] = {}
         assert render.configure_gl(env, mujoco_imported=False, probe=_never) is None
         assert env["MUJOCO_GL"] == "disable"
-        assert set(render.GL_PROBE_ERRORS) == {"egl", "osmesa"}
+        assert set(_gl.GL_PROBE_ERRORS) == {"egl", "osmesa"}
 
     def test_too_late_after_mujoco_import(self):
         assert render.configure_gl({}, mujoco_imported=True, probe=_never) == "glfw"
@@ -349,7 +372,7 @@ def test_no_gl_message_names_fixes():
 
 
 def test_probe_reports_a_bad_backend():
-    reason = render._probe_backend("no-such-backend")
+    reason = _gl._probe_backend("no-such-backend")
     assert reason and "MUJOCO_GL" in reason
 
 
