@@ -11,6 +11,8 @@ balance and joint-limit check (:mod:`~humanoid_pose.physics`) -> off-screen vide
 
 from __future__ import annotations
 
+# First: MuJoCo reads MUJOCO_GL once, at import, and our modules import mujoco.
+from humanoid_pose import _gl  # noqa: F401
 from humanoid_pose.errors import (
     EstimationError,
     HumanoidPoseError,
