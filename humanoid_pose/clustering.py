@@ -31,6 +31,16 @@ Reading of the paper, made precise here:
   poses are all identical cannot be split; it is returned as trivially
   consistent (converged).
 
+Distance of the silhouette (``metric``): equation 3 reads "average Euclidean
+distance", and ``"euclidean"`` is the default here. ``"sqeuclidean"`` (squared
+Euclidean, the default of MATLAB's ``silhouette`` and the quantity k-means itself
+minimises) is offered because it is what reproduces the paper's reported
+behaviour: on the rendered library, splits of one homogeneous posture give plain
+Euclidean silhouettes of about 0.3-0.6 at every level, so the 0.8 threshold is
+almost never reached, while squared distances reach it within a few levels
+(``benchmarks/bench_clustering.py`` and ``examples/paper_experiments.py`` print
+both). :func:`humanoid_pose.learn_pose` uses ``"sqeuclidean"`` for that reason.
+
 At the paper's scale (hundreds to a few thousand poses) the silhouette is exact.
 For up to millions of poses no N x N matrix is formed: the *sampled* silhouette
 (:func:`cluster_silhouettes`) evaluates, per cluster (stratified), a seeded
@@ -82,6 +92,7 @@ from humanoid_pose.skeleton import (
 
 __all__ = [
     "SILHOUETTE_METHODS",
+    "SILHOUETTE_METRICS",
     "DEFAULT_THRESHOLD",
     "DEFAULT_MIN_CLUSTER_SIZE",
     "DEFAULT_MAX_LEVELS",
@@ -103,6 +114,7 @@ __all__ = [
 _log = logging.getLogger(__name__)
 
 SILHOUETTE_METHODS = ("auto", "exact", "sampled")
+SILHOUETTE_METRICS = ("euclidean", "sqeuclidean")
 DEFAULT_THRESHOLD = 0.8  # The paper's stopping silhouette (section 5, Figure 10).
 DEFAULT_MIN_CLUSTER_SIZE = 5  # Fewer poses than this make no representative cluster.
 DEFAULT_MAX_LEVELS = 20  # The paper needed at most 9 levels.
@@ -197,7 +209,11 @@ def _silhouette_from_sums(
 
 
 def silhouette_samples(
-    features: npt.ArrayLike, labels: npt.ArrayLike, *, block_bytes: int = _BLOCK_BYTES
+    features: npt.ArrayLike,
+    labels: npt.ArrayLike,
+    *,
+    block_bytes: int = _BLOCK_BYTES,
+    metric: str = "euclidean",
 ) -> np.ndarray:
     """Exact silhouette value of every sample (equation 3, Euclidean).
 
@@ -211,6 +227,7 @@ def silhouette_samples(
         features: (N, D) feature vectors, N >= 3.
         labels: (N,) cluster labels, between 2 and N-1 distinct values.
         block_bytes: Upper bound of one distance block in [bytes].
+        metric: ``"euclidean"`` (equation 3) or ``"sqeuclidean"``.
 
     Returns:
         (N,) silhouette values in [-1, 1].
@@ -219,15 +236,28 @@ def silhouette_samples(
         InvalidFeaturesError: On a wrong shape, non-finite values, or labels that
             name fewer than 2 or more than N-1 clusters.
     """
+    _check_metric(metric)
     x = _as_features(features)
     codes, k = _as_labels(labels, len(x))
     counts = np.bincount(codes, minlength=k)
-    sums = _cluster_distance_sums_exact(x, codes, k, np.arange(len(x)), block_bytes)
+    sums = _cluster_distance_sums_exact(x, codes, k, np.arange(len(x)), block_bytes, metric)
     return _silhouette_from_sums(sums, codes, counts)
 
 
+def _check_metric(metric: str) -> None:
+    if metric not in SILHOUETTE_METRICS:
+        raise ValueError(
+            f"metric must be one of {', '.join(map(repr, SILHOUETTE_METRICS))}. Got {metric!r}."
+        )
+
+
 def _cluster_distance_sums_exact(
-    x: np.ndarray, codes: np.ndarray, k: int, rows: np.ndarray, block_bytes: int
+    x: np.ndarray,
+    codes: np.ndarray,
+    k: int,
+    rows: np.ndarray,
+    block_bytes: int,
+    metric: str = "euclidean",
 ) -> np.ndarray:
     """(len(rows), k) sums of exact distances from x[rows] to every cluster."""
     n = len(x)
@@ -239,13 +269,18 @@ def _cluster_distance_sums_exact(
     for r0 in range(0, len(rows), row_chunk):
         xr = x[rows[r0 : r0 + row_chunk]]
         for c0 in range(0, n, col_block):
-            d = cdist(xr, x[c0 : c0 + col_block])
+            d = cdist(xr, x[c0 : c0 + col_block], metric=metric)
             sums[r0 : r0 + row_chunk] += d @ onehot[c0 : c0 + col_block]
     return sums
 
 
 def _group_distance_sums_fast(
-    x: np.ndarray, rows: np.ndarray, cols: np.ndarray, groups: np.ndarray, n_groups: int
+    x: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    groups: np.ndarray,
+    n_groups: int,
+    metric: str = "euclidean",
 ) -> np.ndarray:
     """(len(rows), n_groups) sums of distances from x[rows] to x[cols], per column group.
 
@@ -270,7 +305,8 @@ def _group_distance_sums_fast(
         d = block[:, : len(z)]
         np.matmul(ya, za.T, out=d)
         np.maximum(d, 0.0, out=d)
-        np.sqrt(d, out=d)
+        if metric == "euclidean":
+            np.sqrt(d, out=d)
         # Columns equal to an evaluated row: zero that row's self-distance.
         pos = np.searchsorted(sorted_rows, cb)
         hit = (pos < len(rows)) & (sorted_rows[np.minimum(pos, len(rows) - 1)] == cb)
@@ -304,6 +340,7 @@ def cluster_silhouettes(
     sample_size: int = DEFAULT_SAMPLE_SIZE,
     reference_size: int = DEFAULT_REFERENCE_SIZE,
     random_state: int | None = 0,
+    metric: str = "euclidean",
 ) -> ClusterSilhouettes:
     """Average silhouette per cluster, exact or estimated from samples.
 
@@ -332,6 +369,7 @@ def cluster_silhouettes(
         reference_size: Members per cluster the distances are averaged over by
             ``"sampled"``, >= ``sample_size``.
         random_state: Seed of the samples.
+        metric: ``"euclidean"`` (equation 3) or ``"sqeuclidean"``.
 
     Returns:
         A :class:`ClusterSilhouettes`, clusters ordered as ``np.unique(labels)``.
@@ -343,10 +381,11 @@ def cluster_silhouettes(
     if method not in ("exact", "sampled"):
         raise ValueError(f"method must be one of 'exact', 'sampled'. Got {method!r}.")
     _check_sample_sizes(sample_size, reference_size)
+    _check_metric(metric)
     x = _as_features(features)
     codes, k = _as_labels(labels, len(x))
     rng = np.random.default_rng(random_state)
-    return _cluster_silhouettes(x, codes, k, method, sample_size, reference_size, rng)
+    return _cluster_silhouettes(x, codes, k, method, sample_size, reference_size, rng, metric)
 
 
 def _check_sample_sizes(sample_size: int, reference_size: int) -> None:
@@ -367,11 +406,12 @@ def _cluster_silhouettes(
     sample_size: int,
     reference_size: int,
     rng: np.random.Generator,
+    metric: str = "euclidean",
 ) -> ClusterSilhouettes:
     counts = np.bincount(codes, minlength=k)
     if method == "exact":
         s = _silhouette_from_sums(
-            _cluster_distance_sums_exact(x, codes, k, np.arange(len(x)), _BLOCK_BYTES),
+            _cluster_distance_sums_exact(x, codes, k, np.arange(len(x)), _BLOCK_BYTES, metric),
             codes,
             counts,
         )
@@ -404,7 +444,7 @@ def _cluster_silhouettes(
     n_eval = np.array([len(r) for r in rows])
 
     sums_g = _group_distance_sums_fast(
-        x, rows_all, cols_all, groups_all, k * (n_parts + 1)
+        x, rows_all, cols_all, groups_all, k * (n_parts + 1), metric
     ).reshape(len(rows_all), k, n_parts + 1)
     sums = sums_g.sum(axis=-1)
     s = _silhouette_from_sums(sums, own, n_ref)
@@ -511,6 +551,8 @@ class ClusteringResult:
     rejected: ClusteringLevel | None = field(default=None)
     """The last split computed but refused (its kept cluster was smaller than
     ``min_cluster_size``), kept for debugging; None otherwise."""
+    metric: str = "euclidean"
+    """Distance of the silhouette: ``"euclidean"`` or ``"sqeuclidean"``."""
 
     def __post_init__(self) -> None:
         idx = np.asarray(self.indices)
@@ -554,6 +596,7 @@ def binary_silhouette_clustering(
     reference_size: int = DEFAULT_REFERENCE_SIZE,
     exact_limit: int = DEFAULT_EXACT_LIMIT,
     n_init: int | None = None,
+    metric: str = "euclidean",
 ) -> ClusteringResult:
     """Hierarchical binary clustering with the silhouette criterion (Figure 5).
 
@@ -583,6 +626,9 @@ def binary_silhouette_clustering(
         exact_limit: Largest set for which ``"auto"`` uses the exact silhouette.
         n_init: k-means restarts per split; None picks 4 up to 100,000 poses and
             1 above (plain Lloyd k-means with k-means++ seeding at every size).
+        metric: Distance of the silhouette: ``"euclidean"`` (equation 3, the
+            default) or ``"sqeuclidean"`` (see the module docstring for why it is
+            offered). k-means itself always minimises squared Euclidean distances.
 
     Returns:
         A :class:`ClusteringResult`.
@@ -604,6 +650,7 @@ def binary_silhouette_clustering(
             f"Got {silhouette!r}."
         )
     _check_sample_sizes(sample_size, reference_size)
+    _check_metric(metric)
     if not (isinstance(exact_limit, int | np.integer) and exact_limit >= 0):
         raise ValueError(f"exact_limit must be an integer >= 0. Got {exact_limit!r}.")
     if n_init is not None and not (isinstance(n_init, int | np.integer) and n_init >= 1):
@@ -617,7 +664,7 @@ def binary_silhouette_clustering(
     def result(converged: bool, reason: str, rejected: ClusteringLevel | None = None):
         _log.info("Binary clustering of %d poses: %s", len(x), reason)
         return ClusteringResult(
-            current, tuple(levels), converged, threshold, reason, len(x), rejected
+            current, tuple(levels), converged, threshold, reason, len(x), rejected, metric
         )
 
     for level in range(1, max_levels + 1):
@@ -647,7 +694,9 @@ def binary_silhouette_clustering(
             if counts.min() == 0:  # Only when fewer than 2 distinct points remain.
                 return result(True, f"k-means found one cluster at level {level}: consistent")
             rng_level = np.random.default_rng(seed)
-            sil = _cluster_silhouettes(xc, codes, 2, method, sample_size, reference_size, rng_level)
+            sil = _cluster_silhouettes(
+                xc, codes, 2, method, sample_size, reference_size, rng_level, metric
+            )
         keep = _choose_kept(sil.mean, counts, codes)
         lv = ClusteringLevel(
             level=level,

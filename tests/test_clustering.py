@@ -562,3 +562,45 @@ def test_nan_outside_the_cluster_is_ignored():
     poses = np.stack([STANDING_2D, STANDING_2D * np.nan, TREE])
     pose = approximate_pose(poses, np.array([0]))
     assert_close(pose.keypoints, normalize(STANDING_2D), 1e-12)
+
+
+# ------------------------------------------------------------ squared Euclidean
+@pytest.mark.parametrize("n_clusters", [2, 3])
+def test_sqeuclidean_silhouette_matches_sklearn(n_clusters):
+    from sklearn.metrics import silhouette_samples as sk_silhouette
+
+    rng = np.random.default_rng(7)
+    x = rng.normal(size=(90, 28))
+    labels = rng.integers(n_clusters, size=90)
+    ours = clustering.silhouette_samples(x, labels, metric="sqeuclidean")
+    np.testing.assert_allclose(ours, sk_silhouette(x, labels, metric="sqeuclidean"), atol=1e-10)
+
+
+def test_sqeuclidean_sampled_equals_exact_when_the_sample_covers_the_clusters():
+    rng = np.random.default_rng(8)
+    x = np.concatenate([rng.normal(0, 1, (40, 28)), rng.normal(3, 1, (30, 28))])
+    labels = np.repeat([0, 1], [40, 30])
+    exact = clustering.cluster_silhouettes(x, labels, method="exact", metric="sqeuclidean")
+    sampled = clustering.cluster_silhouettes(
+        x, labels, method="sampled", sample_size=40, reference_size=40, metric="sqeuclidean"
+    )
+    np.testing.assert_allclose(sampled.mean, exact.mean, atol=1e-9)
+
+
+def test_squared_distances_give_higher_silhouettes_on_one_blob():
+    # One homogeneous blob: plain Euclidean splits stay far below 0.8, squared
+    # ones are higher (why learn_pose uses "sqeuclidean"; see the module docstring).
+    rng = np.random.default_rng(9)
+    # Pose features vary along few directions: a 2-D blob embedded in 28-D.
+    x = rng.normal(size=(300, 2)) @ rng.normal(size=(2, 28))
+    eu = clustering.binary_silhouette_clustering(x, max_levels=1)
+    sq = clustering.binary_silhouette_clustering(x, max_levels=1, metric="sqeuclidean")
+    assert eu.metric == "euclidean" and sq.metric == "sqeuclidean"
+    assert eu.levels[0].kept_silhouette < 0.45  # Measured 0.35 for a 2-D Gaussian.
+    assert sq.levels[0].kept_silhouette > eu.levels[0].kept_silhouette + 0.1
+
+
+@pytest.mark.parametrize("metric", ["cityblock", "", None])
+def test_unknown_metric(metric):
+    with pytest.raises(ValueError, match="metric"):
+        clustering.binary_silhouette_clustering(np.eye(6), metric=metric)
