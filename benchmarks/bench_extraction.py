@@ -127,13 +127,60 @@ def _stats(values: list[float]) -> str:
     return f"best {max(values):6.1f}  median {np.median(values):6.1f}"
 
 
+def cpu_per_image(folder: Path, paths: list[Path], factory) -> tuple[float, float, float]:
+    """(bare, ours, decode) CPU time per image in [s], in this process (all its threads).
+
+    CPU time barely depends on other processes competing for the cores, so this is
+    the fair per-worker comparison on a shared machine.
+    """
+    import mediapipe as mp
+
+    start = time.process_time()
+    images = [FileLoader(str(p))() for p in paths]
+    decode = (time.process_time() - start) / len(paths)
+    pose = mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1)
+    pose.process(images[0])
+    start = time.process_time()
+    for img in images:
+        pose.process(img)
+    bare = (time.process_time() - start) / len(images)
+    pose.close()
+    del images
+    # Ours pays the model load and first-call warm-up once per run: time a run of
+    # one image and a run of all, and take the difference per extra image.
+    cpu = []
+    for records in (list(LocalFolderSource(folder).search("", 1)),
+                    list(LocalFolderSource(folder).search("", 100_000))):
+        with tempfile.TemporaryDirectory() as tmp:
+            db = PoseDatabase(Path(tmp) / "p.sqlite")
+            start = time.process_time()
+            summary = extract_poses(records, factory, db, workers=0, progress=False)
+            cpu.append((time.process_time() - start, summary.estimated))
+            db.close()
+    ours = (cpu[1][0] - cpu[0][0]) / (cpu[1][1] - cpu[0][1])
+    return bare, ours, decode
+
+
 def section_throughput(n_images: int, repeats: int) -> None:
     print(f"\n== throughput: {n_images} JPEGs from the real photographs "
-          f"({os.cpu_count()} cores, maybe shared) ==")
+          f"({os.cpu_count()} cores, maybe shared; load average {os.getloadavg()[0]:.1f}) ==")
     fast = functools.partial(BlazePoseEstimator, small_person_search=False)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "imgs"
         paths = make_images(folder, n_images)
+        cpu = np.array([cpu_per_image(folder, paths, fast) for _ in range(repeats)])
+        # Other processes on the cores inflate even CPU time (caches, SMT): the minimum
+        # of the repeats is the least disturbed figure, the median the typical one.
+        for label, (bare_cpu, ours_cpu, _) in (("min", cpu.min(axis=0)),
+                                                ("median", np.median(cpu, axis=0))):
+            print(f"CPU time per image, in-process ({label} of {repeats}): bare "
+                  f"{bare_cpu * 1e3:.1f} ms, ours one pass {ours_cpu * 1e3:.1f} ms -> ours runs "
+                  f"at {bare_cpu / ours_cpu:.1%} of bare's rate per core (target >= 90 %)")
+        decode_cpu = np.median(cpu[:, 2])
+        print(f"  of ours, reading + decoding the JPEG alone: {decode_cpu * 1e3:.1f} ms; without "
+              f"it ours runs at {bare_cpu / (ours_cpu - decode_cpu):.1%} of bare's rate")
+        _, default_cpu, _ = cpu_per_image(folder, paths[:12], BlazePoseEstimator)
+        print(f"  ours with the default second pass: {default_cpu * 1e3:.1f} ms CPU per image")
         rates: dict[str, list[float]] = {}
         for _ in range(repeats):
             for workers in (1, 2):
@@ -159,6 +206,8 @@ def section_throughput(n_images: int, repeats: int) -> None:
         for key in ("bare", "ours"):
             ratio = np.median(rates[f"{key}/2"]) / np.median(rates[f"{key}/1"])
             print(f"{key}: 2 workers / 1 worker (median): {ratio:.2f}  (target >= 1.7)")
+        print(f"load average at the end: {os.getloadavg()[0]:.1f} (other work on the cores "
+              "lowers the wall-clock figures and the 2-worker speed-up)")
 
 
 def section_library(n_images: int, repeats: int) -> None:
