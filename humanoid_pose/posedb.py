@@ -397,9 +397,16 @@ class PoseDatabase:
                 sub.append("r.source = ?")
                 sub_args.append(source)
             if record_ids is not None:
-                ids = list(record_ids)
-                sub.append(f"r.record_id IN ({','.join('?' * len(ids))})")
-                sub_args.extend(ids)
+                # A temporary table, not "IN (?, ?, ...)": SQLite caps bound variables.
+                self._conn.execute(
+                    "CREATE TEMP TABLE IF NOT EXISTS query_ids (record_id TEXT PRIMARY KEY)"
+                )
+                self._conn.execute("DELETE FROM temp.query_ids")
+                self._conn.executemany(
+                    "INSERT OR IGNORE INTO temp.query_ids VALUES (?)",
+                    ((str(i),) for i in record_ids),
+                )
+                sub.append("r.record_id IN (SELECT record_id FROM temp.query_ids)")
             if tag is not None:
                 sub.append(
                     "EXISTS (SELECT 1 FROM record_tags t WHERE t.source = r.source "

@@ -103,6 +103,16 @@ def test_query_filters(db):
     np.testing.assert_array_equal(v1.image_sizes, [[640, 480]] * 3)
 
 
+def test_query_many_record_ids(db):
+    for i in range(40_000):  # More than SQLite's cap on bound variables.
+        db.add_record(_prov(i), f"h{i % 3}")
+    db.add_result(StoredResult("h0", "est", "1", "ok", (640, 480), (_det(0),)))
+    ids = [f"img{i}.jpg" for i in range(40_000)]
+    assert len(db.query(record_ids=ids)) == 1
+    assert len(db.query(record_ids=ids[1:2])) == 0  # img1 -> h1, no result
+    assert len(db.query(record_ids=[])) == 0
+
+
 def test_export_npz(db, tmp_path):
     _fill(db)
     path = db.export_npz(tmp_path / "out" / "poses", version="1")
