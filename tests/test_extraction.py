@@ -314,3 +314,37 @@ def test_killed_extraction_resumes_without_estimating_twice(real_people_dir, tmp
     assert summary.cached == len(committed) and summary.estimated == 24 - len(committed)
     assert db.counts() == {"ok": 24} and len(db.query()) == 24
     db.close()
+
+
+@pytest.mark.slow
+def test_ctrl_c_commits_what_was_done(real_people_dir, tmp_path):
+    """SIGINT (Ctrl-C) mid-run: every image whose result was stored before the
+    interrupt is committed, though the batch was not full."""
+    images = _variants(real_people_dir, tmp_path / "imgs", 4)
+    script = tmp_path / "run.py"
+    script.write_text(_KILLED_RUN.format(repo=str(REPO)).replace("batch_size=3",
+                                                                 "batch_size=1000"))
+    db_path, log = tmp_path / "p.sqlite", tmp_path / "log.txt"
+    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path / "imgs"), str(db_path),
+                             str(log)], cwd=REPO, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            if log.exists() and len(log.read_text().split()) >= 6:
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, "the run ended before it could be interrupted"
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode != 0 and b"KeyboardInterrupt" in err
+    estimated = log.read_text().split()
+    con = open_read_only(db_path)
+    committed = {h for (h,) in con.execute("SELECT content_hash FROM results")}
+    con.close()
+    # Nothing was committed by batch (1000 > 24): all rows come from the final commit.
+    # At most the image being estimated at the interrupt is lost.
+    assert committed <= set(estimated) and len(committed) >= len(estimated) - 1 >= 5
+    assert len(committed) < len(images)
