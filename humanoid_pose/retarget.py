@@ -406,6 +406,7 @@ def solve_ik(
     com_cost: float = 10.0,
     com_margin_target: float = 0.02,
     initial_qpos: npt.ArrayLike | None = None,
+    balance_feet: Sequence[str] | None = None,
 ) -> IKResult:
     """Solve for a humanoid configuration whose bones point like the input's.
 
@@ -424,6 +425,9 @@ def solve_ik(
         com_margin_target: The CoM task pulls the CoM this far inside the support
             polygon's edge when it is closer [m].
         initial_qpos: (nq,) warm start; default the neutral stance.
+        balance_feet: Feet whose support polygon the CoM task uses (default: the
+            support feet). E.g. both feet flat on the floor with the weight over
+            the left one: ``support="both", balance_feet=["left"]``.
 
     Returns:
         The :class:`IKResult`. Deterministic for the same input.
@@ -469,7 +473,15 @@ def solve_ik(
     else:
         starts = [_seed_qpos(h, seed) for seed in _SEEDS] if h.name == "humanoid" else [neutral]
 
-    problem = _Problem(h, targets, feet, neutral, posture_cost, com_cost, com_margin_target)
+    com_feet = feet
+    if balance_feet is not None:
+        com_feet = tuple(balance_feet)
+        bad = [f for f in com_feet if f not in ("left", "right")] or (not com_feet and ["()"])
+        if bad:
+            raise UnknownNameError("foot", str(bad[0]), ("left", "right"))
+    problem = _Problem(
+        h, targets, feet, neutral, posture_cost, com_cost, com_margin_target, com_feet
+    )
     best = None
     total_iterations = 0
     tried = 0
@@ -584,10 +596,12 @@ class _Problem:
         posture_cost: float,
         com_cost: float,
         com_margin_target: float,
+        com_feet: tuple[str, ...],
     ) -> None:
         model = h.model
         self.h = h
         self.feet = feet
+        self.com_feet = com_feet
         self.margin = com_margin_target
         self.tasks: list[mink.Task] = []
         for n, name in enumerate(KEYPOINTS):
@@ -614,7 +628,7 @@ class _Problem:
             self.foot_tasks[f] = task
             self.tasks.append(task)
         self.com_task = None
-        if feet:
+        if com_feet:
             self.com_task = mink.ComTask(cost=np.array([com_cost, com_cost, 0.0]))
             self.tasks.append(self.com_task)
         self.limits = [
@@ -635,7 +649,7 @@ class _Problem:
                     mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(flat), np.zeros(3))
                 )
             if self.com_task is not None:
-                self.com_task.set_target(_com_target(h, configuration, self.feet, self.margin))
+                self.com_task.set_target(_com_target(h, configuration, self.com_feet, self.margin))
             try:
                 vel = mink.solve_ik(
                     configuration, self.tasks, _DT, "daqp", damping=1e-3, limits=self.limits
