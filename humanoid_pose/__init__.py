@@ -39,4 +39,18 @@ __all__ = [
     "RenderError",
     "SourceError",
     "UnknownNameError",
+    "LearnedPose",
+    "NoPoseFoundError",
+    "learn_pose",
 ]
+
+# The whole job pulls in every stage (MuJoCo, MediaPipe, ...): import it on first use.
+_LAZY = {"learn_pose", "LearnedPose", "NoPoseFoundError"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        from humanoid_pose import pipeline
+
+        return getattr(pipeline, name)
+    raise AttributeError(f"module 'humanoid_pose' has no attribute {name!r}")

@@ -1,27 +1,176 @@
-"""The ``humanoid-pose`` command."""
+"""The ``humanoid-pose`` command.
+
+Exit codes: 0 success, 1 other failures, 2 usage errors (bad arguments, unknown
+keyword or source), 3 no consistent pose found (the clustering did not converge).
+Expected failures print one clear sentence on stderr, not a traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
+import logging
+import os
 import sys
+from pathlib import Path
 
 from humanoid_pose import __version__
 
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_USAGE = 2
+EXIT_NO_POSE = 3
+
+logger = logging.getLogger("humanoid_pose")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse exits 2 too; keep its one-line style.
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    """The argument parser of ``humanoid-pose`` and its subcommands."""
+    parser = _Parser(
         prog="humanoid-pose",
-        description="Teach a simulated humanoid what a posture word means.",
+        description=(
+            "Teach a simulated humanoid what a posture word means: images -> 2D skeletons -> "
+            "hierarchical binary clustering -> approximate pose -> 3D -> mink IK -> physics "
+            "check -> video."
+        ),
     )
     parser.add_argument("--version", action="version", version=f"humanoid-pose {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log every skipped image")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
+
+    learn = sub.add_parser("learn", help="learn the pose a keyword names, save a run folder")
+    learn.add_argument("query", help='the posture keywords, e.g. "tree pose"')
+    learn.add_argument("--out", type=Path, required=True, help="run folder to write")
+    learn.add_argument(
+        "--source",
+        default="library",
+        help="library (rendered, offline; default) | folder:PATH | coco:PATH | openverse | "
+        "wikimedia",
+    )
+    learn.add_argument("--images", type=int, default=300, help="images to retrieve (300)")
+    learn.add_argument("--threshold", type=float, default=0.8, help="silhouette threshold (0.8)")
+    learn.add_argument("--model", default=None, help="MJCF humanoid (models/humanoid.xml)")
+    learn.add_argument("--workers", type=int, default=None, help="estimator processes")
+    learn.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    learn.add_argument("--cache-dir", type=Path, default=None, help="pose database and downloads")
+    learn.add_argument("--no-video", action="store_true", help="skip the MP4")
+    learn.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+    sub.add_parser("catalog", help="list the built-in postures")
+
+    render = sub.add_parser("render", help="re-render a saved pose.json to a video")
+    render.add_argument("pose_json", type=Path)
+    render.add_argument("--out", type=Path, required=True, help="MP4 (or .png for a still)")
+    render.add_argument("--model", default=None, help="another MJCF humanoid to drive")
+
+    rep = sub.add_parser("report", help="rebuild report.html of a run folder")
+    rep.add_argument("run_dir", type=Path)
     return parser
 
 
+def _cmd_catalog(args: argparse.Namespace) -> int:
+    from humanoid_pose.catalog import CATALOG
+
+    width = max(len(name) for name in CATALOG)
+    for name, posture in CATALOG.items():
+        syn = ", ".join(posture.synonyms)
+        print(f"{name:<{width}}  support={posture.support:<6}  synonyms: {syn}")
+    return EXIT_OK
+
+
+def _cmd_learn(args: argparse.Namespace) -> int:
+    from humanoid_pose.pipeline import learn_pose
+
+    if args.images < 1:
+        raise _UsageError(f"--images must be at least 1. Got {args.images}.")
+    if not 0.0 < args.threshold <= 1.0:
+        raise _UsageError(f"--threshold must be in (0, 1]. Got {args.threshold}.")
+    result = learn_pose(
+        args.query,
+        source=args.source,
+        n_images=args.images,
+        model=args.model,
+        threshold=args.threshold,
+        seed=args.seed,
+        cache_dir=args.cache_dir,
+        workers=args.workers,
+        progress=not args.no_progress,
+    )
+    paths = result.save(args.out, video=not args.no_video)
+    print(result.summary_table(paths))
+    return EXIT_OK if result.converged else EXIT_NO_POSE
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from humanoid_pose.pipeline import render_saved_pose
+
+    path = render_saved_pose(args.pose_json, args.out, model=args.model)
+    print(f"wrote {path}")
+    return EXIT_OK
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from humanoid_pose.pipeline import LearnedPose
+
+    result = LearnedPose.load(args.run_dir)
+    path = result.write_report(args.run_dir)
+    print(f"wrote {path}")
+    return EXIT_OK
+
+
+class _UsageError(Exception):
+    pass
+
+
+_COMMANDS = {
+    "learn": _cmd_learn,
+    "catalog": _cmd_catalog,
+    "render": _cmd_render,
+    "report": _cmd_report,
+}
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit code."""
+    os.environ.setdefault("MUJOCO_GL", "egl")  # Read once, when mujoco is imported.
     parser = build_parser()
-    parser.parse_args(argv)
-    parser.print_help()
-    return 0
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    if args.command is None:
+        parser.print_help()
+        return EXIT_OK
+
+    from humanoid_pose.errors import (
+        HumanoidPoseError,
+        InvalidModelError,
+        UnknownNameError,
+    )
+
+    try:
+        return _COMMANDS[args.command](args)
+    except _UsageError as exc:
+        print(f"humanoid-pose: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except (UnknownNameError, InvalidModelError) as exc:
+        print(f"humanoid-pose: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except HumanoidPoseError as exc:
+        print(f"humanoid-pose: {exc}", file=sys.stderr)
+        return getattr(exc, "exit_code", EXIT_FAILURE)
+    except FileNotFoundError as exc:
+        print(f"humanoid-pose: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("humanoid-pose: interrupted; estimated poses are kept in the cache.", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -109,6 +109,8 @@ __all__ = [
     "circular_median",
     "approximate_pose",
     "approximate_poses_per_level",
+    "MirrorAlignment",
+    "align_mirror_images",
 ]
 
 _log = logging.getLogger(__name__)
@@ -1039,3 +1041,66 @@ def approximate_poses_per_level(
             f"Got {np.shape(keypoints)}."
         )
     return [approximate_pose(arr, lv.kept_indices) for lv in result.levels]
+
+
+# ----------------------------------------------------------------- mirror images
+class MirrorAlignment(NamedTuple):
+    """Poses brought to one handedness by :func:`align_mirror_images`."""
+
+    keypoints: np.ndarray
+    """(N, 14, 2) the poses, each as given or mirrored, in the normalized box."""
+    mirrored: np.ndarray
+    """(N,) True where the pose was mirrored."""
+    reference: np.ndarray
+    """(28,) the feature vector the poses were aligned to (a per-feature median)."""
+
+
+def align_mirror_images(keypoints: npt.ArrayLike, n_iter: int = 10) -> MirrorAlignment:
+    """Bring every pose to the handedness of the majority, mirroring where needed.
+
+    A posture with sides (tree pose on the left or the right leg, warrior II
+    facing either way) appears in images in both mirror images, and the
+    person's own left and right swap between them. Clustering and the
+    per-part medians of the approximate pose would then mix the two, e.g.
+    average a bent left leg with a straight one. This goes past the paper:
+    every pose is normalized and replaced by its mirror image
+    (:func:`~humanoid_pose.skeleton.mirror` about the box centre x = 0.5, which
+    swaps left and right keypoints) when the mirror image's feature vector is
+    nearer to a reference, the per-feature median of the current choices;
+    repeated until no choice changes (at most ``n_iter`` rounds). The first
+    reference is the median of the poses as given, so a majority handedness
+    wins. Deterministic.
+
+    Args:
+        keypoints: (N, 14, 2) poses without missing keypoints, in any unit.
+        n_iter: Largest number of reassignment rounds, >= 1.
+
+    Returns:
+        A :class:`MirrorAlignment`.
+
+    Raises:
+        InvalidKeypointsError: On a wrong shape or missing keypoints.
+        ValueError: If ``n_iter`` < 1.
+    """
+    from humanoid_pose.skeleton import feature_vector, mirror
+
+    if not (isinstance(n_iter, int | np.integer) and n_iter >= 1):
+        raise ValueError(f"n_iter must be an integer >= 1. Got {n_iter!r}.")
+    arr, _ = as_keypoints(keypoints, dim=2)
+    if not np.isfinite(arr).all():
+        raise InvalidKeypointsError("keypoints must have no missing (NaN) keypoint.")
+    poses = normalize(arr)
+    flipped = mirror(poses, axis_x=0.5)
+    f_as_is, f_mirror = feature_vector(poses), feature_vector(flipped)
+    choice = np.zeros(len(poses), dtype=bool)
+    reference = np.median(f_as_is, axis=0)
+    for _ in range(int(n_iter)):
+        d_as_is = np.linalg.norm(f_as_is - reference, axis=1)
+        d_mirror = np.linalg.norm(f_mirror - reference, axis=1)
+        new_choice = d_mirror < d_as_is
+        if np.array_equal(new_choice, choice) and _ > 0:
+            break
+        choice = new_choice
+        reference = np.median(np.where(choice[:, None], f_mirror, f_as_is), axis=0)
+    aligned = np.where(choice[:, None, None], flipped, poses)
+    return MirrorAlignment(_readonly(aligned), _readonly(choice), _readonly(reference))

@@ -305,8 +305,9 @@ def plot_views_3d(keypoints_3d: npt.ArrayLike, path: str | Path) -> Path:
         ax.scatter(u, v, s=8, c="k", zorder=3)
         # One scale for all three views, so lengths compare across panels.
         half = 0.55 * max(np.ptp(kp, axis=0).max(), 1e-6)
-        ax.set_xlim(u.mean() - half, u.mean() + half)
-        ax.set_ylim(v.mean() - half, v.mean() + half)
+        uc, vc = 0.5 * (u.min() + u.max()), 0.5 * (v.min() + v.max())
+        ax.set_xlim(uc - half, uc + half)
+        ax.set_ylim(vc - half, vc + half)
         ax.set_aspect("equal")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("[m]")

@@ -604,3 +604,50 @@ def test_squared_distances_give_higher_silhouettes_on_one_blob():
 def test_unknown_metric(metric):
     with pytest.raises(ValueError, match="metric"):
         clustering.binary_silhouette_clustering(np.eye(6), metric=metric)
+
+
+# ---------------------------------------------------------------- mirror images
+def _one_arm_up(rng, n, mirrored):
+    from humanoid_pose.skeleton import mirror
+
+    pose = STANDING_2D.copy()
+    pose[6] = [90.0, 10.0]  # The left wrist raised high to the side.
+    out = []
+    for _ in range(n):
+        p = pose + rng.normal(0, 1.0, size=(14, 2))
+        out.append(mirror(p, axis_x=50.0) if mirrored else p)
+    return out
+
+
+def test_mirror_alignment_flips_the_minority_handedness():
+    rng = np.random.default_rng(11)
+    batch = np.stack(_one_arm_up(rng, 7, False) + _one_arm_up(rng, 4, True))
+    before = batch.copy()
+    aligned = clustering.align_mirror_images(batch)
+    np.testing.assert_array_equal(batch, before)
+    assert aligned.mirrored.tolist() == [False] * 7 + [True] * 4
+    # After alignment all members raise the same (left) wrist: one consistent group.
+    wrist_x = aligned.keypoints[:, KEYPOINT_INDEX["left_wrist"], 0]
+    assert np.ptp(wrist_x) < 0.05
+    # Aligning again changes nothing.
+    again = clustering.align_mirror_images(aligned.keypoints)
+    assert not again.mirrored.any()
+
+
+def test_mirror_alignment_keeps_symmetric_poses():
+    rng = np.random.default_rng(12)
+    batch = STANDING_2D + rng.normal(0, 0.5, size=(9, 14, 2))
+    aligned = clustering.align_mirror_images(batch)
+    # A symmetric pose is its own mirror image up to noise: at most a few flips,
+    # and flipped or not, the aligned poses stay close to the input.
+    np.testing.assert_allclose(
+        clustering.approximate_pose(aligned.keypoints).keypoints,
+        clustering.approximate_pose(normalize(batch)).keypoints,
+        atol=0.02,
+    )
+
+
+@pytest.mark.parametrize("bad", [np.zeros((3, 13, 2)), np.full((3, 14, 2), np.nan)])
+def test_mirror_alignment_bad_input(bad):
+    with pytest.raises(ValueError):
+        clustering.align_mirror_images(bad)
