@@ -293,9 +293,7 @@ def blazepose_to_keypoints(
     if world_landmarks is not None:
         wl = np.asarray(world_landmarks, dtype=float)
         if wl.shape != (_NUM_LANDMARKS, 3):
-            raise InvalidKeypointsError(
-                f"world_landmarks must have shape (33, 3). Got {wl.shape}."
-            )
+            raise InvalidKeypointsError(f"world_landmarks must have shape (33, 3). Got {wl.shape}.")
         world = (_MAPPING @ wl) @ WORLD_FROM_BLAZEPOSE.T
         world -= 0.5 * (world[KEYPOINT_INDEX["left_hip"]] + world[KEYPOINT_INDEX["right_hip"]])
         world[missing] = np.nan
@@ -355,9 +353,7 @@ def _tiles(width: int, height: int, level: int = 1) -> list[tuple[int, int, int]
 class BlazePoseEstimator:
     """BlazePose (MediaPipe legacy solution, full model, static image mode).
 
-    A first pass runs on the full frame; a person it finds small (under 40 % of the
-    image's longest side) is re-run on a crop twice its size around it, where
-    BlazePose sees it at a better scale. When it finds nobody (or when more than
+    A first pass runs on the full frame. When it finds nobody (or when more than
     one person is wanted), a second pass runs on overlapping square tiles of half
     the image's longest side (six for 640x480): BlazePose's person detector sees
     the image shrunk to 224 px, where a person 110 px tall in a 640x480 frame is a
@@ -366,16 +362,22 @@ class BlazePoseEstimator:
     keypoint-box overlap. With ``tile_levels=2``, quarter-size tiles follow when
     the half-size ones find nobody.
 
+    Optionally (``refine_small``), a person the first pass finds small (under 40 %
+    of the image's longest side) is re-run on a crop twice its size around it. Off
+    by default: on 68 rendered-library frames it lowered the share of keypoints
+    within 10 % of the body height of the truth from 0.80 to 0.77 at twice the
+    cost, although on one real photograph it corrected both misplaced arms.
+
     Args:
         min_detection_confidence: BlazePose's person-detector threshold in [0, 1].
         min_keypoint_confidence: Keypoints with visibility below this are NaN, in [0, 1].
         model_complexity: 1 (the full model, bundled). 0 and 2 need model files
             that are not bundled; they are refused instead of downloaded.
-        small_person_search: Refine small full-frame detections and run the tiled
-            second pass when the first finds nobody.
+        small_person_search: Run the tiled second pass when the first finds nobody.
         tile_levels: Levels of tiles tried in turn while nobody is found: level 1
             has tiles of half the longest side, level 2 of a quarter (for people
             of about 60 px and less in a 640 px frame; about 4x the cost of level 1).
+        refine_small: Re-run small full-frame detections on a crop around them.
         max_people: Most people returned per image; above 1 the tiled pass always
             runs and its detections join the full-frame one.
         required_keypoints: Keypoints that must be confident for a detection to count.
@@ -395,6 +397,7 @@ class BlazePoseEstimator:
         small_person_search: bool = True,
         tile_levels: int = 1,
         max_people: int = 1,
+        refine_small: bool = False,
         required_keypoints: tuple[str, ...] = REQUIRED_KEYPOINTS,
     ) -> None:
         for arg, value in (
@@ -413,9 +416,7 @@ class BlazePoseEstimator:
                 f"Unknown required keypoints {unknown}. Available: {', '.join(KEYPOINTS)}."
             )
         if model_complexity not in _BUNDLED_MODELS:
-            raise EstimationError(
-                f"model_complexity must be 0, 1 or 2. Got {model_complexity!r}."
-            )
+            raise EstimationError(f"model_complexity must be 0, 1 or 2. Got {model_complexity!r}.")
         import mediapipe as mp
 
         # The legacy solution downloads a missing model into site-packages: refuse
@@ -434,12 +435,13 @@ class BlazePoseEstimator:
         self.small_person_search = bool(small_person_search)
         self.max_people = int(max_people)
         self.tile_levels = int(tile_levels)
+        self.refine_small = bool(refine_small)
         self.required_keypoints = tuple(required_keypoints)
         self.version = (
             f"mediapipe-{mp.__version__};complexity={self.model_complexity};"
             f"det={self.min_detection_confidence:g};kp={self.min_keypoint_confidence:g};"
             f"tiles={self.tile_levels if self.small_person_search else 0};"
-            f"people={self.max_people};"
+            f"people={self.max_people};refine={int(self.refine_small)};"
             f"required={','.join(self.required_keypoints)};map={_MAPPING_VERSION}"
         )
         self._pose = mp.solutions.pose.Pose(
@@ -542,7 +544,7 @@ class BlazePoseEstimator:
         """
         image = validate_image(image_rgb)
         found = self.estimate_full_frame(image)
-        if self.small_person_search and found:
+        if self.refine_small and found:
             found = [self._refine(image, found[0])]
         if self.small_person_search and (not found or self.max_people > 1):
             for level in range(1, self.tile_levels + 1):

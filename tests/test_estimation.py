@@ -312,3 +312,14 @@ def test_tiles_cover_the_frame():
     assert _tiles(100, 100, 1) == []  # Tiles under 96 px hold no more detail.
     with pytest.raises(EstimationError, match="tile_levels"):
         BlazePoseEstimator(tile_levels=0)
+
+
+def test_refine_small_reruns_on_a_crop(real_people_dir):
+    image = _read_rgb(real_people_dir / "pose2sim_cam02_0.jpg")
+    with BlazePoseEstimator(refine_small=True) as est:
+        [det] = est.estimate(image)
+        assert "refine=1" in est.version
+    assert det.stage == "refined" and det.present.all()
+    assert det.image_size == (image.shape[1], image.shape[0])  # Full-frame pixels.
+    y = det.keypoints[:, 1]
+    assert y[kp("head")] < y[kp("neck")] < y[kp("left_hip")] < y[kp("left_knee")]
