@@ -194,7 +194,7 @@ def section_throughput(n_images: int, repeats: int) -> None:
             "bare": "bare Pose.process",
             "ours": "ours (decode+estimate+map+store), one pass",
             "ours-e2e": "ours end-to-end incl. spawn + model load",
-            "default": "ours with default second pass (refine/tiles)",
+            "default": "ours with the default second pass (tiles)",
         }
         for key, label in labels.items():
             for workers in (1, 2):
