@@ -348,3 +348,9 @@ def test_ctrl_c_commits_what_was_done(real_people_dir, tmp_path):
     # At most the image being estimated at the interrupt is lost.
     assert committed <= set(estimated) and len(committed) >= len(estimated) - 1 >= 5
     assert len(committed) < len(images)
+
+
+def test_dask_executor_without_distributed(monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    with pytest.raises(HumanoidPoseError, match=r"humanoid-pose\[distributed\]"):
+        DaskExecutor("tcp://127.0.0.1:8786")
