@@ -1,0 +1,73 @@
+"""Section 5 of Al-Hami & Lakaemper on the built-in rendered library.
+
+For "warrior pose", "tree pose", "standing pose" and "sitting" (800 images each,
+as the paper's 700-900), prints the clustering levels needed and the average
+silhouette of the selected and discarded clusters per level (Figure 10) beside
+the paper's outcome (warrior 5 levels, tree 9, standing 9, sitting fails), with
+both readings of equation 3's distance: squared Euclidean (what learn_pose uses)
+and plain Euclidean. Saves a run folder with a video for each learned pose under
+``examples/out/paper/<query>/``.
+
+    python examples/paper_experiments.py [--images 800] [--no-video]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # Read once, when mujoco is imported.
+
+import numpy as np  # noqa: E402
+
+from humanoid_pose import clustering, learn_pose  # noqa: E402
+
+OUT = Path(__file__).parent / "out" / "paper"
+PAPER = {
+    "warrior pose": "converged after 5 levels",
+    "tree pose": "converged after 9 levels",
+    "standing pose": "converged after 9 levels",
+    "sitting": "no consistent cluster",
+}
+
+
+def _levels(result) -> str:
+    rows = [
+        f"    level {lv.level}: kept {lv.kept_size:4d} (silhouette {lv.kept_silhouette:+.3f})"
+        f"  discarded {lv.discarded_size:4d} ({lv.discarded_silhouette:+.3f})"
+        for lv in result.levels
+    ]
+    return "\n".join(rows) if rows else "    (no split)"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--images", type=int, default=800)
+    parser.add_argument("--no-video", action="store_true")
+    args = parser.parse_args()
+    for query, paper in PAPER.items():
+        result = learn_pose(query, n_images=args.images, seed=0, progress=False)
+        c = result.clustering
+        print(f"\n=== {query!r}: paper: {paper}")
+        print(
+            f"  ours ({c.metric}): {'converged' if c.converged else 'did not converge'} after "
+            f"{c.n_levels} levels, {len(c.indices)} of {c.n_input} plausible poses kept; {c.reason}"
+        )
+        print(_levels(c))
+        euclid = clustering.binary_silhouette_clustering(
+            result.arrays["features"], threshold=result.threshold, random_state=result.seed
+        )
+        print(
+            f"  plain Euclidean: {'converged' if euclid.converged else 'did not converge'} after "
+            f"{euclid.n_levels} levels; kept silhouettes "
+            f"{np.round(euclid.kept_silhouettes, 3).tolist()}"
+        )
+        if result.balance is not None:
+            print(f"  humanoid: {'upright' if result.balance.upright else 'FELL'} for 5 s")
+        paths = result.save(OUT / query.replace(" ", "_"), video=not args.no_video)
+        print(f"  saved {paths['pose.json'].parent}")
+
+
+if __name__ == "__main__":  # Worker processes are spawned: keep the work under this guard.
+    main()
