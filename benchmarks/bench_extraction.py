@@ -51,8 +51,10 @@ from humanoid_pose.posedb import PoseDatabase, open_read_only  # noqa: E402
 from humanoid_pose.sources.folder import FileLoader, LocalFolderSource  # noqa: E402
 
 REAL_PEOPLE = Path(
-    os.environ.get("HUMANOID_POSE_REAL_PEOPLE",
-                   Path(__file__).resolve().parents[2] / "shared" / "data" / "real_people")
+    os.environ.get(
+        "HUMANOID_POSE_REAL_PEOPLE",
+        Path(__file__).resolve().parents[2] / "shared" / "data" / "real_people",
+    )
 )
 
 
@@ -110,8 +112,13 @@ def ours_rate(folder: Path, workers: int, factory) -> tuple[float, float]:
     with tempfile.TemporaryDirectory() as tmp:
         db = PoseDatabase(Path(tmp) / "p.sqlite")
         start = time.perf_counter()
-        summary = extract_poses(LocalFolderSource(folder).search("", 100_000), factory, db,
-                                executor=LocalExecutor(workers), progress=False)
+        summary = extract_poses(
+            LocalFolderSource(folder).search("", 100_000),
+            factory,
+            db,
+            executor=LocalExecutor(workers),
+            progress=False,
+        )
         total = time.perf_counter() - start
         db.close()
         con = open_read_only(Path(tmp) / "p.sqlite")
@@ -149,8 +156,10 @@ def cpu_per_image(folder: Path, paths: list[Path], factory) -> tuple[float, floa
     # Ours pays the model load and first-call warm-up once per run: time a run of
     # one image and a run of all, and take the difference per extra image.
     cpu = []
-    for records in (list(LocalFolderSource(folder).search("", 1)),
-                    list(LocalFolderSource(folder).search("", 100_000))):
+    for records in (
+        list(LocalFolderSource(folder).search("", 1)),
+        list(LocalFolderSource(folder).search("", 100_000)),
+    ):
         with tempfile.TemporaryDirectory() as tmp:
             db = PoseDatabase(Path(tmp) / "p.sqlite")
             start = time.process_time()
@@ -162,8 +171,10 @@ def cpu_per_image(folder: Path, paths: list[Path], factory) -> tuple[float, floa
 
 
 def section_throughput(n_images: int, repeats: int) -> None:
-    print(f"\n== throughput: {n_images} JPEGs from the real photographs "
-          f"({os.cpu_count()} cores, maybe shared; load average {os.getloadavg()[0]:.1f}) ==")
+    print(
+        f"\n== throughput: {n_images} JPEGs from the real photographs "
+        f"({os.cpu_count()} cores, maybe shared; load average {os.getloadavg()[0]:.1f}) =="
+    )
     fast = functools.partial(BlazePoseEstimator, small_person_search=False)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "imgs"
@@ -171,14 +182,20 @@ def section_throughput(n_images: int, repeats: int) -> None:
         cpu = np.array([cpu_per_image(folder, paths, fast) for _ in range(repeats)])
         # Other processes on the cores inflate even CPU time (caches, SMT): the minimum
         # of the repeats is the least disturbed figure, the median the typical one.
-        for label, (bare_cpu, ours_cpu, _) in (("min", cpu.min(axis=0)),
-                                                ("median", np.median(cpu, axis=0))):
-            print(f"CPU time per image, in-process ({label} of {repeats}): bare "
-                  f"{bare_cpu * 1e3:.1f} ms, ours one pass {ours_cpu * 1e3:.1f} ms -> ours runs "
-                  f"at {bare_cpu / ours_cpu:.1%} of bare's rate per core (target >= 90 %)")
+        for label, (bare_cpu, ours_cpu, _) in (
+            ("min", cpu.min(axis=0)),
+            ("median", np.median(cpu, axis=0)),
+        ):
+            print(
+                f"CPU time per image, in-process ({label} of {repeats}): bare "
+                f"{bare_cpu * 1e3:.1f} ms, ours one pass {ours_cpu * 1e3:.1f} ms -> ours runs "
+                f"at {bare_cpu / ours_cpu:.1%} of bare's rate per core (target >= 90 %)"
+            )
         decode_cpu = np.median(cpu[:, 2])
-        print(f"  of ours, reading + decoding the JPEG alone: {decode_cpu * 1e3:.1f} ms; without "
-              f"it ours runs at {bare_cpu / (ours_cpu - decode_cpu):.1%} of bare's rate")
+        print(
+            f"  of ours, reading + decoding the JPEG alone: {decode_cpu * 1e3:.1f} ms; without "
+            f"it ours runs at {bare_cpu / (ours_cpu - decode_cpu):.1%} of bare's rate"
+        )
         _, default_cpu, _ = cpu_per_image(folder, paths[:12], BlazePoseEstimator)
         print(f"  ours with the default second pass: {default_cpu * 1e3:.1f} ms CPU per image")
         rates: dict[str, list[float]] = {}
@@ -206,8 +223,10 @@ def section_throughput(n_images: int, repeats: int) -> None:
         for key in ("bare", "ours"):
             ratio = np.median(rates[f"{key}/2"]) / np.median(rates[f"{key}/1"])
             print(f"{key}: 2 workers / 1 worker (median): {ratio:.2f}  (target >= 1.7)")
-        print(f"load average at the end: {os.getloadavg()[0]:.1f} (other work on the cores "
-              "lowers the wall-clock figures and the 2-worker speed-up)")
+        print(
+            f"load average at the end: {os.getloadavg()[0]:.1f} (other work on the cores "
+            "lowers the wall-clock figures and the 2-worker speed-up)"
+        )
 
 
 def section_library(n_images: int, repeats: int) -> None:
@@ -229,17 +248,21 @@ def section_library(n_images: int, repeats: int) -> None:
             with tempfile.TemporaryDirectory() as tmp:
                 db = PoseDatabase(Path(tmp) / "p.sqlite")
                 start = time.perf_counter()
-                summary = extract_poses(RenderedLibrary(seed=200 + r).search("standing",
-                                                                              n_images),
-                                        BlazePoseEstimator, db, executor=LocalExecutor(workers),
-                                        progress=False)
+                summary = extract_poses(
+                    RenderedLibrary(seed=200 + r).search("standing", n_images),
+                    BlazePoseEstimator,
+                    db,
+                    executor=LocalExecutor(workers),
+                    progress=False,
+                )
                 e2e_rates.append(summary.total / (time.perf_counter() - start))
                 created = sorted(t for (t,) in db._conn.execute("SELECT created FROM results"))
-                steady_rates.append((len(created) - workers) / (created[-1]
-                                                                 - created[workers - 1]))
+                steady_rates.append((len(created) - workers) / (created[-1] - created[workers - 1]))
                 db.close()
-        print(f"extraction of library records (render+estimate+store), {workers} worker(s): "
-              f"steady {_stats(steady_rates)} img/s; end-to-end {_stats(e2e_rates)} img/s")
+        print(
+            f"extraction of library records (render+estimate+store), {workers} worker(s): "
+            f"steady {_stats(steady_rates)} img/s; end-to-end {_stats(e2e_rates)} img/s"
+        )
 
 
 def _evaluate(records, est: BlazePoseEstimator, deep: BlazePoseEstimator) -> dict:
@@ -260,8 +283,11 @@ def _evaluate(records, est: BlazePoseEstimator, deep: BlazePoseEstimator) -> dic
         deeper = both if both else deep.estimate(image)  # Same result when found.
         for key, dets in (("err_first", first), ("err_both", both), ("err_deep", deeper)):
             # Median over the keypoints inside the frame that the detection has.
-            err = (np.nanmedian(np.linalg.norm(dets[0].keypoints[visible] - gt[visible], axis=1))
-                   if dets else np.inf)
+            err = (
+                np.nanmedian(np.linalg.norm(dets[0].keypoints[visible] - gt[visible], axis=1))
+                if dets
+                else np.inf
+            )
             out[key].append(err)
         out["height"].append(truth["person_height_px"])
         out["stage"].append(both[0].stage if both else "-")
@@ -271,19 +297,27 @@ def _evaluate(records, est: BlazePoseEstimator, deep: BlazePoseEstimator) -> dic
 def _report(name: str, res: dict[str, np.ndarray]) -> None:
     n = len(res["height"])
     tol = 0.15 * res["height"]  # A detection is correct within 15 % of the person's height.
-    print(f"{name}: {n} frames with a person, height {np.median(res['height']):.0f} px median "
-          f"({res['height'].min():.0f}-{res['height'].max():.0f})")
-    for key, label in (("err_first", "full frame only"), ("err_both", "with second pass"),
-                       ("err_deep", "tile_levels=2")):
+    print(
+        f"{name}: {n} frames with a person, height {np.median(res['height']):.0f} px median "
+        f"({res['height'].min():.0f}-{res['height'].max():.0f})"
+    )
+    for key, label in (
+        ("err_first", "full frame only"),
+        ("err_both", "with second pass"),
+        ("err_deep", "tile_levels=2"),
+    ):
         err = res[key]
         found = np.isfinite(err)
         correct = err < tol
-        print(f"  {label:18s}: detected {found.mean():6.1%}  correct {correct.mean():6.1%}  "
-              f"median error of correct {np.median(err[correct]) if correct.any() else np.nan:5.1f}"
-              f" px  mean {np.mean(err[correct]) if correct.any() else np.nan:5.1f} px")
+        print(
+            f"  {label:18s}: detected {found.mean():6.1%}  correct {correct.mean():6.1%}  "
+            f"median error of correct {np.median(err[correct]) if correct.any() else np.nan:5.1f}"
+            f" px  mean {np.mean(err[correct]) if correct.any() else np.nan:5.1f} px"
+        )
     stages, counts = np.unique(res["stage"], return_counts=True)
-    print("  stage of the final detection: "
-          + ", ".join(f"{s} {c}" for s, c in zip(stages, counts)))
+    print(
+        "  stage of the final detection: " + ", ".join(f"{s} {c}" for s, c in zip(stages, counts))
+    )
 
 
 def section_small(frames: int) -> None:
@@ -303,16 +337,22 @@ def section_small(frames: int) -> None:
         start = time.perf_counter()
         for _ in range(3):
             e.estimate(blank)
-        print(f"time on a 640x480 frame with nobody, {name}: "
-              f"{(time.perf_counter() - start) / 3 * 1e3:.0f} ms")
+        print(
+            f"time on a 640x480 frame with nobody, {name}: "
+            f"{(time.perf_counter() - start) / 3 * 1e3:.0f} ms"
+        )
     est.close()
     deep.close()
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--sections", nargs="+", default=["throughput", "library", "small"],
-                        choices=["throughput", "library", "small"])
+    parser.add_argument(
+        "--sections",
+        nargs="+",
+        default=["throughput", "library", "small"],
+        choices=["throughput", "library", "small"],
+    )
     parser.add_argument("--images", type=int, default=96, help="JPEGs for throughput")
     parser.add_argument("--library-images", type=int, default=40)
     parser.add_argument("--frames", type=int, default=60, help="frames per small-people set")

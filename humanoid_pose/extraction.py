@@ -76,6 +76,7 @@ ANNOTATION_VERSION_KEY = "annotation_version"
 
 _OBJECT_REPR = re.compile(r" ?<[\w.]+ object at 0x[0-9a-fA-F]+>")  # Noise in PIL's messages.
 _DEFAULT_BATCH = 32  # Results per commit: a crash loses at most this many.
+_PARENT_POLL = 0.5  # How often pool workers check that their parent lives [s].
 _IN_FLIGHT_PER_WORKER = 4  # Futures queued per worker: keeps workers busy, memory bounded.
 
 
@@ -163,8 +164,16 @@ _WORKER_TASK: WorkerTask | None = None
 
 def _init_worker(task: WorkerTask) -> None:
     global _WORKER_TASK
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
     task.setup()
     _WORKER_TASK = task
+
+
+def _exit_with_parent(parent: int) -> None:
+    # A pool worker whose parent was killed (SIGKILL, OOM) would wait for work forever.
+    while os.getppid() == parent:
+        time.sleep(_PARENT_POLL)
+    os._exit(1)
 
 
 def _call_worker(item: Any) -> Any:
@@ -330,8 +339,11 @@ class _ExtractTask:
     """Load, hash, (look up), estimate. Runs in the workers."""
 
     def __init__(
-        self, estimator_factory: Callable[[], PoseEstimator], db_path: str | None,
-        name: str, version: str,
+        self,
+        estimator_factory: Callable[[], PoseEstimator],
+        db_path: str | None,
+        name: str,
+        version: str,
     ) -> None:
         self.estimator_factory = estimator_factory
         self.db_path = db_path
@@ -381,8 +393,12 @@ class _ExtractTask:
         try:
             image = validate_image(record.load(), name=f"image of {record.id!r}")
         except Exception as exc:  # Any failure to produce pixels is a skip, never a crash.
-            return _Outcome(index, unloadable_hash(record.source, record.id),
-                            _skip_status("load", exc), seconds=time.perf_counter() - start)
+            return _Outcome(
+                index,
+                unloadable_hash(record.source, record.id),
+                _skip_status("load", exc),
+                seconds=time.perf_counter() - start,
+            )
         digest = record.metadata.get(CONTENT_HASH_KEY) or content_hash(image)
         known = self._known(digest)
         if known is not None:
@@ -391,11 +407,18 @@ class _ExtractTask:
         try:
             detections = tuple(self._estimator.estimate(image))
         except Exception as exc:
-            return _Outcome(index, digest, _skip_status("estimate", exc), image_size=size,
-                            seconds=time.perf_counter() - start, estimated=True)
+            return _Outcome(
+                index,
+                digest,
+                _skip_status("estimate", exc),
+                image_size=size,
+                seconds=time.perf_counter() - start,
+                estimated=True,
+            )
         status = STATUS_OK if detections else STATUS_NO_PERSON
-        return _Outcome(index, digest, status, detections, size,
-                        time.perf_counter() - start, estimated=True)
+        return _Outcome(
+            index, digest, status, detections, size, time.perf_counter() - start, estimated=True
+        )
 
 
 def _skip_status(stage: str, exc: BaseException) -> str:
@@ -522,8 +545,17 @@ def extract_poses(
             elif out.estimated or out.status.startswith(STATUS_SKIPPED):
                 if out.estimated:
                     counts["estimated"] += 1
-                db.add_result(StoredResult(out.content_hash, name, version, out.status,
-                                           out.image_size, out.detections, out.seconds))
+                db.add_result(
+                    StoredResult(
+                        out.content_hash,
+                        name,
+                        version,
+                        out.status,
+                        out.image_size,
+                        out.detections,
+                        out.seconds,
+                    )
+                )
             db.add_record(record.provenance(), out.content_hash, tag)
             outcome(out.status)
             since_commit += 1
@@ -565,6 +597,14 @@ def _store_annotated(
     version = str(record.metadata.get(ANNOTATION_VERSION_KEY, record.source))
     size = detections[0].image_size if detections else record.metadata.get("image_size")
     status = STATUS_OK if detections else STATUS_NO_PERSON
-    db.add_result(StoredResult(digest, ANNOTATION_ESTIMATOR, version, status,
-                               None if size is None else tuple(size), detections))
+    db.add_result(
+        StoredResult(
+            digest,
+            ANNOTATION_ESTIMATOR,
+            version,
+            status,
+            None if size is None else tuple(size),
+            detections,
+        )
+    )
     db.add_record(record.provenance(), digest, tag)

@@ -208,9 +208,7 @@ class PoseDatabase:
             self._conn.executescript(_SCHEMA)
             row = self._conn.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
             if row is None:
-                self._conn.execute(
-                    "INSERT INTO meta VALUES ('schema', ?)", (str(_SCHEMA_VERSION),)
-                )
+                self._conn.execute("INSERT INTO meta VALUES ('schema', ?)", (str(_SCHEMA_VERSION),))
                 self._conn.commit()
             elif row[0] != str(_SCHEMA_VERSION):
                 raise PoseDatabaseError(
@@ -278,14 +276,28 @@ class PoseDatabase:
         )
         self._conn.execute(
             "INSERT OR REPLACE INTO results VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            (*key, result.status, width, height, len(result.detections), result.seconds,
-             time.time()),
+            (
+                *key,
+                result.status,
+                width,
+                height,
+                len(result.detections),
+                result.seconds,
+                time.time(),
+            ),
         )
         self._conn.executemany(
             "INSERT INTO detections VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
             [
-                (*key, rank, det.score, det.stage, _blob(det.keypoints), _blob(det.confidence),
-                 _blob(det.world_keypoints))
+                (
+                    *key,
+                    rank,
+                    det.score,
+                    det.stage,
+                    _blob(det.keypoints),
+                    _blob(det.confidence),
+                    _blob(det.world_keypoints),
+                )
                 for rank, det in enumerate(result.detections)
             ],
         )
@@ -339,8 +351,9 @@ class PoseDatabase:
             )
             for score, stage, kp, conf, world in rows
         )
-        return StoredResult(*key, status=row[0], image_size=size, detections=detections,
-                            seconds=row[3])
+        return StoredResult(
+            *key, status=row[0], image_size=size, detections=detections, seconds=row[3]
+        )
 
     def counts(self, estimator: str | None = None, version: str | None = None) -> dict[str, int]:
         """Number of images per status (``"ok"``, ``"no_person"``, each skip status)."""
@@ -386,7 +399,7 @@ class PoseDatabase:
             (deterministic). Images with no person or skipped contribute no row.
         """
         where, args = _where(estimator=estimator, version=version, prefix="d.")
-        clauses = [where[len("WHERE "):]] if where else []
+        clauses = [where[len("WHERE ") :]] if where else []
         clauses.append("d.score >= ?")
         args.append(float(min_score))
         if top_only:
@@ -483,4 +496,3 @@ def _where(*, estimator: str | None, version: str | None, prefix: str) -> tuple[
         clauses.append(f"{prefix}version = ?")
         args.append(version)
     return ("WHERE " + " AND ".join(clauses) if clauses else ""), args
-

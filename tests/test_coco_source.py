@@ -37,8 +37,14 @@ def _dataset() -> dict:
         "licenses": [{"id": 4, "name": "CC BY 2.0", "url": "https://creativecommons.org/by/2.0"}],
         "categories": [{"id": 1, "name": "person", "keypoints": list(COCO_KEYPOINTS)}],
         "images": [
-            {"id": 1, "file_name": "tree_pose/a.jpg", "width": 640, "height": 480, "license": 4,
-             "flickr_url": "http://example.org/a.jpg"},
+            {
+                "id": 1,
+                "file_name": "tree_pose/a.jpg",
+                "width": 640,
+                "height": 480,
+                "license": 4,
+                "flickr_url": "http://example.org/a.jpg",
+            },
             {"id": 2, "file_name": "b.jpg", "width": 320, "height": 240},
             {"id": 3, "file_name": "Tree-Pose/c.jpg", "width": 100, "height": 100},
             {"id": 4, "file_name": "d.jpg"},  # no size: skipped with a log line
@@ -64,8 +70,7 @@ def test_mapping_known_answer():
     xy, conf = coco_to_keypoints(_coco(_FULL))
     full = {name: np.array(v[:2]) for name, v in _FULL.items()}
     np.testing.assert_allclose(xy[kp("head")], (full["left_ear"] + full["right_ear"]) / 2)
-    np.testing.assert_allclose(xy[kp("neck")],
-                               (full["left_shoulder"] + full["right_shoulder"]) / 2)
+    np.testing.assert_allclose(xy[kp("neck")], (full["left_shoulder"] + full["right_shoulder"]) / 2)
     for name in ("left_wrist", "right_knee", "left_ankle", "right_shoulder"):
         np.testing.assert_allclose(xy[kp(name)], full[name])
     np.testing.assert_array_equal(conf, np.ones(14))
@@ -97,8 +102,11 @@ def test_records(coco_file, caplog):
     assert isinstance(get_source(f"coco:{coco_file}"), CocoKeypointSource)
     with caplog.at_level(logging.WARNING):
         records = list(src.search("anything", 10))
-    assert [r.id for r in records] == ["person_keypoints/1", "person_keypoints/2",
-                                       "person_keypoints/3"]
+    assert [r.id for r in records] == [
+        "person_keypoints/1",
+        "person_keypoints/2",
+        "person_keypoints/3",
+    ]
     assert "image 4" in caplog.text and "annotation 13" in caplog.text
     first = records[0]
     dets = first.metadata["detections"]
@@ -113,8 +121,9 @@ def test_records(coco_file, caplog):
     hashes = {r.metadata["content_hash"] for r in records}
     assert len(hashes) == 3
     again = list(CocoKeypointSource(coco_file).search("x", 10))
-    assert [r.metadata["content_hash"] for r in again] == [r.metadata["content_hash"]
-                                                            for r in records]
+    assert [r.metadata["content_hash"] for r in again] == [
+        r.metadata["content_hash"] for r in records
+    ]
 
 
 def test_query_picks_folder(coco_file):
@@ -157,12 +166,18 @@ def test_extraction_stores_annotations_without_estimating(coco_file, tmp_path):
     records = list(CocoKeypointSource(coco_file).search("", 10))
     summary = extract_poses(records, factory, db, workers=0, progress=False, tag="coco")
     assert (summary.annotated, summary.estimated, summary.with_person, summary.no_person) == (
-        3, 0, 2, 1)
+        3,
+        0,
+        2,
+        1,
+    )
     poses = db.query(estimator=ANNOTATION_ESTIMATOR, tag="coco")
     assert len(poses) == 3 and list(poses.ranks).count(0) == 2
     assert set(poses.licences) <= {"CC BY 2.0", "unknown"}
-    [row] = np.flatnonzero((poses.content_hashes == records[0].metadata["content_hash"])
-                           & (poses.ranks == 0))
-    np.testing.assert_array_equal(poses.keypoints[row],
-                                  records[0].metadata["detections"][0].keypoints)
+    [row] = np.flatnonzero(
+        (poses.content_hashes == records[0].metadata["content_hash"]) & (poses.ranks == 0)
+    )
+    np.testing.assert_array_equal(
+        poses.keypoints[row], records[0].metadata["detections"][0].keypoints
+    )
     db.close()

@@ -49,8 +49,9 @@ def _small_person_canvas(image, det, height_px, x0, y0, size=(640, 480)):
     lo = np.maximum(lo - margin, 0).astype(int)
     hi = np.minimum(hi + margin, [image.shape[1], image.shape[0]]).astype(int)
     scale = height_px / (hi[1] - lo[1])
-    small = cv2.resize(image[lo[1] : hi[1], lo[0] : hi[0]], None, fx=scale, fy=scale,
-                       interpolation=cv2.INTER_AREA)
+    small = cv2.resize(
+        image[lo[1] : hi[1], lo[0] : hi[0]], None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA
+    )
     canvas = np.ascontiguousarray(cv2.resize(image[:80, :80], size))
     canvas[y0 : y0 + small.shape[0], x0 : x0 + small.shape[1]] = small
     return canvas, (pts - lo) * scale + [x0, y0]
@@ -86,8 +87,9 @@ def test_real_photographs(estimator, real_people_dir):
         # World keypoints in [m], z up, origin at mid-hip; a person is 1.2-2.2 m.
         world = det.world_keypoints
         assert world.shape == (14, 3)
-        np.testing.assert_allclose(0.5 * (world[kp("left_hip")] + world[kp("right_hip")]), 0,
-                                   atol=1e-9)
+        np.testing.assert_allclose(
+            0.5 * (world[kp("left_hip")] + world[kp("right_hip")]), 0, atol=1e-9
+        )
         assert world[kp("head")][2] > world[kp("neck")][2] > 0 > world[kp("left_ankle")][2]
         assert 1.0 < world[kp("head"), 2] - world[[kp("left_ankle"), kp("right_ankle")], 2].min()
         assert world[kp("head"), 2] < 2.2
@@ -103,8 +105,10 @@ def test_second_pass_finds_small_person(estimator, real_people_dir):
     """A person 110 px tall in a 640x480 frame: missed by the full-frame pass, found
     by the tiles within a few pixels of the estimate on the full-size photograph."""
     missed_then_found = 0
-    for name, (x0, y0) in (("pose2sim_cam01_0.jpg", (40, 300)),
-                           ("pose2sim_cam02_2.jpg", (480, 40))):
+    for name, (x0, y0) in (
+        ("pose2sim_cam01_0.jpg", (40, 300)),
+        ("pose2sim_cam02_2.jpg", (480, 40)),
+    ):
         image = _read_rgb(real_people_dir / name)
         [reference] = estimator.estimate(image)
         canvas, truth = _small_person_canvas(image, reference, 110, x0, y0)
@@ -155,8 +159,9 @@ def test_mapping_known_answer():
     # World: x right -> y, y down -> -z, z away from camera -> -x; origin at mid-hip.
     mapped = world[[25, 26]] @ WORLD_FROM_BLAZEPOSE.T
     hip = 0.5 * (world[23] + world[24]) @ WORLD_FROM_BLAZEPOSE.T
-    np.testing.assert_allclose(det.world_keypoints[[kp("left_knee"), kp("right_knee")]],
-                               mapped - hip, atol=1e-12)
+    np.testing.assert_allclose(
+        det.world_keypoints[[kp("left_knee"), kp("right_knee")]], mapped - hip, atol=1e-12
+    )
     np.testing.assert_allclose(WORLD_FROM_BLAZEPOSE @ [1, 0, 0], [0, 1, 0])
     np.testing.assert_allclose(WORLD_FROM_BLAZEPOSE @ [0, -1, 0], [0, 0, 1])
     np.testing.assert_allclose(WORLD_FROM_BLAZEPOSE @ [0, 0, -1], [1, 0, 0])
@@ -174,8 +179,10 @@ def test_mapping_confidence_and_rejection():
     assert det.world_keypoints is None
     lm[12, 2] = 0.3  # right shoulder unsure: the neck too, and the torso is required
     assert blazepose_to_keypoints(lm, (100, 100), min_keypoint_confidence=0.5) is None
-    assert blazepose_to_keypoints(lm, (100, 100), min_keypoint_confidence=0.5,
-                                  required=("left_hip",)) is not None
+    assert (
+        blazepose_to_keypoints(lm, (100, 100), min_keypoint_confidence=0.5, required=("left_hip",))
+        is not None
+    )
     with pytest.raises(InvalidKeypointsError, match=r"\(33, 3\)"):
         blazepose_to_keypoints(np.zeros((17, 3)), (100, 100))
 
@@ -212,8 +219,9 @@ def test_other_model_complexity_is_refused_without_download(monkeypatch):
     model_dir = Path(mp.__file__).parent / "modules" / "pose_landmark"
     before = sorted(p.name for p in model_dir.iterdir())
     for complexity in (0, 2):
-        if (model_dir / ("pose_landmark_lite.tflite", "", "pose_landmark_heavy.tflite")[
-                complexity]).exists():
+        if (
+            model_dir / ("pose_landmark_lite.tflite", "", "pose_landmark_heavy.tflite")[complexity]
+        ).exists():
             continue  # Installed by the user: then it is allowed.
         with pytest.raises(EstimationError, match="only the full model"):
             BlazePoseEstimator(model_complexity=complexity)
@@ -224,8 +232,12 @@ def test_other_model_complexity_is_refused_without_download(monkeypatch):
 
 @pytest.mark.parametrize(
     "kwargs",
-    [{"min_detection_confidence": 1.5}, {"min_keypoint_confidence": -0.1}, {"max_people": 0},
-     {"required_keypoints": ("nose",)}],
+    [
+        {"min_detection_confidence": 1.5},
+        {"min_keypoint_confidence": -0.1},
+        {"max_people": 0},
+        {"required_keypoints": ("nose",)},
+    ],
 )
 def test_bad_arguments(kwargs):
     with pytest.raises(EstimationError):
@@ -282,8 +294,11 @@ def test_rendered_library_frames(estimator):
             empty += 1
             continue
         visible = np.isfinite(truth["keypoints_2d"][:, 0])
-        err = (np.nanmedian(np.linalg.norm(dets[0].keypoints - truth["keypoints_2d"], axis=1)
-                            [visible]) if dets else np.inf)
+        err = (
+            np.nanmedian(np.linalg.norm(dets[0].keypoints - truth["keypoints_2d"], axis=1)[visible])
+            if dets
+            else np.inf
+        )
         errors.append(err)
     errors = np.array(errors)
     assert empty >= 1 and len(errors) >= 10
@@ -302,13 +317,17 @@ def test_tiles_cover_the_frame():
             tiles = _tiles(width, height, level)
             assert tiles, (width, height, level)
             side = tiles[0][2]
-            assert all(t[2] == side and 0 <= t[0] <= width - side and 0 <= t[1] <= height - side
-                       for t in tiles)
+            assert all(
+                t[2] == side and 0 <= t[0] <= width - side and 0 <= t[1] <= height - side
+                for t in tiles
+            )
             for _ in range(200):
                 w, h = rng.uniform(1, side / 2, 2)
                 x, y = rng.uniform(0, width - w), rng.uniform(0, height - h)
-                assert any(t[0] <= x and x + w <= t[0] + side and t[1] <= y
-                           and y + h <= t[1] + side for t in tiles)
+                assert any(
+                    t[0] <= x and x + w <= t[0] + side and t[1] <= y and y + h <= t[1] + side
+                    for t in tiles
+                )
     assert _tiles(100, 100, 1) == []  # Tiles under 96 px hold no more detail.
     with pytest.raises(EstimationError, match="tile_levels"):
         BlazePoseEstimator(tile_levels=0)

@@ -89,27 +89,29 @@ def test_skips_logged_and_cached(photo_folder, tmp_path, caplog):
     src = LocalFolderSource(photo_folder)
     db = PoseDatabase(tmp_path / "poses.sqlite")
     with caplog.at_level(logging.WARNING, logger="humanoid_pose.extraction"):
-        summary = extract_poses(src.search("walking", 100), _FAST, db, workers=0,
-                                progress=False, tag="walking")
+        summary = extract_poses(
+            src.search("walking", 100), _FAST, db, workers=0, progress=False, tag="walking"
+        )
     assert summary.total == 18
     assert summary.estimated == 12 and summary.with_person == 12 and summary.cached == 0
     assert summary.skipped == 6 and summary.skip_reasons == {"unreadable image": 6}
-    for name in ("empty.jpg", "truncated.jpg", "garbage.jpg", "html.png", "bomb.png",
-                 "huge.png"):
+    for name in ("empty.jpg", "truncated.jpg", "garbage.jpg", "html.png", "bomb.png", "huge.png"):
         [line] = [r.getMessage() for r in caplog.records if name in r.getMessage()]
         assert "skipped: unreadable image" in line
     assert "object at 0x" not in caplog.text
     poses = db.query(tag="walking")
     assert len(poses) == 12 and np.isfinite(poses.keypoints).all()
     assert sorted(poses.record_ids) == sorted(
-        f"walking/{p.name}" for p in (photo_folder / "walking").glob("pose2sim*.jpg"))
+        f"walking/{p.name}" for p in (photo_folder / "walking").glob("pose2sim*.jpg")
+    )
     # A rerun estimates nothing and reports the same outcomes.
     again = extract_poses(src.search("walking", 100), _FAST, db, workers=0, progress=False)
     assert (again.estimated, again.cached, again.with_person, again.skipped) == (0, 18, 12, 6)
     assert again.skip_reasons == {"unreadable image": 6}
     # Skipped images are retried on request (still unreadable).
-    retry = extract_poses(src.search("walking", 100), _FAST, db, workers=0, progress=False,
-                          retry_skipped=True)
+    retry = extract_poses(
+        src.search("walking", 100), _FAST, db, workers=0, progress=False, retry_skipped=True
+    )
     assert (retry.estimated, retry.cached, retry.skipped) == (0, 12, 6)
     db.close()
 
@@ -122,9 +124,14 @@ def test_same_content_under_another_name_is_not_estimated_again(real_people_dir,
         (folder / name).write_bytes(photo)
     log = tmp_path / "log.txt"
     db = PoseDatabase(tmp_path / "p.sqlite")
-    summary = extract_poses(LocalFolderSource(folder).search("", 10),
-                            functools.partial(LoggingEstimator, str(log)), db, workers=0,
-                            progress=False, batch_size=1)
+    summary = extract_poses(
+        LocalFolderSource(folder).search("", 10),
+        functools.partial(LoggingEstimator, str(log)),
+        db,
+        workers=0,
+        progress=False,
+        batch_size=1,
+    )
     assert (summary.estimated, summary.cached, summary.with_person) == (1, 2, 3)
     assert len(log.read_text().split()) == 1
     assert len(db) == 1 and len(db.query(source="folder", record_ids=["c.jpg"])) == 1
@@ -134,16 +141,27 @@ def test_same_content_under_another_name_is_not_estimated_again(real_people_dir,
 def test_annotated_records_skip_estimation(tmp_path):
     det = PoseDetection(STANDING_2D, np.ones(14), (100, 200), None, 1.0, "annotation")
     records = [
-        ImageRecord("a", "coco", FileLoader(str(tmp_path / "missing.jpg")),
-                    metadata={DETECTIONS_KEY: (det,), "content_hash": "coco:a",
-                              "annotation_version": "v1"}),
-        ImageRecord("b", "coco", FileLoader(str(tmp_path / "missing.jpg")),
-                    metadata={DETECTIONS_KEY: (), "content_hash": "coco:b"}),
+        ImageRecord(
+            "a",
+            "coco",
+            FileLoader(str(tmp_path / "missing.jpg")),
+            metadata={DETECTIONS_KEY: (det,), "content_hash": "coco:a", "annotation_version": "v1"},
+        ),
+        ImageRecord(
+            "b",
+            "coco",
+            FileLoader(str(tmp_path / "missing.jpg")),
+            metadata={DETECTIONS_KEY: (), "content_hash": "coco:b"},
+        ),
     ]
     db = PoseDatabase(tmp_path / "p.sqlite")
     summary = extract_poses(records, _FAST, db, workers=0, progress=False, tag="t")
     assert (summary.annotated, summary.estimated, summary.with_person, summary.no_person) == (
-        2, 0, 1, 1)
+        2,
+        0,
+        1,
+        1,
+    )
     poses = db.query(estimator=ANNOTATION_ESTIMATOR, tag="t")
     np.testing.assert_array_equal(poses.keypoints[0], STANDING_2D)
     assert db.status("coco:b", ANNOTATION_ESTIMATOR, "coco") == "no_person"
@@ -159,8 +177,10 @@ class _NotAnEstimator:
 
 
 def test_factory_must_build_an_estimator(tmp_path):
-    with PoseDatabase(tmp_path / "p.sqlite") as db, pytest.raises(HumanoidPoseError,
-                                                                   match="name and version"):
+    with (
+        PoseDatabase(tmp_path / "p.sqlite") as db,
+        pytest.raises(HumanoidPoseError, match="name and version"),
+    ):
         extract_poses([], _NotAnEstimator, db, workers=0, progress=False)
 
 
@@ -213,18 +233,24 @@ def test_process_pool_and_dask_match_in_process(photo_folder, tmp_path):
     for name in ("serial", "pool", "dask"):
         db = PoseDatabase(tmp_path / f"{name}.sqlite")
         if name == "serial":
-            summary = extract_poses(src.search("walking", 100), _FAST, db, workers=0,
-                                    progress=False)
+            summary = extract_poses(
+                src.search("walking", 100), _FAST, db, workers=0, progress=False
+            )
         elif name == "pool":
-            summary = extract_poses(src.search("walking", 100), _FAST, db, workers=2,
-                                    progress=False)
+            summary = extract_poses(
+                src.search("walking", 100), _FAST, db, workers=2, progress=False
+            )
         else:
-            with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                          dashboard_address=None) as cluster, \
-                    distributed.Client(cluster) as client:
+            with (
+                distributed.LocalCluster(
+                    n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+                ) as cluster,
+                distributed.Client(cluster) as client,
+            ):
                 executor = DaskExecutor(client)
-                summary = extract_poses(src.search("walking", 100), _FAST, db,
-                                        executor=executor, progress=False)
+                summary = extract_poses(
+                    src.search("walking", 100), _FAST, db, executor=executor, progress=False
+                )
                 assert executor.workers == 2
         assert (summary.estimated, summary.with_person, summary.skipped) == (12, 12, 6), name
         dbs[name] = db
@@ -274,8 +300,11 @@ def test_killed_extraction_resumes_without_estimating_twice(real_people_dir, tmp
     script = tmp_path / "run.py"
     script.write_text(_KILLED_RUN.format(repo=str(REPO)))
     db_path, log1 = tmp_path / "p.sqlite", tmp_path / "log1.txt"
-    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path / "imgs"), str(db_path),
-                             str(log1)], cwd=REPO, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, str(script), str(tmp_path / "imgs"), str(db_path), str(log1)],
+        cwd=REPO,
+        stderr=subprocess.DEVNULL,
+    )
     committed: set[str] = set()
     deadline = time.monotonic() + 60
     try:
@@ -304,9 +333,13 @@ def test_killed_extraction_resumes_without_estimating_twice(real_people_dir, tmp
     assert committed <= first_run
     log2 = tmp_path / "log2.txt"
     db = PoseDatabase(db_path)
-    summary = extract_poses(LocalFolderSource(tmp_path / "imgs").search("", 1000),
-                            functools.partial(LoggingEstimator, str(log2)), db, workers=0,
-                            progress=False)
+    summary = extract_poses(
+        LocalFolderSource(tmp_path / "imgs").search("", 1000),
+        functools.partial(LoggingEstimator, str(log2)),
+        db,
+        workers=0,
+        progress=False,
+    )
     second_run = log2.read_text().split()
     assert len(second_run) == len(set(second_run))
     assert not committed & set(second_run), "an image committed before the kill ran again"
@@ -322,11 +355,13 @@ def test_ctrl_c_commits_what_was_done(real_people_dir, tmp_path):
     interrupt is committed, though the batch was not full."""
     images = _variants(real_people_dir, tmp_path / "imgs", 4)
     script = tmp_path / "run.py"
-    script.write_text(_KILLED_RUN.format(repo=str(REPO)).replace("batch_size=3",
-                                                                 "batch_size=1000"))
+    script.write_text(_KILLED_RUN.format(repo=str(REPO)).replace("batch_size=3", "batch_size=1000"))
     db_path, log = tmp_path / "p.sqlite", tmp_path / "log.txt"
-    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path / "imgs"), str(db_path),
-                             str(log)], cwd=REPO, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, str(script), str(tmp_path / "imgs"), str(db_path), str(log)],
+        cwd=REPO,
+        stderr=subprocess.PIPE,
+    )
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and proc.poll() is None:
@@ -354,3 +389,57 @@ def test_dask_executor_without_distributed(monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
     with pytest.raises(HumanoidPoseError, match=r"humanoid-pose\[distributed\]"):
         DaskExecutor("tcp://127.0.0.1:8786")
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+def test_pool_workers_exit_when_the_main_process_is_killed(real_people_dir, tmp_path):
+    _variants(real_people_dir, tmp_path / "imgs", 4)
+    script = tmp_path / "run.py"
+    script.write_text(_KILLED_RUN.format(repo=str(REPO)).replace("workers=0", "workers=2"))
+    db_path, log = tmp_path / "p.sqlite", tmp_path / "log.txt"
+    proc = subprocess.Popen(
+        [sys.executable, str(script), str(tmp_path / "imgs"), str(db_path), str(log)],
+        cwd=REPO,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            if log.exists() and len(log.read_text().split()) >= 2:
+                break
+            time.sleep(0.02)
+        workers = _children(proc.pid)
+        assert proc.poll() is None and len(workers) >= 2
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and any(_alive(w) for w in workers):
+            time.sleep(0.1)
+        lingering = [w for w in workers if _alive(w)]
+        for w in lingering:  # Do not leave them behind even when the test fails.
+            os.kill(w, signal.SIGKILL)
+        assert not lingering, f"orphaned workers {lingering}"
+    finally:
+        if proc.poll() is None:
+            proc.kill()

@@ -18,13 +18,22 @@ from humanoid_pose.sources.folder import FileLoader, LocalFolderSource, normaliz
 
 def png_header(width: int, height: int) -> bytes:
     """A PNG whose header claims width x height, with a tiny (bogus) body."""
+
     def chunk(kind: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + kind + data + struct.pack(
-            ">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+        return (
+            struct.pack(">I", len(data))
+            + kind
+            + data
+            + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+        )
 
     ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 64))
-            + chunk(b"IEND", b""))
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", ihdr)
+        + chunk(b"IDAT", zlib.compress(b"\0" * 64))
+        + chunk(b"IEND", b"")
+    )
 
 
 def write_bad_files(folder: Path, good_jpeg: bytes) -> dict[str, str]:
@@ -51,8 +60,15 @@ def tree(tmp_path) -> Path:
     image = np.zeros((40, 30, 3), np.uint8)
     image[:, :, 0] = 255  # red in RGB
     ok, jpeg = cv2.imencode(".png", image[:, :, ::-1])
-    for rel in ("Tree_Pose/b.png", "Tree_Pose/a.png", "Tree_Pose/deep/c.png", "other/x.png",
-                "top.png", ".hidden/h.png", "Tree_Pose/.h.png"):
+    for rel in (
+        "Tree_Pose/b.png",
+        "Tree_Pose/a.png",
+        "Tree_Pose/deep/c.png",
+        "other/x.png",
+        "top.png",
+        ".hidden/h.png",
+        "Tree_Pose/.h.png",
+    ):
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / rel).write_bytes(jpeg.tobytes())
     (tmp_path / "Tree_Pose" / "notes.txt").write_text("ignored")
@@ -74,8 +90,13 @@ def test_query_subfolder(tree, query):
 def test_unmatched_query_reads_everything_sorted(tree):
     ids = [r.id for r in LocalFolderSource(tree).search("warrior", 10)]
     # A folder's files (sorted) come before its subfolders (sorted), recursively.
-    assert ids == ["top.png", "Tree_Pose/a.png", "Tree_Pose/b.png", "Tree_Pose/deep/c.png",
-                   "other/x.png"]
+    assert ids == [
+        "top.png",
+        "Tree_Pose/a.png",
+        "Tree_Pose/b.png",
+        "Tree_Pose/deep/c.png",
+        "other/x.png",
+    ]
 
 
 def test_limit(tree):
@@ -92,9 +113,13 @@ def test_records_load_and_pickle(tree):
     image = again.load()
     assert image.shape == (40, 30, 3) and image.dtype == np.uint8
     assert (image[..., 0] == 255).all() and (image[..., 1:] == 0).all()  # RGB, not BGR.
-    assert rec.provenance() == {"id": "Tree_Pose/a.png", "source": "folder",
-                                "url": (tree / "Tree_Pose/a.png").resolve().as_uri(),
-                                "licence": "CC0", "attribution": "me"}
+    assert rec.provenance() == {
+        "id": "Tree_Pose/a.png",
+        "source": "folder",
+        "url": (tree / "Tree_Pose/a.png").resolve().as_uri(),
+        "licence": "CC0",
+        "attribution": "me",
+    }
 
 
 def test_missing_folder(tmp_path):

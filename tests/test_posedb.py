@@ -27,8 +27,13 @@ def _det(shift: float, score: float = 0.9, world: bool = True) -> PoseDetection:
 
 
 def _prov(i: int, source: str = "folder") -> dict:
-    return {"id": f"img{i}.jpg", "source": source, "url": f"file:///x/img{i}.jpg",
-            "licence": "CC0", "attribution": f"me {i}"}
+    return {
+        "id": f"img{i}.jpg",
+        "source": source,
+        "url": f"file:///x/img{i}.jpg",
+        "licence": "CC0",
+        "attribution": f"me {i}",
+    }
 
 
 @pytest.fixture
@@ -42,8 +47,16 @@ def _fill(db: PoseDatabase) -> None:
     db.add_result(StoredResult("h1", "est", "1", "no_person", (640, 480), ()))
     db.add_result(StoredResult("h2", "est", "1", "ok", (640, 480), (_det(7, world=False),)))
     db.add_result(StoredResult("h2", "est", "2", "ok", (640, 480), (_det(9),)))
-    db.add_result(StoredResult(unloadable_hash("folder", "bad.jpg"), "est", "1",
-                               "skipped: unreadable image: empty file.", None, ()))
+    db.add_result(
+        StoredResult(
+            unloadable_hash("folder", "bad.jpg"),
+            "est",
+            "1",
+            "skipped: unreadable image: empty file.",
+            None,
+            (),
+        )
+    )
     db.add_record(_prov(0), "h0", tag="walk")
     db.add_record(_prov(1), "h1", tag="walk")
     db.add_record(_prov(2), "h2", tag="run")
@@ -67,8 +80,11 @@ def test_round_trip(db):
     assert db.record_status("folder", "img1.jpg", "est", "2") is None
     assert len(db) == 5
     assert db.estimators() == [("est", "1"), ("est", "2")]
-    assert db.counts("est", "1") == {"ok": 2, "no_person": 1,
-                                     "skipped: unreadable image: empty file.": 1}
+    assert db.counts("est", "1") == {
+        "ok": 2,
+        "no_person": 1,
+        "skipped: unreadable image: empty file.": 1,
+    }
 
 
 def test_replacing_a_result_drops_old_detections(db):

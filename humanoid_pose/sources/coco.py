@@ -217,9 +217,12 @@ class CocoKeypointSource:
         images = data["images"]
         wanted = normalize_query(query)
         in_folder = [
-            im for im in images
-            if any(normalize_query(p) == wanted
-                   for p in PurePosixPath(str(im.get("file_name", ""))).parent.parts)
+            im
+            for im in images
+            if any(
+                normalize_query(p) == wanted
+                for p in PurePosixPath(str(im.get("file_name", ""))).parent.parts
+            )
         ]
         count = 0
         for image in in_folder or images:
@@ -231,7 +234,10 @@ class CocoKeypointSource:
                 count += 1
 
     def _record(
-        self, file: Path, image: Mapping[str, Any], anns: list[Mapping[str, Any]],
+        self,
+        file: Path,
+        image: Mapping[str, Any],
+        anns: list[Mapping[str, Any]],
         licences: Mapping[Any, Mapping[str, Any]],
     ) -> ImageRecord | None:
         image_id = image.get("id")
@@ -264,8 +270,8 @@ class CocoKeypointSource:
         lic = licences.get(image.get("license"), {})
         url = image.get("coco_url") or image.get("flickr_url") or lic.get("url")
         img_path = self._image_path(file, file_name)
-        loader = FileLoader(str(img_path)) if img_path.exists() else MissingImageLoader(
-            str(img_path)
+        loader = (
+            FileLoader(str(img_path)) if img_path.exists() else MissingImageLoader(str(img_path))
         )
         return ImageRecord(
             id=f"{file.stem}/{image_id}",

@@ -36,8 +36,27 @@ logger = logging.getLogger(__name__)
 
 IMAGE_EXTENSIONS: frozenset[str] = frozenset(
     {
-        ".jpg", ".jpeg", ".jpe", ".jp2", ".png", ".webp", ".bmp", ".dib", ".tif", ".tiff",
-        ".pbm", ".pgm", ".ppm", ".pxm", ".pnm", ".sr", ".ras", ".exr", ".hdr", ".pic", ".gif",
+        ".jpg",
+        ".jpeg",
+        ".jpe",
+        ".jp2",
+        ".png",
+        ".webp",
+        ".bmp",
+        ".dib",
+        ".tif",
+        ".tiff",
+        ".pbm",
+        ".pgm",
+        ".ppm",
+        ".pxm",
+        ".pnm",
+        ".sr",
+        ".ras",
+        ".exr",
+        ".hdr",
+        ".pic",
+        ".gif",
     }
 )
 """File name extensions taken as images (what OpenCV reads, plus GIF through Pillow)."""
@@ -73,8 +92,9 @@ class FileLoader:
                 data = f.read()
         except OSError as exc:
             raise UnreadableImageError(f"{self.path}: cannot read ({exc}).") from exc
-        return decode_image(data, max_pixels=self.max_pixels, max_bytes=self.max_bytes,
-                            name=self.path)
+        return decode_image(
+            data, max_pixels=self.max_pixels, max_bytes=self.max_bytes, name=self.path
+        )
 
 
 class LocalFolderSource:
@@ -125,8 +145,9 @@ class LocalFolderSource:
 
     def subfolders(self) -> list[str]:
         """Names of the direct subfolders (the queries with a folder of their own)."""
-        return sorted(p.name for p in self.path.iterdir() if p.is_dir()
-                      and not p.name.startswith("."))
+        return sorted(
+            p.name for p in self.path.iterdir() if p.is_dir() and not p.name.startswith(".")
+        )
 
     def folder_for(self, query: str) -> Path:
         """The folder a query reads: a matching subfolder, else the whole directory."""
