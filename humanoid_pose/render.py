@@ -336,6 +336,20 @@ def _as_qpos(qpos: npt.ArrayLike, nq: int, name: str = "qpos") -> np.ndarray:
     return arr
 
 
+_GL_PID: int | None = None  # The process that created this module's first GL context.
+
+
+def _refuse_forked_gl() -> None:
+    """Fail fast in a child forked after its parent rendered: a new context would hang."""
+    if _GL_PID is not None and _GL_PID != os.getpid():
+        raise RenderError(
+            f"This process (pid {os.getpid()}) was forked from pid {_GL_PID} after that one "
+            "had rendered; EGL/Mesa state does not survive a fork and a new GL context would "
+            "hang. Start worker pools with the 'spawn' or 'forkserver' start method "
+            "(multiprocessing.get_context('spawn')), or render only in the workers."
+        )
+
+
 class SceneRenderer:
     """A reusable off-screen renderer for one model (wraps ``mujoco.Renderer``).
 
@@ -374,6 +388,7 @@ class SceneRenderer:
         self.data = mujoco.MjData(model)
         if _gl.GL_BACKEND is None:
             raise RenderError(_no_gl_message())
+        _refuse_forked_gl()
         # The off-screen framebuffer is sized from the model: grow it when needed.
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
@@ -381,6 +396,9 @@ class SceneRenderer:
             self._renderer = mujoco.Renderer(model, self.height, self.width)
         except Exception as exc:  # EGL/OSMesa raise a zoo of types (ImportError, GLError, ...).
             raise RenderError(f"{_no_gl_message()} Context creation said: {exc}") from exc
+        global _GL_PID
+        if _GL_PID is None:
+            _GL_PID = os.getpid()
         flags = self._renderer.scene.flags
         flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(shadows)
         flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = bool(reflections)

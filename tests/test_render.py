@@ -301,6 +301,33 @@ def test_pose_video_from_ik_in_physics(tmp_path):
     assert final["left_shoulder_x"] == pytest.approx(ik.joint_targets["left_shoulder_x"], abs=0.2)
 
 
+def _render_in_child(model_xml: str, queue) -> None:
+    try:
+        model = mujoco.MjModel.from_xml_string(model_xml)
+        render.render_still(model, width=16, height=16, shadows=False)
+        queue.put("rendered")
+    except RenderError as exc:
+        queue.put(f"RenderError: {exc}")
+
+
+@needs_gl
+def test_fork_after_rendering_fails_fast(toy):
+    """A child forked after its parent rendered gets a RenderError instead of hanging."""
+    import multiprocessing
+
+    render.render_still(toy, width=16, height=16, shadows=False)  # The parent renders.
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_render_in_child, args=(_TOY_XML, queue))
+    child.start()
+    child.join(timeout=60)
+    if child.is_alive():
+        child.kill()
+        pytest.fail("The forked child hung creating a GL context.")
+    message = queue.get(timeout=5)
+    assert message.startswith("RenderError") and "spawn" in message
+
+
 def test_read_video_missing_file(tmp_path):
     with pytest.raises(RenderError, match="Cannot open"):
         render.read_video(tmp_path / "missing.mp4")

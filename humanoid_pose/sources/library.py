@@ -25,7 +25,10 @@ code, no downloaded asset).
 Records are cheap: choosing an image (posture, qpos, camera, look) and its
 ground truth needs forward kinematics only; the pixels are rendered when
 :meth:`ImageRecord.load` is called, in whichever process calls it (each process
-keeps its own compiled models and renderers). ``record.metadata["ground_truth"]``
+keeps its own compiled models and renderers; a process forked *after* its
+parent rendered cannot create GL contexts, so pools of workers that load
+records should use the ``spawn`` or ``forkserver`` start method, as
+:mod:`humanoid_pose.extraction` does). ``record.metadata["ground_truth"]``
 holds, for evaluation only (the pipeline never reads it):
 
 =================  =====================================================
@@ -147,9 +150,7 @@ _CLOTHES = np.array(
         [0.18, 0.18, 0.30],
     ]
 )
-_HAIR = np.array(
-    [[0.22, 0.14, 0.09], [0.05, 0.04, 0.04], [0.55, 0.38, 0.20], [0.80, 0.68, 0.45]]
-)
+_HAIR = np.array([[0.22, 0.14, 0.09], [0.05, 0.04, 0.04], [0.55, 0.38, 0.20], [0.80, 0.68, 0.45]])
 
 
 # ---------------------------------------------------------------------------
@@ -372,9 +373,10 @@ def _texture_images() -> tuple[list[tuple[np.ndarray, float]], list[tuple[np.nda
         return (np.clip(rgb, 0, 1) * 255).astype(np.uint8)
 
     def tint(a, b, t):
-        return np.asarray(a)[None, None] * (1 - t[..., None]) + np.asarray(b)[None, None] * t[
-            ..., None
-        ]
+        return (
+            np.asarray(a)[None, None] * (1 - t[..., None])
+            + np.asarray(b)[None, None] * t[..., None]
+        )
 
     floors = []
     checker = ((xx * 4).astype(int) + (yy * 4).astype(int)) % 2
@@ -585,7 +587,12 @@ def _variant(body_model: str, jitter: float, variant: int, width: int, height: i
 
 @functools.lru_cache(maxsize=256)
 def _posture_qpos(
-    body_model: str, jitter: float, variant: int, width: int, height: int, posture: str,
+    body_model: str,
+    jitter: float,
+    variant: int,
+    width: int,
+    height: int,
+    posture: str,
     mirrored: bool,
 ) -> np.ndarray:
     """A catalog posture on a body variant: its joint angles on ``humanoid``, by IK elsewhere."""
@@ -613,12 +620,22 @@ def _renderer(config: LibraryConfig, variant: int) -> tuple[_Variant, render.Sce
     var = _variant(
         config.body_model, config.proportion_jitter, variant, config.width, config.height
     )
-    key = (os.getpid(), config.body_model, config.proportion_jitter, variant, config.width,
-           config.height)
+    key = (
+        os.getpid(),
+        config.body_model,
+        config.proportion_jitter,
+        variant,
+        config.width,
+        config.height,
+    )
     renderer = _RENDERERS.get(key)
     if renderer is None:
         renderer = render.SceneRenderer(
-            var.humanoid.model, config.width, config.height, shadows=False, reflections=False,
+            var.humanoid.model,
+            config.width,
+            config.height,
+            shadows=False,
+            reflections=False,
             skybox=False,
         )
         _RENDERERS[key] = renderer
@@ -885,8 +902,13 @@ class RenderedLibrary:
                 shown = related[int(rng.integers(len(related)))]
             mirrored = bool(shown.mirrorable and rng.random() < 0.5)
             qpos = _posture_qpos(
-                cfg.body_model, cfg.proportion_jitter, variant, cfg.width, cfg.height,
-                shown.name, mirrored,
+                cfg.body_model,
+                cfg.proportion_jitter,
+                variant,
+                cfg.width,
+                cfg.height,
+                shown.name,
+                mirrored,
             ).copy()
             noise = np.deg2rad(cfg.joint_noise_deg) * rng.uniform(-1, 1, len(humanoid.joint_names))
             joints = qpos[humanoid.qpos_adr] + noise
@@ -1001,8 +1023,9 @@ class RenderedLibrary:
         lo, hi = pts.min(axis=0) - _FRAMING_MARGIN, pts.max(axis=0) + _FRAMING_MARGIN
         lo[2] = max(lo[2], 0.0)
         centre = 0.5 * (lo + hi)
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                            for z in (lo[2], hi[2])])
+        corners = np.array(
+            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        )
         extent = float(np.max(hi - lo))
         cam = render.Camera(azimuth, elevation, 1.0, centre, fovy)
         distance = extent / (fill * 2 * np.tan(np.deg2rad(fovy) / 2)) + 0.5 * extent
