@@ -30,6 +30,7 @@ from typing import Any
 import mujoco
 import numpy as np
 import numpy.typing as npt
+from scipy.optimize import nnls
 from scipy.spatial import ConvexHull, QhullError
 
 from humanoid_pose.model import MODEL_NAMES, Humanoid, load_humanoid
@@ -352,10 +353,9 @@ def _level_root(h: Humanoid, qpos: np.ndarray, foot: str) -> np.ndarray:
 def static_torques(h: Humanoid, qpos: npt.ArrayLike, feet: Sequence[str]) -> np.ndarray:
     """Joint torques that hold ``qpos`` still on the support ``feet`` (gravity feed-forward).
 
-    Statics with the ground reaction as a point force under each support foot
-    (one foot: under the CoM, clamped into the sole): the root rows of
-    ``bias = J^T f`` give the forces (least squares), the joint rows then give
-    ``tau = bias - J^T f``.
+    Statics with vertical ground forces at the sole corners of the support feet:
+    non-negative forces that carry the weight with no moment about the CoM
+    (non-negative least squares), then ``tau = bias - J^T f`` on the joints.
 
     Args:
         h: The humanoid.
@@ -374,37 +374,25 @@ def static_torques(h: Humanoid, qpos: npt.ArrayLike, feet: Sequence[str]) -> np.
     data.qvel[:] = 0.0
     mujoco.mj_forward(m, data)
     bias = data.qfrc_bias.copy()
-    com = data.subtree_com[h._root_body_id]
-    jacs = []
+    com = data.subtree_com[h._root_body_id][:2]
+    weight = h.total_mass * float(np.linalg.norm(m.opt.gravity))
+    points, bodies = [], []
     for f in feet:
-        poly = h.support_polygon(q, [f])
-        point = poly.mean(axis=0) if len(feet) > 1 else _clamp_into(com[:2], poly)
-        p = np.array([point[0], point[1], 0.0])
-        jac = np.zeros((3, m.nv))
-        mujoco.mj_jac(m, data, jac, None, p, m.body(h.feet[f].body).id)
-        jacs.append(jac)
-    jac = np.vstack(jacs)  # (3F, nv)
-    root = slice(
-        int(m.jnt_dofadr[np.flatnonzero(m.jnt_type == mujoco.mjtJoint.mjJNT_FREE)[0]]), None
-    )
-    root_dofs = np.arange(root.start, root.start + 6)
-    force, *_ = np.linalg.lstsq(jac[:, root_dofs].T, bias[root_dofs], rcond=None)
-    tau = bias - jac.T @ force
+        pts = h.sole_points(q, [f])
+        low = pts[pts[:, 2] <= pts[:, 2].min() + 0.01]
+        points.append(low)
+        bodies += [m.body(h.feet[f].body).id] * len(low)
+    pts = np.concatenate(points)
+    rows = np.vstack([np.ones(len(pts)), pts[:, 0] - com[0], pts[:, 1] - com[1]])
+    force, _ = nnls(rows, np.array([weight, 0.0, 0.0]))
+    tau = bias.copy()
+    jac = np.zeros((3, m.nv))
+    for p, body, fz in zip(pts, bodies, force):
+        if fz <= 0:
+            continue
+        mujoco.mj_jac(m, data, jac, None, p, body)
+        tau -= jac[2] * fz
     return tau[h.dof_adr]
-
-
-def _clamp_into(point: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    if len(poly) < 3 or signed_margin(point, poly) >= 0:
-        return point if len(poly) >= 3 else poly.mean(axis=0)
-    centre = poly.mean(axis=0)
-    lo, hi = 0.0, 1.0  # Bisect along the segment centre -> point.
-    for _ in range(30):
-        mid = 0.5 * (lo + hi)
-        if signed_margin(centre + mid * (point - centre), poly) >= 0:
-            lo = mid
-        else:
-            hi = mid
-    return centre + lo * (point - centre)
 
 
 def _torque_fn(
@@ -413,19 +401,23 @@ def _torque_fn(
     if feedforward is None:
         return lambda t: None
     if isinstance(feedforward, np.ndarray) or (
-        len(feedforward) and np.isscalar(feedforward[0])  # type: ignore[index]
+        len(feedforward) and np.isscalar(feedforward[0])  # type: ignore[index, arg-type]
     ):
         vec = np.asarray(feedforward, dtype=float)
         if vec.shape != (n,):
             raise ValueError(f"feedforward must have shape ({n},). Got {vec.shape}.")
         return lambda t: vec
-    times = np.array([float(t) for t, _ in feedforward])  # type: ignore[misc]
+    times = np.array([float(t) for t, _ in feedforward])  # type: ignore[misc, union-attr]
     vecs = np.array([np.asarray(v, dtype=float) for _, v in feedforward])  # type: ignore[misc]
     if vecs.ndim != 2 or vecs.shape[1] != n:
-        raise ValueError(f"feedforward keyframes must hold ({n},) vectors. Got {vecs.shape[1:]}.")
+        raise ValueError(f"feedforward keyframes must hold ({n},) vectors. Got {vecs.shape}.")
 
     def fn(t: float) -> np.ndarray:
-        return np.array([np.interp(t, times, vecs[:, j]) for j in range(n)])
+        k = int(np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 1))
+        if k >= len(times) - 1:
+            return vecs[-1]
+        w = (t - times[k]) / max(times[k + 1] - times[k], 1e-12)
+        return (1 - w) * vecs[k] + w * vecs[k + 1]
 
     return fn
 
@@ -608,121 +600,147 @@ def _smoothstep(x: float) -> float:
 def simulate_transition(
     humanoid: Humanoid | None,
     ik_result: IKResult,
-    transition: float = 2.0,
+    transition: float = 1.5,
     hold: float = 3.0,
     *,
     sample_hz: float = 30.0,
     settle: float = 0.3,
 ) -> Trajectory:
-    """From the neutral stance into the IK pose (interpolated targets), then hold it.
+    """From a neutral stance into the IK pose (interpolated targets, in physics), then hold it.
 
-    The joint targets move through keyframes with smooth steps, so the motion is
-    physically feasible on the humanoid's own feet:
+    The joint targets move through keyframes with smooth steps, with gravity
+    feed-forward torques (:func:`static_torques`) at each keyframe:
 
-    * one-foot poses: shift the weight over the support foot (an IK pose of the
-      neutral stance with the CoM over that foot), then move into the pose;
-    * two-foot poses whose feet end up far from the neutral stance (warrior II,
-      lunge, star): shift the weight over the stance foot (the one nearer the
-      final CoM), lift the other foot, carry it to its final place in the air
-      (an IK pose of the target on the stance foot), put it down, move into the pose;
-    * otherwise (and seated poses): interpolate straight into the pose.
+    * one-foot poses (tree pose): from the neutral stance shift the weight over
+      the support foot (an IK pose of the neutral stance with both feet flat and
+      the CoM over that foot), lift the other foot straight up, move into the pose;
+    * two-foot poses with the feet further apart than in the neutral stance
+      (warrior II, lunge, star): stepping is not simulated; the motion starts
+      from an upright stance, arms down, with the feet already where the pose
+      puts them, and moves straight into the pose;
+    * otherwise (and seated poses, which sit down rather than balance): straight
+      from the neutral stance into the pose.
 
     Args:
         humanoid: The humanoid (default: the one ``ik_result`` was solved for).
         ik_result: The pose to move into.
-        transition: Duration of the motion [s].
+        transition: Duration of each phase of the motion [s] (one phase, or three
+            for a one-foot pose).
         hold: How long the pose is held afterwards [s].
         sample_hz: Recording rate [1/s].
         settle: Time standing still before the motion starts [s].
 
     Returns:
-        The :class:`Trajectory` (the renderer draws it).
+        The :class:`Trajectory` (the renderer draws it); its first sample is the
+        starting stance.
     """
     h = humanoid_for(ik_result) if humanoid is None else humanoid
     if not (np.isfinite(transition) and transition > 0 and np.isfinite(hold) and hold >= 0):
         raise ValueError(f"transition must be > 0 and hold >= 0 [s]. Got {transition}, {hold}.")
     start = h.neutral_qpos()
+    if len(ik_result.support) == 2 and _feet_apart(h, ik_result, start):
+        start = _wide_stance(h, ik_result)
     plan = _transition_plan(h, ik_result, start)
+    torques = [_keyframe_torques(h, vec, feet) for _, vec, feet in plan]
     keyframes: list[tuple[float, np.ndarray]] = [(0.0, plan[0][1]), (settle, plan[0][1])]
+    feedforward = [(0.0, torques[0]), (settle, torques[0])]
     t = settle
-    n = 16  # Samples per smooth step.
-    for (_, prev), (share, vec) in zip(plan[:-1], plan[1:]):
-        span = share * transition
+    n = 16  # Samples per smooth step between keyframes.
+    for k_plan in range(1, len(plan)):
+        prev, (phases, vec, _) = plan[k_plan - 1][1], plan[k_plan]
+        span = phases * transition
         for k in range(1, n + 1):
             w = _smoothstep(k / n)
             keyframes.append((t + span * k / n, (1 - w) * prev + w * vec))
+            tau = (1 - w) * torques[k_plan - 1] + w * torques[k_plan]
+            feedforward.append((t + span * k / n, tau))
         t += span
-    return simulate(h, start, keyframes, t + hold, sample_hz=sample_hz)
+    return simulate(h, start, keyframes, t + hold, sample_hz=sample_hz, feedforward=feedforward)
 
 
-_STEP_DISTANCE = 0.08  # Feet moving more than this relative to each other need a step [m].
-_SHIFT_COM_COST = 200.0  # CoM task weight of the weight-shift keyframes.
-_SHIFT_MARGIN = 0.035  # CoM margin inside the stance foot during the shift [m].
+_STEP_DISTANCE = 0.08  # Feet further apart than neutral by this start from a wide stance [m].
+_SHIFT_COM_COST = 200.0  # CoM task weight of the weight-shift keyframe.
+_SHIFT_MARGIN = 0.035  # CoM margin inside the stance foot after the shift [m].
 
 
-def _shift(h: Humanoid, keypoints: np.ndarray, stance: str) -> IKResult:
-    """Both feet flat on the floor, the CoM over the stance foot."""
-    return solve_ik(
-        keypoints,
+def _keyframe_torques(h: Humanoid, vec: np.ndarray, feet: tuple[str, ...]) -> np.ndarray:
+    """Gravity feed-forward of a keyframe, its first support foot flat on the floor."""
+    if not feet:
+        return np.zeros(len(h.joint_names))
+    qpos = h.qpos_from_joints(dict(zip(h.joint_names, vec)))
+    qpos = h.place_on_floor(_level_root(h, qpos, feet[0]))
+    return static_torques(h, qpos, feet)
+
+
+def _lifted(h: Humanoid, vec: np.ndarray, swing: str) -> np.ndarray:
+    """``vec`` with the swing leg's hip and knee flexed so its foot clears the floor."""
+    out = vec.copy()
+    names = {n: j for j, n in enumerate(h.joint_names)}
+    joints = (f"{swing}_hip_y", f"{swing}_knee", f"{swing}_ankle_y")
+    if all(j in names for j in joints):  # models/humanoid.xml names.
+        # Hip and knee flexion lift the foot; dorsiflexion by the knee-minus-hip
+        # angle keeps the sole level so the toes do not catch the floor.
+        for j, delta in zip(joints, (0.45, 0.9, 0.45)):
+            out[names[j]] += delta
+        out = np.clip(out, *h.joint_ranges.T)
+    return out
+
+
+def _transition_plan(
+    h: Humanoid, ik: IKResult, start: np.ndarray
+) -> list[tuple[float, np.ndarray, tuple[str, ...]]]:
+    """Keyframes ``[(duration in phases, joint targets, feet carrying), ...]``."""
+    both = ("left", "right")
+    start_vec = h.joint_vector(start)
+    final_vec = np.array([ik.joint_targets[n] for n in h.joint_names])
+    if len(ik.support) != 1:
+        return [(0.0, start_vec, both), (1.0, final_vec, ik.support)]
+    stance = ik.support[0]
+    shift = solve_ik(
+        h.keypoint_positions(start),
         h,
         support="both",
         balance_feet=[stance],
         com_cost=_SHIFT_COM_COST,
         com_margin_target=_SHIFT_MARGIN,
     )
+    shift_vec = h.joint_vector(shift.qpos)
+    # Lift the free foot straight up before it moves sideways: a leg swung out
+    # while its foot still touches the floor pushes the body off its stance.
+    lift_vec = _lifted(h, shift_vec, "right" if stance == "left" else "left")
+    return [
+        (0.0, start_vec, both),
+        (1.0, shift_vec, both),
+        (1.0, lift_vec, (stance,)),
+        (1.0, final_vec, ik.support),
+    ]
 
 
-def _transition_plan(
-    h: Humanoid, ik: IKResult, start: np.ndarray
-) -> list[tuple[float, np.ndarray]]:
-    """Keyframes ``[(share of the transition time, joint target vector), ...]``."""
-    neutral_vec = h.joint_vector(start)
-    final_vec = np.array([ik.joint_targets[n] for n in h.joint_names])
-    if not ik.support:
-        return [(0.0, neutral_vec), (1.0, final_vec)]
-    k0 = h.keypoint_positions(start)
-    if len(ik.support) == 1:
-        stance = ik.support[0]
-        shift = _shift(h, k0, stance)
-        return [(0.0, neutral_vec), (0.4, h.joint_vector(shift.qpos)), (0.6, final_vec)]
+def _feet_apart(h: Humanoid, ik: IKResult, start: np.ndarray) -> bool:
+    """Whether the pose's feet are further from each other than in ``start``'s stance."""
     i = KEYPOINT_INDEX
-    kf = np.asarray(ik.keypoints)
+    k0, kf = h.keypoint_positions(start), np.asarray(ik.keypoints)
     gap0 = k0[i["left_ankle"], :2] - k0[i["right_ankle"], :2]
     gap1 = kf[i["left_ankle"], :2] - kf[i["right_ankle"], :2]
-    if np.linalg.norm(gap1 - gap0) < _STEP_DISTANCE:
-        return [(0.0, neutral_vec), (1.0, final_vec)]
-    com = h.com(np.asarray(ik.qpos))[:2]
-    dist = {f: np.linalg.norm(kf[i[f"{f}_ankle"], :2] - com) for f in ("left", "right")}
-    stance = min(dist, key=dist.get)
-    swing = "right" if stance == "left" else "left"
-    shift = _shift(h, k0, stance)
-    shift_vec = h.joint_vector(shift.qpos)
-    landing = np.array(ik.target_keypoints, dtype=float)
-    lifted = landing.copy()
-    for n in ("knee", "ankle"):
-        lifted[i[f"{swing}_{n}"], 2] += 0.04  # Land from just above the floor.
-    reach = solve_ik(
-        lifted,
-        h,
-        support=stance,
-        com_cost=_SHIFT_COM_COST,
-        com_margin_target=_SHIFT_MARGIN,
-        initial_qpos=np.asarray(ik.qpos),
-    )
-    reach_vec = h.joint_vector(reach.qpos)
-    lift_vec = 0.5 * (shift_vec + reach_vec)
-    names = {n: j for j, n in enumerate(h.joint_names)}
-    if f"{swing}_knee" in names and f"{swing}_hip_y" in names:
-        lift_vec[names[f"{swing}_hip_y"]] += 0.35  # Swing the foot clear of the floor.
-        lift_vec[names[f"{swing}_knee"]] += 0.7
-        lift_vec = np.clip(lift_vec, *h.joint_ranges.T)
-    return [
-        (0.0, neutral_vec),
-        (0.25, shift_vec),
-        (0.15, lift_vec),
-        (0.2, reach_vec),
-        (0.4, final_vec),
-    ]
+    return bool(np.linalg.norm(gap1 - gap0) >= _STEP_DISTANCE)
+
+
+def _wide_stance(h: Humanoid, ik: IKResult) -> np.ndarray:
+    """An upright stance, arms down, straight legs, with the pelvis turned and the feet
+    placed as in the two-foot pose ``ik``."""
+    i = KEYPOINT_INDEX
+    kf = np.asarray(ik.keypoints)
+    k = h.keypoint_positions(h.neutral_qpos())
+    mid_f = 0.5 * (kf[i["left_hip"]] + kf[i["right_hip"]])
+    mid_0 = 0.5 * (k[i["left_hip"]] + k[i["right_hip"]])
+    k = k + [mid_f[0] - mid_0[0], mid_f[1] - mid_0[1], 0.0]
+    for side in ("left", "right"):
+        hip = kf[i[f"{side}_hip"]] + [0.0, 0.0, k[i[f"{side}_hip"], 2] - kf[i[f"{side}_hip"], 2]]
+        ankle = kf[i[f"{side}_ankle"]]
+        k[i[f"{side}_hip"]] = hip
+        k[i[f"{side}_ankle"]] = ankle
+        k[i[f"{side}_knee"]] = 0.5 * (hip + ankle)
+    return solve_ik(k, h, support="both").qpos
 
 
 # ------------------------------------------------------------------ balance

@@ -16,7 +16,7 @@ from humanoid_pose.physics import (
     simulate,
     simulate_transition,
 )
-from humanoid_pose.retarget import solve_ik
+from humanoid_pose.retarget import direction_errors, solve_ik
 from tests.utils import assert_close
 
 UPRIGHT_POSTURES = ("standing", "t-pose", "arms raised", "squat", "warrior ii", "tree pose")
@@ -126,6 +126,24 @@ def test_transition_into_pose(humanoid, ik):
     want = np.array([result.joint_targets[n] for n in humanoid.joint_names])
     assert np.abs(end - want).max() < np.deg2rad(4.0)  # Reached and held.
     assert np.nanmin(traj.com_margin) > 0.0  # Never left its feet.
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["tree pose", "star"])
+def test_transition_into_one_foot_and_wide_poses(humanoid, ik, name):
+    result = ik(name)
+    traj = simulate_transition(humanoid, result, transition=1.5, hold=1.0)
+    # Tree pose: shift, lift, move (3 phases); star: from a wide stance (1 phase).
+    phases = 3 if name == "tree pose" else 1
+    assert traj.time[-1] == pytest.approx(0.3 + 1.5 * phases + 1.0, abs=0.04)
+    ratio = traj.torso_height / traj.torso_height[0]
+    assert ratio.min() > 0.85 and traj.tilt.max() < MAX_TILT  # Never fell.
+    end = humanoid.keypoint_positions(traj.qpos[-1])
+    err = direction_errors(end, humanoid.keypoint_positions(result.qpos))
+    assert err.max() < np.deg2rad(20.0)  # In the pose at the end.
+    if name == "star":  # Started with the feet already apart.
+        k0 = humanoid.keypoint_positions(traj.qpos[0])
+        assert abs(k0[12, 1] - k0[13, 1]) > 0.5
 
 
 def test_motor_driven_model_runs():
