@@ -381,3 +381,22 @@ class TestOtherBodies:
         lib = RenderedLibrary(body_model="cmu", strong=1.0, weak=0.0, outlier=0.0,
                               n_variants=1, width=160, height=120)
         self._check(lib, "t-pose")
+
+
+def _load(record):
+    return record.load()
+
+
+@needs_gl
+@pytest.mark.slow
+def test_records_render_identically_in_a_spawn_pool(small_lib):
+    """Worker processes (spawn, as the extraction pool uses) render the same pixels."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    records = list(small_lib.search("lunge", 4))
+    local = [r.load() for r in records]
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        remote = list(pool.map(_load, records, timeout=120))
+    for a, b in zip(local, remote):
+        np.testing.assert_array_equal(a, b)
