@@ -407,3 +407,29 @@ def test_render_error_is_a_humanoid_pose_error():
     from humanoid_pose.errors import HumanoidPoseError
 
     assert issubclass(RenderError, HumanoidPoseError)
+
+
+@needs_gl
+@pytest.mark.slow
+def test_hold_pose_example(tmp_path, capsys):
+    """examples/hold_pose.py: t-pose keypoints JSON -> IK -> physics -> MP4, PNG, JSON."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "hold_pose.py"
+    spec = importlib.util.spec_from_file_location("hold_pose", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    pose_json, video = tmp_path / "t.json", tmp_path / "out" / "t.mp4"
+    assert example.main(["--write-example", "t-pose", str(pose_json)]) == 0
+    args = [str(pose_json), str(video), "--width", "64", "--height", "48",
+            "--transition", "0.5", "--hold", "0.5"]
+    assert example.main(args) == 0
+    frames, fps = render.read_video(video)
+    assert frames.shape[1:] == (48, 64, 3) and len(frames) >= 30
+    assert video.with_suffix(".png").is_file()
+    report = json.loads(video.with_suffix(".json").read_text())
+    assert report["balance"]["upright"] is True  # A t-pose stands (physics regression).
+    assert report["ik"]["support_mode"] == "both"
+    assert "Physics: upright=" in capsys.readouterr().out
