@@ -7,7 +7,7 @@ Input JSON: ``{"keypoints": [[x, y, z], ...]}`` with the 14 keypoints in
 
 Saves ``VIDEO`` (the humanoid moving from a neutral stance into the pose, in
 physics, and holding it while the camera orbits), ``VIDEO`` with ``.png`` (a
-still of the final pose) and with ``.json`` (IK and balance report).
+still of the final pose) and ``<VIDEO stem>_report.json`` (IK and balance report).
 
     python examples/hold_pose.py pose.json out/pose.mp4
     python examples/hold_pose.py --write-example "tree pose" tree.json  # a sample input
@@ -104,8 +104,9 @@ def main(argv: list[str] | None = None) -> int:
         humanoid_for(report.ik), trajectory.qpos[-1], still, width=args.width, height=args.height
     )
     summary = {"ik": report.ik.to_dict(), "balance": report.to_dict(), "video": str(video)}
-    video.with_suffix(".json").write_text(json.dumps(summary, indent=1), encoding="utf-8")
-    print(f"Wrote {video} ({len(trajectory)} frames), {still} and {video.with_suffix('.json')}")
+    report_path = video.with_name(f"{video.stem}_report.json")  # Never the input's name.
+    report_path.write_text(json.dumps(summary, indent=1), encoding="utf-8")
+    print(f"Wrote {video} ({len(trajectory)} samples), {still} and {report_path}")
     return 0
 
 

@@ -421,7 +421,7 @@ def test_hold_pose_example(tmp_path, capsys):
     spec = importlib.util.spec_from_file_location("hold_pose", path)
     example = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(example)
-    pose_json, video = tmp_path / "t.json", tmp_path / "out" / "t.mp4"
+    pose_json, video = tmp_path / "t.json", tmp_path / "t.mp4"  # Same stem and folder.
     assert example.main(["--write-example", "t-pose", str(pose_json)]) == 0
     args = [str(pose_json), str(video), "--width", "64", "--height", "48",
             "--transition", "0.5", "--hold", "0.5"]
@@ -429,7 +429,8 @@ def test_hold_pose_example(tmp_path, capsys):
     frames, fps = render.read_video(video)
     assert frames.shape[1:] == (48, 64, 3) and len(frames) >= 30
     assert video.with_suffix(".png").is_file()
-    report = json.loads(video.with_suffix(".json").read_text())
+    report = json.loads(video.with_name("t_report.json").read_text())
     assert report["balance"]["upright"] is True  # A t-pose stands (physics regression).
     assert report["ik"]["support_mode"] == "both"
     assert "Physics: upright=" in capsys.readouterr().out
+    assert "keypoints" in json.loads(pose_json.read_text())  # The input is left alone.
