@@ -31,12 +31,18 @@ def _error(det_kp: np.ndarray, truth_kp: np.ndarray) -> float:
     return float(np.linalg.norm(det_kp[both] - truth_kp[both], axis=1).mean())
 
 
+def _load(record) -> tuple[int, ...]:
+    return record.load().shape  # Pixels stay in the worker: only rendering is timed.
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=120, help="images per run (split over queries)")
     parser.add_argument("--queries", default="tree pose,t-pose,squat,warrior ii")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-blazepose", action="store_true")
+    parser.add_argument("--workers", type=int, default=0,
+                        help="also render in a spawn pool of this many processes")
     args = parser.parse_args()
     queries = [q.strip() for q in args.queries.split(",") if q.strip()]
     per_query = max(1, args.n // len(queries))
@@ -58,6 +64,22 @@ def main() -> None:
         f"render: {len(images)} images {images[0].shape[1]}x{images[0].shape[0]} in "
         f"{t_render:.2f} s = {len(images) / t_render:.1f} images/s (one process)"
     )
+    cpu0 = time.process_time()
+    for r in records[:40]:
+        r.load()
+    cpu = (time.process_time() - cpu0) / min(40, len(records))
+    print(f"render CPU time: {1000 * cpu:.1f} ms/image = {1 / cpu:.1f} images/s per core")
+    if args.workers > 0:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
+            list(pool.map(_load, records[: 4 * args.workers]))  # Start and warm the workers.
+            t0 = time.perf_counter()
+            count = sum(1 for _ in pool.map(_load, records, chunksize=4))
+            dt = time.perf_counter() - t0
+        print(f"render, {args.workers} spawn workers: {count / dt:.1f} images/s")
     if args.no_blazepose:
         return
 
