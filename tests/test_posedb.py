@@ -187,3 +187,21 @@ def test_unloadable_hash_is_stable_and_distinct():
     assert unloadable_hash("folder", "a") == unloadable_hash("folder", "a")
     assert unloadable_hash("folder", "a") != unloadable_hash("coco", "a")
     assert unloadable_hash("folder", "a").startswith("unloadable:")
+
+
+@pytest.mark.parametrize(
+    "module",
+    [
+        "humanoid_pose.estimation",
+        "humanoid_pose.posedb",
+        "humanoid_pose.extraction",
+        "humanoid_pose.sources.folder",
+        "humanoid_pose.sources.coco",
+    ],
+)
+def test_all_names_resolve(module):
+    import importlib
+
+    mod = importlib.import_module(module)
+    missing = [name for name in mod.__all__ if not hasattr(mod, name)]
+    assert not missing, f"{module}.__all__ lists undefined names {missing}"
