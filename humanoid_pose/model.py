@@ -504,6 +504,15 @@ class Humanoid:
         """
         qpos = self.model.qpos0.copy()
         qpos[self.root_qpos_adr : self.root_qpos_adr + 7] = self._neutral_root
+        # Some models (the CMU humanoid) have qpos0 outside a joint's range.
+        m = self.model
+        for j in range(m.njnt):
+            if m.jnt_limited[j] and m.jnt_type[j] in (
+                mujoco.mjtJoint.mjJNT_HINGE,
+                mujoco.mjtJoint.mjJNT_SLIDE,
+            ):
+                a = m.jnt_qposadr[j]
+                qpos[a] = np.clip(qpos[a], *m.jnt_range[j])
         return self.place_on_floor(qpos, support="both")
 
     def qpos_from_joints(
@@ -639,9 +648,7 @@ class Humanoid:
         arr = self._check_qpos(qpos)
         with self._lock:
             data = self._kinematics(arr)
-            return self._points(
-                data, np.concatenate([self._sole_ids[f] for f in feet]), sole=True
-            )
+            return self._points(data, np.concatenate([self._sole_ids[f] for f in feet]), sole=True)
 
     def place_on_floor(
         self, qpos: npt.ArrayLike, support: Support | Sequence[str] = "both"
@@ -685,8 +692,7 @@ class Humanoid:
             data = self._kinematics(arr)
             lowest = self._points(data, self._body_geoms())[:, 2].min()
             gaps = [
-                self._points(data, self._sole_ids[f], sole=True)[:, 2].min() - lowest
-                for f in feet
+                self._points(data, self._sole_ids[f], sole=True)[:, 2].min() - lowest for f in feet
             ]
         return float(max(gaps))
 

@@ -384,6 +384,8 @@ def static_torques(h: Humanoid, qpos: npt.ArrayLike, feet: Sequence[str]) -> np.
         bodies += [m.body(h.feet[f].body).id] * len(low)
     pts = np.concatenate(points)
     rows = np.vstack([np.ones(len(pts)), pts[:, 0] - com[0], pts[:, 1] - com[1]])
+    # With two feet down the split between them is statically indeterminate;
+    # non-negative least squares picks one pushing-only split.
     force, _ = nnls(rows, np.array([weight, 0.0, 0.0]))
     tau = bias.copy()
     jac = np.zeros((3, m.nv))

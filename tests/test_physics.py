@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -15,6 +16,7 @@ from humanoid_pose.physics import (
     check_balance,
     simulate,
     simulate_transition,
+    static_torques,
 )
 from humanoid_pose.retarget import direction_errors, solve_ik
 from tests.utils import assert_close
@@ -90,6 +92,30 @@ def test_balance_repair_changes_pose_and_says_so(humanoid):
     assert report.repair["com_margin_after"] > report.repair["com_margin_before"]
     assert report.ik is not result and report.com_margin_start > 0.0
     json.dumps(report.to_dict())
+
+
+@pytest.mark.parametrize(("name", "feet"), [("tree pose", ("left",)), ("squat", ("left", "right"))])
+def test_static_torques_match_settled_servos(humanoid, ik, name, feet):
+    """Known answer: after settling without feed-forward, the servos' torques are the
+    statics' torques (within 15 N m + 10 % of the largest) on the leg joints. With two
+    feet down the split between the legs is indeterminate, so for the (symmetric)
+    squat the left + right sum of each leg joint is compared."""
+    result = ik(name)
+    tau = static_torques(humanoid, result.qpos, feet)
+    m = humanoid.model
+    data = mujoco.MjData(m)
+    data.qpos[:] = result.qpos
+    act_q = [m.jnt_qposadr[m.actuator_trnid[a, 0]] for a in range(m.nu)]
+    data.ctrl[:] = data.qpos[act_q]
+    for _ in range(1000):  # 2 s.
+        mujoco.mj_step(m, data)
+    settled = {m.joint(m.actuator_trnid[a, 0]).name: data.actuator_force[a] for a in range(m.nu)}
+    want = dict(zip(humanoid.joint_names, tau))
+    tol = 15.0 + 0.1 * np.abs(tau).max()
+    for joint in ("hip_x", "hip_y", "knee", "ankle_y"):
+        names = [f"{f}_{joint}" for f in feet]
+        assert abs(sum(want[n] for n in names) - sum(settled[n] for n in names)) < tol, joint
+    assert abs(want[f"{feet[0]}_knee"]) + abs(want[f"{feet[0]}_hip_y"]) > 20.0  # Loaded.
 
 
 def test_simulate_same_seed_same_trajectory(humanoid):
