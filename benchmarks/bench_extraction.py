@@ -107,10 +107,12 @@ def bare_rate(paths: list[Path], workers: int) -> float:
     return sum(n for n, _ in results) / max(t for _, t in results)
 
 
-def ours_rate(folder: Path, workers: int, factory) -> tuple[float, float]:
-    """(steady-state, end-to-end) images/s of extract_poses into a fresh database."""
+def ours_rate(folder: Path, workers: int, factory) -> tuple[float, float, float]:
+    """(steady-state, end-to-end) images/s of extract_poses into a fresh database,
+    and the CPU time of the calling (writing) process per image in [s]."""
     with tempfile.TemporaryDirectory() as tmp:
         db = PoseDatabase(Path(tmp) / "p.sqlite")
+        cpu = time.process_time()
         start = time.perf_counter()
         summary = extract_poses(
             LocalFolderSource(folder).search("", 100_000),
@@ -120,6 +122,7 @@ def ours_rate(folder: Path, workers: int, factory) -> tuple[float, float]:
             progress=False,
         )
         total = time.perf_counter() - start
+        cpu = time.process_time() - cpu
         db.close()
         con = open_read_only(Path(tmp) / "p.sqlite")
         created = sorted(t for (t,) in con.execute("SELECT created FROM results"))
@@ -127,7 +130,7 @@ def ours_rate(folder: Path, workers: int, factory) -> tuple[float, float]:
     assert summary.estimated == len(created), summary
     k = max(workers, 1)
     steady = (len(created) - k) / (created[-1] - created[k - 1])
-    return steady, summary.estimated / total
+    return steady, summary.estimated / total, cpu / summary.estimated
 
 
 def _stats(values: list[float]) -> str:
@@ -202,10 +205,11 @@ def section_throughput(n_images: int, repeats: int) -> None:
         for _ in range(repeats):
             for workers in (1, 2):
                 rates.setdefault(f"bare/{workers}", []).append(bare_rate(paths, workers))
-                steady, e2e = ours_rate(folder, workers, fast)
+                steady, e2e, main_cpu = ours_rate(folder, workers, fast)
                 rates.setdefault(f"ours/{workers}", []).append(steady)
                 rates.setdefault(f"ours-e2e/{workers}", []).append(e2e)
-                steady, e2e = ours_rate(folder, workers, BlazePoseEstimator)
+                rates.setdefault(f"main-cpu/{workers}", []).append(main_cpu)
+                steady, e2e, _ = ours_rate(folder, workers, BlazePoseEstimator)
                 rates.setdefault(f"default/{workers}", []).append(steady)
         labels = {
             "bare": "bare Pose.process",
@@ -223,6 +227,11 @@ def section_throughput(n_images: int, repeats: int) -> None:
         for key in ("bare", "ours"):
             ratio = np.median(rates[f"{key}/2"]) / np.median(rates[f"{key}/1"])
             print(f"{key}: 2 workers / 1 worker (median): {ratio:.2f}  (target >= 1.7)")
+        main_ms = np.median(rates["main-cpu/2"]) * 1e3
+        print(
+            f"CPU time of the main (writing) process per image with 2 workers: {main_ms:.2f} ms "
+            "(includes its one-off probe estimator and pool start; a worker needs ~35 ms)"
+        )
         print(
             f"load average at the end: {os.getloadavg()[0]:.1f} (other work on the cores "
             "lowers the wall-clock figures and the 2-worker speed-up)"
