@@ -753,7 +753,9 @@ class RenderedLibrary:
             +-this many [deg], clipped to the joint ranges.
         proportion_jitter: Segment lengths and widths of the body variants vary
             by up to +-this share.
-        body_model: The body rendered; "humanoid" (``models/humanoid.xml``) for now.
+        body_model: The body rendered: None or "humanoid" (``models/humanoid.xml``),
+            or "dm_suite" / "cmu" (the dm_control humanoids, postures retargeted by
+            IK: a robustness test with a body other than the one being driven).
         width: Image width in [px].
         height: Image height in [px].
         small_person_share: Share of images with a small (12-28 % of the image
