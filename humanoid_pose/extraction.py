@@ -14,6 +14,17 @@ in the database for this estimator; and after loading, before estimation, when
 the worker can read the database file and the pixels' hash is already there (the
 same picture under another name).
 
+Usage::
+
+    db = PoseDatabase(cache_dir / "poses.sqlite")
+    summary = extract_poses(source.search("tree pose", 300), BlazePoseEstimator, db,
+                            workers=2, tag="tree pose")
+    # The same on a cluster (pip install 'humanoid-pose[distributed]'); record loaders
+    # must work on the workers (shared paths, URLs):
+    summary = extract_poses(records, BlazePoseEstimator, db,
+                            executor=DaskExecutor("tcp://scheduler:8786"))
+    poses = db.query(tag="tree pose", estimator=summary.estimator, version=summary.version)
+
 Records whose metadata carries ``"detections"`` (a sequence of
 :class:`~humanoid_pose.estimation.PoseDetection`, e.g. COCO annotations) are
 stored as they are, without loading or estimating, under the estimator name
