@@ -47,7 +47,7 @@ __all__ = [
     "render_video",
     "render_pose_video",
     "read_video",
-    "frame_times",
+    "frame_indices",
 ]
 
 logger = logging.getLogger(__name__)
@@ -235,7 +235,9 @@ class Camera:
         return self.to_dict() == other.to_dict()
 
     def __hash__(self) -> int:
-        return hash(tuple(self.lookat.tolist()) + (self.azimuth, self.elevation, self.distance))
+        return hash(
+            tuple(self.lookat.tolist()) + (self.azimuth, self.elevation, self.distance, self.fovy)
+        )
 
     def _axes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         az, el = np.deg2rad(self.azimuth), np.deg2rad(self.elevation)
@@ -454,10 +456,10 @@ def _root_body(model: mujoco.MjModel) -> int:
 
 
 def default_camera(model: mujoco.MjModel, data: mujoco.MjData, azimuth: float = 160.0) -> Camera:
-    """A camera that frames the whole humanoid at its current pose.
+    """A camera that frames a standing humanoid at its current place.
 
-    Looks at the centre of mass of the root's subtree, at the height of the
-    body's vertical middle, from a distance that fits a 2 m tall person.
+    Looks at the root subtree's centre of mass (x, y) at 0.9 m height, 10 deg from
+    above, from 4 m: a 2 m tall person fits a 45 deg field of view.
     """
     root = _root_body(model)
     com = np.array(data.subtree_com[root])
@@ -512,7 +514,7 @@ def _write_png(image: np.ndarray, path: Path) -> None:
         raise RenderError(f"Could not write PNG to {path}.")
 
 
-def frame_times(times: npt.ArrayLike, fps: float) -> np.ndarray:
+def frame_indices(times: npt.ArrayLike, fps: float) -> np.ndarray:
     """Indices of the samples nearest to each video frame time.
 
     Args:
@@ -545,7 +547,7 @@ def _trajectory_frames(trajectory: Any, nq: int, fps: float) -> np.ndarray:
         qpos = np.asarray(trajectory.qpos, dtype=float)
         if qpos.ndim != 2 or qpos.shape[1] != nq:
             raise ValueError(f"trajectory.qpos must have shape (T, {nq}). Got {qpos.shape}.")
-        qpos = qpos[frame_times(trajectory.time, fps)]
+        qpos = qpos[frame_indices(trajectory.time, fps)]
     else:
         qpos = np.asarray(trajectory, dtype=float)
         if qpos.ndim != 2 or qpos.shape[1] != nq or len(qpos) == 0:

@@ -213,16 +213,16 @@ class TestStills:
 class TestFrameTimes:
     def test_nearest_samples(self):
         t = np.arange(0, 1.0001, 0.01)  # 100 Hz for 1 s.
-        idx = render.frame_times(t, 10)
+        idx = render.frame_indices(t, 10)
         assert_close(t[idx], np.arange(11) / 10, 1e-9, "frame times")
 
     def test_single_sample(self):
-        np.testing.assert_array_equal(render.frame_times([0.0], 30), [0])
+        np.testing.assert_array_equal(render.frame_indices([0.0], 30), [0])
 
     @pytest.mark.parametrize("times, fps", [([], 30), ([1.0, 0.5], 30), ([0.0, 1.0], 0)])
     def test_bad(self, times, fps):
         with pytest.raises(ValueError):
-            render.frame_times(times, fps)
+            render.frame_indices(times, fps)
 
 
 class _Trajectory:
@@ -293,7 +293,7 @@ def test_pose_video_from_ik_in_physics(tmp_path):
     )
     video, fps = render.read_video(path)
     assert fps == pytest.approx(30)
-    assert len(video) == len(render.frame_times(traj.time, 30)) >= 30
+    assert len(video) == len(render.frame_indices(traj.time, 30)) >= 30
     # The arms rise: the last frame differs from the first.
     assert np.abs(video[-1].astype(int) - video[0].astype(int)).mean() > 2
     # The simulated body reached the pose: shoulders abducted about 90 deg at the end.

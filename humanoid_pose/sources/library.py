@@ -78,6 +78,8 @@ __all__ = [
     "LibraryConfig",
     "RenderSpec",
     "LibraryImageLoader",
+    "render_spec",
+    "BODY_MODELS",
     "GROUPS",
     "OTHER_SOURCES",
     "LICENCE",
