@@ -403,6 +403,14 @@ def test_probe_reports_a_bad_backend():
     assert reason and "MUJOCO_GL" in reason
 
 
+def test_all_names_resolve():
+    from humanoid_pose.sources import library
+
+    for module in (render, _gl, library):
+        for name in module.__all__:
+            assert hasattr(module, name), f"{module.__name__}.__all__ lists missing {name!r}"
+
+
 def test_render_error_is_a_humanoid_pose_error():
     from humanoid_pose.errors import HumanoidPoseError
 
