@@ -172,6 +172,12 @@ def _dm_control_dir() -> Path:
 # dm_control.locomotion.walkers.cmu_humanoid (_UPRIGHT_QUAT).
 _CMU_UPRIGHT_QUAT = np.array([0.859, 1.0, 1.0, 0.859]) / np.linalg.norm([0.859, 1.0, 1.0, 0.859])
 
+# Joint angles [rad] of a flat-footed, straight-legged neutral stance where qpos0 is
+# not one: the CMU model's thighs are splayed 20 deg and its feet pitched.
+_NEUTRAL_JOINTS: dict[str, dict[str, float]] = {
+    "cmu": {"lfemurrz": -0.349, "rfemurrz": 0.349, "lfootrx": -0.34, "rfootrx": -0.34},
+}
+
 MODEL_NAMES = ("humanoid", "dm_suite", "cmu")
 """Built-in model names accepted by :func:`load_humanoid`."""
 
@@ -363,6 +369,7 @@ class Humanoid:
         keypoint_map: KeypointMap,
         neutral_root_quat: npt.ArrayLike | None = None,
         scene: bool = True,
+        neutral_joints: Mapping[str, float] | None = None,
     ) -> None:
         self.model = model
         self.name = name
@@ -416,6 +423,7 @@ class Humanoid:
         if neutral_root_quat is not None:
             root[3:] = neutral_root_quat
         self._neutral_root = root
+        self._neutral_joints = dict(neutral_joints or {})
 
     def _make_foot(self, side: str) -> Foot:
         model = self.model
@@ -513,6 +521,8 @@ class Humanoid:
             ):
                 a = m.jnt_qposadr[j]
                 qpos[a] = np.clip(qpos[a], *m.jnt_range[j])
+        for name, value in self._neutral_joints.items():
+            qpos[m.joint(name).qposadr[0]] = value
         return self.place_on_floor(qpos, support="both")
 
     def qpos_from_joints(
@@ -773,7 +783,15 @@ def _load_cached(
     except Exception as exc:
         raise InvalidModelError(f"Cannot compile MJCF {str(path)!r}: {exc}") from exc
     quat = _CMU_UPRIGHT_QUAT if name == "cmu" else None
-    return Humanoid(model, name, path, keypoint_map, neutral_root_quat=quat, scene=scene)
+    return Humanoid(
+        model,
+        name,
+        path,
+        keypoint_map,
+        neutral_root_quat=quat,
+        scene=scene,
+        neutral_joints=_NEUTRAL_JOINTS.get(name),
+    )
 
 
 def load_humanoid(

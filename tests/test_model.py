@@ -203,6 +203,9 @@ def test_dm_control_models(name, kmap, joints):
     assert k[kp("head"), 2] > k[kp("neck"), 2] > k[kp("left_hip"), 2] > k[kp("left_knee"), 2]
     assert k[kp("left_shoulder"), 1] > 0 > k[kp("right_shoulder"), 1]
     assert min(h.sole_points(h.neutral_qpos())[:, 2]) == pytest.approx(0.0, abs=1e-9)
+    # Straight legs: each ankle under its hip (5 cm), soles nearly level (2 cm).
+    assert_close(k[[12, 13], 1], k[[8, 9], 1], 0.05, "ankles under hips")
+    assert np.ptp(h.sole_points(h.neutral_qpos())[:, 2]) < 0.02
     assert set(kmap) == set(KEYPOINTS)
     assert h.feet["left"].sole_geoms and h.feet["right"].sole_geoms
 

@@ -167,6 +167,15 @@ def test_signed_margin_known_answers():
     assert signed_margin([0.5, 1.0], square[:2]) == pytest.approx(-1.0)
 
 
+def test_cmu_model_round_trip(humanoid):
+    cmu = load_humanoid("cmu")
+    for name in ("standing", "squat"):
+        result = solve_ik(posture_keypoints(name, humanoid), cmu)
+        # Our skeleton retargeted onto the CMU body's own proportions (5 deg).
+        assert result.max_direction_error < np.deg2rad(5.0), name
+        assert result.support == ("left", "right")
+
+
 def test_other_model(humanoid):
     suite = load_humanoid("dm_suite")
     result = solve_ik(posture_keypoints("t-pose", humanoid), suite)
