@@ -565,6 +565,8 @@ def simulate(
         rec_m.append(probe.com_margin(data))
 
     record()
+    if _observer is not None:
+        _observer(data)
     for step in range(1, n_steps + 1):
         vec = target_at(data.time)
         if ctrl_noise > 0:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import mujoco
@@ -195,3 +196,26 @@ def test_bad_inputs(humanoid, ik):
         check_balance(ik("standing"), humanoid, duration=-1)
     with pytest.raises(ValueError, match="qpos must have shape"):
         Trajectory(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+
+
+def test_joint_limit_violation_is_reported(humanoid, ik):
+    """A start beyond a joint's range (knee hyperextended 15 deg, range -5..140) is
+    reported with its excursion; the servos' ctrl range cannot pull it further."""
+    base = ik("standing")
+    qpos = np.array(base.qpos)
+    knee = humanoid.joint_index("left_knee")
+    qpos[humanoid.qpos_adr[knee]] = np.deg2rad(-20.0)
+    bent = dataclasses.replace(base, qpos=qpos)
+    report = check_balance(bent, humanoid, duration=0.5, repair=False)
+    assert "left_knee" in report.joint_limit_violations
+    assert report.joint_limit_violations["left_knee"] == pytest.approx(np.deg2rad(15.0), abs=0.02)
+    assert set(report.joint_limit_violations) == {"left_knee"}
+
+
+@pytest.mark.parametrize("module", ["model", "catalog", "retarget", "physics"])
+def test_public_names_resolve(module):
+    import importlib
+
+    mod = importlib.import_module(f"humanoid_pose.{module}")
+    for name in mod.__all__:
+        assert hasattr(mod, name), f"humanoid_pose.{module}.__all__ lists missing {name!r}"
