@@ -65,6 +65,7 @@ __all__ = [
     "ANNOTATION_ESTIMATOR",
     "DETECTIONS_KEY",
     "CONTENT_HASH_KEY",
+    "FINGERPRINT_KEY",
     "ANNOTATION_VERSION_KEY",
     "ExtractionSummary",
     "Executor",
@@ -82,6 +83,9 @@ DETECTIONS_KEY = "detections"
 """Metadata key of a record's ready-made detections (a sequence of PoseDetection)."""
 CONTENT_HASH_KEY = "content_hash"
 """Metadata key of a content hash the source computed itself."""
+FINGERPRINT_KEY = "fingerprint"
+"""Metadata key of what identifies this version of a record (e.g. a file's size and
+modification time): a record whose fingerprint changed is processed again."""
 ANNOTATION_VERSION_KEY = "annotation_version"
 """Metadata key of the version ready-made detections are stored under."""
 
@@ -533,10 +537,11 @@ def extract_poses(
                 since_commit += 1
                 bar.update()
                 continue
-            done = db.record_status(record.source, record.id, name, version)
+            fingerprint = record.metadata.get(FINGERPRINT_KEY)
+            done = db.record_status(record.source, record.id, name, version, fingerprint)
             if done is not None and not (retry_skipped and done[1].startswith(STATUS_SKIPPED)):
                 if tag is not None:
-                    db.add_record(record.provenance(), done[0], tag)
+                    db.add_record(record.provenance(), done[0], tag, fingerprint)
                 counts["cached"] += 1
                 outcome(done[1])
                 bar.update()
@@ -567,7 +572,9 @@ def extract_poses(
                         out.seconds,
                     )
                 )
-            db.add_record(record.provenance(), out.content_hash, tag)
+            db.add_record(
+                record.provenance(), out.content_hash, tag, record.metadata.get(FINGERPRINT_KEY)
+            )
             outcome(out.status)
             since_commit += 1
             if since_commit >= batch_size:

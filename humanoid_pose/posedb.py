@@ -45,7 +45,7 @@ STATUS_NO_PERSON = "no_person"
 STATUS_SKIPPED = "skipped"
 """Prefix of the status of an image that could not be loaded or estimated."""
 
-_SCHEMA_VERSION = 1
+_SCHEMA_VERSION = 2  # 2 added records.fingerprint; version 1 files are migrated.
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS results (
@@ -79,6 +79,7 @@ CREATE TABLE IF NOT EXISTS records (
     url TEXT,
     licence TEXT,
     attribution TEXT,
+    fingerprint TEXT,
     PRIMARY KEY (source, record_id)
 );
 CREATE INDEX IF NOT EXISTS records_by_hash ON records (content_hash);
@@ -210,6 +211,12 @@ class PoseDatabase:
             if row is None:
                 self._conn.execute("INSERT INTO meta VALUES ('schema', ?)", (str(_SCHEMA_VERSION),))
                 self._conn.commit()
+            elif row[0] == "1":
+                self._conn.execute("ALTER TABLE records ADD COLUMN fingerprint TEXT")
+                self._conn.execute(
+                    "UPDATE meta SET value=? WHERE key='schema'", (str(_SCHEMA_VERSION),)
+                )
+                self._conn.commit()
             elif row[0] != str(_SCHEMA_VERSION):
                 raise PoseDatabaseError(
                     f"{self.path} has schema version {row[0]}; this code reads {_SCHEMA_VERSION}."
@@ -240,7 +247,11 @@ class PoseDatabase:
     # -- writing -------------------------------------------------------------------
 
     def add_record(
-        self, provenance: Mapping[str, Any], content_hash: str, tag: str | None = None
+        self,
+        provenance: Mapping[str, Any],
+        content_hash: str,
+        tag: str | None = None,
+        fingerprint: str | None = None,
     ) -> None:
         """Remember an image record, the content it had and the query that found it.
 
@@ -249,10 +260,18 @@ class PoseDatabase:
                 attribution).
             content_hash: The content hash of its pixels (or :func:`unloadable_hash`).
             tag: The search query that produced it, if any.
+            fingerprint: What the source says identifies this version of the record
+                (e.g. a file's size and modification time), if anything.
         """
         source, record_id = provenance["source"], provenance["id"]
+        # An upsert, not INSERT OR REPLACE: the row keeps its rowid, which orders
+        # "the first record seen" for provenance.
         self._conn.execute(
-            "INSERT OR REPLACE INTO records VALUES (?, ?, ?, ?, ?, ?)",
+            "INSERT INTO records (source, record_id, content_hash, url, licence, attribution, "
+            "fingerprint) VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (source, record_id) DO UPDATE "
+            "SET content_hash=excluded.content_hash, url=excluded.url, "
+            "licence=excluded.licence, attribution=excluded.attribution, "
+            "fingerprint=excluded.fingerprint",
             (
                 source,
                 record_id,
@@ -260,6 +279,7 @@ class PoseDatabase:
                 provenance.get("url"),
                 provenance.get("licence"),
                 provenance.get("attribution"),
+                fingerprint,
             ),
         )
         if tag is not None:
@@ -305,15 +325,28 @@ class PoseDatabase:
     # -- reading -------------------------------------------------------------------
 
     def record_status(
-        self, source: str, record_id: str, estimator: str, version: str
+        self,
+        source: str,
+        record_id: str,
+        estimator: str,
+        version: str,
+        fingerprint: str | None = None,
     ) -> tuple[str, str] | None:
-        """``(content_hash, status)`` of a record already done by this estimator, else None."""
-        row = self._conn.execute(
+        """``(content_hash, status)`` of a record already done by this estimator, else None.
+
+        With a ``fingerprint``, only a record stored with the same fingerprint counts
+        (a file replaced under the same name is done again).
+        """
+        sql = (
             "SELECT r.content_hash, s.status FROM records r JOIN results s "
             "ON s.content_hash = r.content_hash WHERE r.source=? AND r.record_id=? "
-            "AND s.estimator=? AND s.version=?",
-            (source, record_id, estimator, version),
-        ).fetchone()
+            "AND s.estimator=? AND s.version=?"
+        )
+        args: tuple = (source, record_id, estimator, version)
+        if fingerprint is not None:
+            sql += " AND r.fingerprint=?"
+            args += (fingerprint,)
+        row = self._conn.execute(sql, args).fetchone()
         return None if row is None else (row[0], row[1])
 
     def status(self, content_hash: str, estimator: str, version: str) -> str | None:

@@ -443,3 +443,34 @@ def test_pool_workers_exit_when_the_main_process_is_killed(real_people_dir, tmp_
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_replaced_file_is_estimated_again(real_people_dir, tmp_path):
+    """Same name, new content: the record's fingerprint changed, so it is redone."""
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    photos = sorted(real_people_dir.glob("*.jpg"))
+    target = folder / "a.jpg"
+    target.write_bytes(photos[0].read_bytes())
+    log = tmp_path / "log.txt"
+    factory = functools.partial(LoggingEstimator, str(log))
+    with PoseDatabase(tmp_path / "p.sqlite") as db:
+        first = extract_poses(
+            LocalFolderSource(folder).search("", 5), factory, db, workers=0, progress=False
+        )
+        again = extract_poses(
+            LocalFolderSource(folder).search("", 5), factory, db, workers=0, progress=False
+        )
+        os.utime(target, ns=(0, 0))  # Touched only: same pixels, found by content hash.
+        touched = extract_poses(
+            LocalFolderSource(folder).search("", 5), factory, db, workers=0, progress=False
+        )
+        target.write_bytes(photos[1].read_bytes())
+        replaced = extract_poses(
+            LocalFolderSource(folder).search("", 5), factory, db, workers=0, progress=False
+        )
+        assert [s.estimated for s in (first, again, touched, replaced)] == [1, 0, 0, 1]
+        assert touched.cached == 1
+        [h] = db.query(record_ids=["a.jpg"]).content_hashes
+        assert h == _pixel_hash(target)
+    assert len(log.read_text().split()) == 2

@@ -205,3 +205,16 @@ def test_all_names_resolve(module):
     mod = importlib.import_module(module)
     missing = [name for name in mod.__all__ if not hasattr(mod, name)]
     assert not missing, f"{module}.__all__ lists undefined names {missing}"
+
+
+def test_version_1_database_is_migrated(tmp_path):
+    path = tmp_path / "old.sqlite"
+    PoseDatabase(path).close()
+    con = sqlite3.connect(path)  # Make it look like a version-1 file.
+    con.executescript(
+        "ALTER TABLE records DROP COLUMN fingerprint; UPDATE meta SET value='1' WHERE key='schema';"
+    )
+    con.close()
+    with PoseDatabase(path) as db:
+        db.add_record({"source": "s", "id": "i"}, "h", fingerprint="f")
+        assert db._conn.execute("SELECT value FROM meta").fetchone()[0] == "2"

@@ -180,8 +180,9 @@ class LocalFolderSource:
             limit: Most records to yield.
 
         Yields:
-            Records with ``source="folder"`` and ``id`` the path relative to the
-            source's directory (POSIX form).
+            Records with ``source="folder"``, ``id`` the path relative to the
+            source's directory (POSIX form), and metadata ``path`` and
+            ``fingerprint`` (``"<size>:<mtime in ns>"``).
         """
         if limit < 0:
             raise ValueError(f"limit must be >= 0. Got {limit}.")
@@ -191,6 +192,11 @@ class LocalFolderSource:
         count = 0
         for file in self._files(root):
             rel = file.relative_to(self.path).as_posix()
+            try:
+                st = file.stat()
+                fingerprint = f"{st.st_size}:{st.st_mtime_ns}"
+            except OSError:  # Gone or unreadable: the loader will say so, as a skip.
+                fingerprint = None
             yield ImageRecord(
                 id=rel,
                 source=self.name,
@@ -198,7 +204,9 @@ class LocalFolderSource:
                 licence=self.licence,
                 attribution=self.attribution,
                 url=file.resolve().as_uri(),
-                metadata={"path": str(file)},
+                # The fingerprint makes the extraction redo a file replaced under the
+                # same name (it keys "already done" together with the id).
+                metadata={"path": str(file), "fingerprint": fingerprint},
             )
             count += 1
             if count >= limit:
