@@ -474,3 +474,11 @@ def test_replaced_file_is_estimated_again(real_people_dir, tmp_path):
         [h] = db.query(record_ids=["a.jpg"]).content_hashes
         assert h == _pixel_hash(target)
     assert len(log.read_text().split()) == 2
+
+
+def test_progress_bar(photo_folder, tmp_path, capsys):
+    records = list(LocalFolderSource(photo_folder).search("walking", 3))
+    with PoseDatabase(tmp_path / "p.sqlite") as db:
+        extract_poses(iter(records), _FAST, db, workers=0, progress=True)
+    err = capsys.readouterr().err
+    assert "blazepose poses" in err and "3img" in err.replace(" ", "")
