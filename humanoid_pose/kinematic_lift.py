@@ -21,6 +21,7 @@ import mujoco
 import numpy as np
 from scipy import optimize
 from scipy.spatial.transform import Rotation
+from threadpoolctl import threadpool_limits
 
 from humanoid_pose.skeleton import KEYPOINT_INDEX
 
@@ -30,11 +31,14 @@ if TYPE_CHECKING:
 
 __all__ = ["KinematicFit", "lift_kinematic"]
 
-_JOINT_PRIOR = 0.01  # Weight of (q - neutral) / joint range against normalized reprojection.
+_JOINT_PRIOR = 0.005  # Weight of (q - neutral) / _JOINT_SIGMA against normalized reprojection.
+_JOINT_SIGMA = 0.5  # Typical deviation of a joint from the neutral stance [rad].
 _LEAN_PRIOR = 0.01  # Weight of the root lean / 45 deg.
 _BALANCE_PRIOR = 0.015  # Weight of the CoM's horizontal offset from the feet / height.
+_SCALE_PRIOR = 0.02  # Weight of the log segment-length factors / log(1.15).
 _MAX_LEAN = np.radians(60.0)  # Bound of root roll and pitch [rad].
-_MAX_NFEV = 60  # Cap of residual evaluations per least-squares iteration budget (x n params).
+_MAX_LOG_SCALE = np.log(1.3)  # Segment lengths may differ from the model's by up to 30 %.
+_MAX_NFEV = 40  # Cap of residual evaluations per least-squares iteration budget (x n params).
 _CORPUS_STARTS = 3  # Restarts from the best-matching corpus configurations.
 _TORSO = ("head", "neck", "left_shoulder", "right_shoulder", "left_hip", "right_hip")
 _FLIPS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
@@ -50,12 +54,108 @@ _FLIPS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
 )
 
 
+# Segments whose lengths the fit may scale (left and right together: people are
+# nearly symmetric), as (child keypoint, parent keypoint or "mid_hip").
+_SEGMENTS: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
+    ("hips", (("left_hip", "mid_hip"), ("right_hip", "mid_hip"))),
+    ("torso", (("neck", "mid_hip"),)),
+    ("head", (("head", "neck"),)),
+    ("shoulders", (("left_shoulder", "neck"), ("right_shoulder", "neck"))),
+    ("upper_arms", (("left_elbow", "left_shoulder"), ("right_elbow", "right_shoulder"))),
+    ("forearms", (("left_wrist", "left_elbow"), ("right_wrist", "right_elbow"))),
+    ("thighs", (("left_knee", "left_hip"), ("right_knee", "right_hip"))),
+    ("shins", (("left_ankle", "left_knee"), ("right_ankle", "right_knee"))),
+)
+"""Proportion groups, parents before children."""
+
+
+def _scale_matrices() -> np.ndarray:
+    """(S, 14, 15) linear maps: scaled keypoints = sum_s f_s-dependent chain (see below).
+
+    Row k of ``_BONE[s]`` picks the bone vector of keypoint k if it belongs to
+    segment group s; column 14 is the mid-hip point.
+    """
+    n = len(KEYPOINT_INDEX)
+    bones = np.zeros((len(_SEGMENTS), n, n + 1))
+    for s, (_, pairs) in enumerate(_SEGMENTS):
+        for child, parent in pairs:
+            c = KEYPOINT_INDEX[child]
+            bones[s, c, c] = 1.0
+            bones[s, c, n if parent == "mid_hip" else KEYPOINT_INDEX[parent]] -= 1.0
+    return bones
+
+
+_BONE = _scale_matrices()
+_PARENT = np.full(len(KEYPOINT_INDEX), -1)
+for _, _pairs in _SEGMENTS:
+    for _child, _parent in _pairs:
+        _PARENT[KEYPOINT_INDEX[_child]] = -1 if _parent == "mid_hip" else KEYPOINT_INDEX[_parent]
+_ORDER = [KEYPOINT_INDEX[c] for _, pairs in _SEGMENTS for c, _ in pairs]
+
+
+def _chain_matrices() -> np.ndarray:
+    """(S, 14, 15): scaled keypoints = sum_s f_s * C[s] @ [keypoints; mid_hip] + mid_hip.
+
+    C[s] sums, for each keypoint, the bone vectors of group s on its path from
+    the mid-hip point (column 14).
+    """
+    n = len(KEYPOINT_INDEX)
+    chain = np.zeros_like(_BONE)
+    for k in range(n):
+        node = k
+        while node >= 0:
+            group = next(
+                i
+                for i, (_, pairs) in enumerate(_SEGMENTS)
+                if any(KEYPOINT_INDEX[c] == node for c, _ in pairs)
+            )
+            chain[group, k] += _BONE[group, node]
+            node = _PARENT[node]
+    return chain
+
+
+_CHAIN = _chain_matrices()
+
+
+def scale_segments(keypoints: np.ndarray, factors: np.ndarray) -> np.ndarray:
+    """Scale each segment group of a skeleton, keeping every bone's direction.
+
+    Args:
+        keypoints: (14, 3) [m].
+        factors: (8,) length factors, one per group of :data:`_SEGMENTS`.
+
+    Returns:
+        (14, 3) the skeleton with the mid-hip point fixed.
+    """
+    mid = 0.5 * (keypoints[KEYPOINT_INDEX["left_hip"]] + keypoints[KEYPOINT_INDEX["right_hip"]])
+    ext = np.vstack([keypoints, mid])
+    return mid + np.einsum("s,skj,jd->kd", factors, _CHAIN, ext)
+
+
+def _lean_quat(roll: float, pitch: float) -> np.ndarray:
+    """Quaternion (w, x, y, z) of a roll about x followed by a pitch about the fixed y."""
+    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
+    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
+    return np.array([cp * cr, cp * sr, sp * cr, -sp * sr])
+
+
+def _rotvec_matrix(rotvec: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula (scipy's Rotation costs more than the whole residual)."""
+    theta = float(np.linalg.norm(rotvec))
+    k = np.array(
+        [[0.0, -rotvec[2], rotvec[1]], [rotvec[2], 0.0, -rotvec[0]], [-rotvec[1], rotvec[0], 0.0]]
+    )
+    if theta < 1e-8:
+        return np.eye(3) + k
+    return np.eye(3) + np.sin(theta) / theta * k + (1.0 - np.cos(theta)) / theta**2 * (k @ k)
+
+
 class KinematicFit:
     """The least-squares problem of one 2D pose and one humanoid.
 
-    Parameter vector: ``[q (J) | roll, pitch | camera rotvec (3) | tx, ty, log tz]``
-    with the camera translation in [m] (for weak perspective ``tz`` sets the
-    scale ``focal_length / tz``).
+    Parameter vector: ``[q (J) | roll, pitch | log segment factors (8) |
+    camera rotvec (3) | tx, ty, log tz]``, the camera translation in [m] (for
+    weak perspective ``tz`` sets the scale ``focal_length / tz``).
     """
 
     def __init__(
@@ -81,31 +181,40 @@ class KinematicFit:
         # Weak perspective from unit-less input: fix a nominal focal length so the
         # depth parameter sets the scale.
         self.focal = float(focal_length) if focal_length is not None else extent * _NOMINAL_DEPTH
-        self.nj = len(humanoid.joint_names)
+        nj = len(humanoid.joint_names)
+        self.nj = nj
+        self.s_q = slice(0, nj)
+        self.s_lean = slice(nj, nj + 2)
+        self.s_scale = slice(nj + 2, nj + 2 + len(_SEGMENTS))
+        self.s_cam = slice(nj + 2 + len(_SEGMENTS), nj + 8 + len(_SEGMENTS))
         lo, hi = humanoid.joint_ranges[:, 0], humanoid.joint_ranges[:, 1]
         self.q_lo, self.q_hi = lo, hi
         neutral = humanoid.neutral_qpos()
         self.base = neutral.copy()
         self.base[humanoid.root_qpos_adr : humanoid.root_qpos_adr + 3] = 0.0
         self.q0 = np.clip(humanoid.joint_vector(neutral), lo, hi)
-        self.q_width = np.maximum(hi - lo, 1e-3)
+        self.q_width = np.full(nj, _JOINT_SIGMA)
         self.height = float(np.ptp(humanoid.keypoint_positions(neutral)[:, 2]))
-        self.lo = np.concatenate([lo, [-_MAX_LEAN] * 2, [-np.inf] * 5, [np.log(0.3)]])
-        self.hi = np.concatenate([hi, [_MAX_LEAN] * 2, [np.inf] * 5, [np.log(100.0)]])
+        ns = len(_SEGMENTS)
+        self.lo = np.concatenate(
+            [lo, [-_MAX_LEAN] * 2, [-_MAX_LOG_SCALE] * ns, [-np.inf] * 5, [np.log(0.3)]]
+        )
+        self.hi = np.concatenate(
+            [hi, [_MAX_LEAN] * 2, [_MAX_LOG_SCALE] * ns, [np.inf] * 5, [np.log(100.0)]]
+        )
 
     # ------------------------------------------------------------- pieces
     def qpos(self, params: np.ndarray) -> np.ndarray:
         q = self.base.copy()
         adr = self.h.root_qpos_adr
-        roll, pitch = params[self.nj : self.nj + 2]
-        q[adr + 3 : adr + 7] = Rotation.from_euler("xy", [roll, pitch]).as_quat(scalar_first=True)
-        q[self.h.qpos_adr] = params[: self.nj]
+        q[adr + 3 : adr + 7] = _lean_quat(*params[self.s_lean])
+        q[self.h.qpos_adr] = params[self.s_q]
         return q
 
     def camera(self, params: np.ndarray) -> Camera:
         from humanoid_pose.lifting import Camera
 
-        c = params[self.nj + 2 :]
+        c = params[self.s_cam]
         return Camera(
             Rotation.from_rotvec(c[:3]).as_matrix(),
             np.array([c[3], c[4], np.exp(c[5])]),
@@ -115,8 +224,8 @@ class KinematicFit:
         )
 
     def _project(self, points: np.ndarray, params: np.ndarray) -> np.ndarray:
-        c = params[self.nj + 2 :]
-        rot = Rotation.from_rotvec(c[:3]).as_matrix()
+        c = params[self.s_cam]
+        rot = _rotvec_matrix(c[:3])
         pc = points @ rot.T + np.array([c[3], c[4], np.exp(c[5])])
         depth = np.maximum(pc[:, 2:3], 1e-3) if self.model == "perspective" else np.exp(c[5])
         return self.focal * pc[:, :2] / depth + self.pp
@@ -129,18 +238,23 @@ class KinematicFit:
         kp = self._data.site_xpos[self.h.keypoint_site_ids].copy()
         return kp, self._data.subtree_com[self._root_body].copy()
 
+    def keypoints(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Scaled keypoints (14, 3) [m] and the model's CoM (3,) of a parameter vector."""
+        kp, com = self._forward(self.qpos(params))
+        return scale_segments(kp, np.exp(params[self.s_scale])), com
+
     def residuals(self, params: np.ndarray) -> np.ndarray:
-        qpos = self.qpos(params)
-        kp, com = self._forward(qpos)
+        kp, com = self.keypoints(params)
         reproj = (self._project(kp[self.vis], params) - self.u[self.vis]) / self.extent
-        prior_q = _JOINT_PRIOR * (params[: self.nj] - self.q0) / self.q_width
-        lean = _LEAN_PRIOR * params[self.nj : self.nj + 2] / np.radians(45.0)
+        prior_q = _JOINT_PRIOR * (params[self.s_q] - self.q0) / self.q_width
+        lean = _LEAN_PRIOR * params[self.s_lean] / np.radians(45.0)
+        scale = _SCALE_PRIOR * params[self.s_scale] / np.log(1.15)
         ankles = kp[[KEYPOINT_INDEX["left_ankle"], KEYPOINT_INDEX["right_ankle"]]]
         # The lower foot carries the weight; both when they are level.
         weights = np.exp(-(ankles[:, 2] - ankles[:, 2].min()) / 0.05)
         support = weights @ ankles[:, :2] / weights.sum()
         balance = _BALANCE_PRIOR * (com[:2] - support) / self.height
-        return np.concatenate([reproj.ravel(), prior_q, lean, balance])
+        return np.concatenate([reproj.ravel(), prior_q, lean, scale, balance])
 
     def split(self, params: np.ndarray) -> tuple[float, float]:
         """(reprojection RMS [input units], prior RMS) of a solution."""
@@ -155,8 +269,9 @@ class KinematicFit:
     def initial(self) -> np.ndarray:
         from humanoid_pose.lifting import fit_camera
 
-        params = np.concatenate([self.q0, [0.0, 0.0], np.zeros(6)])
-        kp = self.h.keypoint_positions(self.qpos(params))
+        params = np.zeros(self.s_cam.stop)
+        params[self.s_q] = self.q0
+        kp = self.keypoints(params)[0]
         torso = np.zeros(len(kp), dtype=bool)
         torso[[KEYPOINT_INDEX[k] for k in _TORSO]] = True
         sel = torso & self.vis
@@ -189,9 +304,9 @@ class KinematicFit:
                 qpos[m, self.h.root_qpos_adr + 3 : self.h.root_qpos_adr + 7], scalar_first=True
             ).as_euler("xyz")
             p = params.copy()
-            p[: self.nj] = np.clip(qpos[m, self.h.qpos_adr], self.q_lo, self.q_hi)
-            p[self.nj : self.nj + 2] = np.clip(lean[:2], -_MAX_LEAN, _MAX_LEAN)
-            kp = self._forward(self.qpos(p))[0]
+            p[self.s_q] = np.clip(qpos[m, self.h.qpos_adr], self.q_lo, self.q_hi)
+            p[self.s_lean] = np.clip(lean[:2], -_MAX_LEAN, _MAX_LEAN)
+            kp = self.keypoints(p)[0]
             cam = fit_camera(
                 kp[self.vis],
                 self.u[self.vis],
@@ -205,7 +320,7 @@ class KinematicFit:
     def _with_camera(self, params: np.ndarray, cam: Camera) -> np.ndarray:
         out = params.copy()
         t = cam.translation
-        out[self.nj + 2 :] = np.concatenate(
+        out[self.s_cam] = np.concatenate(
             [Rotation.from_matrix(cam.rotation).as_rotvec(), t[:2], [np.log(max(t[2], 0.31))]]
         )
         return np.clip(out, self.lo + 1e-9, self.hi - 1e-9)
@@ -228,29 +343,29 @@ class KinematicFit:
     ) -> np.ndarray:
         """A start with some keypoints reflected in depth and their limb's angles refit."""
         cam = self.camera(params)
-        kp = self.h.keypoint_positions(self.qpos(params))
+        kp = self.keypoints(params)[0]
         pc = cam.to_camera(kp)
         z0 = pc[KEYPOINT_INDEX[pivot], 2]
         idx = [KEYPOINT_INDEX[j] for j in joints]
         pc[idx, 2] = 2.0 * z0 - pc[idx, 2]
         target = (pc - cam.translation) @ cam.rotation
         free = np.array([n.startswith(prefixes) for n in self.h.joint_names])
+        q_idx = np.flatnonzero(free)
 
         def resid(qf: np.ndarray) -> np.ndarray:
             p = params.copy()
-            p[: self.nj][free] = qf
-            return (self.h.keypoint_positions(self.qpos(p))[idx] - target[idx]).ravel()
+            p[q_idx] = qf
+            return (self.keypoints(p)[0][idx] - target[idx]).ravel()
 
         sol = optimize.least_squares(
             resid,
-            params[: self.nj][free],
+            params[q_idx],
             bounds=(self.q_lo[free], self.q_hi[free]),
             method="trf",
             max_nfev=30,
         )
         out = params.copy()
-        out[: self.nj][free] = sol.x
-        # A reflected limb is far from its old angles; a mid-range start helps.
+        out[q_idx] = sol.x
         return out
 
 
@@ -280,11 +395,21 @@ def lift_kinematic(
         The local minima as :class:`~humanoid_pose.lifting.LiftCandidate` (score:
         normalized reprojection RMS plus the prior RMS).
     """
-    from humanoid_pose.lifting import LiftCandidate, _recanonicalize, flip_signature
     from humanoid_pose.model import load_humanoid
 
     h = load_humanoid() if humanoid is None else humanoid
-    fit = KinematicFit(h, pose_2d, visible, model, focal_length, principal_point, extent)
+    # The solver's many tiny SVDs run 2-5x slower when BLAS spreads them over threads.
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _lift_kinematic(
+            KinematicFit(h, pose_2d, visible, model, focal_length, principal_point, extent),
+            flips,
+        )
+
+
+def _lift_kinematic(fit: KinematicFit, flips: bool) -> list[LiftCandidate]:
+    from humanoid_pose.lifting import LiftCandidate, _recanonicalize, flip_signature
+
+    visible, extent = fit.vis, fit.extent
     init = fit.initial()
     solutions = [fit.solve(p) for p in [init, *fit.corpus_starts(init, _CORPUS_STARTS)]]
     first = min(solutions, key=lambda p: float(np.sum(fit.residuals(p) ** 2)))
@@ -295,7 +420,7 @@ def lift_kinematic(
             solutions.append(fit.solve(fit.flipped_start(first, pivot, joints, prefixes)))
     out = []
     for params in solutions:
-        kp = h.keypoint_positions(fit.qpos(params))
+        kp = fit.keypoints(params)[0]
         pose, cam = _recanonicalize(kp, fit.camera(params))
         reproj, prior = fit.split(params)
         score = reproj / extent + prior

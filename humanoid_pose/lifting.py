@@ -1117,6 +1117,7 @@ def _lift_blazepose(
     focal: float | None,
     pp: np.ndarray,
     norm: float,
+    up: np.ndarray,
 ) -> tuple[LiftCandidate, ...]:
     # Members with any missing keypoint cannot be aligned on all joints; use the rest.
     ok = np.isfinite(world).all(axis=(1, 2))
@@ -1130,8 +1131,7 @@ def _lift_blazepose(
             rot, t = _umeyama_rotation(m, reference)
             aligned.append(m @ rot.T + t)
         reference = np.median(np.asarray(aligned), axis=0)
-    # BlazePose world frame: x right, y down, z away from the camera; gravity ~ +y.
-    pose, rot_bp_to_body, origin = canonicalize(reference, up=(0.0, -1.0, 0.0))
+    pose = canonicalize(reference, up=up)[0]
     cam = fit_camera(
         pose[visible], pose_2d[visible], model=model, focal_length=focal, principal_point=pp
     )
@@ -1196,6 +1196,7 @@ def lift(
     focal_length: float | None = None,
     principal_point: npt.ArrayLike | None = None,
     world_keypoints: npt.ArrayLike | None = None,
+    world_up: npt.ArrayLike = (0.0, 0.0, 1.0),
     humanoid: Humanoid | None = None,
 ) -> Pose3D:
     """Lift one 2D pose to a 3D skeleton.
@@ -1219,7 +1220,11 @@ def lift(
         focal_length: Fixed focal length [input units].
         principal_point: (2,) [input units]; default image centre or (0, 0).
         world_keypoints: (M, 14, 3) BlazePose world keypoints of the cluster
-            members [m]; required by ``"blazepose"``.
+            members [m]; required by ``"blazepose"``. Members with a missing
+            keypoint are skipped.
+        world_up: The vertical of ``world_keypoints``: (0, 0, 1) for the
+            viewer-aligned frame of :mod:`humanoid_pose.estimation` (default),
+            (0, -1, 0) for raw BlazePose world landmarks (y down).
         humanoid: The model for ``"kinematic"``; default our humanoid.
 
     Returns:
@@ -1266,7 +1271,10 @@ def lift(
             raise InvalidKeypointsError(
                 f"world_keypoints must have shape (M, 14, 3). Got {np.shape(world_keypoints)}."
             )
-        cands = _lift_blazepose(u, visible, world, camera, focal_length, pp, extent)
+        up = np.asarray(world_up, dtype=float)
+        if up.shape != (3,) or not np.linalg.norm(up) > 0:
+            raise ValueError(f"world_up must be a non-zero (3,) vector. Got {world_up!r}.")
+        cands = _lift_blazepose(u, visible, world, camera, focal_length, pp, extent, up)
     else:
         from humanoid_pose.kinematic_lift import lift_kinematic
 

@@ -355,17 +355,20 @@ def test_kinematic_scale_invariance(humanoid):
 
 def test_blazepose_median_of_aligned_members(humanoid, rng):
     truth = _model_pose(humanoid, {"left_shoulder_x": 1.0, "right_hip_y": 0.8})
-    to_bp = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])  # x right, y down
     members = []
-    for _ in range(9):
-        yaw = Rotation.from_euler("y", rng.uniform(-40, 40), degrees=True).as_matrix()
-        members.append(truth @ to_bp.T @ yaw.T + rng.normal(scale=0.005, size=(14, 3)))
+    for _ in range(9):  # Seen from different headings, in the estimator's z-up frame.
+        yaw = Rotation.from_euler("z", rng.uniform(-40, 40), degrees=True).as_matrix()
+        members.append(truth @ yaw.T + rng.normal(scale=0.005, size=(14, 3)))
     members.append(rng.normal(size=(14, 3)))  # one wild member
     world = np.asarray(members)
     u = _camera(0.0, 0.0).project(truth)
     pose = lift(u, "blazepose", world_keypoints=world)
     assert pa_mpjpe(pose.keypoints, truth) < 0.01
     assert scale_translation_mpjpe(pose.keypoints, truth) < 0.05  # body frame recovered
+    # Raw BlazePose landmarks (x right, y down, z away from the camera) with world_up.
+    to_bp = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
+    raw = lift(u, "blazepose", world_keypoints=world @ to_bp.T, world_up=(0.0, -1.0, 0.0))
+    assert scale_translation_mpjpe(raw.keypoints, truth) < 0.05
     with pytest.raises(InvalidKeypointsError, match="world_keypoints"):
         lift(u, "blazepose")
     with pytest.raises(InvalidKeypointsError, match=r"\(M, 14, 3\)"):
@@ -419,3 +422,25 @@ def test_flat_baseline():
     flat = lifting.flat_lift(STANDING_2D)
     assert_close(flat[:, 0], np.zeros(14), 0.0, "depth 0")
     assert np.ptp(flat[:, 2]) == pytest.approx(1.7)
+
+
+def test_scale_segments_keeps_directions_and_scales_lengths(humanoid):
+    from humanoid_pose.kinematic_lift import _SEGMENTS, scale_segments
+
+    pose = _model_pose(humanoid, {"left_shoulder_y": 0.7, "right_knee": 1.0})
+    assert_close(scale_segments(pose, np.ones(len(_SEGMENTS))), pose, 1e-12, "identity")
+    factors = np.linspace(0.8, 1.2, len(_SEGMENTS))
+    out = scale_segments(pose, factors)
+    for f, (_, pairs) in zip(factors, _SEGMENTS):
+        for child, parent in pairs:
+            p_in = pose[kp(child)] - (
+                0.5 * (pose[kp("left_hip")] + pose[kp("right_hip")])
+                if parent == "mid_hip"
+                else pose[kp(parent)]
+            )
+            p_out = out[kp(child)] - (
+                0.5 * (out[kp("left_hip")] + out[kp("right_hip")])
+                if parent == "mid_hip"
+                else out[kp(parent)]
+            )
+            assert_close(p_out, f * p_in, 1e-12, f"{child} bone")
