@@ -755,7 +755,13 @@ def _convex_hull(points: np.ndarray) -> np.ndarray:
 
 @functools.lru_cache(maxsize=8)
 def _load_cached(
-    path_str: str, name: str, map_items: tuple, replace: bool, scene: bool
+    path_str: str,
+    name: str,
+    map_items: tuple,
+    replace: bool,
+    scene: bool,
+    neutral_items: tuple | None = None,
+    neutral_quat: tuple | None = None,
 ) -> Humanoid:
     path = Path(path_str)
     keypoint_map = {k: KeypointSite(b, o) for k, b, o in map_items}
@@ -783,6 +789,13 @@ def _load_cached(
     except Exception as exc:
         raise InvalidModelError(f"Cannot compile MJCF {str(path)!r}: {exc}") from exc
     quat = _CMU_UPRIGHT_QUAT if name == "cmu" else None
+    if neutral_quat is not None:
+        quat = np.asarray(neutral_quat, dtype=float) / np.linalg.norm(neutral_quat)
+    joints = dict(neutral_items) if neutral_items is not None else _NEUTRAL_JOINTS.get(name)
+    for joint in joints or {}:
+        if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint) < 0:
+            names = [model.joint(j).name for j in range(model.njnt)]
+            raise UnknownNameError("joint", joint, names, hint="(in neutral_joints)")
     return Humanoid(
         model,
         name,
@@ -790,7 +803,7 @@ def _load_cached(
         keypoint_map,
         neutral_root_quat=quat,
         scene=scene,
-        neutral_joints=_NEUTRAL_JOINTS.get(name),
+        neutral_joints=joints,
     )
 
 
@@ -799,6 +812,8 @@ def load_humanoid(
     keypoint_map: KeypointMap | None = None,
     *,
     scene: bool = True,
+    neutral_joints: Mapping[str, float] | None = None,
+    neutral_root_quat: Sequence[float] | None = None,
 ) -> Humanoid:
     """Load a humanoid and make sure it has the 14 keypoint sites.
 
@@ -814,6 +829,11 @@ def load_humanoid(
             replaces any such sites.
         scene: Load with a floor, lights and sky (our model: ``models/scene.xml``;
             others get a floor added when they have none).
+        neutral_joints: Joint name -> angle [rad] of the model's neutral stance
+            (upright, straight legs, soles flat) where ``qpos0`` is not one; other
+            joints keep ``qpos0`` (clipped into their ranges).
+        neutral_root_quat: (4,) root orientation (w, x, y, z) that stands the model
+            upright facing +x, for models whose root frame is not z up.
 
     Returns:
         The :class:`Humanoid`.
@@ -837,4 +857,15 @@ def load_humanoid(
     for k, v in keypoint_map.items():
         if not isinstance(v, KeypointSite):
             raise ValueError(f"keypoint_map[{k!r}] must be a KeypointSite. Got {type(v).__name__}.")
-    return _load_cached(str(path.resolve()), name, items, replace, scene)
+    neutral_items = None
+    if neutral_joints is not None:
+        neutral_items = tuple(sorted((str(k), float(v)) for k, v in neutral_joints.items()))
+        if not all(np.isfinite(v) for _, v in neutral_items):
+            raise ValueError("neutral_joints angles must be finite [rad].")
+    quat = None
+    if neutral_root_quat is not None:
+        q = np.asarray(neutral_root_quat, dtype=float)
+        if q.shape != (4,) or not np.isfinite(q).all() or np.linalg.norm(q) < 1e-9:
+            raise ValueError(f"neutral_root_quat must be a non-zero (4,) quaternion. Got {q!r}.")
+        quat = tuple(q.tolist())
+    return _load_cached(str(path.resolve()), name, items, replace, scene, neutral_items, quat)

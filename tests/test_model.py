@@ -218,6 +218,26 @@ def test_custom_keypoint_map_offsets():
     assert_close(k[kp("head")], [0.05, 0.0, 1.6], 1e-9)
 
 
+def test_user_neutral_stance():
+    """The CMU model from its path with a user map and neutral, as a user would."""
+    from humanoid_pose.model import model_path
+
+    h = load_humanoid(
+        model_path("cmu"),
+        keypoint_map=CMU_KEYPOINT_MAP,
+        neutral_joints={"lfemurrz": -0.349, "rfemurrz": 0.349, "lfootrx": -0.34, "rfootrx": -0.34},
+        neutral_root_quat=(0.859, 1.0, 1.0, 0.859),
+    )
+    assert h.name == "humanoid_CMU_V2020"
+    k = h.keypoint_positions(h.neutral_qpos())
+    assert k[kp("head"), 2] > 1.4 and k[kp("left_shoulder"), 1] > 0  # Upright, left on +y.
+    assert_close(k[[12, 13], 1], k[[8, 9], 1], 0.05, "straight legs")
+    with pytest.raises(UnknownNameError, match="neutral_joints"):
+        load_humanoid(model_path("cmu"), keypoint_map=CMU_KEYPOINT_MAP, neutral_joints={"x": 0})
+    with pytest.raises(ValueError, match="quaternion"):
+        load_humanoid(neutral_root_quat=(0, 0, 0, 0))
+
+
 def test_load_is_cached_and_pickles(humanoid):
     assert load_humanoid() is humanoid
     clone = pickle.loads(pickle.dumps(humanoid))
