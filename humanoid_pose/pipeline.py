@@ -676,7 +676,11 @@ def learn_pose(
                 records, _estimator_factory(), db, workers=workers, progress=progress, tag=query
             )
         ids = [r.id for r in records]
+        # Only this estimator's results: the database also keeps other estimators'
+        # (and older versions') answers for the same images.
         detections = db.query(
+            estimator=summary.estimator,
+            version=summary.version,
             source=records[0].source if len({r.source for r in records}) == 1 else None,
             record_ids=ids,
         )

@@ -1,0 +1,299 @@
+"""End to end: learn_pose on the rendered library, the run folder, the command line.
+
+These are the slowest tests of the suite (each run renders and estimates about
+120 images); one pose database is shared by the module so the CLI run of a
+query the API already learned answers from the cache.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from humanoid_pose.catalog import CATALOG, get_posture, posture_keypoints
+from humanoid_pose.lifting import mirror_3d, pa_mpjpe
+from humanoid_pose.model import load_humanoid
+from humanoid_pose.pipeline import LearnedPose, NoPoseFoundError, learn_pose
+
+pytestmark = pytest.mark.slow
+
+N_IMAGES = 120
+# PA-MPJPE of the learned 3D pose against the catalog posture the library drew
+# the strong images from (either mirror image), and what else the run must show.
+# Measured with 120 images: warrior 48 mm (the next posture, t-pose, 122 mm);
+# tree pose 139 mm, about as near as "arms raised" (122 mm): the approximate pose
+# blends views from -45 to +45 deg, where the bent knee points sideways or at the
+# camera, so its per-part medians straighten the leg (with the ground-truth 2D of
+# the same members the lifted pose is 147 mm from tree pose, 145 from arms raised).
+EXPECTED = {
+    "tree pose": {"pa_mpjpe": 0.18, "support": ("both", "left", "right"), "nearest": False},
+    "warrior pose": {"pa_mpjpe": 0.10, "support": ("both",), "nearest": True},
+}
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("cache")
+
+
+@pytest.fixture(scope="module")
+def learned(cache_dir) -> dict[str, LearnedPose]:
+    return {
+        q: learn_pose(q, n_images=N_IMAGES, cache_dir=cache_dir, workers=2, progress=False)
+        for q in ("tree pose", "warrior pose")
+    }
+
+
+def _best_pa_mpjpe(pred: np.ndarray, name: str) -> float:
+    gt = posture_keypoints(get_posture(name))
+    return min(float(pa_mpjpe(pred, gt)), float(pa_mpjpe(pred, mirror_3d(gt))))
+
+
+@pytest.mark.parametrize("query", ["tree pose", "warrior pose"])
+def test_learns_the_catalog_posture_and_holds_it(learned, query):
+    result = learned[query]
+    assert result.converged, result.reason
+    assert result.clustering.silhouette >= 0.8
+    counts = result.counts
+    assert counts["retrieved"] == N_IMAGES
+    assert 0 < counts["final_cluster"] <= counts["plausible"] <= counts["detections"]
+    # The learned 3D skeleton is the queried posture, nearer to it than to any other.
+    expected = EXPECTED[query]
+    err = _best_pa_mpjpe(result.pose_3d.keypoints, query)
+    assert err < expected["pa_mpjpe"], f"PA-MPJPE {err * 1000:.0f} mm"
+    if expected["nearest"]:
+        own = get_posture(query).name
+        others = {n: _best_pa_mpjpe(result.pose_3d.keypoints, n) for n in CATALOG if n != own}
+        assert err < min(others.values()), others
+    assert result.ik.support_mode in expected["support"]
+    # The humanoid holds it in physics, within its joint limits.
+    assert result.balance.upright
+    assert not result.balance.joint_limit_violations
+    humanoid = load_humanoid()
+    for name, value in result.joint_targets.items():
+        lo, hi = humanoid.joint_ranges[humanoid.joint_names.index(name)]
+        assert lo - 1e-6 <= value <= hi + 1e-6, (name, value, lo, hi)
+    # Provenance of every retrieved image, licence included.
+    assert len(result.images) == N_IMAGES
+    assert all(img["licence"] and img["attribution"] for img in result.images)
+    assert sum(img["in_final_cluster"] for img in result.images) >= 1
+
+
+def test_run_folder_round_trip(learned, tmp_path):
+    result = learned["tree pose"]
+    paths = result.save(tmp_path / "tree", video=True)
+    for name in ("pose.json", "pose.npz", "video.mp4", "still.png", "report.html"):
+        assert paths[name].exists() and paths[name].stat().st_size > 0, name
+    from humanoid_pose.render import read_video
+
+    frames, fps = read_video(paths["video.mp4"])
+    assert frames.shape[1:] == (480, 640, 3) and fps == pytest.approx(30.0)
+    assert frames.std() > 5.0
+
+    doc = json.loads(paths["pose.json"].read_text())
+    assert doc["schema_version"] == 1 and doc["upright"] is True
+    assert set(doc["joint_targets"]) == set(result.joint_targets)
+    loaded = LearnedPose.load(tmp_path / "tree")
+    assert loaded.converged and loaded.query == "tree pose"
+    assert loaded.joint_targets == pytest.approx(result.joint_targets, abs=1e-6)
+    np.testing.assert_allclose(loaded.pose_3d.keypoints, result.pose_3d.keypoints, atol=1e-6)
+    assert len(loaded.clustering.levels) == len(result.clustering.levels)
+    # The report rebuilds from the folder alone.
+    (tmp_path / "tree" / "report.html").unlink()
+    assert loaded.write_report(tmp_path / "tree").exists()
+
+
+def test_report_renders_its_images_in_chromium(learned, tmp_path):
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        if os.environ.get("HUMANOID_POSE_REQUIRE_CHROMIUM"):
+            pytest.fail("headless Chromium is required here but not installed")
+        pytest.skip("no headless Chromium")
+    html_path = learned["warrior pose"].save(tmp_path / "warrior", video=False)["report.html"]
+    html = html_path.read_text()
+    n_images = len(re.findall(r"<img ", html))
+    assert n_images >= 6
+    # A copy with a probe that counts images the browser actually decoded.
+    probe = html.replace(
+        "</body>",
+        "<script>window.addEventListener('load',()=>{const im=[...document.images];"
+        "document.body.setAttribute('data-loaded',"
+        "im.filter(i=>i.complete&&i.naturalWidth>0).length+'/'+im.length);});</script></body>",
+    )
+    probe_path = tmp_path / "probe.html"
+    probe_path.write_text(probe)
+    out = subprocess.run(
+        [
+            chromium,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            f"--user-data-dir={tempfile.mkdtemp()}",
+            "--virtual-time-budget=5000",
+            "--dump-dom",
+            probe_path.as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    match = re.search(r'data-loaded="(\d+)/(\d+)"', out.stdout)
+    assert match, out.stderr[-2000:]
+    assert match.group(1) == match.group(2) == str(n_images)
+
+
+def test_sitting_is_reported_honestly(cache_dir):
+    result = learn_pose(
+        "sitting", n_images=N_IMAGES, cache_dir=cache_dir, workers=2, progress=False
+    )
+    assert result.reason
+    assert result.converged == result.clustering.converged
+    if result.converged:
+        assert result.balance is not None and result.pose_3d is not None
+    else:
+        # Nothing downstream pretends: no 3D pose, no targets, no balance verdict.
+        assert result.pose_3d is None and result.joint_targets is None
+        assert result.balance is None
+        assert json.loads(json.dumps(result.to_dict()))["upright"] is None
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="query"):
+        learn_pose("  ")
+    with pytest.raises(ValueError, match="n_images"):
+        learn_pose("tree pose", n_images=0)
+
+
+def test_folder_without_usable_images(tmp_path, cache_dir):
+    (tmp_path / "broken.jpg").write_bytes(b"\xff\xd8\xff\xe0 not really a jpeg")
+    (tmp_path / "notes.txt").write_text("no image here")
+    (tmp_path / "empty.png").write_bytes(b"")
+    with pytest.raises(NoPoseFoundError):
+        learn_pose(
+            "tree pose", source=f"folder:{tmp_path}", cache_dir=cache_dir, workers=0, progress=False
+        )
+
+
+# ------------------------------------------------------------------ the command
+def _cli(*args: str, cache_dir: Path, timeout: float = 600) -> subprocess.CompletedProcess:
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    return subprocess.run(
+        [sys.executable, "-m", "humanoid_pose.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+        cwd=cache_dir,
+    )
+
+
+def test_cli_learn_success(learned, cache_dir, tmp_path):
+    out = tmp_path / "run"
+    proc = _cli(
+        "learn",
+        "tree pose",
+        "--out",
+        str(out),
+        "--images",
+        str(N_IMAGES),
+        "--cache-dir",
+        str(cache_dir),
+        "--no-progress",
+        "--no-video",
+        cache_dir=cache_dir,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "upright" in proc.stdout and "final silhouette" in proc.stdout
+    doc = json.loads((out / "pose.json").read_text())
+    assert doc["converged"] and doc["joint_targets"]
+    # Re-render the saved targets as a still, on the same and on the CMU humanoid.
+    for model in ("humanoid", "cmu"):
+        still = tmp_path / f"{model}.png"
+        proc = _cli(
+            "render",
+            str(out / "pose.json"),
+            "--out",
+            str(still),
+            "--model",
+            model,
+            cache_dir=cache_dir,
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert still.stat().st_size > 1000
+    proc = _cli("report", str(out), cache_dir=cache_dir)
+    assert proc.returncode == 0 and (out / "report.html").exists()
+
+
+def test_cli_catalog_lists_postures(tmp_path):
+    proc = _cli("catalog", cache_dir=tmp_path)
+    assert proc.returncode == 0
+    for name in ("tree pose", "warrior pose", "standing"):
+        assert get_posture(name).name in proc.stdout
+
+
+def test_cli_unknown_keyword(tmp_path):
+    proc = _cli(
+        "learn",
+        "flying carpet pose",
+        "--out",
+        str(tmp_path / "x"),
+        "--cache-dir",
+        str(tmp_path),
+        "--no-progress",
+        cache_dir=tmp_path,
+    )
+    assert proc.returncode in (2, 3)
+    assert "Traceback" not in proc.stderr
+    assert "tree pose" in proc.stderr and "folder:PATH" in proc.stderr  # Lists the choices.
+
+
+def test_cli_folder_with_corrupt_files(tmp_path):
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    (folder / "a.jpg").write_bytes(b"\xff\xd8\xff garbage")
+    (folder / "b.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00" * 10)
+    proc = _cli(
+        "learn",
+        "tree pose",
+        "--source",
+        f"folder:{folder}",
+        "--out",
+        str(tmp_path / "run"),
+        "--cache-dir",
+        str(tmp_path),
+        "--no-progress",
+        "--workers",
+        "0",
+        cache_dir=tmp_path,
+    )
+    assert proc.returncode == 3, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr
+    assert "plausible" in proc.stderr or "no images" in proc.stderr
+
+
+def test_cli_usage_errors(tmp_path):
+    assert _cli("learn", cache_dir=tmp_path).returncode == 2
+    proc = _cli("learn", "tree pose", "--out", str(tmp_path), "--images", "0", cache_dir=tmp_path)
+    assert proc.returncode == 2 and "--images" in proc.stderr
+    proc = _cli(
+        "learn", "tree pose", "--out", str(tmp_path), "--source", "ftp:x", cache_dir=tmp_path
+    )
+    assert proc.returncode == 2 and "library" in proc.stderr
+    proc = _cli(
+        "learn", "tree pose", "--out", str(tmp_path), "--model", "/no/such.xml", cache_dir=tmp_path
+    )
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
