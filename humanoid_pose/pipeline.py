@@ -648,7 +648,7 @@ def learn_pose(
     """
     from humanoid_pose import clustering as clus
     from humanoid_pose import lifting, physics, retarget
-    from humanoid_pose.extraction import extract_poses
+    from humanoid_pose.extraction import ANNOTATION_ESTIMATOR, DETECTIONS_KEY, extract_poses
     from humanoid_pose.model import load_humanoid
     from humanoid_pose.posedb import PoseDatabase
     from humanoid_pose.skeleton import DEFAULT_SIGMA, feature_vector, is_plausible, normalize
@@ -678,9 +678,10 @@ def learn_pose(
         ids = [r.id for r in records]
         # Only this estimator's results: the database also keeps other estimators'
         # (and older versions') answers for the same images.
+        annotated = all(r.metadata.get(DETECTIONS_KEY) is not None for r in records)
         detections = db.query(
-            estimator=summary.estimator,
-            version=summary.version,
+            estimator=ANNOTATION_ESTIMATOR if annotated else summary.estimator,
+            version=None if annotated else summary.version,
             source=records[0].source if len({r.source for r in records}) == 1 else None,
             record_ids=ids,
         )

@@ -297,3 +297,69 @@ def test_cli_usage_errors(tmp_path):
         "learn", "tree pose", "--out", str(tmp_path), "--model", "/no/such.xml", cache_dir=tmp_path
     )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+def test_coco_annotations_skip_estimation(tmp_path, cache_dir):
+    """Annotated skeletons (COCO-17) go straight to clustering: no estimator runs."""
+    from itertools import islice
+
+    from humanoid_pose.skeleton import KEYPOINT_INDEX
+    from humanoid_pose.sources.coco import COCO_KEYPOINTS
+    from humanoid_pose.sources.library import RenderedLibrary
+
+    images, annotations = [], []
+    for i, rec in enumerate(islice(RenderedLibrary(seed=3).search("warrior pose", 80), 80)):
+        truth = rec.metadata["ground_truth"]
+        kp = np.asarray(truth["keypoints_2d"], dtype=float)
+        if truth["group"] == "empty" or not np.isfinite(kp).all():
+            continue
+        head = kp[0]
+        coco = {  # COCO-17 from our 14: the ears at the head keypoint, as a side view has.
+            "nose": head,
+            "left_eye": head,
+            "right_eye": head,
+            "left_ear": head,
+            "right_ear": head,
+        }
+        for name, k in KEYPOINT_INDEX.items():
+            if name not in ("head", "neck"):
+                coco[name] = kp[k]
+        flat = []
+        for name in COCO_KEYPOINTS:
+            flat += [float(coco[name][0]), float(coco[name][1]), 2]
+        images.append({"id": i, "file_name": f"img_{i:03d}.jpg", "width": 640, "height": 480})
+        annotations.append(
+            {
+                "id": i,
+                "image_id": i,
+                "category_id": 1,
+                "iscrowd": 0,
+                "num_keypoints": 17,
+                "keypoints": flat,
+            }
+        )
+    path = tmp_path / "warrior.json"
+    path.write_text(
+        json.dumps(
+            {
+                "images": images,
+                "annotations": annotations,
+                "categories": [{"id": 1, "name": "person"}],
+            }
+        )
+    )
+    result = learn_pose(
+        "warrior pose",
+        source=f"coco:{path}",
+        n_images=80,
+        cache_dir=cache_dir,
+        workers=0,
+        progress=False,
+    )
+    assert result.counts["retrieved"] == len(images)
+    assert result.counts["detections"] == len(images)  # Every annotation, once.
+    assert result.converged, result.reason
+    assert (
+        _best_pa_mpjpe(result.pose_3d.keypoints, "warrior pose")
+        < EXPECTED["warrior pose"]["pa_mpjpe"]
+    )
