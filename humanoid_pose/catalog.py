@@ -38,6 +38,7 @@ __all__ = [
     "posture_keypoints",
     "posture_support",
     "root_quat_from_rpy",
+    "quat_multiply",
 ]
 
 CATALOG_PATH = DATA_DIR / "postures.json"
@@ -177,10 +178,11 @@ def root_quat_from_rpy(rpy: tuple[float, float, float]) -> np.ndarray:
     qx = np.array([np.cos(r), np.sin(r), 0, 0])
     qy = np.array([np.cos(p), 0, np.sin(p), 0])
     qz = np.array([np.cos(y), 0, 0, np.sin(y)])
-    return _qmul(_qmul(qz, qy), qx)
+    return quat_multiply(quat_multiply(qz, qy), qx)
 
 
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a * b`` of two (w, x, y, z) quaternions (MuJoCo's order)."""
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
     return np.array(

@@ -69,6 +69,7 @@ from humanoid_pose import render  # First: it sets MUJOCO_GL before mujoco is im
 import mujoco
 import numpy as np
 
+from humanoid_pose.catalog import quat_multiply
 from humanoid_pose.errors import RenderError, UnknownNameError
 from humanoid_pose.skeleton import KEYPOINT_INDEX, NUM_KEYPOINTS
 from humanoid_pose.sources.base import ImageRecord
@@ -708,18 +709,6 @@ def _yaw_quat(yaw: float) -> np.ndarray:
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
-
 
 def _body_front(keypoints: np.ndarray) -> float:
     """Azimuth [rad] of the body's facing direction in the world xy plane.
@@ -921,7 +910,7 @@ class RenderedLibrary:
             )
             adr = humanoid.root_qpos_adr
             yaw = np.deg2rad(rng.uniform(-15, 15))
-            qpos[adr + 3 : adr + 7] = _qmul(_yaw_quat(yaw), qpos[adr + 3 : adr + 7])
+            qpos[adr + 3 : adr + 7] = quat_multiply(_yaw_quat(yaw), qpos[adr + 3 : adr + 7])
             qpos = humanoid.place_on_floor(qpos, support=posture_support(shown, mirrored=mirrored))
         else:
             lo, hi = humanoid.joint_ranges[:, 0], humanoid.joint_ranges[:, 1]
@@ -931,7 +920,7 @@ class RenderedLibrary:
                 axis = [0.0, 1.0, 0.0] if rng.random() < 0.6 else [1.0, 0.0, 0.0]
                 angle = rng.choice([-1, 1]) * np.pi / 2
                 tilt = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * np.array(axis)])
-                quat = _qmul(quat, tilt)
+                quat = quat_multiply(quat, tilt)
             root[3:] = quat
             qpos = humanoid.qpos_from_joints(
                 dict(zip(humanoid.joint_names, rng.uniform(lo, hi))), root=root
