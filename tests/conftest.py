@@ -34,3 +34,20 @@ def real_people_dir() -> Path:
             pytest.fail(f"No real photographs under {REAL_PEOPLE_DIR}.")
         pytest.skip(f"No real photographs under {REAL_PEOPLE_DIR}.")
     return REAL_PEOPLE_DIR
+
+
+@pytest.fixture(autouse=True)
+def _no_proxies(monkeypatch):
+    # Loopback only: a proxy from the environment must never see the tests' requests.
+    for name in ("HTTP_PROXY", "HTTPS_PROXY", "ALL_PROXY", "http_proxy", "https_proxy"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("NO_PROXY", "127.0.0.1")
+
+
+@pytest.fixture
+def web():
+    """A fake web server on 127.0.0.1 (see tests/fake_web.py)."""
+    from tests.fake_web import FakeWeb
+
+    with FakeWeb() as server:
+        yield server

@@ -31,7 +31,6 @@ from humanoid_pose.sources.http import (
     parse_retry_after,
 )
 from tests.fake_web import (
-    FakeWeb,
     Reply,
     closed_port,
     decoded,
@@ -40,20 +39,6 @@ from tests.fake_web import (
     json_reply,
     make_image,
 )
-
-
-@pytest.fixture(autouse=True)
-def _no_proxies(monkeypatch):
-    # Loopback only: a proxy from the environment must never see these requests.
-    for name in ("HTTP_PROXY", "HTTPS_PROXY", "ALL_PROXY", "http_proxy", "https_proxy"):
-        monkeypatch.delenv(name, raising=False)
-    monkeypatch.setenv("NO_PROXY", "127.0.0.1")
-
-
-@pytest.fixture
-def web():
-    with FakeWeb() as server:
-        yield server
 
 
 def client(tmp_path, **kw) -> HttpClient:

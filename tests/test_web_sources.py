@@ -39,19 +39,6 @@ from tests.fake_web import (
 )
 
 
-@pytest.fixture(autouse=True)
-def _no_proxies(monkeypatch):
-    for name in ("HTTP_PROXY", "HTTPS_PROXY", "ALL_PROXY", "http_proxy", "https_proxy"):
-        monkeypatch.delenv(name, raising=False)
-    monkeypatch.setenv("NO_PROXY", "127.0.0.1")
-
-
-@pytest.fixture
-def web():
-    with FakeWeb() as server:
-        yield server
-
-
 def fast_client(tmp_path, **kw) -> HttpClient:
     kw.setdefault("timeout", (1.0, 1.0))
     kw.setdefault("backoff", 0.01)
