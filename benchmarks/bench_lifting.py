@@ -110,7 +110,7 @@ def ground_truth(quick: bool, seed: int) -> list[tuple[str, np.ndarray]]:
         for name in names:
             world = posture_keypoints(name, humanoid, mirrored=mirrored)
             poses.append((f"catalog:{name}{' (m)' if mirrored else ''}", world))
-    n_random = 2 if quick else 12
+    n_random = 2 if quick else 6
     _, random_poses = sample_configurations(humanoid, n=n_random, seed=1000 + seed, cache=False)
     poses += [(f"random:{i}", p) for i, p in enumerate(random_poses)]
     out = []

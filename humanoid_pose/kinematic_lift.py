@@ -39,7 +39,7 @@ _SCALE_PRIOR = 0.02  # Weight of the log segment-length factors / log(1.15).
 _MAX_LEAN = np.radians(60.0)  # Bound of root roll and pitch [rad].
 _MAX_LOG_SCALE = np.log(1.3)  # Segment lengths may differ from the model's by up to 30 %.
 _MAX_NFEV = 40  # Cap of residual evaluations per least-squares iteration budget (x n params).
-_CORPUS_STARTS = 3  # Restarts from the best-matching corpus configurations.
+_CORPUS_STARTS = 2  # Restarts from the best-matching corpus configurations.
 _TORSO = ("head", "neck", "left_shoulder", "right_shoulder", "left_hip", "right_hip")
 _FLIPS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
     # (pivot keypoint, keypoints reflected, joint-name prefix whose angles are refit)
@@ -86,6 +86,7 @@ def _scale_matrices() -> np.ndarray:
 
 
 _BONE = _scale_matrices()
+
 _PARENT = np.full(len(KEYPOINT_INDEX), -1)
 for _, _pairs in _SEGMENTS:
     for _child, _parent in _pairs:
@@ -423,6 +424,8 @@ def _lift_kinematic(fit: KinematicFit, flips: bool) -> list[LiftCandidate]:
         kp = fit.keypoints(params)[0]
         pose, cam = _recanonicalize(kp, fit.camera(params))
         reproj, prior = fit.split(params)
+        # Normalized reprojection RMS plus prior RMS: measured to rank depth flips
+        # better than the raw objective (benchmarks/bench_lifting.py).
         score = reproj / extent + prior
         out.append(LiftCandidate(pose, cam, score, reproj, flip_signature(pose, cam)))
     return out

@@ -33,6 +33,23 @@ known size or focal length. PMP is solved with weak perspective and, for
 perspective inputs, refined with the exact pinhole model by rescaling each 2D
 point by its current depth (the coefficient step stays linear).
 
+Measured (``benchmarks/bench_lifting.py``, 24 ground-truth poses with other
+people's proportions, perspective phone camera, PA-MPJPE [mm], azimuth bands
+0-30 / 30-60 / 60-90 deg):
+
+    ======  ===============  ===============  ===============
+    noise   flat baseline    pmp              kinematic
+    ======  ===============  ===============  ===============
+    0 %     98 / 122 / 153   159 / 124 / 131  98 / 76 / 83
+    2 %     111 / 132 / 159  163 / 120 / 144  163 / 156 / 143
+    5 %     152 / 157 / 185  187 / 149 / 166  230 / 188 / 193
+    ======  ===============  ===============  ===============
+
+The 40 mm frontal target is not met: frontal views are where depth is least
+observable, and the corpus sampled from the joint ranges is too diffuse a prior
+for PMP. The correct depth flip is usually among the candidates (the best
+candidate of the kinematic fit: 68 / 47 / 55 mm at 0 % noise).
+
 Body frame of every returned 3D pose: origin at the mid-hip point (midpoint of
 the hips), z up, the hip axis (right hip -> left hip) along +y (the body's
 left), x = y cross z forward of the body, in [m]. The metric scale comes from
@@ -105,7 +122,7 @@ _COLLAPSE_RATIO = 1e-3  # Below this ratio of the 2D singular values the pose is
 _FLIP_LEVEL = 0.25  # |depth change| below this fraction of a part's length is "level".
 _CAMERA_ITERATIONS = 200  # Cap of the weak-perspective camera's majorize-minimize loop.
 _WARM_ITERATIONS = 8  # The same loop's cap when it starts from the previous camera.
-_EXEMPLAR_STARTS = 6  # PMP restarts from the best-matching corpus exemplars.
+_EXEMPLAR_STARTS = 4  # PMP restarts from the best-matching corpus exemplars.
 _MAX_ATOMS = 12  # Largest number of dictionary atoms PMP combines.
 _PMP_REL_TOL = 1e-3  # PMP stops when an atom lowers the residual by less than this fraction.
 _PMP_ALTERNATIONS = 3  # Coefficient/camera alternations after each added atom.
@@ -1201,9 +1218,13 @@ def lift(
 ) -> Pose3D:
     """Lift one 2D pose to a 3D skeleton.
 
-    ``method="default"`` runs :data:`DEFAULT_METHOD` (PMP): in
-    ``benchmarks/bench_lifting.py`` it measured the lowest PA-MPJPE of the three
-    methods on frontal views and is fast (see the module docstring).
+    ``method="default"`` runs :data:`DEFAULT_METHOD`, the kinematic fit: in
+    ``benchmarks/bench_lifting.py`` (24 poses x 3 view bands, exact 2D) it had
+    the lowest PA-MPJPE of the two learnt methods in every view band (98 / 76 /
+    83 mm for azimuth 0-30 / 30-60 / 60-90 deg, PMP 159 / 124 / 131 mm), and its
+    output is a configuration the humanoid can actually hold. With 2D noise of
+    2-5 % of the body height both methods lose their edge over the flat baseline
+    (see the module docstring); PMP degrades less.
 
     Args:
         pose_2d: (14, 2) keypoints, image y down, in [px] or normalized box units;
