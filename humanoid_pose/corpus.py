@@ -42,8 +42,9 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-_VERSION = 2  # Bump when the sampling changes, so stale caches are not reused.
+_VERSION = 3  # Bump when the sampling changes, so stale caches are not reused.
 _UNIFORM_FRACTION = 0.35  # Share of samples with independent uniform joints.
+_SYMMETRIC_FRACTION = 0.3  # Share of samples made left-right symmetric.
 _PERTURB_SCALES = (0.08, 0.18, 0.3)  # Std of neutral-stance perturbations, x joint range.
 _ROOT_PITCH = (-10.0, 35.0)  # Range of whole-body forward lean [deg].
 _ROOT_ROLL = 12.0  # Largest sideways lean of the whole body [deg].
@@ -80,7 +81,9 @@ def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
     return copy.deepcopy(model)
 
 
-def _sample_joints(humanoid: Humanoid, count: int, rng: np.random.Generator) -> np.ndarray:
+def _sample_joints(
+    humanoid: Humanoid, count: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = humanoid.joint_ranges[:, 0], humanoid.joint_ranges[:, 1]
     neutral = humanoid.joint_vector(humanoid.neutral_qpos())
     n_uniform = int(round(_UNIFORM_FRACTION * count))
@@ -91,7 +94,27 @@ def _sample_joints(humanoid: Humanoid, count: int, rng: np.random.Generator) -> 
     # single limbs reach the extremes of their ranges while the rest stays natural.
     mask = rng.random(perturbed.shape) < 0.15
     perturbed = np.where(mask, rng.uniform(lo, hi, size=perturbed.shape), perturbed)
-    return np.clip(np.concatenate([uniform, perturbed]), lo, hi)
+    samples = np.clip(np.concatenate([uniform, perturbed]), lo, hi)
+    # Many postures are left-right symmetric (standing, squats, arms raised): make a
+    # share of the samples so, copying each left joint onto its right twin (joint
+    # axes of a left/right pair are mirrored, as in models/humanoid.xml) and keeping
+    # the midline's roll and yaw joints neutral.
+    names = humanoid.joint_names
+    index = {n: i for i, n in enumerate(names)}
+    pairs = [
+        (i, index["right_" + n[5:]])
+        for i, n in enumerate(names)
+        if n.startswith("left_") and "right_" + n[5:] in index
+    ]
+    paired = {j for pair in pairs for j in pair}
+    midline = [i for i in range(len(names)) if i not in paired]
+    sym = rng.random(len(samples)) < _SYMMETRIC_FRACTION
+    for left, right in pairs:
+        samples[sym, right] = samples[sym, left]
+    for i in midline:
+        if not names[i].endswith("_y"):  # Pitch joints (bending forward) stay.
+            samples[np.ix_(sym, [i])] = neutral[i]
+    return samples, sym
 
 
 def _cache_key(h: Humanoid, n: int, seed: int) -> str:
@@ -148,9 +171,9 @@ def sample_configurations(
     kept: list[np.ndarray] = []
     kept_q: list[np.ndarray] = []
     for _ in range(_MAX_DRAWS):
-        joints = _sample_joints(h, n, rng)
+        joints, symmetric = _sample_joints(h, n, rng)
         pitch = rng.uniform(*_ROOT_PITCH, size=n)
-        roll = rng.uniform(-_ROOT_ROLL, _ROOT_ROLL, size=n)
+        roll = np.where(symmetric, 0.0, rng.uniform(-_ROOT_ROLL, _ROOT_ROLL, size=n))
         quats = Rotation.from_euler("xy", np.column_stack([roll, pitch]), degrees=True).as_quat(
             scalar_first=True
         )
