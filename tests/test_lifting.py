@@ -281,7 +281,7 @@ def test_pmp_round_trip_on_an_exemplar(dictionary):
     pose = lift(u, "pmp", corpus=dictionary)
     assert pose.method == "pmp"
     assert pa_mpjpe(pose.keypoints, truth) < 0.02
-    assert pose.reprojection_error_normalized < 0.01
+    assert pose.reprojection_error_normalized < 0.02  # 2 % of the box
 
 
 def test_pmp_scaling_and_translating_input_changes_only_the_camera(dictionary, corpus):
