@@ -1,14 +1,17 @@
 """Kinematic lifting: fit the humanoid's joint angles and a camera to a 2D pose.
 
 The unknowns are the actuated joint angles (bounded by the joint ranges), the
-whole-body lean (root roll and pitch; yaw is the camera's) and the camera
-extrinsics. Bounded least squares (``scipy.optimize.least_squares``, trust
-region reflective) minimises the reprojection residual of the keypoint sites
-plus a prior: joint angles near the neutral stance, a small lean, and the
-centre of mass above the feet (a balanced pose). Because a limb seen in 2D may
-point towards or away from the camera, the fit is restarted with each limb of
-the first solution reflected in depth about its root joint, and the minima are
-ranked by their objective.
+whole-body lean (root roll and pitch; yaw is the camera's), eight segment-length
+factors (left and right alike, within 30 % of the model's: the person is not
+the humanoid) and the camera extrinsics. Bounded least squares
+(``scipy.optimize.least_squares``, trust region reflective, finite-difference
+Jacobian) minimises the reprojection residual of the keypoint sites plus a
+prior: joint angles near the neutral stance, a small lean, proportions near the
+model's, and the centre of mass above the feet (a balanced pose). The fit
+starts from the neutral stance and from the corpus configurations whose best
+view matches the 2D pose; because a limb seen in 2D may point towards or away
+from the camera, it is restarted with each limb of the best solution reflected
+in depth about its root joint, and the minima are ranked.
 
 Use it through :func:`humanoid_pose.lifting.lift` with ``method="kinematic"``.
 """

@@ -34,21 +34,22 @@ perspective inputs, refined with the exact pinhole model by rescaling each 2D
 point by its current depth (the coefficient step stays linear).
 
 Measured (``benchmarks/bench_lifting.py``, 24 ground-truth poses with other
-people's proportions, perspective phone camera, PA-MPJPE [mm], azimuth bands
-0-30 / 30-60 / 60-90 deg):
+people's proportions, perspective phone camera, PA-MPJPE [mm] for azimuth
+bands 0-30 / 30-60 / 60-90 deg):
 
     ======  ===============  ===============  ===============
     noise   flat baseline    pmp              kinematic
     ======  ===============  ===============  ===============
-    0 %     98 / 122 / 153   159 / 124 / 131  98 / 76 / 83
-    2 %     111 / 132 / 159  163 / 120 / 144  163 / 156 / 143
-    5 %     152 / 157 / 185  187 / 149 / 166  230 / 188 / 193
+    0 %     94 / 115 / 147   132 / 104 / 86   80 / 70 / 56
+    2 %     108 / 126 / 154  139 / 114 / 136  138 / 143 / 121
+    5 %     148 / 151 / 180  187 / 144 / 142  214 / 182 / 192
     ======  ===============  ===============  ===============
 
-The 40 mm frontal target is not met: frontal views are where depth is least
-observable, and the corpus sampled from the joint ranges is too diffuse a prior
-for PMP. The correct depth flip is usually among the candidates (the best
-candidate of the kinematic fit: 68 / 47 / 55 mm at 0 % noise).
+The 40 mm frontal target is not met (80 mm; median 56 mm): frontal views are
+where depth is least observable. The right depth flip is often among the
+candidates (best listed candidate of the kinematic fit: 54 / 43 / 47 mm at 0 %
+noise). With noisy 2D both learnt methods turn 2D errors into depth and lose
+to the flat baseline in frontal views.
 
 Body frame of every returned 3D pose: origin at the mid-hip point (midpoint of
 the hips), z up, the hip axis (right hip -> left hip) along +y (the body's
@@ -1220,11 +1221,11 @@ def lift(
 
     ``method="default"`` runs :data:`DEFAULT_METHOD`, the kinematic fit: in
     ``benchmarks/bench_lifting.py`` (24 poses x 3 view bands, exact 2D) it had
-    the lowest PA-MPJPE of the two learnt methods in every view band (98 / 76 /
-    83 mm for azimuth 0-30 / 30-60 / 60-90 deg, PMP 159 / 124 / 131 mm), and its
-    output is a configuration the humanoid can actually hold. With 2D noise of
-    2-5 % of the body height both methods lose their edge over the flat baseline
-    (see the module docstring); PMP degrades less.
+    the lowest PA-MPJPE in every view band (80 / 70 / 56 mm for azimuth 0-30 /
+    30-60 / 60-90 deg; PMP 132 / 104 / 86 mm; flat baseline 94 / 115 / 147 mm),
+    and its output is a configuration the humanoid can hold. The approximate
+    pose of a cluster is an average, so its noise is low; with noisy 2D
+    (2-5 % of the body height) PMP degrades less (see the module docstring).
 
     Args:
         pose_2d: (14, 2) keypoints, image y down, in [px] or normalized box units;
