@@ -197,6 +197,29 @@ class KinematicFit:
         self.base = neutral.copy()
         self.base[humanoid.root_qpos_adr : humanoid.root_qpos_adr + 3] = 0.0
         self.q0 = np.clip(humanoid.joint_vector(neutral), lo, hi)
+        # Left/right mirror of a joint vector: twins swap, midline roll and yaw
+        # joints change sign (the axes of models/humanoid.xml's twins are mirrored).
+        names = humanoid.joint_names
+        index = {n: i for i, n in enumerate(names)}
+        self._mirror_perm = np.array(
+            [
+                index.get(
+                    "right_" + n[5:]
+                    if n.startswith("left_")
+                    else "left_" + n[6:]
+                    if n.startswith("right_")
+                    else n,
+                    i,
+                )
+                for i, n in enumerate(names)
+            ]
+        )
+        self._mirror_sign = np.array(
+            [
+                -1.0 if not n.startswith(("left_", "right_")) and n.endswith(("_x", "_z")) else 1.0
+                for n in names
+            ]
+        )
         self.q_width = np.full(nj, _JOINT_SIGMA)
         self.height = float(np.ptp(humanoid.keypoint_positions(neutral)[:, 2]))
         ns = len(_SEGMENTS)
@@ -297,19 +320,23 @@ class KinematicFit:
         matches give joint angles and lean, with the camera refit to them.
         """
         from humanoid_pose.corpus import sample_configurations
-        from humanoid_pose.lifting import _batched_weak_cost, fit_camera
+        from humanoid_pose.lifting import _batched_weak_cost, fit_camera, mirror_3d
 
         qpos, poses = sample_configurations(self.h)
+        joints = np.clip(qpos[:, self.h.qpos_adr], self.q_lo, self.q_hi)
+        quats = qpos[:, self.h.root_qpos_adr + 3 : self.h.root_qpos_adr + 7]
+        leans = Rotation.from_quat(quats, scalar_first=True).as_euler("xyz")[:, :2]
+        # The corpus and its mirror image, so mirrored inputs find mirrored starts.
+        joints = np.concatenate([joints, joints[:, self._mirror_perm] * self._mirror_sign])
+        leans = np.concatenate([leans, leans * [-1.0, 1.0]])
+        poses = np.concatenate([poses, mirror_3d(poses)])
         resid = _batched_weak_cost(poses[:, self.vis], self.u[self.vis])
-        order = np.argsort(resid)[:count]
+        order = np.argsort(resid, kind="stable")[:count]
         starts = []
         for m in order:
-            lean = Rotation.from_quat(
-                qpos[m, self.h.root_qpos_adr + 3 : self.h.root_qpos_adr + 7], scalar_first=True
-            ).as_euler("xyz")
             p = params.copy()
-            p[self.s_q] = np.clip(qpos[m, self.h.qpos_adr], self.q_lo, self.q_hi)
-            p[self.s_lean] = np.clip(lean[:2], -_MAX_LEAN, _MAX_LEAN)
+            p[self.s_q] = np.clip(joints[m], self.q_lo, self.q_hi)
+            p[self.s_lean] = np.clip(leans[m], -_MAX_LEAN, _MAX_LEAN)
             kp = self.keypoints(p)[0]
             cam = fit_camera(
                 kp[self.vis],

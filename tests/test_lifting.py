@@ -342,6 +342,15 @@ def test_kinematic_depth_flip_list_contains_the_truth(humanoid):
     assert 1 in arm and -1 in arm, "both depth hypotheses of the arm are listed"
 
 
+def test_kinematic_mirrored_input_gives_mirrored_pose(humanoid):
+    truth = _model_pose(humanoid, {"left_hip_y": 0.9, "left_knee": 1.2, "right_shoulder_x": 1.2})
+    u = _camera(25.0, 10.0).project(truth)
+    a = lift(u, "kinematic")
+    b = lift(mirror(u), "kinematic")
+    assert_close(b.keypoints, mirror_3d(a.keypoints), 1e-3, "mirrored 3D pose [m]")
+    assert pa_mpjpe(a.keypoints, truth) < 0.05
+
+
 def test_kinematic_scale_invariance(humanoid):
     truth = _model_pose(humanoid, {"left_hip_y": 0.9, "left_knee": 1.2})
     u = _camera(30.0, 10.0).project(truth)
