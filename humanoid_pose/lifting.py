@@ -40,16 +40,17 @@ bands 0-30 / 30-60 / 60-90 deg):
     ======  ===============  ===============  ===============
     noise   flat baseline    pmp              kinematic
     ======  ===============  ===============  ===============
-    0 %     94 / 115 / 147   132 / 104 / 86   80 / 70 / 56
-    2 %     108 / 126 / 154  139 / 114 / 136  138 / 143 / 121
-    5 %     148 / 151 / 180  187 / 144 / 142  214 / 182 / 192
+    0 %     94 / 115 / 147   132 / 104 / 86   92 / 55 / 55
+    2 %     108 / 126 / 154  139 / 114 / 136  133 / 137 / 114
+    5 %     148 / 151 / 180  187 / 144 / 142  217 / 183 / 195
     ======  ===============  ===============  ===============
 
-The 40 mm frontal target is not met (80 mm; median 56 mm): frontal views are
-where depth is least observable. The right depth flip is often among the
-candidates (best listed candidate of the kinematic fit: 54 / 43 / 47 mm at 0 %
-noise). With noisy 2D both learnt methods turn 2D errors into depth and lose
-to the flat baseline in frontal views.
+The 40 mm frontal target is not met (92 mm, no better than the flat baseline
+there): frontal views are where depth is least observable. The right depth
+flip is often among the candidates (best listed candidate of the kinematic
+fit: 51 / 33 / 39 mm at 0 % noise), but the prior does not rank it first.
+With noisy 2D both learnt methods turn 2D errors into depth and lose to the
+flat baseline in frontal views.
 
 Body frame of every returned 3D pose: origin at the mid-hip point (midpoint of
 the hips), z up, the hip axis (right hip -> left hip) along +y (the body's
@@ -1221,7 +1222,7 @@ def lift(
 
     ``method="default"`` runs :data:`DEFAULT_METHOD`, the kinematic fit: in
     ``benchmarks/bench_lifting.py`` (24 poses x 3 view bands, exact 2D) it had
-    the lowest PA-MPJPE in every view band (80 / 70 / 56 mm for azimuth 0-30 /
+    the lowest PA-MPJPE in every view band (92 / 55 / 55 mm for azimuth 0-30 /
     30-60 / 60-90 deg; PMP 132 / 104 / 86 mm; flat baseline 94 / 115 / 147 mm),
     and its output is a configuration the humanoid can hold. The approximate
     pose of a cluster is an average, so its noise is low; with noisy 2D
