@@ -13,7 +13,8 @@ Reported per method, view band and noise: PA-MPJPE and scale+translation MPJPE
 [mm] (body frame, z up), the oracle PA-MPJPE of the best listed candidate, how
 often a limb's chosen depth direction is the wrong one (over parts that are not
 level in the truth), and the time per lift. ``flat`` is the baseline with every
-keypoint at depth 0.
+keypoint at depth 0; ``kinematic+noise`` is the kinematic fit told the noise
+level (``lift(..., noise=...)``), the others are not.
 
 Run:  python benchmarks/bench_lifting.py [--quick] [--seed N]
 """
@@ -40,7 +41,7 @@ IMAGE_SIZE = (1920, 1080)
 FOCAL = lifting.TYPICAL_FOCAL_RATIO * max(IMAGE_SIZE)
 BANDS = ((0.0, 30.0), (30.0, 60.0), (60.0, 90.0))
 NOISES = (0.0, 0.02, 0.05)
-METHODS = ("flat", "pmp", "kinematic")
+METHODS = ("flat", "pmp", "kinematic", "kinematic+noise")
 # Kinematic tree of the keypoints for proportion changes: child -> parent.
 _TREE = {
     "left_hip": None,
@@ -120,10 +121,15 @@ def ground_truth(quick: bool, seed: int) -> list[tuple[str, np.ndarray]]:
     return out
 
 
-def run_method(method: str, u: np.ndarray) -> tuple[np.ndarray, lifting.Pose3D | None]:
+def run_method(
+    method: str, u: np.ndarray, noise: float
+) -> tuple[np.ndarray, lifting.Pose3D | None]:
     if method == "flat":
         return lifting.flat_lift(u), None
-    pose = lifting.lift(u, method, image_size=IMAGE_SIZE)
+    if method == "kinematic+noise":  # The noise level is told to the lifter.
+        pose = lifting.lift(u, "kinematic", image_size=IMAGE_SIZE, noise=noise)
+    else:
+        pose = lifting.lift(u, method, image_size=IMAGE_SIZE)
     return pose.keypoints, pose
 
 
@@ -160,7 +166,7 @@ def main() -> None:
                 for method in methods:
                     t = time.perf_counter()
                     try:
-                        pred, pose = run_method(method, u)
+                        pred, pose = run_method(method, u, noise)
                     except Exception as exc:  # noqa: BLE001 - a failed lift is a result too
                         print(f"  {method} failed on {name}: {exc}")
                         continue
@@ -184,7 +190,7 @@ def main() -> None:
         f"levels; image {IMAGE_SIZE[0]}x{IMAGE_SIZE[1]} px, f = {FOCAL:.0f} px"
     )
     header = (
-        f"{'method':<10} {'azimuth':>8} {'noise':>6} {'PA-MPJPE':>9} {'(median)':>9} "
+        f"{'method':<16} {'azimuth':>8} {'noise':>6} {'PA-MPJPE':>9} {'(median)':>9} "
         f"{'ST-MPJPE':>9} {'oracle':>7} {'flip err':>9} {'cands':>6} {'s/lift':>7}"
     )
     print(header)
@@ -207,7 +213,7 @@ def main() -> None:
                 if flat and method != "flat":
                     gain = f"  x{np.mean([r['pa'] for r in flat]) / pa.mean():.2f} vs flat"
                 print(
-                    f"{method:<10} {f'{band[0]:.0f}-{band[1]:.0f}':>8} {noise:>6.0%} "
+                    f"{method:<16} {f'{band[0]:.0f}-{band[1]:.0f}':>8} {noise:>6.0%} "
                     f"{pa.mean():9.1f} {np.median(pa):9.1f} {st.mean():9.1f} "
                     f"{(np.mean(oracle) if oracle else np.nan):7.1f} {flip} "
                     f"{cands:6.1f} {np.mean([r['time'] for r in rows]):7.2f}{gain}"
@@ -219,7 +225,7 @@ def main() -> None:
             rows = [r for r in stats.get((method, 0, 0.0), []) if r["kind"] == kind]
             if rows:
                 pa = np.mean([r["pa"] for r in rows])
-                print(f"frontal, no noise, {kind:<8} {method:<10} PA-MPJPE {pa:6.1f} mm")
+                print(f"frontal, no noise, {kind:<8} {method:<16} PA-MPJPE {pa:6.1f} mm")
 
 
 if __name__ == "__main__":

@@ -42,6 +42,7 @@ _SCALE_PRIOR = 0.02  # Weight of the log segment-length factors / log(1.15).
 _MAX_LEAN = np.radians(60.0)  # Bound of root roll and pitch [rad].
 _MAX_LOG_SCALE = np.log(1.3)  # Segment lengths may differ from the model's by up to 30 %.
 _MAX_NFEV = 40  # Cap of residual evaluations per least-squares iteration budget (x n params).
+_VIEW_PLANE_PER_NOISE = 2.0  # View-plane prior weight per unit of relative 2D noise.
 _CORPUS_STARTS = 2  # Restarts from the best-matching corpus configurations.
 _TORSO = ("head", "neck", "left_shoulder", "right_shoulder", "left_hip", "right_hip")
 _FLIPS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
@@ -89,6 +90,10 @@ def _scale_matrices() -> np.ndarray:
 
 
 _BONE = _scale_matrices()
+_LIMB_BONES = np.zeros((8, len(KEYPOINT_INDEX)))  # The 8 arm and leg bones.
+for _i, (_c, _p) in enumerate((c, p) for g in _SEGMENTS[4:] for c, p in g[1]):
+    _LIMB_BONES[_i, KEYPOINT_INDEX[_c]] = 1.0
+    _LIMB_BONES[_i, KEYPOINT_INDEX[_p]] = -1.0
 
 _PARENT = np.full(len(KEYPOINT_INDEX), -1)
 for _, _pairs in _SEGMENTS:
@@ -171,8 +176,11 @@ class KinematicFit:
         focal_length: float | None,
         principal_point: np.ndarray,
         extent: float,
+        noise: float = 0.0,
     ) -> None:
         from humanoid_pose.lifting import _NOMINAL_DEPTH
+
+        self.view_plane_weight = _VIEW_PLANE_PER_NOISE * noise
 
         self.h = humanoid
         self._data = mujoco.MjData(humanoid.model)
@@ -281,7 +289,15 @@ class KinematicFit:
         weights = np.exp(-(ankles[:, 2] - ankles[:, 2].min()) / 0.05)
         support = weights @ ankles[:, :2] / weights.sum()
         balance = _BALANCE_PRIOR * (com[:2] - support) / self.height
-        return np.concatenate([reproj.ravel(), prior_q, lean, scale, balance])
+        parts = [reproj.ravel(), prior_q, lean, scale, balance]
+        if self.view_plane_weight > 0:
+            # Noisy 2D: a limb's depth comes from its foreshortening, which is
+            # ill-conditioned near the image plane, so noise would turn into depth.
+            rot = _rotvec_matrix(params[self.s_cam][:3])
+            dz = _LIMB_BONES @ (kp @ rot[2])
+            length = np.linalg.norm(_LIMB_BONES @ kp, axis=1)
+            parts.append(self.view_plane_weight * dz / np.maximum(length, 1e-6))
+        return np.concatenate(parts)
 
     def split(self, params: np.ndarray) -> tuple[float, float]:
         """(reprojection RMS [input units], prior RMS) of a solution."""
@@ -409,6 +425,7 @@ def lift_kinematic(
     principal_point: np.ndarray,
     extent: float,
     flips: bool = True,
+    noise: float = 0.0,
 ) -> list[LiftCandidate]:
     """Kinematic fit with depth-flip restarts; returns unranked candidates.
 
@@ -421,6 +438,8 @@ def lift_kinematic(
         principal_point: (2,) [input units].
         extent: Longest side of the 2D pose's bounding box [input units].
         flips: Restart from every limb's depth flip.
+        noise: Expected 2D noise (std per coordinate) over the body's 2D height;
+            above 0 a prior keeps limbs near the image plane, in proportion.
 
     Returns:
         The local minima as :class:`~humanoid_pose.lifting.LiftCandidate` (score:
@@ -432,7 +451,7 @@ def lift_kinematic(
     # The solver's many tiny SVDs run 2-5x slower when BLAS spreads them over threads.
     with threadpool_limits(limits=1, user_api="blas"):
         return _lift_kinematic(
-            KinematicFit(h, pose_2d, visible, model, focal_length, principal_point, extent),
+            KinematicFit(h, pose_2d, visible, model, focal_length, principal_point, extent, noise),
             flips,
         )
 

@@ -1217,6 +1217,7 @@ def lift(
     world_keypoints: npt.ArrayLike | None = None,
     world_up: npt.ArrayLike = (0.0, 0.0, 1.0),
     humanoid: Humanoid | None = None,
+    noise: float = 0.0,
 ) -> Pose3D:
     """Lift one 2D pose to a 3D skeleton.
 
@@ -1249,6 +1250,10 @@ def lift(
             viewer-aligned frame of :mod:`humanoid_pose.estimation` (default),
             (0, -1, 0) for raw BlazePose world landmarks (y down).
         humanoid: The model for ``"kinematic"``; default our humanoid.
+        noise: Expected 2D noise of ``pose_2d`` (std per coordinate) as a fraction
+            of the body's 2D height, e.g. the spread of a cluster's members; the
+            kinematic fit then keeps limbs near the image plane in proportion, so
+            that noise does not turn into depth. 0 (default): exact 2D.
 
     Returns:
         The :class:`Pose3D`, with the competing depth-flip solutions.
@@ -1258,6 +1263,8 @@ def lift(
             keypoints than the method needs, a collapsed pose.
         UnknownNameError: An unknown method or camera model.
     """
+    if not (np.isfinite(noise) and 0.0 <= noise < 1.0):
+        raise ValueError(f"noise must be a fraction of the body height in [0, 1). Got {noise!r}.")
     name = DEFAULT_METHOD if method == "default" else method
     if name not in METHODS:
         raise UnknownNameError("lifting method", method, METHODS + ("default",))
@@ -1301,7 +1308,11 @@ def lift(
     else:
         from humanoid_pose.kinematic_lift import lift_kinematic
 
-        cands = _rank(lift_kinematic(u, visible, humanoid, camera, focal_length, pp, extent))
+        cands = _rank(
+            lift_kinematic(
+                u, visible, humanoid, camera, focal_length, pp, extent, noise=float(noise)
+            )
+        )
     best = cands[0]
     return Pose3D(
         keypoints=best.keypoints,

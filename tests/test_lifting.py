@@ -351,6 +351,24 @@ def test_kinematic_mirrored_input_gives_mirrored_pose(humanoid):
     assert pa_mpjpe(a.keypoints, truth) < 0.05
 
 
+def test_kinematic_noise_keeps_limbs_near_the_image_plane(humanoid, rng):
+    truth = _model_pose(humanoid, {"left_shoulder_x": 1.5, "right_shoulder_x": 1.5})  # T-pose
+    clean = _camera(0.0, 0.0).project(truth)
+    noisy = clean + rng.normal(scale=0.05 * np.ptp(clean[:, 1]), size=clean.shape)
+
+    def limb_depth(pose):
+        depth = pose.camera.to_camera(pose.keypoints)[:, 2]
+        limbs = [kp(n) for n in ("left_elbow", "left_wrist", "right_elbow", "right_wrist")]
+        return np.abs(depth[limbs] - depth[kp("neck")]).mean()
+
+    told = lift(noisy, "kinematic", noise=0.05)
+    blind = lift(noisy, "kinematic")
+    assert limb_depth(told) < limb_depth(blind)
+    assert pa_mpjpe(told.keypoints, truth) < pa_mpjpe(blind.keypoints, truth)
+    with pytest.raises(ValueError, match="noise"):
+        lift(noisy, "kinematic", noise=-0.1)
+
+
 def test_kinematic_scale_invariance(humanoid):
     truth = _model_pose(humanoid, {"left_hip_y": 0.9, "left_knee": 1.2})
     u = _camera(30.0, 10.0).project(truth)
