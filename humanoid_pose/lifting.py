@@ -35,22 +35,23 @@ point by its current depth (the coefficient step stays linear).
 
 Measured (``benchmarks/bench_lifting.py``, 24 ground-truth poses with other
 people's proportions, perspective phone camera, PA-MPJPE [mm] for azimuth
-bands 0-30 / 30-60 / 60-90 deg):
+bands 0-30 / 30-60 / 60-90 deg; "told" = kinematic with ``noise=`` set to the
+true noise level):
 
-    ======  ===============  ===============  ===============
-    noise   flat baseline    pmp              kinematic
-    ======  ===============  ===============  ===============
-    0 %     94 / 115 / 147   132 / 104 / 86   92 / 55 / 55
-    2 %     108 / 126 / 154  139 / 114 / 136  133 / 137 / 114
-    5 %     148 / 151 / 180  187 / 144 / 142  217 / 183 / 195
-    ======  ===============  ===============  ===============
+    ======  ===============  ===============  ===============  ===============
+    noise   flat baseline    pmp              kinematic        kinematic, told
+    ======  ===============  ===============  ===============  ===============
+    0 %     94 / 115 / 147   132 / 104 / 86   92 / 55 / 55     92 / 55 / 55
+    2 %     108 / 126 / 154  139 / 114 / 136  133 / 137 / 114  81 / 88 / 73
+    5 %     148 / 151 / 180  187 / 144 / 142  217 / 183 / 195  144 / 120 / 141
+    ======  ===============  ===============  ===============  ===============
 
 The 40 mm frontal target is not met (92 mm, no better than the flat baseline
 there): frontal views are where depth is least observable. The right depth
 flip is often among the candidates (best listed candidate of the kinematic
 fit: 51 / 33 / 39 mm at 0 % noise), but the prior does not rank it first.
-With noisy 2D both learnt methods turn 2D errors into depth and lose to the
-flat baseline in frontal views.
+Noisy 2D turns into depth unless the lifter is told the noise level
+(``noise=``), which enables a prior keeping limbs near the image plane.
 
 Body frame of every returned 3D pose: origin at the mid-hip point (midpoint of
 the hips), z up, the hip axis (right hip -> left hip) along +y (the body's
@@ -1225,9 +1226,9 @@ def lift(
     ``benchmarks/bench_lifting.py`` (24 poses x 3 view bands, exact 2D) it had
     the lowest PA-MPJPE in every view band (92 / 55 / 55 mm for azimuth 0-30 /
     30-60 / 60-90 deg; PMP 132 / 104 / 86 mm; flat baseline 94 / 115 / 147 mm),
-    and its output is a configuration the humanoid can hold. The approximate
-    pose of a cluster is an average, so its noise is low; with noisy 2D
-    (2-5 % of the body height) PMP degrades less (see the module docstring).
+    and its output is a configuration the humanoid can hold. Given ``noise``,
+    it also beats the flat baseline on noisy 2D (2 %: 81 / 88 / 73 mm against
+    108 / 126 / 154 mm), which PMP does not in frontal views.
 
     Args:
         pose_2d: (14, 2) keypoints, image y down, in [px] or normalized box units;
