@@ -49,6 +49,11 @@ _MIN_KEYPOINT_CONFIDENCE = 0.1  # BlazePose visibility below which a keypoint is
 # Silhouette distance of learn_pose: squared Euclidean reproduces the paper's
 # convergence at 0.8 (see humanoid_pose.clustering's module docstring).
 _SILHOUETTE_METRIC = "sqeuclidean"
+# Expected 2D error of the approximate pose, as a fraction of the body height, told
+# to the lifting: BlazePose error plus the blend of views makes it noisy, and a fit
+# told 0 turns that noise into depth. On the rendered library (800 images) 0.02 gave
+# PA-MPJPE warrior 84 -> 33 mm, standing 96 -> 24 mm, tree 159 -> 135 mm.
+_LIFT_NOISE = 0.02
 
 
 class NoPoseFoundError(HumanoidPoseError):
@@ -604,6 +609,7 @@ def learn_pose(
     balance_duration: float = 5.0,
     silhouette_metric: str = _SILHOUETTE_METRIC,
     mirror_invariant: bool = True,
+    lift_noise: float = _LIFT_NOISE,
 ) -> LearnedPose:
     """Learn the pose a keyword names, end to end.
 
@@ -629,6 +635,8 @@ def learn_pose(
         sigma: Plausibility threshold in normalized box units (default
             :data:`~humanoid_pose.skeleton.DEFAULT_SIGMA`).
         lift_method: Lifting method (see :func:`humanoid_pose.lifting.lift`).
+        lift_noise: Expected 2D error of the approximate pose as a fraction of the
+            body height, passed to :func:`~humanoid_pose.lifting.lift` as ``noise``.
         balance_duration: Simulated time of the balance check in [s].
         silhouette_metric: ``"sqeuclidean"`` (default) or ``"euclidean"`` (equation 3
             read literally); see :mod:`humanoid_pose.clustering` for why.
@@ -767,7 +775,11 @@ def learn_pose(
         world = detections.world_keypoints[plausible][clustering.indices]
         world = world if np.isfinite(world).all(axis=(1, 2)).any() else None
         pose_3d = lifting.lift(
-            pose_2d.keypoints, method=lift_method, world_keypoints=world, humanoid=humanoid
+            pose_2d.keypoints,
+            method=lift_method,
+            world_keypoints=world,
+            humanoid=humanoid,
+            noise=lift_noise,
         )
     with _timed(timings, "ik"):
         ik = retarget.solve_ik(pose_3d.keypoints, humanoid)

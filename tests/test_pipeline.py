@@ -29,14 +29,14 @@ pytestmark = pytest.mark.slow
 N_IMAGES = 120
 # PA-MPJPE of the learned 3D pose against the catalog posture the library drew
 # the strong images from (either mirror image), and what else the run must show.
-# Measured with 120 images: warrior 48 mm (the next posture, t-pose, 122 mm);
-# tree pose 139 mm, about as near as "arms raised" (122 mm): the approximate pose
+# Measured with 120 images: warrior 38 mm (the next posture, t-pose, 115 mm);
+# tree pose 129 mm, no nearer than "arms raised" (113 mm): the approximate pose
 # blends views from -45 to +45 deg, where the bent knee points sideways or at the
 # camera, so its per-part medians straighten the leg (with the ground-truth 2D of
-# the same members the lifted pose is 147 mm from tree pose, 145 from arms raised).
+# the same members the lifted pose is as near arms raised as tree pose too).
 EXPECTED = {
-    "tree pose": {"pa_mpjpe": 0.18, "support": ("both", "left", "right"), "nearest": False},
-    "warrior pose": {"pa_mpjpe": 0.10, "support": ("both",), "nearest": True},
+    "tree pose": {"pa_mpjpe": 0.16, "support": ("both", "left", "right"), "nearest": False},
+    "warrior pose": {"pa_mpjpe": 0.06, "support": ("both",), "nearest": True},
 }
 
 
