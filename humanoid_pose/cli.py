@@ -11,6 +11,7 @@ import argparse
 import logging
 import os
 import sys
+import traceback
 from pathlib import Path
 
 from humanoid_pose import __version__
@@ -171,6 +172,15 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("humanoid-pose: interrupted; estimated poses are kept in the cache.", file=sys.stderr)
         return 130
+    except Exception as exc:  # A bug or a crashed worker: one sentence, the trace on -v.
+        if args.verbose:
+            traceback.print_exc()
+        print(
+            f"humanoid-pose: failed: {type(exc).__name__}: {exc} (estimated poses are kept in "
+            "the cache; run with -v for the traceback)",
+            file=sys.stderr,
+        )
+        return EXIT_FAILURE
 
 
 if __name__ == "__main__":

@@ -363,3 +363,16 @@ def test_coco_annotations_skip_estimation(tmp_path, cache_dir):
         _best_pa_mpjpe(result.pose_3d.keypoints, "warrior pose")
         < EXPECTED["warrior pose"]["pa_mpjpe"]
     )
+
+
+def test_cli_unexpected_failure_is_one_sentence(tmp_path):
+    # A run folder whose pose.json is not JSON: an unexpected error, reported in one
+    # sentence with exit code 1 (the traceback only with -v).
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "pose.json").write_text("{ not json")
+    proc = _cli("report", str(run), cache_dir=tmp_path)
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr and "failed" in proc.stderr
+    proc = _cli("-v", "report", str(run), cache_dir=tmp_path)
+    assert proc.returncode == 1 and "Traceback" in proc.stderr
