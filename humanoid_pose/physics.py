@@ -33,9 +33,11 @@ import numpy.typing as npt
 from scipy.optimize import nnls
 from scipy.spatial import ConvexHull, QhullError
 
+from humanoid_pose._json import finite_or_none as _finite_or_none
+from humanoid_pose._json import jsonable as _jsonable
 from humanoid_pose.model import MODEL_NAMES, Humanoid, load_humanoid
 from humanoid_pose.retarget import IKResult, signed_margin, solve_ik
-from humanoid_pose.skeleton import KEYPOINT_INDEX
+from humanoid_pose.skeleton import KEYPOINT_INDEX, KEYPOINTS, mid_hip
 
 __all__ = [
     "Trajectory",
@@ -209,26 +211,6 @@ class BalanceReport:
             "com_margin": "signed distance of CoM xy to the floor-contact polygon edge",
         }
         return out
-
-
-def _finite_or_none(v: float) -> float | None:
-    return float(v) if np.isfinite(v) else None
-
-
-def _jsonable(obj: Any) -> Any:
-    if obj is None or isinstance(obj, bool | int | str):
-        return obj
-    if isinstance(obj, float | np.floating):
-        return _finite_or_none(float(obj))
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    return str(obj)
 
 
 # ------------------------------------------------------------------ control
@@ -835,7 +817,7 @@ def _lean_reduced(h: Humanoid, ik: IKResult, keep: float) -> np.ndarray:
     if keep >= 1.0:
         return k
     i = KEYPOINT_INDEX
-    mid = 0.5 * (k[i["left_hip"]] + k[i["right_hip"]])
+    mid = mid_hip(k)
     axis = k[i["neck"]] - mid
     length = np.linalg.norm(axis)
     if length < 1e-9:
@@ -844,19 +826,8 @@ def _lean_reduced(h: Humanoid, ik: IKResult, keep: float) -> np.ndarray:
     new_axis = keep * axis / length + (1 - keep) * up
     new_axis *= length / np.linalg.norm(new_axis)
     shift = mid + new_axis - k[i["neck"]]
-    upper = [
-        i[n]
-        for n in (
-            "head",
-            "neck",
-            "left_shoulder",
-            "right_shoulder",
-            "left_elbow",
-            "right_elbow",
-            "left_wrist",
-            "right_wrist",
-        )
-    ]
+    # Everything above the hips leans back with the torso: head, neck and arms.
+    upper = [i[n] for n in KEYPOINTS if not n.endswith(("_hip", "_knee", "_ankle"))]
     k[upper] += shift
     return k
 

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from humanoid_pose import __version__
+from humanoid_pose._json import jsonable, write_json_atomic
 from humanoid_pose.errors import HumanoidPoseError
 
 __all__ = [
@@ -170,7 +171,7 @@ class LearnedPose:
             if self.pose_3d is None
             else {
                 "method": self.pose_3d.method,
-                "reprojection_error": _jsonable(self.pose_3d.reprojection_error),
+                "reprojection_error": jsonable(self.pose_3d.reprojection_error),
                 "candidates": len(self.pose_3d.candidates),
             },
             "ik": None
@@ -212,7 +213,7 @@ class LearnedPose:
         self.timings["report"] = time.perf_counter() - t0
         np.savez_compressed(out / "pose.npz", **self._npz_arrays())
         paths["pose.npz"] = out / "pose.npz"
-        _write_json_atomic(out / "pose.json", self.to_dict())
+        write_json_atomic(out / "pose.json", self.to_dict())
         paths["pose.json"] = out / "pose.json"
         return paths
 
@@ -539,24 +540,6 @@ def _tolist(x: Any) -> Any:
     if x is None:
         return None
     return np.asarray(x, dtype=float).round(6).tolist()
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, Mapping):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (np.floating, float)):
-        return float(x)
-    if isinstance(x, (np.integer, int)):
-        return int(x)
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    return x
-
-
-def _write_json_atomic(path: Path, doc: Mapping[str, Any]) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=2, default=_jsonable), encoding="utf-8")
-    tmp.replace(path)
 
 
 @contextmanager
