@@ -292,6 +292,42 @@ _KILLED_RUN = textwrap.dedent(
 )
 
 
+def _start_run(script: Path, tmp_path: Path, db_path: Path, log: Path, stderr=subprocess.DEVNULL):
+    """Start ``script`` (a _KILLED_RUN) on ``tmp_path/imgs`` in its own process."""
+    return subprocess.Popen(
+        [sys.executable, str(script), str(tmp_path / "imgs"), str(db_path), str(log)],
+        cwd=REPO,
+        stderr=stderr,
+    )
+
+
+def _wait_until(proc: subprocess.Popen, condition, seconds: float = 60.0) -> None:
+    """Poll ``condition()`` while ``proc`` runs, for at most ``seconds``."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and proc.poll() is None and not condition():
+        time.sleep(0.02)
+
+
+def _committed(db_path: Path) -> set[str]:
+    """Content hashes of the results committed to the database (empty before its schema)."""
+    if not db_path.exists():
+        return set()
+    try:
+        con = open_read_only(db_path)
+    except Exception:  # Not created yet.
+        return set()
+    try:
+        return {h for (h,) in con.execute("SELECT content_hash FROM results")}
+    except Exception:  # Schema not created yet.
+        return set()
+    finally:
+        con.close()
+
+
+def _log_lines(log: Path) -> int:
+    return len(log.read_text().split()) if log.exists() else 0
+
+
 @pytest.mark.slow
 def test_killed_extraction_resumes_without_estimating_twice(real_people_dir, tmp_path):
     images = _variants(real_people_dir, tmp_path / "imgs", 4)
@@ -300,34 +336,16 @@ def test_killed_extraction_resumes_without_estimating_twice(real_people_dir, tmp
     script = tmp_path / "run.py"
     script.write_text(_KILLED_RUN.format(repo=str(REPO)))
     db_path, log1 = tmp_path / "p.sqlite", tmp_path / "log1.txt"
-    proc = subprocess.Popen(
-        [sys.executable, str(script), str(tmp_path / "imgs"), str(db_path), str(log1)],
-        cwd=REPO,
-        stderr=subprocess.DEVNULL,
-    )
-    committed: set[str] = set()
-    deadline = time.monotonic() + 60
+    proc = _start_run(script, tmp_path, db_path, log1)
     try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            if db_path.exists():
-                try:
-                    con = open_read_only(db_path)
-                    committed = {h for (h,) in con.execute("SELECT content_hash FROM results")}
-                    con.close()
-                except Exception:  # Schema not created yet.
-                    committed = set()
-                if len(committed) >= 6:
-                    break
-            time.sleep(0.02)
+        _wait_until(proc, lambda: len(_committed(db_path)) >= 6)
         assert proc.poll() is None, "the run ended before it could be killed"
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
     finally:
         if proc.poll() is None:
             proc.kill()
-    con = open_read_only(db_path)
-    committed = {h for (h,) in con.execute("SELECT content_hash FROM results")}
-    con.close()
+    committed = _committed(db_path)
     first_run = set(log1.read_text().split())
     assert 6 <= len(committed) < 24
     assert committed <= first_run
@@ -357,17 +375,9 @@ def test_ctrl_c_commits_what_was_done(real_people_dir, tmp_path):
     script = tmp_path / "run.py"
     script.write_text(_KILLED_RUN.format(repo=str(REPO)).replace("batch_size=3", "batch_size=1000"))
     db_path, log = tmp_path / "p.sqlite", tmp_path / "log.txt"
-    proc = subprocess.Popen(
-        [sys.executable, str(script), str(tmp_path / "imgs"), str(db_path), str(log)],
-        cwd=REPO,
-        stderr=subprocess.PIPE,
-    )
+    proc = _start_run(script, tmp_path, db_path, log, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and proc.poll() is None:
-            if log.exists() and len(log.read_text().split()) >= 6:
-                break
-            time.sleep(0.02)
+        _wait_until(proc, lambda: _log_lines(log) >= 6)
         assert proc.poll() is None, "the run ended before it could be interrupted"
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
@@ -376,9 +386,7 @@ def test_ctrl_c_commits_what_was_done(real_people_dir, tmp_path):
             proc.kill()
     assert proc.returncode != 0 and b"KeyboardInterrupt" in err
     estimated = log.read_text().split()
-    con = open_read_only(db_path)
-    committed = {h for (h,) in con.execute("SELECT content_hash FROM results")}
-    con.close()
+    committed = _committed(db_path)
     # Nothing was committed by batch (1000 > 24): all rows come from the final commit.
     # At most the image being estimated at the interrupt is lost.
     assert committed <= set(estimated) and len(committed) >= len(estimated) - 1 >= 5
@@ -418,17 +426,9 @@ def test_pool_workers_exit_when_the_main_process_is_killed(real_people_dir, tmp_
     script = tmp_path / "run.py"
     script.write_text(_KILLED_RUN.format(repo=str(REPO)).replace("workers=0", "workers=2"))
     db_path, log = tmp_path / "p.sqlite", tmp_path / "log.txt"
-    proc = subprocess.Popen(
-        [sys.executable, str(script), str(tmp_path / "imgs"), str(db_path), str(log)],
-        cwd=REPO,
-        stderr=subprocess.DEVNULL,
-    )
+    proc = _start_run(script, tmp_path, db_path, log)
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and proc.poll() is None:
-            if log.exists() and len(log.read_text().split()) >= 2:
-                break
-            time.sleep(0.02)
+        _wait_until(proc, lambda: _log_lines(log) >= 2)
         workers = _children(proc.pid)
         assert proc.poll() is None and len(workers) >= 2
         proc.send_signal(signal.SIGKILL)
