@@ -7,7 +7,8 @@ segment group, left and right alike, by its own factor 0.95-1.05; directions
 kept). Each is projected by a random perspective phone
 camera: 1920 x 1080 px, focal length 0.8 x 1920 px (about 26 mm equivalent),
 3 to 5 m away, azimuth 0-90 deg from frontal (either side), elevation -10 to
-+30 deg; Gaussian 2D noise of 0, 2 and 5 % of the body's 2D height per coordinate.
++30 deg (positive: the camera above the hips, looking down); Gaussian 2D noise
+of 0, 2 and 5 % of the body's 2D height per coordinate.
 
 Reported per method, view band and noise: PA-MPJPE and scale+translation MPJPE
 [mm] (body frame, z up), the oracle PA-MPJPE of the best listed candidate, how
@@ -16,7 +17,9 @@ level in the truth), and the time per lift. ``flat`` is the baseline with every
 keypoint at depth 0; ``kinematic+noise`` is the kinematic fit told the noise
 level (``lift(..., noise=...)``), the others are not.
 
-Run:  python benchmarks/bench_lifting.py [--quick] [--seed N]
+Run:  python benchmarks/bench_lifting.py [--quick] [--seed N] [--methods M,..] [--noises 0,..]
+
+A subset of the noise levels sees the same cameras and noise as the full run.
 """
 
 from __future__ import annotations
@@ -94,8 +97,8 @@ def vary_proportions(pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 def random_camera(band: tuple[float, float], rng: np.random.Generator) -> lifting.Camera:
     az = rng.uniform(*band) * rng.choice([-1.0, 1.0])
-    el = rng.uniform(-10.0, 30.0)
-    body = Rotation.from_euler("zy", [az, el], degrees=True).as_matrix()
+    el = rng.uniform(-10.0, 30.0)  # Above the body (looking down) when positive.
+    body = Rotation.from_euler("zy", [az, -el], degrees=True).as_matrix()
     offset = rng.uniform(-0.15, 0.15, size=2)
     trans = np.array([*offset, rng.uniform(3.0, 5.0)])
     pp = np.asarray(IMAGE_SIZE, dtype=float) / 2.0
@@ -145,9 +148,14 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="few poses, two noise levels")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--methods", default=",".join(METHODS))
+    parser.add_argument(
+        "--noises", default=None, help="comma-separated 2D noise levels, e.g. 0,0.02"
+    )
     args = parser.parse_args()
     methods = args.methods.split(",")
     noises = (0.0, 0.05) if args.quick else NOISES
+    if args.noises is not None:
+        noises = tuple(float(x) for x in args.noises.split(","))
     truths = ground_truth(args.quick, args.seed)
     rng = np.random.default_rng(args.seed + 1)
     # Warm the corpus and the PMP dictionary so timings are per lift.
@@ -161,8 +169,12 @@ def main() -> None:
             camera = random_camera(band, rng)
             clean = camera.project(truth)
             height = float(np.ptp(clean[:, 1]))
-            for noise in noises:
+            # Every noise level draws, selected or not, so that a subset of the
+            # levels sees the same cameras and noise as the full run.
+            for noise in NOISES:
                 u = clean + rng.normal(scale=noise * height, size=clean.shape)
+                if noise not in noises:
+                    continue
                 for method in methods:
                     t = time.perf_counter()
                     try:

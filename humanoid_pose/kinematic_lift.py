@@ -6,12 +6,15 @@ factors (left and right alike, within 30 % of the model's: the person is not
 the humanoid) and the camera extrinsics. Bounded least squares
 (``scipy.optimize.least_squares``, trust region reflective, finite-difference
 Jacobian) minimises the reprojection residual of the keypoint sites plus a
-prior: joint angles near the neutral stance, a small lean, proportions near the
-model's, and the centre of mass above the feet (a balanced pose). The fit
-starts from the neutral stance and from the corpus configurations whose best
-view matches the 2D pose; because a limb seen in 2D may point towards or away
-from the camera, it is restarted with each limb of the best solution reflected
-in depth about its root joint, and the minima are ranked.
+prior: joint angles near the neutral stance (a heavy-tailed Cauchy density, so
+a few joints may go far), a small lean, proportions near the model's, and the
+centre of mass above the feet (a balanced pose). The priors are weighed against
+the expected 2D noise (``noise``): for exact 2D they only break ties between
+poses that reproject equally well. The fit starts from the neutral stance and
+from the corpus configurations whose best view matches the 2D pose; because a
+limb seen in 2D may point towards or away from the camera, it is restarted with
+each limb of the best solution reflected in depth about its root joint, for a
+few rounds while that finds a better minimum, and the minima are ranked.
 
 Use it through :func:`humanoid_pose.lifting.lift` with ``method="kinematic"``.
 """
@@ -26,7 +29,7 @@ from scipy import optimize
 from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 
-from humanoid_pose.skeleton import KEYPOINT_INDEX
+from humanoid_pose.skeleton import KEYPOINT_INDEX, MIRROR_PERMUTATION, mirror
 
 if TYPE_CHECKING:
     from humanoid_pose.lifting import Camera, LiftCandidate
@@ -34,16 +37,20 @@ if TYPE_CHECKING:
 
 __all__ = ["KinematicFit", "lift_kinematic"]
 
-_JOINT_PRIOR = 0.005  # Weight of (q - neutral) / _JOINT_SIGMA against normalized reprojection.
-_JOINT_SIGMA = 0.5  # Typical deviation of a joint from the neutral stance [rad].
+_JOINT_PRIOR = 0.01  # Weight of the joint prior (below) against normalized reprojection.
+_JOINT_SIGMA = 0.3  # Scale of the Cauchy joint prior [rad].
 _LEAN_PRIOR = 0.01  # Weight of the root lean / 45 deg.
 _BALANCE_PRIOR = 0.015  # Weight of the CoM's horizontal offset from the feet / height.
-_SCALE_PRIOR = 0.02  # Weight of the log segment-length factors / log(1.15).
+_SCALE_PRIOR = 0.02 * np.log(1.15) / np.log(1.05)  # Weight of log segment factors / log(1.15).
 _MAX_LEAN = np.radians(60.0)  # Bound of root roll and pitch [rad].
 _MAX_LOG_SCALE = np.log(1.3)  # Segment lengths may differ from the model's by up to 30 %.
 _MAX_NFEV = 40  # Cap of residual evaluations per least-squares iteration budget (x n params).
 _VIEW_PLANE_PER_NOISE = 2.0  # View-plane prior weight per unit of relative 2D noise.
-_CORPUS_STARTS = 2  # Restarts from the best-matching corpus configurations.
+_PRIOR_NOISE = 0.02  # The 2D noise (fraction of body height) the prior weights are set for.
+_NOISE_FLOOR = 0.0006  # Noise assumed for "exact" 2D: rounding to pixels, 0.5 px on 800 px.
+_CORPUS_STARTS = 6  # Restarts from the best-matching corpus configurations (per search).
+_FLIP_ROUNDS = 3  # Rounds of depth-flip restarts from the best minimum so far.
+_DUPLICATE = 0.01  # Starts closer than this to a found minimum [m, mean keypoint] are skipped.
 _TORSO = ("head", "neck", "left_shoulder", "right_shoulder", "left_hip", "right_hip")
 _FLIPS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
     # (pivot keypoint, keypoints reflected, joint-name prefix whose angles are refit)
@@ -181,6 +188,9 @@ class KinematicFit:
         from humanoid_pose.lifting import _NOMINAL_DEPTH
 
         self.view_plane_weight = _VIEW_PLANE_PER_NOISE * noise
+        # The reprojection term is in units of the 2D noise, so the priors count
+        # for less the more exact the 2D is: at zero noise they only break ties.
+        self.prior_gain = max(noise, _NOISE_FLOOR) / _PRIOR_NOISE
 
         self.h = humanoid
         self._data = mujoco.MjData(humanoid.model)
@@ -228,7 +238,6 @@ class KinematicFit:
                 for n in names
             ]
         )
-        self.q_width = np.full(nj, _JOINT_SIGMA)
         self.height = float(np.ptp(humanoid.keypoint_positions(neutral)[:, 2]))
         ns = len(_SEGMENTS)
         self.lo = np.concatenate(
@@ -281,7 +290,13 @@ class KinematicFit:
     def residuals(self, params: np.ndarray) -> np.ndarray:
         kp, com = self.keypoints(params)
         reproj = (self._project(kp[self.vis], params) - self.u[self.vis]) / self.extent
-        prior_q = _JOINT_PRIOR * (params[self.s_q] - self.q0) / self.q_width
+        # Cauchy, not Gaussian: most joints of a posture rest near neutral while a
+        # few go far (an arm raised, a knee bent), and a Gaussian would rather bend
+        # every joint a little, which in depth-ambiguous views picks the wrong flip.
+        # It also matches the corpus sampler (neutral perturbations, some joints
+        # redrawn uniformly); measured in benchmarks/bench_lifting.py.
+        z = (params[self.s_q] - self.q0) / _JOINT_SIGMA
+        prior_q = _JOINT_PRIOR * np.sign(z) * np.sqrt(np.log1p(z**2))
         lean = _LEAN_PRIOR * params[self.s_lean] / np.radians(45.0)
         scale = _SCALE_PRIOR * params[self.s_scale] / np.log(1.15)
         ankles = kp[[KEYPOINT_INDEX["left_ankle"], KEYPOINT_INDEX["right_ankle"]]]
@@ -297,7 +312,7 @@ class KinematicFit:
             dz = _LIMB_BONES @ (kp @ rot[2])
             length = np.linalg.norm(_LIMB_BONES @ kp, axis=1)
             parts.append(self.view_plane_weight * dz / np.maximum(length, 1e-6))
-        return np.concatenate(parts)
+        return np.concatenate([parts[0], self.prior_gain * np.concatenate(parts[1:])])
 
     def split(self, params: np.ndarray) -> tuple[float, float]:
         """(reprojection RMS [input units], prior RMS) of a solution."""
@@ -438,8 +453,9 @@ def lift_kinematic(
         principal_point: (2,) [input units].
         extent: Longest side of the 2D pose's bounding box [input units].
         flips: Restart from every limb's depth flip.
-        noise: Expected 2D noise (std per coordinate) over the body's 2D height;
-            above 0 a prior keeps limbs near the image plane, in proportion.
+        noise: Expected 2D noise (std per coordinate) over the body's 2D height.
+            The priors weigh in proportion to it (0 counts as 0.06 %, about half
+            a pixel), and above 0 a prior keeps limbs near the image plane.
 
     Returns:
         The local minima as :class:`~humanoid_pose.lifting.LiftCandidate` (score:
@@ -449,11 +465,40 @@ def lift_kinematic(
 
     h = load_humanoid() if humanoid is None else humanoid
     # The solver's many tiny SVDs run 2-5x slower when BLAS spreads them over threads.
+    pp = np.asarray(principal_point, dtype=float)
+    # The search is path dependent (which flip is tried first, finite-difference
+    # steps), so the input and its mirror image may reach different minima. Both
+    # are searched and pooled, which makes a mirrored input give exactly the
+    # mirrored pose and lists the minima either search finds.
+    mirrored_2d = mirror(pose_2d, axis_x=float(pp[0]))
+    mirrored_vis = visible[MIRROR_PERMUTATION]
     with threadpool_limits(limits=1, user_api="blas"):
-        return _lift_kinematic(
-            KinematicFit(h, pose_2d, visible, model, focal_length, principal_point, extent, noise),
+        direct = _lift_kinematic(
+            KinematicFit(h, pose_2d, visible, model, focal_length, pp, extent, noise), flips
+        )
+        other = _lift_kinematic(
+            KinematicFit(h, mirrored_2d, mirrored_vis, model, focal_length, pp, extent, noise),
             flips,
         )
+    return direct + [_mirrored_candidate(c) for c in other]
+
+
+def _mirrored_candidate(cand: LiftCandidate) -> LiftCandidate:
+    """The candidate of a mirrored 2D pose, as a solution of the original pose.
+
+    With ``Xc = R X + t`` projecting the body-frame pose ``X`` onto the image
+    mirrored about the principal point, the mirrored pose ``D3 X`` (y negated,
+    sides swapped) projects onto the original image through ``D2 R D3`` and
+    ``D2 t``, D2 negating the camera's x and D3 the body's y.
+    """
+    from humanoid_pose.lifting import LiftCandidate, flip_signature, mirror_3d
+
+    d2, d3 = np.diag([-1.0, 1.0, 1.0]), np.diag([1.0, -1.0, 1.0])
+    cam = cand.camera.replace(
+        rotation=d2 @ cand.camera.rotation @ d3, translation=d2 @ cand.camera.translation
+    )
+    pose = mirror_3d(cand.keypoints)
+    return LiftCandidate(pose, cam, cand.score, cand.reprojection_error, flip_signature(pose, cam))
 
 
 def _lift_kinematic(fit: KinematicFit, flips: bool) -> list[LiftCandidate]:
@@ -462,12 +507,27 @@ def _lift_kinematic(fit: KinematicFit, flips: bool) -> list[LiftCandidate]:
     visible, extent = fit.vis, fit.extent
     init = fit.initial()
     solutions = [fit.solve(p) for p in [init, *fit.corpus_starts(init, _CORPUS_STARTS)]]
-    first = min(solutions, key=lambda p: float(np.sum(fit.residuals(p) ** 2)))
+    found = [fit.keypoints(p)[0] for p in solutions]
+    costs = [float(np.sum(fit.residuals(p) ** 2)) for p in solutions]
     if flips:
-        for pivot, joints, prefixes in _FLIPS:
-            if not all(visible[KEYPOINT_INDEX[j]] for j in (pivot, *joints)):
-                continue
-            solutions.append(fit.solve(fit.flipped_start(first, pivot, joints, prefixes)))
+        # Iterated local search over the depth flips: flip each limb of the best
+        # minimum, keep the best, and go on while that improves.
+        for _ in range(_FLIP_ROUNDS):
+            best = int(np.argmin(costs))
+            for pivot, joints, prefixes in _FLIPS:
+                if not all(visible[KEYPOINT_INDEX[j]] for j in (pivot, *joints)):
+                    continue
+                start = fit.flipped_start(solutions[best], pivot, joints, prefixes)
+                kp = fit.keypoints(start)[0]
+                # A limb in the image plane flips onto itself; a flip tried in an
+                # earlier round leads back to a known minimum.
+                if any(np.linalg.norm(kp - f, axis=1).mean() < _DUPLICATE for f in found):
+                    continue
+                solutions.append(fit.solve(start))
+                found.append(fit.keypoints(solutions[-1])[0])
+                costs.append(float(np.sum(fit.residuals(solutions[-1]) ** 2)))
+            if int(np.argmin(costs)) == best:
+                break
     out = []
     for params in solutions:
         kp = fit.keypoints(params)[0]

@@ -369,6 +369,23 @@ def test_kinematic_noise_keeps_limbs_near_the_image_plane(humanoid, rng):
         lift(noisy, "kinematic", noise=-0.1)
 
 
+def test_kinematic_exact_2d_outweighs_the_prior(humanoid):
+    # Arms raised overhead and a knee bent: far from the neutral stance, which
+    # the joint prior favours. Told the 2D is exact, the fit must follow it.
+    truth = _model_pose(
+        humanoid,
+        {"left_shoulder_x": 2.6, "right_shoulder_x": 2.6, "left_hip_y": 0.6, "left_knee": 1.0},
+    )
+    cam = _camera(15.0, 10.0, "perspective", 800.0)
+    u = cam.project(truth)
+    kwargs = {"focal_length": 800.0, "principal_point": (320.0, 240.0)}
+    exact = lift(u, "kinematic", **kwargs)
+    noisy = lift(u, "kinematic", noise=0.05, **kwargs)
+    assert exact.reprojection_error < 1.0  # [px]
+    assert exact.reprojection_error < noisy.reprojection_error
+    assert pa_mpjpe(exact.keypoints, truth) < 0.03  # 30 mm
+
+
 def test_kinematic_scale_invariance(humanoid):
     truth = _model_pose(humanoid, {"left_hip_y": 0.9, "left_knee": 1.2})
     u = _camera(30.0, 10.0).project(truth)
