@@ -33,25 +33,25 @@ known size or focal length. PMP is solved with weak perspective and, for
 perspective inputs, refined with the exact pinhole model by rescaling each 2D
 point by its current depth (the coefficient step stays linear).
 
-Measured (``benchmarks/bench_lifting.py``, 24 ground-truth poses with other
-people's proportions, perspective phone camera, PA-MPJPE [mm] for azimuth
+Measured (``benchmarks/bench_lifting.py``, seed 0: 24 ground-truth poses with
+other people's proportions, perspective phone camera, PA-MPJPE [mm] for azimuth
 bands 0-30 / 30-60 / 60-90 deg; "told" = kinematic with ``noise=`` set to the
 true noise level):
 
-    ======  ===============  ===============  ===============  ===============
-    noise   flat baseline    pmp              kinematic        kinematic, told
-    ======  ===============  ===============  ===============  ===============
-    0 %     94 / 115 / 147   132 / 104 / 86   92 / 55 / 55     92 / 55 / 55
-    2 %     108 / 126 / 154  139 / 114 / 136  133 / 137 / 114  81 / 88 / 73
-    5 %     148 / 151 / 180  187 / 144 / 142  217 / 183 / 195  144 / 120 / 141
-    ======  ===============  ===============  ===============  ===============
+    ======  ===============  ===============  ===============
+    noise   flat baseline    pmp              kinematic, told
+    ======  ===============  ===============  ===============
+    0 %     103 / 117 / 147  132 / 102 / 90   36 / 29 / 31
+    2 %     115 / 128 / 153  (not re-run)     88 / 81 / 68
+    5 %     152 / 151 / 179  (not re-run)     117 / 111 / 115
+    ======  ===============  ===============  ===============
 
-The 40 mm frontal target is not met (92 mm, no better than the flat baseline
-there): frontal views are where depth is least observable. The right depth
-flip is often among the candidates (best listed candidate of the kinematic
-fit: 51 / 33 / 39 mm at 0 % noise), but the prior does not rank it first.
-Noisy 2D turns into depth unless the lifter is told the noise level
-(``noise=``), which enables a prior keeping limbs near the image plane.
+Frontal views are where depth is least observable: there the joint prior
+decides between depth flips that reproject equally well. The chosen flip of a
+limb is wrong 4-7 % of the time on exact 2D, 10-13 % at 2 % noise; the best
+listed candidate is at 23 / 18 / 18 mm on exact 2D. Noisy 2D turns into depth
+unless the lifter is told the noise level (``noise=``): the priors then weigh
+more and a prior keeps limbs near the image plane.
 
 Body frame of every returned 3D pose: origin at the mid-hip point (midpoint of
 the hips), z up, the hip axis (right hip -> left hip) along +y (the body's
@@ -1223,12 +1223,12 @@ def lift(
     """Lift one 2D pose to a 3D skeleton.
 
     ``method="default"`` runs :data:`DEFAULT_METHOD`, the kinematic fit: in
-    ``benchmarks/bench_lifting.py`` (24 poses x 3 view bands, exact 2D) it had
-    the lowest PA-MPJPE in every view band (92 / 55 / 55 mm for azimuth 0-30 /
-    30-60 / 60-90 deg; PMP 132 / 104 / 86 mm; flat baseline 94 / 115 / 147 mm),
-    and its output is a configuration the humanoid can hold. Given ``noise``,
-    it also beats the flat baseline on noisy 2D (2 %: 81 / 88 / 73 mm against
-    108 / 126 / 154 mm), which PMP does not in frontal views.
+    ``benchmarks/bench_lifting.py`` (24 poses x 3 view bands, exact 2D, seed 0)
+    it had the lowest PA-MPJPE in every view band (36 / 29 / 31 mm for azimuth
+    0-30 / 30-60 / 60-90 deg; PMP 132 / 102 / 90 mm; flat baseline 103 / 117 /
+    147 mm), and its output is a configuration the humanoid can hold. Told the
+    ``noise``, it also beats the flat baseline on noisy 2D (2 %: 88 / 81 / 68 mm
+    against 115 / 128 / 153 mm; 5 %: 117 / 111 / 115 against 152 / 151 / 179 mm).
 
     Args:
         pose_2d: (14, 2) keypoints, image y down, in [px] or normalized box units;
@@ -1252,9 +1252,10 @@ def lift(
             (0, -1, 0) for raw BlazePose world landmarks (y down).
         humanoid: The model for ``"kinematic"``; default our humanoid.
         noise: Expected 2D noise of ``pose_2d`` (std per coordinate) as a fraction
-            of the body's 2D height, e.g. the spread of a cluster's members; the
-            kinematic fit then keeps limbs near the image plane in proportion, so
-            that noise does not turn into depth. 0 (default): exact 2D.
+            of the body's 2D height, e.g. the spread of a cluster's members. The
+            kinematic fit weighs its priors in proportion and keeps limbs near the
+            image plane, so that noise does not turn into depth. 0 (default):
+            exact 2D, which the fit then follows closely.
 
     Returns:
         The :class:`Pose3D`, with the competing depth-flip solutions.

@@ -53,7 +53,8 @@ _SILHOUETTE_METRIC = "sqeuclidean"
 # Expected 2D error of the approximate pose, as a fraction of the body height, told
 # to the lifting: BlazePose error plus the blend of views makes it noisy, and a fit
 # told 0 turns that noise into depth. On the rendered library (800 images) 0.02 gave
-# PA-MPJPE warrior 84 -> 33 mm, standing 96 -> 24 mm, tree 159 -> 135 mm.
+# PA-MPJPE warrior 84 -> 33 mm, standing 96 -> 24 mm, tree 159 -> 135 mm (measured
+# with the Gaussian joint prior that preceded the Cauchy one).
 _LIFT_NOISE = 0.02
 
 

@@ -29,8 +29,8 @@ pytestmark = pytest.mark.slow
 N_IMAGES = 120
 # PA-MPJPE of the learned 3D pose against the catalog posture the library drew
 # the strong images from (either mirror image), and what else the run must show.
-# Measured with 120 images: warrior 38 mm (the next posture, t-pose, 115 mm);
-# tree pose 129 mm, no nearer than "arms raised" (113 mm): the approximate pose
+# Measured with 120 images: warrior 43 mm (the next posture, t-pose, 116 mm);
+# tree pose 129 mm, no nearer than "arms raised" (96 mm): the approximate pose
 # blends views from -45 to +45 deg, where the bent knee points sideways or at the
 # camera, so its per-part medians straighten the leg (with the ground-truth 2D of
 # the same members the lifted pose is as near arms raised as tree pose too).
