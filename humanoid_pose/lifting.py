@@ -38,18 +38,21 @@ other people's proportions, perspective phone camera, PA-MPJPE [mm] for azimuth
 bands 0-30 / 30-60 / 60-90 deg; "told" = kinematic with ``noise=`` set to the
 true noise level):
 
-    ======  ===============  ===============  ===============
+    ======  ===============  ===============  ===================
     noise   flat baseline    pmp              kinematic, told
-    ======  ===============  ===============  ===============
-    0 %     103 / 117 / 147  132 / 102 / 90   36 / 29 / 31
-    2 %     115 / 128 / 153  (not re-run)     88 / 81 / 68
-    5 %     152 / 151 / 179  (not re-run)     117 / 111 / 115
-    ======  ===============  ===============  ===============
+    ======  ===============  ===============  ===================
+    0 %     103 / 117 / 147  132 / 102 / 90   38 / 30 / 26
+    2 %     115 / 128 / 153  (not re-run)     91 / 78 / 66
+    5 %     152 / 151 / 179  (not re-run)     117 / 111 / 115 (*)
+    ======  ===============  ===============  ===================
+
+(*) with 6 instead of 12 corpus starts per search. Seeds 1 and 2, frontal,
+exact 2D: 39.0 and 39.5 mm (flat 85 and 93 mm).
 
 Frontal views are where depth is least observable: there the joint prior
 decides between depth flips that reproject equally well. The chosen flip of a
-limb is wrong 4-7 % of the time on exact 2D, 10-13 % at 2 % noise; the best
-listed candidate is at 23 / 18 / 18 mm on exact 2D. Noisy 2D turns into depth
+limb is wrong 4-6 % of the time on exact 2D, 12-16 % at 2 % noise; the best
+listed candidate is at 23 / 21 / 14 mm on exact 2D. Noisy 2D turns into depth
 unless the lifter is told the noise level (``noise=``): the priors then weigh
 more and a prior keeps limbs near the image plane.
 
@@ -1224,11 +1227,11 @@ def lift(
 
     ``method="default"`` runs :data:`DEFAULT_METHOD`, the kinematic fit: in
     ``benchmarks/bench_lifting.py`` (24 poses x 3 view bands, exact 2D, seed 0)
-    it had the lowest PA-MPJPE in every view band (36 / 29 / 31 mm for azimuth
+    it had the lowest PA-MPJPE in every view band (38 / 30 / 26 mm for azimuth
     0-30 / 30-60 / 60-90 deg; PMP 132 / 102 / 90 mm; flat baseline 103 / 117 /
     147 mm), and its output is a configuration the humanoid can hold. Told the
-    ``noise``, it also beats the flat baseline on noisy 2D (2 %: 88 / 81 / 68 mm
-    against 115 / 128 / 153 mm; 5 %: 117 / 111 / 115 against 152 / 151 / 179 mm).
+    ``noise``, it also beats the flat baseline on noisy 2D (2 %: 91 / 78 / 66 mm
+    against 115 / 128 / 153 mm).
 
     Args:
         pose_2d: (14, 2) keypoints, image y down, in [px] or normalized box units;
