@@ -464,23 +464,60 @@ def lift_kinematic(
     from humanoid_pose.model import load_humanoid
 
     h = load_humanoid() if humanoid is None else humanoid
-    # The solver's many tiny SVDs run 2-5x slower when BLAS spreads them over threads.
     pp = np.asarray(principal_point, dtype=float)
-    # The search is path dependent (which flip is tried first, finite-difference
-    # steps), so the input and its mirror image may reach different minima. Both
-    # are searched and pooled, which makes a mirrored input give exactly the
-    # mirrored pose and lists the minima either search finds.
-    mirrored_2d = mirror(pose_2d, axis_x=float(pp[0]))
+    u = np.asarray(pose_2d, dtype=float)
+    # Weak perspective: scaling or shifting the 2D changes only the camera. The
+    # search is path dependent (finite-difference steps follow the parameters'
+    # magnitudes), so it runs on the 2D centred on its box and of unit extent, and
+    # the cameras are mapped back; that makes the invariance exact.
+    centre, unit = np.zeros(2), 1.0
+    if model == "weak-perspective":
+        box = u[visible]
+        centre, unit = 0.5 * (box.min(axis=0) + box.max(axis=0)), float(extent)
+    # Weak perspective: the principal point is a shift that the camera's
+    # translation absorbs, so the fit puts it at the box centre too.
+    u_n, pp_n = (u - centre) / unit, (pp - centre) / unit
+    if model == "weak-perspective":
+        pp_n = np.zeros(2)
+    focal_n = None if focal_length is None else float(focal_length) / unit
+    # The input and its mirror image may reach different minima (which flip is
+    # tried first, finite-difference steps): both are searched and pooled, so a
+    # mirrored input gives exactly the mirrored pose.
+    mirrored_2d = mirror(u_n, axis_x=float(pp_n[0]))
     mirrored_vis = visible[MIRROR_PERMUTATION]
+    extent_n = extent / unit
+    # The solver's many tiny SVDs run 2-5x slower when BLAS spreads them over threads.
     with threadpool_limits(limits=1, user_api="blas"):
         direct = _lift_kinematic(
-            KinematicFit(h, pose_2d, visible, model, focal_length, pp, extent, noise), flips
+            KinematicFit(h, u_n, visible, model, focal_n, pp_n, extent_n, noise), flips
         )
         other = _lift_kinematic(
-            KinematicFit(h, mirrored_2d, mirrored_vis, model, focal_length, pp, extent, noise),
+            KinematicFit(h, mirrored_2d, mirrored_vis, model, focal_n, pp_n, extent_n, noise),
             flips,
         )
-    return direct + [_mirrored_candidate(c) for c in other]
+    pooled = direct + [_mirrored_candidate(c) for c in other]
+    if model != "weak-perspective":
+        return pooled
+    return [_rescaled_candidate(c, centre, unit, pp) for c in pooled]
+
+
+def _rescaled_candidate(
+    cand: LiftCandidate, centre: np.ndarray, unit: float, principal_point: np.ndarray
+) -> LiftCandidate:
+    """A weak-perspective candidate of ``(u - centre) / unit`` (principal point 0), for ``u``.
+
+    ``u = f Xc[:2] / tz + centre`` is rewritten with the given principal point by
+    shifting the camera's translation by ``(centre - principal_point) tz / f``.
+    """
+    from humanoid_pose.lifting import LiftCandidate
+
+    focal = cand.camera.focal_length * unit
+    t = cand.camera.translation.copy()
+    t[:2] += (centre - principal_point) * t[2] / focal
+    cam = cand.camera.replace(focal_length=focal, principal_point=principal_point, translation=t)
+    return LiftCandidate(
+        cand.keypoints, cam, cand.score, cand.reprojection_error * unit, cand.flip_signature
+    )
 
 
 def _mirrored_candidate(cand: LiftCandidate) -> LiftCandidate:
