@@ -51,7 +51,6 @@ _NOISE_FLOOR = 0.0006  # Noise assumed for "exact" 2D: rounding to pixels, 0.5 p
 _CORPUS_STARTS = 12  # Restarts from the best-matching corpus configurations (per search).
 _FLIP_ROUNDS = 3  # Rounds of depth-flip restarts from the best minimum so far.
 _DUPLICATE = 0.01  # Starts closer than this to a found minimum [m, mean keypoint] are skipped.
-_TORSO = ("head", "neck", "left_shoulder", "right_shoulder", "left_hip", "right_hip")
 _FLIPS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
     # (pivot keypoint, keypoints reflected, joint-name prefix whose angles are refit)
     ("left_shoulder", ("left_elbow", "left_wrist"), ("left_shoulder", "left_elbow")),
@@ -325,14 +324,12 @@ class KinematicFit:
 
     # ------------------------------------------------------------- solving
     def initial(self) -> np.ndarray:
-        from humanoid_pose.lifting import fit_camera
+        from humanoid_pose.lifting import _TORSO_MASK, fit_camera
 
         params = np.zeros(self.s_cam.stop)
         params[self.s_q] = self.q0
         kp = self.keypoints(params)[0]
-        torso = np.zeros(len(kp), dtype=bool)
-        torso[[KEYPOINT_INDEX[k] for k in _TORSO]] = True
-        sel = torso & self.vis
+        sel = _TORSO_MASK & self.vis
         if sel.sum() < 4:
             sel = self.vis
         cam = fit_camera(
@@ -566,8 +563,7 @@ def _lift_kinematic(fit: KinematicFit, flips: bool) -> list[LiftCandidate]:
             if int(np.argmin(costs)) == best:
                 break
     out = []
-    for params in solutions:
-        kp = fit.keypoints(params)[0]
+    for params, kp in zip(solutions, found):
         pose, cam = _recanonicalize(kp, fit.camera(params))
         reproj, prior = fit.split(params)
         # Normalized reprojection RMS plus prior RMS: measured to rank depth flips
