@@ -1,0 +1,514 @@
+"""Motion plan: the phases that take the humanoid from its neutral stance into a pose.
+
+:func:`plan_motion` turns an IK pose into a sequence of :class:`Phase`\\ s, each
+ending at a kinematic keyframe (a whole configuration, placed in the world so
+that the feet that stay down do not move):
+
+* two-foot poses with the feet where the neutral stance has them (standing,
+  t-pose, squat): ``settle`` -> ``into pose`` -> ``hold``;
+* one-foot poses (tree pose): ``settle`` -> ``weight shift`` (CoM over the
+  stance foot, both feet flat) -> ``swing`` (the free foot lifted straight up) ->
+  ``into pose`` -> ``hold``;
+* two-foot poses with the feet further apart than the neutral stance (warrior
+  II, lunge, star): the humanoid steps out: ``settle`` -> ``weight shift`` ->
+  ``swing`` -> ``step`` (the free foot carried over the floor to where the pose
+  puts it, and set down) -> ``weight transfer`` (CoM back between the feet) ->
+  ``into pose`` -> ``hold``;
+* seated poses: ``settle`` -> ``crouch`` (a deep squat, CoM over the feet) ->
+  ``sit down`` -> ``hold``.
+
+The plan is pure kinematics; :mod:`humanoid_pose.controller` tracks it in
+physics and :mod:`humanoid_pose.physics` judges the result phase by phase.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mink
+import mujoco
+import numpy as np
+
+from humanoid_pose.model import Humanoid
+from humanoid_pose.retarget import IKResult, signed_margin, solve_ik
+from humanoid_pose.skeleton import KEYPOINT_INDEX
+
+__all__ = ["Phase", "MotionPlan", "plan_motion", "PHASE_NAMES", "smoothstep"]
+
+PHASE_NAMES = (
+    "settle",
+    "crouch",
+    "weight shift",
+    "swing",
+    "step",
+    "slide",
+    "into pose",
+    "sit down",
+    "hold",
+)
+"""Every phase name a plan may use, in the order they can occur."""
+
+_SETTLE = 0.5  # Standing still before the motion starts [s].
+_SHIFT = 1.2  # Weight shift onto the stance foot [s].
+_SWING = 0.8  # Lifting the free foot [s].
+_STEP = 1.4  # Carrying the free foot out and setting it down [s].
+_INTO_POSE = 1.6  # Moving into the pose [s].
+_SIT = 2.0  # Crouch and sit-down phases of a seated pose, each [s].
+_SLIDE = 1.6  # Sliding the lightly loaded foot the rest of the way [s].
+_SLIDE_LOAD = 0.3  # The CoM this share of the way towards the sliding foot, which it loads.
+_REACH = (1.0, 0.85, 0.7, 0.55, 0.4, 0.25)  # Shares of the way a step tries, longest first.
+_REACH_TOL = 0.01  # A keyframe off its foot or CoM target by more is not reached [m].
+_MIN_PELVIS = 0.85  # A step keyframe keeps the pelvis this share of its neutral height.
+_STEP_DISTANCE = 0.08  # Feet further apart than neutral by this step out [m].
+_CLEARANCE = 0.08  # Height the free foot is lifted above the floor [m].
+_SHIFT_COM_COST = 200.0  # CoM task weight of the weight-shift keyframe.
+_SHIFT_MARGIN = 0.04  # CoM margin inside the stance foot after the shift [m].
+
+
+def smoothstep(x: float) -> float:
+    """0 -> 1 with zero slope at both ends; ``x`` clipped to [0, 1]."""
+    x = min(max(float(x), 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One stretch of the motion.
+
+    Attributes:
+        name: One of :data:`PHASE_NAMES`.
+        start: Start time [s].
+        duration: Length [s] (``inf`` for the final hold when open-ended).
+        keyframe: (nq,) configuration reached at the end of the phase, placed in
+            the world [m, quaternion, rad].
+        planted: Feet that stay on the floor throughout the phase.
+        swing: The foot carried through the air, or None.
+        com: (3,) CoM target at the end of the phase, world [m].
+        swing_from: (3,) swing-foot body position at the start [m] (when ``swing``).
+        swing_to: (3,) swing-foot body position at the end [m] (when ``swing``).
+        swing_quat: (4,) swing-foot orientation at the end (w, x, y, z).
+        seated: The pelvis is allowed to rest on the floor (sit-down and hold of
+            a seated pose).
+    """
+
+    name: str
+    start: float
+    duration: float
+    keyframe: np.ndarray
+    planted: tuple[str, ...]
+    swing: str | None
+    com: np.ndarray
+    swing_from: np.ndarray | None = None
+    swing_to: np.ndarray | None = None
+    swing_quat: np.ndarray | None = None
+    seated: bool = False
+
+    @property
+    def end(self) -> float:
+        """End time [s]."""
+        return self.start + self.duration
+
+
+@dataclass(frozen=True)
+class MotionPlan:
+    """The phases of one motion, from the neutral stance to the held pose.
+
+    Attributes:
+        start_qpos: (nq,) the neutral stance on the floor the motion starts in.
+        phases: The phases in order; the last is ``hold``.
+        stance: The foot that never leaves the floor (None when seated).
+    """
+
+    start_qpos: np.ndarray
+    phases: tuple[Phase, ...]
+    stance: str | None
+
+    @property
+    def duration(self) -> float:
+        """Total planned time [s]."""
+        return self.phases[-1].end
+
+    @property
+    def hold_start(self) -> float:
+        """Time the hold begins [s]."""
+        return self.phases[-1].start
+
+    def phase_index(self, t: float) -> int:
+        """Index of the phase running at time ``t`` [s]."""
+        for k, ph in enumerate(self.phases):
+            if t < ph.end:
+                return k
+        return len(self.phases) - 1
+
+    def previous_keyframe(self, k: int) -> np.ndarray:
+        """(nq,) configuration phase ``k`` starts from."""
+        return self.start_qpos if k == 0 else self.phases[k - 1].keyframe
+
+    def timeline(self) -> list[dict[str, float | str]]:
+        """``[{"name", "start", "end"}, ...]`` for reports [s]."""
+        return [{"name": p.name, "start": p.start, "end": p.end} for p in self.phases]
+
+
+# ---------------------------------------------------------------- geometry
+def _foot_pose(h: Humanoid, qpos: np.ndarray, foot: str) -> tuple[np.ndarray, float]:
+    """World position (3,) [m] and yaw [rad] of a foot body."""
+    data = mujoco.MjData(h.model)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(h.model, data)
+    body = h.model.body(h.feet[foot].body).id
+    rot = data.xmat[body].reshape(3, 3)
+    return data.xpos[body].copy(), float(np.arctan2(rot[1, 0], rot[0, 0]))
+
+
+def _foot_quat(h: Humanoid, qpos: np.ndarray, foot: str) -> np.ndarray:
+    data = mujoco.MjData(h.model)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(h.model, data)
+    return data.xquat[h.model.body(h.feet[foot].body).id].copy()
+
+
+def _rotz(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _moved(h: Humanoid, qpos: np.ndarray, yaw: float, shift: np.ndarray) -> np.ndarray:
+    """``qpos`` turned by ``yaw`` about the world z axis through the origin, then shifted."""
+    out = qpos.copy()
+    a = h.root_qpos_adr
+    out[a : a + 3] = _rotz(yaw) @ qpos[a : a + 3] + shift
+    quat = np.empty(4)
+    mujoco.mju_mulQuat(
+        quat, np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]), qpos[a + 3 : a + 7]
+    )
+    out[a + 3 : a + 7] = quat / np.linalg.norm(quat)
+    return out
+
+
+def _align_foot(h: Humanoid, qpos: np.ndarray, foot: str, reference: np.ndarray) -> np.ndarray:
+    """``qpos`` moved rigidly (yaw and horizontal shift) so that ``foot`` lies where it
+    lies in ``reference``; heights are kept."""
+    p_ref, yaw_ref = _foot_pose(h, reference, foot)
+    p, yaw = _foot_pose(h, qpos, foot)
+    d_yaw = yaw_ref - yaw
+    moved = _moved(h, qpos, d_yaw, np.zeros(3))
+    p_moved, _ = _foot_pose(h, moved, foot)
+    shift = np.array([p_ref[0] - p_moved[0], p_ref[1] - p_moved[1], 0.0])
+    return _moved(h, qpos, d_yaw, shift)
+
+
+def _align_feet(h: Humanoid, qpos: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """``qpos`` moved rigidly so that the midpoint and heading of its two feet match
+    ``reference``'s."""
+
+    def frame(q: np.ndarray) -> tuple[np.ndarray, float]:
+        (pl, yl), (pr, yr) = _foot_pose(h, q, "left"), _foot_pose(h, q, "right")
+        return 0.5 * (pl + pr), float(np.arctan2(np.sin(yl) + np.sin(yr), np.cos(yl) + np.cos(yr)))
+
+    m_ref, y_ref = frame(reference)
+    _, y = frame(qpos)
+    moved = _moved(h, qpos, y_ref - y, np.zeros(3))
+    m, _ = frame(moved)
+    return _moved(h, qpos, y_ref - y, np.array([m_ref[0] - m[0], m_ref[1] - m[1], 0.0]))
+
+
+def _level_on(h: Humanoid, qpos: np.ndarray, foot: str) -> np.ndarray:
+    """Turn the root so that ``foot`` is flat (its neutral orientation up to yaw), then
+    rest it on the floor."""
+    m = h.model
+    rest = mujoco.MjData(m)
+    rest.qpos[:] = h.neutral_qpos()
+    mujoco.mj_kinematics(m, rest)
+    data = mujoco.MjData(m)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(m, data)
+    body = m.body(h.feet[foot].body).id
+    r_foot = data.xmat[body].reshape(3, 3)
+    r_rest = rest.xmat[body].reshape(3, 3)
+    rel = r_foot @ r_rest.T
+    r_want = _rotz(np.arctan2(rel[1, 0], rel[0, 0])) @ r_rest
+    a = h.root_qpos_adr
+    r_root = np.empty(9)
+    mujoco.mju_quat2Mat(r_root, qpos[a + 3 : a + 7])
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, (r_want @ r_foot.T @ r_root.reshape(3, 3)).ravel())
+    out = qpos.copy()
+    out[a + 3 : a + 7] = quat
+    return h.place_on_floor(out, support=foot)
+
+
+def _feet_apart(h: Humanoid, start: np.ndarray, final: np.ndarray) -> bool:
+    i = KEYPOINT_INDEX
+    k0, kf = h.keypoint_positions(start), h.keypoint_positions(final)
+    gap0 = k0[i["left_ankle"], :2] - k0[i["right_ankle"], :2]
+    gap1 = kf[i["left_ankle"], :2] - kf[i["right_ankle"], :2]
+    return bool(np.linalg.norm(gap1 - gap0) >= _STEP_DISTANCE)
+
+
+def _lifted(h: Humanoid, qpos: np.ndarray, swing: str) -> np.ndarray:
+    """``qpos`` with the swing leg's hip and knee flexed so its foot clears the floor."""
+    joints = h.joints_from_qpos(qpos)
+    names = (f"{swing}_hip_y", f"{swing}_knee", f"{swing}_ankle_y")
+    if all(n in joints for n in names):  # models/humanoid.xml names.
+        # Hip and knee flexion lift the foot; dorsiflexion by the knee-minus-hip
+        # angle keeps the sole level so the toes do not catch the floor.
+        for n, delta in zip(names, (0.45, 0.9, 0.45)):
+            lo, hi = h.joint_ranges[h.joint_index(n)]
+            joints[n] = float(np.clip(joints[n] + delta, lo, hi))
+    a = h.root_qpos_adr
+    return h.qpos_from_joints(joints, root=qpos[a : a + 7])
+
+
+def _com(h: Humanoid, qpos: np.ndarray) -> np.ndarray:
+    return np.asarray(h.com(qpos), dtype=float)
+
+
+def _other(foot: str) -> str:
+    return "right" if foot == "left" else "left"
+
+
+def _stepping_foot(h: Humanoid, final: np.ndarray) -> str:
+    """The foot that steps out: the one whose knee the pose bends more (the front
+    leg of a lunge or warrior); left on a tie."""
+    j = h.joints_from_qpos(final)
+    left, right = abs(j.get("left_knee", 0.0)), abs(j.get("right_knee", 0.0))
+    return "right" if right > left + 1e-3 else "left"
+
+
+# -------------------------------------------------------------------- plan
+def plan_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> MotionPlan:
+    """The phases from the neutral stance into ``ik``'s pose, then a hold.
+
+    Args:
+        h: The humanoid ``ik`` was solved for.
+        ik: The pose to move into.
+        hold: Length of the final hold [s].
+
+    Returns:
+        The :class:`MotionPlan`; deterministic for the same input.
+    """
+    start = h.neutral_qpos()
+    final = np.asarray(ik.qpos, dtype=float)
+    phases: list[Phase] = []
+    t = 0.0
+
+    def add(name: str, duration: float, key: np.ndarray, planted, swing=None, **kw) -> None:
+        nonlocal t
+        com = kw.pop("com", None)
+        phases.append(
+            Phase(
+                name=name,
+                start=t,
+                duration=duration,
+                keyframe=key,
+                planted=tuple(planted),
+                swing=swing,
+                com=_com(h, key) if com is None else np.asarray(com, dtype=float),
+                **kw,
+            )
+        )
+        t += duration
+
+    both = ("left", "right")
+    add("settle", _SETTLE, start, both)
+    if not ik.support:  # Seated: crouch over the feet, then sit back onto the floor.
+        crouch = solve_ik(
+            _crouch_keypoints(h, start), h, support="both", com_cost=50.0, com_margin_target=0.04
+        )
+        key = _align_feet(h, crouch.qpos, start)
+        add("crouch", _SIT, key, both)
+        seated = _align_feet(h, final, start)
+        add("sit down", _SIT, seated, (), seated=True)
+        add("hold", hold, seated, (), seated=True)
+        return MotionPlan(start_qpos=start, phases=tuple(phases), stance=None)
+
+    one_foot = len(ik.support) == 1
+    wide = not one_foot and _feet_apart(h, start, final)
+    if not one_foot and not wide:
+        key = _align_feet(h, final, start)
+        add("into pose", _INTO_POSE, key, both)
+        add("hold", hold, key, both)
+        return MotionPlan(start_qpos=start, phases=tuple(phases), stance=None)
+
+    if one_foot:
+        stance = ik.support[0]
+        shift_q = _align_foot(h, _shifted_onto(h, start, stance), stance, start)
+        add("weight shift", _SHIFT, shift_q, both)
+        _add_swing(h, add, shift_q, stance)
+        final_q = _align_foot(h, final, stance, start)
+        add("into pose", _INTO_POSE, final_q, (stance,))
+        add("hold", hold, final_q, (stance,))
+        return MotionPlan(start_qpos=start, phases=tuple(phases), stance=stance)
+
+    # Wide stance: one foot stays (the back or inner one), the other steps out as
+    # far towards its place as it can reach with the CoM still over the stance
+    # foot, and slides the rest of the way along the floor, lightly loaded.
+    foot = _stepping_foot(h, final)
+    stance = _other(foot)
+    final_q = _align_foot(h, final, stance, start)
+    shift_q = _align_foot(h, _shifted_onto(h, start, stance), stance, start)
+    add("weight shift", _SHIFT, shift_q, both)
+    lift_q = _add_swing(h, add, shift_q, stance)
+    p_lift = _foot_pose(h, shift_q, foot)[0] + [0.0, 0.0, _CLEARANCE]
+    goal_pos, goal_quat = _foot_se3(h, final_q, foot)
+    p_floor = _foot_pose(h, shift_q, foot)[0]
+    for reach in _REACH:
+        landing = p_floor + reach * (goal_pos - p_floor)
+        landing[2] = goal_pos[2]
+        step_q = _keyframe(h, lift_q, {foot: (landing, goal_quat)}, stance)
+        if _reached(h, step_q, {foot: landing}, stance):
+            break
+    add(
+        "step",
+        _STEP,
+        step_q,
+        (stance,),
+        foot,
+        com=_com(h, step_q),
+        swing_from=p_lift,
+        swing_to=landing,
+        swing_quat=goal_quat,
+    )
+    if reach < 1.0:
+        slide_q = _keyframe(h, step_q, {foot: (goal_pos, goal_quat)}, stance, com_share=_SLIDE_LOAD)
+        add(
+            "slide",
+            _SLIDE,
+            slide_q,
+            (stance,),
+            foot,
+            com=_com(h, slide_q),
+            swing_from=landing,
+            swing_to=goal_pos,
+            swing_quat=goal_quat,
+        )
+    add("into pose", _INTO_POSE, final_q, both)
+    add("hold", hold, final_q, both)
+    return MotionPlan(start_qpos=start, phases=tuple(phases), stance=stance)
+
+
+def _reached(h: Humanoid, qpos: np.ndarray, feet: dict[str, np.ndarray], balance: str) -> bool:
+    """Whether a keyframe puts the feet where asked and its CoM over ``balance``,
+    with the pelvis no lower than a comfortable knee bend allows."""
+    for foot, want in feet.items():
+        if np.linalg.norm(_foot_pose(h, qpos, foot)[0] - want) > _REACH_TOL:
+            return False
+    poly = h.support_polygon(qpos, [balance])
+    com = _com(h, qpos)
+    inside = signed_margin(com[:2], poly) > -_REACH_TOL if len(poly) else False
+    a = h.root_qpos_adr
+    low = qpos[a + 2] < _MIN_PELVIS * h.neutral_qpos()[a + 2]
+    return bool(inside and not low)
+
+
+def _add_swing(h: Humanoid, add, from_q: np.ndarray, stance: str) -> np.ndarray:
+    """Append the phase lifting the free foot straight up; returns its keyframe."""
+    swing = _other(stance)
+    lift_q = _align_foot(h, _level_on(h, _lifted(h, from_q, swing), stance), stance, from_q)
+    p0 = _foot_pose(h, from_q, swing)[0]
+    add(
+        "swing",
+        _SWING,
+        lift_q,
+        (stance,),
+        swing,
+        com=_com(h, from_q),
+        swing_from=p0,
+        swing_to=p0 + [0.0, 0.0, _CLEARANCE],
+        swing_quat=_foot_quat(h, from_q, swing),
+    )
+    return lift_q
+
+
+def _shifted_onto(h: Humanoid, qpos: np.ndarray, stance: str) -> np.ndarray:
+    """The stance of ``qpos`` with both feet flat and the CoM over ``stance``."""
+    shift = solve_ik(
+        h.keypoint_positions(qpos),
+        h,
+        support="both",
+        balance_feet=[stance],
+        com_cost=_SHIFT_COM_COST,
+        com_margin_target=_SHIFT_MARGIN,
+    )
+    return shift.qpos
+
+
+def _foot_se3(h: Humanoid, qpos: np.ndarray, foot: str) -> tuple[np.ndarray, np.ndarray]:
+    """(3,) position [m] and (4,) orientation (w, x, y, z) of a foot body."""
+    return _foot_pose(h, qpos, foot)[0], _foot_quat(h, qpos, foot)
+
+
+def _keyframe(
+    h: Humanoid,
+    from_q: np.ndarray,
+    moved: dict[str, tuple[np.ndarray, np.ndarray]],
+    balance: str,
+    iterations: int = 150,
+    com_share: float = 0.0,
+) -> np.ndarray:
+    """A configuration near ``from_q`` with the feet in ``moved`` at their new poses, the
+    other feet where they are, soles flat, pelvis upright, CoM over ``balance``'s sole
+    (``com_share`` of the way from there towards the other foot).
+
+    A small mink IK of its own: the pose IK (:func:`solve_ik`) retargets bone
+    directions, which cannot place a foot at an exact spot.
+    """
+    m = h.model
+    configuration = mink.Configuration(m, from_q.copy())
+    tasks: list[mink.Task] = []
+    for foot in ("left", "right"):
+        pos, quat = moved.get(foot, _foot_se3(h, from_q, foot))
+        task = mink.FrameTask(
+            h.feet[foot].body, "body", position_cost=500.0, orientation_cost=100.0
+        )
+        task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3(quat), pos))
+        tasks.append(task)
+    root = mink.FrameTask(h.root_body, "body", position_cost=0.0, orientation_cost=5.0)
+    a = h.root_qpos_adr
+    root.set_target(mink.SE3.from_rotation_and_translation(mink.SO3(start_quat(h)), np.zeros(3)))
+    tasks.append(root)
+    posture = mink.PostureTask(m, cost=0.1)
+    posture.set_target(from_q)
+    tasks.append(posture)
+    pos_b, _ = moved.get(balance, _foot_se3(h, from_q, balance))
+    sole = h.support_polygon(from_q, [balance]) if balance not in moved else None
+    centre = sole.mean(axis=0) if sole is not None and len(sole) else pos_b[:2]
+    other = _other(balance)
+    centre = centre + com_share * (moved.get(other, _foot_se3(h, from_q, other))[0][:2] - centre)
+    com = mink.ComTask(cost=np.array([50.0, 50.0, 0.0]))
+    com.set_target(np.array([centre[0], centre[1], 0.0]))
+    tasks.append(com)
+    limits = [mink.ConfigurationLimit(m)]
+    for _ in range(iterations):
+        vel = mink.solve_ik(configuration, tasks, 0.05, "daqp", damping=1e-3, limits=limits)
+        configuration.integrate_inplace(vel, 0.05)
+        if np.abs(vel).max() * 0.05 < 1e-5:
+            break
+    q = configuration.q.copy()
+    q[a + 3 : a + 7] /= np.linalg.norm(q[a + 3 : a + 7])
+    return q
+
+
+def start_quat(h: Humanoid) -> np.ndarray:
+    """(4,) the root orientation of the neutral stance (w, x, y, z)."""
+    a = h.root_qpos_adr
+    return h.neutral_qpos()[a + 3 : a + 7].copy()
+
+
+def _crouch_keypoints(h: Humanoid, start: np.ndarray) -> np.ndarray:
+    """The neutral stance's keypoints with the hips lowered and pushed back into a deep
+    squat, arms forward for balance."""
+    i = KEYPOINT_INDEX
+    k = h.keypoint_positions(start).copy()
+    drop = 0.35 * (k[i["neck"], 2] - k[i["left_ankle"], 2])
+    for n in ("left_hip", "right_hip"):
+        k[i[n]] += [-0.15, 0.0, -drop]
+    for n in ("left_knee", "right_knee"):
+        k[i[n]] += [0.12, 0.0, -0.5 * drop]
+    for n in ("neck", "head", "left_shoulder", "right_shoulder"):
+        k[i[n]] += [0.05, 0.0, -drop]
+    for side in ("left", "right"):
+        sh = k[i[f"{side}_shoulder"]]
+        k[i[f"{side}_elbow"]] = sh + [0.3, 0.0, 0.0]
+        k[i[f"{side}_wrist"]] = sh + [0.55, 0.0, 0.0]
+    return k
