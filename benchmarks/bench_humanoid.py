@@ -3,10 +3,15 @@
 Prints:
   * IK: time per solve_ik and iterations to converge, per catalog posture (clean
     and with 4 deg of bone noise), with the bone direction error reached;
-  * physics: real-time factor of check_balance (5 s of simulated time) and of a
-    bare mj_step loop over the same steps, and our overhead as their ratio;
-  * rendering (humanoid_pose.render): frames/s at 640x480, with and without shadows,
-    and the time to encode the frames as H.264 MP4.
+  * physics: the full check of every catalog posture and its mirror (settle, the
+    motion from standing into the pose under the balance controller, a 5 s hold),
+    per posture: verdict, repair, phase start times, lowest torso height, wall
+    time and real-time factor; beside it, in the same run, a bare mj_step loop
+    over the same number of steps, and the controller's overhead as their ratio;
+  * other humanoids: which postures hold on the dm_control suite and CMU
+    humanoids, and why not (actuators too weak to stand still) where they fall;
+  * rendering (humanoid_pose.render): frames/s at 640x480, with and without
+    multisampling, the H.264 encode, and the pose video of a whole trajectory.
 
 Run: ``python benchmarks/bench_humanoid.py [--quick]`` (MUJOCO_GL defaults to egl).
 """
@@ -26,7 +31,7 @@ import numpy as np  # noqa: E402
 
 from humanoid_pose.catalog import CATALOG, posture_keypoints  # noqa: E402
 from humanoid_pose.model import load_humanoid  # noqa: E402
-from humanoid_pose.physics import check_balance, simulate_transition  # noqa: E402
+from humanoid_pose.physics import check_balance  # noqa: E402
 from humanoid_pose.retarget import BONES, bone_directions, solve_ik  # noqa: E402
 
 
@@ -72,60 +77,100 @@ def bench_ik(h, quick: bool) -> list:
     return results
 
 
-def bench_physics(h, results: list, quick: bool) -> None:
-    print("\n== Physics (check_balance, 5 s simulated, free root) ==")
+def bench_physics(h, quick: bool) -> dict:
+    print("\n== Physics: from standing into the pose, then a 5 s hold (one simulation) ==")
     m = h.model
-    steps = int(round(5.0 / m.opt.timestep))
-    walls = []
-    for name, r in results[: 3 if quick else None]:
-        if not r.support:
-            continue
-        t0 = time.perf_counter()
-        rep = check_balance(r, h, duration=5.0, repair=False)
-        walls.append(time.perf_counter() - t0)
-        print(f"{name:<14} upright={rep.upright!s:<5} wall {walls[-1]:.2f} s")
+    print(
+        f"{'posture':<16}{'upright':>8}{'repair':>7}{'lowest':>8}{'sim s':>7}{'wall s':>8}"
+        f"{'RTF':>6}  phases (start [s])"
+    )
+    rows = []
+    for name in CATALOG[: 3 if quick else None]:
+        for mirrored in (False, True):
+            if quick and mirrored:
+                continue
+            ik = solve_ik(posture_keypoints(name, h, mirrored=mirrored), h)
+            t0 = time.perf_counter()
+            rep = check_balance(ik, h, duration=5.0)
+            wall = time.perf_counter() - t0
+            label = name + (" (m)" if mirrored else "")
+            phases = " ".join(f"{p['name']}@{p['start']:.1f}" for p in rep.phases)
+            print(
+                f"{label:<16}{rep.upright!s:>8}{rep.repaired!s:>7}{rep.min_torso_height:7.2f}m"
+                f"{rep.duration:7.1f}{wall:8.2f}{rep.duration / wall:6.1f}  {phases}"
+            )
+            rows.append((label, rep, wall))
+    # Real-time factor of one controlled run (no repair), beside bare mj_step over
+    # the same number of steps, same model, same run.
+    ik = solve_ik(posture_keypoints("tree pose", h), h)
+    t0 = time.perf_counter()
+    rep = check_balance(ik, h, duration=5.0, repair=False)
+    ours = time.perf_counter() - t0
+    steps = int(round(rep.duration / m.opt.timestep))
     data = mujoco.MjData(m)
-    data.qpos[:] = results[0][1].qpos
+    data.qpos[:] = h.neutral_qpos()
     t0 = time.perf_counter()
     for _ in range(steps):
         mujoco.mj_step(m, data)
     bare = time.perf_counter() - t0
-    ours = float(np.median(walls))
     print(
-        f"real-time factor: check_balance {5.0 / ours:.1f}x, bare mj_step {5.0 / bare:.1f}x "
-        f"({steps} steps of {1e3 * m.opt.timestep:.0f} ms); overhead {ours / bare:.1f}x "
-        "(metrics, contacts, feed-forward, trajectory recording)"
+        f"tree pose, full check without repair ({rep.duration:.1f} s simulated): "
+        f"real-time factor {rep.duration / ours:.1f}x; bare mj_step {rep.duration / bare:.0f}x "
+        f"({steps} steps of {1e3 * m.opt.timestep:.0f} ms); controller overhead "
+        f"{ours / bare:.1f}x (target: the check >= 5x real time)"
     )
-    t0 = time.perf_counter()
-    traj = simulate_transition(h, dict(results)["tree pose"], transition=1.5, hold=3.0)
-    print(
-        f"simulate_transition (tree pose, {traj.time[-1]:.1f} s simulated): "
-        f"{time.perf_counter() - t0:.2f} s wall"
-    )
+    held = sum(r.upright for _, r, _ in rows)
+    print(f"{held}/{len(rows)} catalog postures upright from standing")
+    return {"tree pose": rep}
 
 
-def bench_render(h, results: list, quick: bool) -> None:
+def bench_other_models(quick: bool) -> None:
+    print("\n== Other humanoids: which postures hold, and why not ==")
+    ref = load_humanoid()
+    for model in ("dm_suite", "cmu"):
+        h = load_humanoid(model)
+        for name in ("standing", "t-pose", "arms raised")[: 1 if quick else None]:
+            ik = solve_ik(posture_keypoints(name, ref), h)
+            t0 = time.perf_counter()
+            rep = check_balance(ik, h, duration=5.0)
+            wall = time.perf_counter() - t0
+            verdict = "holds" if rep.upright else f"falls at {rep.fell_at:.2f} s ({rep.fell_phase})"
+            weak = ", ".join(
+                f"{j} needs {need:.0f} of {have:.0f} N m"
+                for j, (need, have) in sorted(rep.actuators_too_weak.items())
+            )
+            print(
+                f"{model:<9}{name:<13}{verdict:<30} wall {wall:5.1f} s"
+                + (f"; actuators too weak to stand still: {weak}" if weak else "")
+            )
+
+
+def bench_render(h, reports: dict, quick: bool) -> None:
     print("\n== Rendering (humanoid_pose.render, 640x480) ==")
-    try:
-        from humanoid_pose import render
-    except ImportError as exc:  # The render module is another stage's.
-        print(f"skipped: {exc}")
-        return
-    traj = simulate_transition(h, dict(results)["t-pose"], transition=1.0, hold=1.0)
+    from humanoid_pose import render
+
+    traj = reports["tree pose"].trajectory
     n = 30 if quick else 60
-    for shadows in (False, True):
-        t0 = time.perf_counter()
-        frames = render.render_trajectory(h, traj.qpos[:n], shadows=shadows)
-        dt = time.perf_counter() - t0
-        print(f"shadows={shadows!s:<5} {len(frames) / dt:6.1f} frames/s ({len(frames)} frames)")
+    for multisample in (True, False):
+        with render.SceneRenderer(h.model, 640, 480, multisample=multisample) as r:
+            cams = render._frame_cameras(h.model, traj.qpos[:n], 30, 15.0, None)
+            t0 = time.perf_counter()
+            frames = [r.render(q, c) for q, c in zip(traj.qpos[:n], cams)]
+            dt = time.perf_counter() - t0
+        print(f"multisample={multisample!s:<5} {len(frames) / dt:6.1f} frames/s ({n} frames)")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.mp4"
         t0 = time.perf_counter()
-        render.write_video(frames, path, fps=30)
+        render.write_video(frames, path, fps=30, preset="veryfast")
         dt = time.perf_counter() - t0
+        print(f"H.264 encode (veryfast): {dt:.2f} s for {len(frames)} frames")
+        t0 = time.perf_counter()
+        render.render_pose_video(traj, Path(tmp) / "pose.mp4", humanoid=h)
+        dt = time.perf_counter() - t0
+        frames_n = len(render.frame_indices(traj.time, 30))
         print(
-            f"H.264 encode: {dt:.2f} s for {len(frames)} frames "
-            f"({len(frames) / dt:.0f} frames/s, {path.stat().st_size / 1e3:.0f} kB)"
+            f"pose video of the whole trajectory ({traj.time[-1]:.1f} s, {frames_n} frames): "
+            f"{dt:.2f} s wall (target <= 8 s on 2 cores)"
         )
 
 
@@ -135,9 +180,10 @@ def main() -> None:
     args = parser.parse_args()
     h = load_humanoid()
     print(f"{h!r}; timestep {h.model.opt.timestep * 1e3:.0f} ms, integrator implicitfast")
-    results = bench_ik(h, args.quick)
-    bench_physics(h, results, args.quick)
-    bench_render(h, results, args.quick)
+    bench_ik(h, args.quick)
+    reports = bench_physics(h, args.quick)
+    bench_other_models(args.quick)
+    bench_render(h, reports, args.quick)
 
 
 if __name__ == "__main__":

@@ -41,8 +41,9 @@ def main() -> None:
     parser.add_argument("--queries", default="tree pose,t-pose,squat,warrior ii")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-blazepose", action="store_true")
-    parser.add_argument("--workers", type=int, default=0,
-                        help="also render in a spawn pool of this many processes")
+    parser.add_argument(
+        "--workers", type=int, default=0, help="also render in a spawn pool of this many processes"
+    )
     args = parser.parse_args()
     queries = [q.strip() for q in args.queries.split(",") if q.strip()]
     per_query = max(1, args.n // len(queries))
@@ -105,8 +106,10 @@ def main() -> None:
         f"blazepose: {1000 * times['full'] / n:.0f} ms/image full frame, "
         f"{1000 * times['full+small'] / n:.0f} ms/image with small-person passes"
     )
-    print(f"{'group':8s} {'framing':7s} {'n':>4s} | {'det':>5s} {'err px':>7s} {'err/h':>6s} "
-          f"| {'det+':>5s} {'err px':>7s} {'err/h':>6s}")
+    print(
+        f"{'group':8s} {'framing':7s} {'n':>4s} | {'det':>5s} {'err px':>7s} {'err/h':>6s} "
+        f"| {'det+':>5s} {'err px':>7s} {'err/h':>6s}"
+    )
     for (group, framing), s in sorted(stats.items()):
         count = len(s["full_found"])
         row = [f"{group:8s} {framing:7s} {count:4d}"]
@@ -120,8 +123,10 @@ def main() -> None:
     for name in ("full", "full+small"):
         found = np.concatenate([s[f"{name}_found"] for _, s in people])
         errs = np.concatenate([s[f"{name}_err"] for _, s in people if s[f"{name}_err"]])
-        print(f"strong+weak, {name}: detection rate {found.mean():.2f}, "
-              f"mean keypoint error {np.nanmean(errs):.1f} px, median {np.nanmedian(errs):.1f} px")
+        print(
+            f"strong+weak, {name}: detection rate {found.mean():.2f}, "
+            f"mean keypoint error {np.nanmean(errs):.1f} px, median {np.nanmedian(errs):.1f} px"
+        )
 
 
 if __name__ == "__main__":

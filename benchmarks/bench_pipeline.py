@@ -2,7 +2,8 @@
 
 For N images (default 300) of the built-in library with a fresh pose database
 (nothing cached), prints each stage's time and share of the total, and the end
-to end time with the video, against the target of 60 s on 2 cores.
+to end time with the video, against the target of 30 s on 2 cores, and the video
+of the whole balance trajectory against its target of 8 s.
 
     python benchmarks/bench_pipeline.py [--images 300] [--query "tree pose"] [--workers 2]
 """
@@ -19,7 +20,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # Read once, when mujoco is imported.
 
 from humanoid_pose import learn_pose  # noqa: E402
 
-TARGET_S = 60.0  # The whole job for 300 images on 2 cores, video included.
+TARGET_S = 30.0  # The whole job for 300 images on 2 cores, video included.
+VIDEO_TARGET_S = 8.0  # The video of the whole balance trajectory at 640x480.
 
 
 def main() -> None:
@@ -47,6 +49,17 @@ def main() -> None:
     print(f"{'(other)':<12} {other:9.2f} {other / total:7.1%}   imports, model loading, saving")
     ratio = total / TARGET_S
     print(f"{'end to end':<12} {total:9.2f}   target {TARGET_S:.0f} s: ratio {ratio:.2f}")
+    if "video" in result.timings and result.balance is not None:
+        video = result.timings["video"]
+        sim = result.balance.duration
+        print(
+            f"video of the whole trajectory ({sim:.1f} s simulated, 640x480): {video:.2f} s "
+            f"(with the still); target {VIDEO_TARGET_S:.0f} s: ratio {video / VIDEO_TARGET_S:.2f}"
+        )
+        print(
+            f"balance: upright={result.balance.upright}, repaired={result.balance.repaired}, "
+            f"phases {[p['name'] for p in result.balance.phases]}"
+        )
     print(f"converged: {result.converged}; counts: {result.counts}")
 
 

@@ -41,17 +41,32 @@ def photo_like(seed: int) -> bytes:
 def serve(web: FakeWeb, n: int, latency: float) -> list[bytes]:
     images = [photo_like(i) for i in range(n)]
     results = [
-        {"id": f"id-{i}", "url": web.url(f"/img/{i}.jpg"), "title": f"t{i}", "creator": "c",
-         "license": "by", "license_version": "2.0", "foreign_landing_url": "https://x/",
-         "attribution": "a", "width": 640, "height": 480, "filetype": "jpg"}
+        {
+            "id": f"id-{i}",
+            "url": web.url(f"/img/{i}.jpg"),
+            "title": f"t{i}",
+            "creator": "c",
+            "license": "by",
+            "license_version": "2.0",
+            "foreign_landing_url": "https://x/",
+            "attribution": "a",
+            "width": 640,
+            "height": 480,
+            "filetype": "jpg",
+        }
         for i in range(n)
     ]
 
     def api(q):
         page, size = int(q["page"]), int(q["page_size"])
         return json_reply(
-            {"result_count": n, "page_count": -(-n // size), "page": page, "page_size": size,
-             "results": results[(page - 1) * size : page * size]},
+            {
+                "result_count": n,
+                "page_count": -(-n // size),
+                "page": page,
+                "page_size": size,
+                "results": results[(page - 1) * size : page * size],
+            },
             delay=latency,
         )
 
@@ -81,20 +96,26 @@ def main() -> None:
     with FakeWeb() as web, tempfile.TemporaryDirectory() as tmp:
         images = serve(web, n, args.latency)
         mean_kb = np.mean([len(b) for b in images]) / 1024
-        print(f"{n} JPEG images 640x480 (mean {mean_kb:.0f} kB), "
-              f"{args.latency * 1000:.0f} ms latency per response, 127.0.0.1")
+        print(
+            f"{n} JPEG images 640x480 (mean {mean_kb:.0f} kB), "
+            f"{args.latency * 1000:.0f} ms latency per response, 127.0.0.1"
+        )
         cold = {}
         for workers in (1, 4):
             cache = Path(tmp) / f"cache{workers}"
             cold[workers], records = timed_search(web, cache, n, workers)
-            print(f"cold search, {workers} download thread(s): {cold[workers]:.2f} s "
-                  f"= {n / cold[workers]:.1f} records/s")
+            print(
+                f"cold search, {workers} download thread(s): {cold[workers]:.2f} s "
+                f"= {n / cold[workers]:.1f} records/s"
+            )
         print(f"speed-up 4 threads vs 1: {cold[1] / cold[4]:.2f}x")
         hits_before = sum(web.hits.values())
         warm, records = timed_search(web, Path(tmp) / "cache4", n, 4)
         assert sum(web.hits.values()) == hits_before, "warm run downloaded something"
-        print(f"warm search (resumed run, 0 requests): {warm:.3f} s = {n / warm:.0f} records/s"
-              f" ({cold[1] / warm:.0f}x faster than cold, 1 thread)")
+        print(
+            f"warm search (resumed run, 0 requests): {warm:.3f} s = {n / warm:.0f} records/s"
+            f" ({cold[1] / warm:.0f}x faster than cold, 1 thread)"
+        )
 
         def best_of(fn, repeats=3):  # Shared cores: the best of a few runs.
             times = []
@@ -106,8 +127,10 @@ def main() -> None:
 
         load = best_of(lambda: [r.load() for r in records])
         bare = best_of(lambda: [decode_image(data) for data in images])
-        print(f"record.load() from cache: {n / load:.0f} images/s; bare decode_image: "
-              f"{n / bare:.0f} images/s; ratio {bare / load:.2f}")
+        print(
+            f"record.load() from cache: {n / load:.0f} images/s; bare decode_image: "
+            f"{n / bare:.0f} images/s; ratio {bare / load:.2f}"
+        )
 
 
 if __name__ == "__main__":

@@ -5,9 +5,10 @@ Input JSON: ``{"keypoints": [[x, y, z], ...]}`` with the 14 keypoints in
 ...}}`` by name; any frame and unit (the IK retargets bone directions). Optional
 ``"up": [0, 0, 1]`` names the input's up direction (default z up).
 
-Saves ``VIDEO`` (the humanoid moving from a neutral stance into the pose, in
-physics, and holding it while the camera orbits), ``VIDEO`` with ``.png`` (a
-still of the final pose) and ``<VIDEO stem>_report.json`` (IK and balance report).
+Saves ``VIDEO`` (the balance check's own simulation: the humanoid moving from a
+neutral stance into the pose and holding it, while the camera orbits), ``VIDEO``
+with ``.png`` (its last frame) and ``<VIDEO stem>_report.json`` (IK and balance
+report, phases included).
 
     python examples/hold_pose.py pose.json out/pose.mp4
     python examples/hold_pose.py --write-example "tree pose" tree.json  # a sample input
@@ -58,8 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("keypoints", type=Path, nargs="?", help="input JSON")
     parser.add_argument("video", type=Path, nargs="?", help="output .mp4")
-    parser.add_argument("--transition", type=float, default=1.5, help="motion into the pose [s]")
-    parser.add_argument("--hold", type=float, default=3.0, help="hold time [s]")
+    parser.add_argument("--hold", type=float, default=5.0, help="hold time [s]")
     parser.add_argument("--orbit", type=float, default=15.0, help="camera orbit [deg/s]")
     parser.add_argument("--width", type=int, default=render.DEFAULT_WIDTH)
     parser.add_argument("--height", type=int, default=render.DEFAULT_HEIGHT)
@@ -84,17 +84,19 @@ def main(argv: list[str] | None = None) -> int:
         f"max bone direction error {np.rad2deg(ik.max_direction_error):.1f} deg, "
         f"CoM margin {100 * ik.com_margin:.1f} cm"
     )
-    report = check_balance(ik)
+    report = check_balance(ik, duration=args.hold)
+    phases = ", ".join(f"{p['name']} {p['start']:.1f} s" for p in report.phases)
     print(
-        f"Physics: upright={report.upright}, fell_at={report.fell_at}, "
-        f"root drift {100 * report.root_drift:.1f} cm, repaired={report.repaired}, "
+        f"Physics: upright={report.upright}, fell_at={report.fell_at} ({report.fell_phase}), "
+        f"phases: {phases}; lowest torso {report.min_torso_height:.2f} m, "
+        f"repaired={report.repaired}, "
         f"joint-limit violations {dict(report.joint_limit_violations) or 'none'}"
     )
-    video, trajectory = render.render_pose_video(
-        report.ik,
+    trajectory = report.trajectory
+    video = render.render_pose_video(
+        trajectory,
         args.video,
-        transition=args.transition,
-        hold=args.hold,
+        humanoid=humanoid_for(report.ik),
         orbit_deg_per_s=args.orbit,
         width=args.width,
         height=args.height,

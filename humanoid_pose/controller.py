@@ -31,34 +31,29 @@ import mujoco
 import numpy as np
 
 from humanoid_pose.model import Humanoid
-from humanoid_pose.motion import MotionPlan, Phase, smoothstep
+from humanoid_pose.motion import MotionPlan, Phase, slerp, smoothstep
+from humanoid_pose.retarget import signed_margin
 
 __all__ = ["BalanceController", "CONTROL_HZ"]
 
 CONTROL_HZ = 50.0  # IK solves per simulated second.
 _COM_COST = np.array([40.0, 40.0, 2.0])  # CoM task weights (x, y, z).
-_COM_GAIN = 0.5  # Share of the CoM error corrected per control step.
+_COM_GAIN = 1.0  # Share of the CoM error corrected per control step.
 _FOOT_POSITION_COST = 100.0  # Planted feet stay where they landed.
 _FOOT_ORIENTATION_COST = 50.0  # Planted soles stay flat.
 _SWING_POSITION_COST = 20.0  # The swing foot follows its path.
 _SWING_ORIENTATION_COST = 5.0
-_ROOT_ORIENTATION_COST = 2.0  # The pelvis turns through the keyframes' orientations.
+_ROOT_ORIENTATION_COST = 6.0  # The pelvis turns through the keyframes' orientations.
 _POSTURE_COST = 1.0  # Joints move through the keyframes.
+_CARRY_END = 0.75  # Share of a step by which the swing foot is over its landing spot.
+_DESCENT_FROM = 0.55  # Share of a step at which the swing foot starts down.
+_LAND_CARRY_END = 0.8  # Share of a landing by which the foot is over its spot.
+_LANDING_RADIUS = 0.04  # A swing foot touching down this near its spot has landed [m].
 _DAMPING = 1e-3  # Levenberg-Marquardt damping of the IK QP.
 _COM_VELOCITY_GAIN = 0.15  # CoM target moved against the measured CoM velocity by this [s].
-
-
-def _slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
-    q0 = q0 / np.linalg.norm(q0)
-    q1 = q1 / np.linalg.norm(q1)
-    if q0 @ q1 < 0:
-        q1 = -q1
-    dot = float(np.clip(q0 @ q1, -1.0, 1.0))
-    if dot > 0.9995:
-        q = q0 + s * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = np.arccos(dot)
-    return (np.sin((1 - s) * theta) * q0 + np.sin(s * theta) * q1) / np.sin(theta)
+_COM_INTEGRAL_GAIN = 0.0  # CoM target moved by this x the integrated CoM error [1/s].
+_COM_INTEGRAL_MAX = 0.05  # Bound of that correction [m].
+_COM_MARGIN = 0.03  # With feet planted, the CoM target stays this far inside their polygon [m].
 
 
 class BalanceController:
@@ -81,7 +76,7 @@ class BalanceController:
         plan: MotionPlan,
         feedforward: Callable[[Humanoid, np.ndarray, tuple[str, ...]], np.ndarray],
         *,
-        com_cost: np.ndarray | float = _COM_COST,
+        com_cost: np.ndarray | float | None = None,
     ) -> None:
         h = humanoid
         m = h.model
@@ -91,9 +86,10 @@ class BalanceController:
         self._feedforward = feedforward
         self.configuration = mink.Configuration(m, plan.start_qpos.copy())
         self.q_cmd = h.joint_vector(plan.start_qpos).copy()
-        self.com_task = mink.ComTask(cost=np.broadcast_to(com_cost, (3,)).astype(float))
+        cost = _COM_COST if com_cost is None else com_cost
+        self.com_task = mink.ComTask(cost=np.broadcast_to(cost, (3,)).astype(float))
         self.com_task.gain = _COM_GAIN
-        self.posture_task = mink.PostureTask(m, cost=_POSTURE_COST)
+        self.posture_task = mink.PostureTask(m, cost=_POSTURE_COST)  # noqa
         self.root_task = mink.FrameTask(
             h.root_body, "body", position_cost=0.0, orientation_cost=_ROOT_ORIENTATION_COST
         )
@@ -107,18 +103,41 @@ class BalanceController:
         mujoco.mj_kinematics(m, rest)
         self._foot_body = {f: m.body(h.feet[f].body).id for f in self.foot_tasks}
         self._foot_rest = {f: rest.xmat[b].reshape(3, 3).copy() for f, b in self._foot_body.items()}
+        self._rest_height = {f: float(rest.xpos[b][2]) for f, b in self._foot_body.items()}
         self._planted: dict[str, mink.SE3] = {}
+        self._sole_geoms = {
+            f: {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in h.feet[f].sole_geoms}
+            for f in self.foot_tasks
+        }
         self._phase = -1
+        self._swing_quat0: np.ndarray | None = None
         self._phase_com0 = np.asarray(h.com(plan.start_qpos), dtype=float)
+        self._com_target: np.ndarray | None = None
+        self._com_offset = np.zeros(3)
+        scratch = mujoco.MjData(m)
+        self._keyframe_feet: list[dict[str, np.ndarray]] = []
+        self._keyframe_quats: list[dict[str, np.ndarray]] = []
+        self._slide_from: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for ph in plan.phases:
+            scratch.qpos[:] = ph.keyframe
+            mujoco.mj_kinematics(m, scratch)
+            self._keyframe_feet.append(
+                {f: scratch.xpos[b].copy() for f, b in self._foot_body.items()}
+            )
+            self._keyframe_quats.append(
+                {f: scratch.xquat[b].copy() for f, b in self._foot_body.items()}
+            )
         a = h.root_qpos_adr
         self._root_adr = slice(a, a + 7)
         self.tau = np.zeros(len(h.joint_names))
         self._root_body = m.body(h.root_body).id
         self._com_prev: np.ndarray | None = None
+        self._com_integral = np.zeros(2)
 
     # ------------------------------------------------------------ helpers
     def _flat_pose(self, data: mujoco.MjData, foot: str) -> mink.SE3:
-        """The foot's measured pose with its sole levelled (rest orientation, own yaw)."""
+        """The foot's measured pose with its sole levelled (rest orientation, own yaw)
+        and resting on the floor (its body at its standing height)."""
         b = self._foot_body[foot]
         rot = data.xmat[b].reshape(3, 3)
         rest = self._foot_rest[foot]
@@ -126,7 +145,9 @@ class BalanceController:
         yaw = np.arctan2(rel[1, 0], rel[0, 0])
         c, s = np.cos(yaw), np.sin(yaw)
         flat = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ rest
-        return mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(flat), data.xpos[b])
+        pos = data.xpos[b].copy()
+        pos[2] = self._rest_height[foot]
+        return mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(flat), pos)
 
     def _enter_phase(self, k: int, data: mujoco.MjData) -> None:
         ph = self.plan.phases[k]
@@ -136,21 +157,84 @@ class BalanceController:
             # where it touched the floor, not where the plan wanted it.
             planted[f] = self._planted.get(f) or self._flat_pose(data, f)
         self._planted = planted
-        if k > 0:
-            self._phase_com0 = self.plan.phases[k - 1].com
+        if self._com_target is not None:
+            self._phase_com0 = self._com_target.copy()
+        self._com_offset = self._anchor_offset(k)
         self._phase = k
+        self._swing_quat0 = None
+        self._data = data
+        self._slide_from = {
+            f: (data.xpos[self._foot_body[f]].copy(), data.xquat[self._foot_body[f]].copy())
+            for f in ph.sliding
+        }
 
     def _swing_target(self, ph: Phase, s: float) -> mink.SE3:
-        """Lift straight up first, carry over the floor, set down last."""
+        """Lift straight up first, carry over the floor turning the foot, set down last."""
         p0, p1 = np.asarray(ph.swing_from), np.asarray(ph.swing_to)
-        if ph.name in ("swing", "slide"):
+        if ph.name == "swing":
             pos = p0 + smoothstep(s) * (p1 - p0)
-        else:
-            carry = smoothstep(s / 0.75)
+            return mink.SE3.from_rotation_and_translation(mink.SO3(np.asarray(ph.swing_quat)), pos)
+        if ph.name == "land":  # Out at hover height, down at the end.
+            carry = smoothstep(s / _LAND_CARRY_END)
             pos = p0 + carry * (p1 - p0)
-            clearance = p0[2] - p1[2]
-            pos[2] = p1[2] + clearance * (1.0 - smoothstep((s - 0.55) / 0.45))
-        return mink.SE3.from_rotation_and_translation(mink.SO3(np.asarray(ph.swing_quat)), pos)
+            pos[2] = p1[2] + (p0[2] - p1[2]) * (1.0 - smoothstep((s - 0.7) / 0.3))
+            quat = slerp(self._start_quat(ph), np.asarray(ph.swing_quat), carry)
+            return mink.SE3.from_rotation_and_translation(mink.SO3(quat), pos)
+        carry = smoothstep(s / _CARRY_END)
+        pos = p0 + carry * (p1 - p0)
+        clearance = p0[2] - p1[2]
+        pos[2] = p1[2] + clearance * (1.0 - smoothstep((s - _DESCENT_FROM) / (1 - _DESCENT_FROM)))
+        quat = slerp(self._start_quat(ph), np.asarray(ph.swing_quat), carry)
+        return mink.SE3.from_rotation_and_translation(mink.SO3(quat), pos)
+
+    def _anchor_offset(self, k: int) -> np.ndarray:
+        """(3,) mean xy offset of the planted feet from where phase ``k``'s keyframe has
+        them: a foot that landed off its spot carries the phase's CoM target with it."""
+        feet = [f for f in self._planted if f in self._keyframe_feet[k]]
+        if not feet:
+            return np.zeros(3)
+        d = [self._planted[f].translation() - self._keyframe_feet[k][f] for f in feet]
+        off = np.mean(d, axis=0)
+        off[2] = 0.0
+        return off
+
+    def _inside_support(self, q: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """``target`` moved towards the centre of the planted feet's support polygon
+        until it is ``_COM_MARGIN`` inside it."""
+        poly = self.h.support_polygon(q, tuple(self._planted))
+        if len(poly) < 3:
+            return target
+        d = signed_margin(target[:2], poly)
+        if d >= _COM_MARGIN:
+            return target
+        centre = poly.mean(axis=0)
+        towards = centre - target[:2]
+        dist = float(np.linalg.norm(towards))
+        out = target.copy()
+        if dist > 1e-9:
+            out[:2] += towards / dist * min(_COM_MARGIN - d, dist)
+        return out
+
+    def _start_quat(self, ph: Phase) -> np.ndarray:
+        """The swing foot's orientation when the phase began (measured)."""
+        if self._swing_quat0 is None:
+            self._swing_quat0 = self._data.xquat[self._foot_body[ph.swing]].copy()
+        return self._swing_quat0
+
+    def _near_landing(self, data: mujoco.MjData, ph: Phase, t_phase: float) -> bool:
+        """A foot that grazes the floor on its way out is not landed yet."""
+        xy = data.xpos[self._foot_body[ph.swing]][:2]
+        close = np.linalg.norm(xy - np.asarray(ph.swing_to)[:2]) < _LANDING_RADIUS
+        return bool(close or t_phase > 0.9)
+
+    def _touches_floor(self, data: mujoco.MjData, foot: str) -> bool:
+        sole = self._sole_geoms[foot]
+        floor = self.h.floor_geom
+        for c in data.contact[: data.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if (g1 == floor and g2 in sole) or (g2 == floor and g1 in sole):
+                return True
+        return False
 
     # ------------------------------------------------------------ control
     def reset(self, data: mujoco.MjData) -> None:
@@ -159,6 +243,9 @@ class BalanceController:
         self._planted = {}
         self._phase = -1
         self._com_prev = None
+        self._com_integral = np.zeros(2)
+        self._com_target = None
+        self._phase_com0 = data.subtree_com[self._root_body].copy()
         self._enter_phase(0, data)
 
     def phase_at(self, t: float) -> int:
@@ -178,7 +265,13 @@ class BalanceController:
         if k != self._phase:
             self._enter_phase(k, data)
         ph = plan.phases[k]
-        s = smoothstep((data.time - ph.start) / ph.duration) if np.isfinite(ph.duration) else 1.0
+        t_phase = (data.time - ph.start) / ph.duration if np.isfinite(ph.duration) else 1.0
+        s = smoothstep(t_phase)
+        if ph.swing is not None and ph.swing not in self._planted and t_phase > 0.5:
+            if self._touches_floor(data, ph.swing) and self._near_landing(data, ph, t_phase):
+                # Landed (early, if the body fell onto it): the foot carries from now on.
+                self._planted[ph.swing] = self._flat_pose(data, ph.swing)
+                self._com_offset = self._anchor_offset(k)
         prev = plan.previous_keyframe(k)
 
         q = data.qpos.copy()
@@ -188,7 +281,7 @@ class BalanceController:
         posture = prev + s * (ph.keyframe - prev)
         posture[self._root_adr] = ph.keyframe[self._root_adr]
         self.posture_task.set_target(posture)
-        root_quat = _slerp(prev[self._root_adr][3:], ph.keyframe[self._root_adr][3:], s)
+        root_quat = slerp(prev[self._root_adr][3:], ph.keyframe[self._root_adr][3:], s)
         self.root_task.set_target(
             mink.SE3.from_rotation_and_translation(mink.SO3(root_quat), np.zeros(3))
         )
@@ -196,10 +289,18 @@ class BalanceController:
         com = data.subtree_com[self._root_body].copy()
         com_vel = (com - self._com_prev) / self.dt if self._com_prev is not None else 0.0 * com
         self._com_prev = com
-        if ph.planted:
+        if ph.planted or ph.seated:
             # Aiming against the CoM's measured velocity damps the sway the way
             # a capture point does: a body already moving is stopped before the target.
-            target = self._phase_com0 + s * (ph.com - self._phase_com0)
+            goal = ph.com + self._com_offset
+            target = self._phase_com0 + s * (goal - self._phase_com0)
+            # The integral removes the steady offset that servo compliance leaves.
+            self._com_integral += _COM_INTEGRAL_GAIN * (target[:2] - com[:2]) * self.dt
+            self._com_integral = np.clip(self._com_integral, -_COM_INTEGRAL_MAX, _COM_INTEGRAL_MAX)
+            target[:2] += self._com_integral
+            if not (ph.leaves_support or ph.seated):
+                target = self._inside_support(q, target)
+            self._com_target = target.copy()
             target[:2] -= _COM_VELOCITY_GAIN * com_vel[:2]
             self.com_task.set_target(target)
             tasks.append(self.com_task)
@@ -208,10 +309,17 @@ class BalanceController:
                 task.set_position_cost(_FOOT_POSITION_COST)
                 task.set_orientation_cost(_FOOT_ORIENTATION_COST)
                 task.set_target(self._planted[f])
-            elif f == ph.swing:
+            elif f == ph.swing and f not in self._planted:
                 task.set_position_cost(_SWING_POSITION_COST)
                 task.set_orientation_cost(_SWING_ORIENTATION_COST)
                 task.set_target(self._swing_target(ph, s))
+            elif f in self._slide_from:
+                p0, q0 = self._slide_from[f]
+                pos = p0 + s * (self._keyframe_feet[k][f] - p0)
+                quat = slerp(q0, self._keyframe_quats[k][f], s)
+                task.set_position_cost(_SWING_POSITION_COST)
+                task.set_orientation_cost(_SWING_ORIENTATION_COST)
+                task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3(quat), pos))
             else:
                 continue
             tasks.append(task)
@@ -225,7 +333,5 @@ class BalanceController:
         self.q_cmd = np.clip(q_new[h.qpos_adr], *h.joint_ranges.T)
         q_new[h.qpos_adr] = self.q_cmd
         feet = tuple(self._planted)
-        if ph.name == "slide":  # The sliding foot is on the floor and carries its share.
-            feet += (ph.swing,)
         self.tau = self._feedforward(h, q_new, feet) if feet else np.zeros(len(h.joint_names))
         return self.q_cmd.copy(), self.tau

@@ -33,7 +33,7 @@ from humanoid_pose.model import Humanoid
 from humanoid_pose.retarget import IKResult, signed_margin, solve_ik
 from humanoid_pose.skeleton import KEYPOINT_INDEX
 
-__all__ = ["Phase", "MotionPlan", "plan_motion", "PHASE_NAMES", "smoothstep"]
+__all__ = ["Phase", "MotionPlan", "plan_motion", "PHASE_NAMES", "smoothstep", "slerp"]
 
 PHASE_NAMES = (
     "settle",
@@ -41,7 +41,7 @@ PHASE_NAMES = (
     "weight shift",
     "swing",
     "step",
-    "slide",
+    "land",
     "into pose",
     "sit down",
     "hold",
@@ -51,12 +51,15 @@ PHASE_NAMES = (
 _SETTLE = 0.5  # Standing still before the motion starts [s].
 _SHIFT = 1.2  # Weight shift onto the stance foot [s].
 _SWING = 0.8  # Lifting the free foot [s].
-_STEP = 1.4  # Carrying the free foot out and setting it down [s].
+_STEP = 1.8  # Carrying the free foot out and setting it down [s].
 _INTO_POSE = 1.6  # Moving into the pose [s].
 _SIT = 2.0  # Crouch and sit-down phases of a seated pose, each [s].
-_SLIDE = 1.6  # Sliding the lightly loaded foot the rest of the way [s].
-_SLIDE_LOAD = 0.3  # The CoM this share of the way towards the sliding foot, which it loads.
-_REACH = (1.0, 0.85, 0.7, 0.55, 0.4, 0.25)  # Shares of the way a step tries, longest first.
+_REACH = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3)  # Shares of a step tried, longest first.
+_HOVER = 0.01  # A step that falls short of its spot hovers this high above the floor [m].
+_LAND = 1.6  # The controlled fall from the hover onto the landing foot [s].
+# The landing keyframe's CoM: the first of these shares of the way from the stance
+# foot towards the landing foot at which the leg reaches its spot.
+_LEAN_SHARES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
 _REACH_TOL = 0.01  # A keyframe off its foot or CoM target by more is not reached [m].
 _MIN_PELVIS = 0.85  # A step keyframe keeps the pelvis this share of its neutral height.
 _STEP_DISTANCE = 0.08  # Feet further apart than neutral by this step out [m].
@@ -89,6 +92,10 @@ class Phase:
         swing_quat: (4,) swing-foot orientation at the end (w, x, y, z).
         seated: The pelvis is allowed to rest on the floor (sit-down and hold of
             a seated pose).
+        leaves_support: The CoM target leaves the planted feet's support polygon
+            on purpose (a controlled fall onto a landing foot).
+        sliding: Feet carried along the floor to where the keyframe has them (the
+            heels of a seated body stretching its legs).
     """
 
     name: str
@@ -102,6 +109,8 @@ class Phase:
     swing_to: np.ndarray | None = None
     swing_quat: np.ndarray | None = None
     seated: bool = False
+    leaves_support: bool = False
+    sliding: tuple[str, ...] = ()
 
     @property
     def end(self) -> float:
@@ -311,14 +320,16 @@ def plan_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> MotionPlan:
 
     both = ("left", "right")
     add("settle", _SETTLE, start, both)
-    if not ik.support:  # Seated: crouch over the feet, then sit back onto the floor.
-        crouch = solve_ik(
-            _crouch_keypoints(h, start), h, support="both", com_cost=50.0, com_margin_target=0.04
-        )
-        key = _align_feet(h, crouch.qpos, start)
-        add("crouch", _SIT, key, both)
-        seated = _align_feet(h, final, start)
-        add("sit down", _SIT, seated, (), seated=True)
+    if not ik.support:  # Seated: crouch over the feet, sit back onto the floor, then
+        # stretch into the pose.
+        crouch = _align_feet(h, _deep_squat(h, start), start)
+        add("crouch", _SIT, crouch, both)
+        sit = _sitting_down(h, crouch, final)
+        add("sit down", _SIT, sit, (), seated=True, sliding=both)
+        a = h.root_qpos_adr
+        seated = final.copy()
+        seated[a : a + 2] += sit[a : a + 2] - final[a : a + 2]
+        add("into pose", _INTO_POSE, seated, (), seated=True, sliding=both)
         add("hold", hold, seated, (), seated=True)
         return MotionPlan(start_qpos=start, phases=tuple(phases), stance=None)
 
@@ -340,9 +351,12 @@ def plan_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> MotionPlan:
         add("hold", hold, final_q, (stance,))
         return MotionPlan(start_qpos=start, phases=tuple(phases), stance=stance)
 
-    # Wide stance: one foot stays (the back or inner one), the other steps out as
-    # far towards its place as it can reach with the CoM still over the stance
-    # foot, and slides the rest of the way along the floor, lightly loaded.
+    # Wide stance: one foot stays (the back or inner one), the other steps out to
+    # where the pose puts it. As far as the leg reaches with the CoM still over the
+    # stance foot the step is quasi-static; a longer one is finished the way people
+    # finish it: the foot hovers at its reach, then the CoM starts towards it and
+    # the body falls the rest of the way onto it ("land", a controlled fall caught
+    # by the landing foot).
     foot = _stepping_foot(h, final)
     stance = _other(foot)
     final_q = _align_foot(h, final, stance, start)
@@ -350,13 +364,19 @@ def plan_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> MotionPlan:
     add("weight shift", _SHIFT, shift_q, both)
     lift_q = _add_swing(h, add, shift_q, stance)
     p_lift = _foot_pose(h, shift_q, foot)[0] + [0.0, 0.0, _CLEARANCE]
-    goal_pos, goal_quat = _foot_se3(h, final_q, foot)
     p_floor = _foot_pose(h, shift_q, foot)[0]
-    for reach in _REACH:
-        landing = p_floor + reach * (goal_pos - p_floor)
-        landing[2] = goal_pos[2]
-        step_q = _keyframe(h, lift_q, {foot: (landing, goal_quat)}, stance)
-        if _reached(h, step_q, {foot: landing}, stance):
+    quat0 = _foot_quat(h, shift_q, foot)
+    goal_pos, goal_quat = _foot_se3(h, final_q, foot)
+    reach, step_q, hover, hover_quat = 0.0, lift_q, p_lift, quat0
+    for share in _REACH:
+        spot = p_floor + share * (goal_pos - p_floor)
+        spot[2] = goal_pos[2] + (0.0 if share == 1.0 else _HOVER)
+        # The foot turns with the share of the way it covers: the hip's twist range
+        # cannot turn it all the way with the pelvis still facing forward.
+        quat = slerp(quat0, goal_quat, share)
+        q = _keyframe(h, lift_q, {foot: (spot, quat)}, stance)
+        if _miss(h, q, {foot: spot}, stance) <= _REACH_TOL:
+            reach, step_q, hover, hover_quat = share, q, spot, quat
             break
     add(
         "step",
@@ -366,19 +386,31 @@ def plan_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> MotionPlan:
         foot,
         com=_com(h, step_q),
         swing_from=p_lift,
-        swing_to=landing,
-        swing_quat=goal_quat,
+        swing_to=hover,
+        swing_quat=hover_quat,
     )
     if reach < 1.0:
-        slide_q = _keyframe(h, step_q, {foot: (goal_pos, goal_quat)}, stance, com_share=_SLIDE_LOAD)
+        a = h.root_qpos_adr
+        for lean in _LEAN_SHARES:  # The least lean at which the leg reaches its spot.
+            land_q = _keyframe(
+                h,
+                step_q,
+                {foot: (goal_pos, goal_quat)},
+                stance,
+                com_share=lean,
+                root_quat=final_q[a + 3 : a + 7],
+            )
+            if _miss(h, land_q, {foot: goal_pos}, None) <= _REACH_TOL:
+                break
         add(
-            "slide",
-            _SLIDE,
-            slide_q,
+            "land",
+            _LAND,
+            land_q,
             (stance,),
             foot,
-            com=_com(h, slide_q),
-            swing_from=landing,
+            com=_com(h, land_q),
+            leaves_support=True,
+            swing_from=hover,
             swing_to=goal_pos,
             swing_quat=goal_quat,
         )
@@ -387,18 +419,29 @@ def plan_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> MotionPlan:
     return MotionPlan(start_qpos=start, phases=tuple(phases), stance=stance)
 
 
-def _reached(h: Humanoid, qpos: np.ndarray, feet: dict[str, np.ndarray], balance: str) -> bool:
-    """Whether a keyframe puts the feet where asked and its CoM over ``balance``,
-    with the pelvis no lower than a comfortable knee bend allows."""
-    for foot, want in feet.items():
-        if np.linalg.norm(_foot_pose(h, qpos, foot)[0] - want) > _REACH_TOL:
-            return False
-    poly = h.support_polygon(qpos, [balance])
-    com = _com(h, qpos)
-    inside = signed_margin(com[:2], poly) > -_REACH_TOL if len(poly) else False
+def _miss(h: Humanoid, qpos: np.ndarray, feet: dict[str, np.ndarray], balance: str | None) -> float:
+    """How far a keyframe is from what it was asked [m]: its feet from their spots, its
+    CoM outside ``balance``'s sole (when given), its pelvis below a comfortable knee bend."""
+    miss = max(np.linalg.norm(_foot_pose(h, qpos, f)[0] - want) for f, want in feet.items())
+    poly = h.support_polygon(qpos, [balance]) if balance is not None else []
+    if len(poly):
+        miss = max(miss, -signed_margin(_com(h, qpos)[:2], poly))
     a = h.root_qpos_adr
-    low = qpos[a + 2] < _MIN_PELVIS * h.neutral_qpos()[a + 2]
-    return bool(inside and not low)
+    return float(max(miss, _MIN_PELVIS * h.neutral_qpos()[a + 2] - qpos[a + 2]))
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
+    """Spherical interpolation of unit quaternions (w, x, y, z), ``s`` in [0, 1]."""
+    q0 = q0 / np.linalg.norm(q0)
+    q1 = q1 / np.linalg.norm(q1)
+    if q0 @ q1 < 0:
+        q1 = -q1
+    dot = float(np.clip(q0 @ q1, -1.0, 1.0))
+    if dot > 0.9995:
+        q = q0 + s * (q1 - q0)
+        return q / np.linalg.norm(q)
+    theta = np.arccos(dot)
+    return (np.sin((1 - s) * theta) * q0 + np.sin(s * theta) * q1) / np.sin(theta)
 
 
 def _add_swing(h: Humanoid, add, from_q: np.ndarray, stance: str) -> np.ndarray:
@@ -445,6 +488,7 @@ def _keyframe(
     balance: str,
     iterations: int = 150,
     com_share: float = 0.0,
+    root_quat: np.ndarray | None = None,
 ) -> np.ndarray:
     """A configuration near ``from_q`` with the feet in ``moved`` at their new poses, the
     other feet where they are, soles flat, pelvis upright, CoM over ``balance``'s sole
@@ -465,7 +509,8 @@ def _keyframe(
         tasks.append(task)
     root = mink.FrameTask(h.root_body, "body", position_cost=0.0, orientation_cost=5.0)
     a = h.root_qpos_adr
-    root.set_target(mink.SE3.from_rotation_and_translation(mink.SO3(start_quat(h)), np.zeros(3)))
+    quat = start_quat(h) if root_quat is None else np.asarray(root_quat, dtype=float)
+    root.set_target(mink.SE3.from_rotation_and_translation(mink.SO3(quat), np.zeros(3)))
     tasks.append(root)
     posture = mink.PostureTask(m, cost=0.1)
     posture.set_target(from_q)
@@ -493,6 +538,55 @@ def start_quat(h: Humanoid) -> np.ndarray:
     """(4,) the root orientation of the neutral stance (w, x, y, z)."""
     a = h.root_qpos_adr
     return h.neutral_qpos()[a + 3 : a + 7].copy()
+
+
+# Joint angles [deg] of models/humanoid.xml for the seated motion: a deep squat with the
+# arms forward for balance, and sitting on the floor with the knees up, feet flat.
+_DEEP_SQUAT_DEG = {
+    "hip_y": 95.0,
+    "knee": 120.0,
+    "ankle_y": 30.0,
+    "shoulder_y": 80.0,
+    "abdomen_y": 30.0,
+}
+_SEAT_BEHIND = 0.15  # Sitting down, the pelvis lands this far behind the squat's [m].
+_SIT_DOWN_DEG = {  # Seat, then heels, on the floor; torso and arms forward.
+    "hip_y": 115.0,
+    "knee": 70.0,
+    "ankle_y": -45.0,
+    "shoulder_y": 60.0,
+    "abdomen_y": 15.0,
+}
+
+
+def _joint_pose(h: Humanoid, degrees: dict[str, float]) -> np.ndarray:
+    """The neutral stance with the named joints (both sides for limb joints) set [deg]."""
+    joints = h.joints_from_qpos(h.neutral_qpos())
+    for name, value in degrees.items():
+        for full in (name, f"left_{name}", f"right_{name}"):
+            if full in joints:
+                lo, hi = h.joint_ranges[h.joint_index(full)]
+                joints[full] = float(np.clip(np.deg2rad(value), lo, hi))
+    a = h.root_qpos_adr
+    return h.qpos_from_joints(joints, root=h.neutral_qpos()[a : a + 7])
+
+
+def _sitting_down(h: Humanoid, crouch: np.ndarray, seated: np.ndarray) -> np.ndarray:
+    """Seated on the floor with the knees up and the feet flat in front, the seat just
+    behind where ``crouch`` has its pelvis: what a body lowering itself out of a deep
+    squat sits down into (its feet slide forward as the seat takes the weight)."""
+    a = h.root_qpos_adr
+    q = h.place_on_floor(_joint_pose(h, _SIT_DOWN_DEG), "seated")
+    q[a : a + 2] = crouch[a : a + 2] - [_SEAT_BEHIND, 0.0]
+    return q
+
+
+def _deep_squat(h: Humanoid, start: np.ndarray) -> np.ndarray:
+    """A deep squat, heels down, with the CoM between the feet."""
+    q = h.place_on_floor(_joint_pose(h, _DEEP_SQUAT_DEG))
+    if not all(f"left_{n}" in h.joint_names for n in ("hip_y", "knee")):
+        q = solve_ik(_crouch_keypoints(h, start), h, support="both", com_cost=50.0).qpos
+    return _keyframe(h, q, {}, "left", com_share=0.5)
 
 
 def _crouch_keypoints(h: Humanoid, start: np.ndarray) -> np.ndarray:

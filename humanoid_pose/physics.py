@@ -1,23 +1,26 @@
-"""Physics check: does the humanoid hold the IK pose on its own feet?
+"""Physics check: from standing, into the pose, and held, in one simulation.
 
-:func:`check_balance` places the humanoid at the IK pose with its support feet
-resting on the floor (free root: no weld, no mocap body, no fixed base; gravity
-on), lets the actuators track the joint targets and simulates. It reports
-whether the body stays upright, when it fell, root drift, the CoM margin over
-time, foot slip, non-foot contacts with the floor and joint-limit violations. A
-pose that is not statically stable, or falls, gets a balance repair (the IK
-re-solved with a stronger CoM task and a wider margin, then with the lean
-reduced), and the report says what changed.
+:func:`check_balance` plans the motion from the humanoid's neutral stance into
+the IK pose (:func:`humanoid_pose.motion.plan_motion`: settle, weight shift,
+swing, step, into pose, hold), and simulates all of it once under the
+closed-loop balance controller (:class:`humanoid_pose.controller.BalanceController`):
+free root, gravity, no welds, no mocap bodies, no forces other than the
+actuators'. The :class:`BalanceReport` describes that one run; its
+:class:`Trajectory` is what the video is drawn from. A pose that falls gets a
+balance repair (the IK re-solved with a stronger CoM task and a wider margin,
+then with the torso lean reduced), re-run from standing, and the report says
+what changed.
 
-:func:`simulate` is the reusable loop; :func:`simulate_transition` moves the
-humanoid from its neutral stance into a pose (interpolated targets, in physics)
-and holds it, for the video.
+:func:`simulate` is the plain loop (servos tracking a joint-target schedule from
+a given state), for tests and experiments.
 
 Definitions (the constants below): "torso height" is the height of the neck
-keypoint (mid-shoulder) [m]; "tilt" is the angle between the torso axis (mid-hip
-to neck) and its direction at the start of the simulation [rad], so a pose that
-leans by design (a squat) starts at 0; upright = torso height >= 85 % of its
-start and tilt <= 20 deg throughout.
+keypoint (mid-shoulder) [m]; the *reference* torso height and direction at time
+t are those of the plan's keyframes around t; "tilt" is the angle between the
+torso axis (mid-hip to neck) and the nearest planned torso direction of the
+running phase [rad], so a pose that leans by design (a squat) does not count as
+tilted. Upright = torso height >= 85 % of the lower of the phase's two keyframe
+heights and tilt <= 20 deg, at every instant of every phase.
 """
 
 from __future__ import annotations
@@ -35,7 +38,10 @@ from scipy.spatial import ConvexHull, QhullError
 
 from humanoid_pose._json import finite_or_none as _finite_or_none
 from humanoid_pose._json import jsonable as _jsonable
+from humanoid_pose.controller import CONTROL_HZ, BalanceController
+from humanoid_pose.lifting import pa_mpjpe
 from humanoid_pose.model import MODEL_NAMES, Humanoid, load_humanoid
+from humanoid_pose.motion import MotionPlan, plan_motion, smoothstep
 from humanoid_pose.retarget import IKResult, signed_margin, solve_ik
 from humanoid_pose.skeleton import KEYPOINT_INDEX, KEYPOINTS, mid_hip
 
@@ -44,7 +50,8 @@ __all__ = [
     "BalanceReport",
     "TargetSchedule",
     "simulate",
-    "simulate_transition",
+    "simulate_motion",
+    "actuator_strength",
     "check_balance",
     "humanoid_for",
     "UPRIGHT_HEIGHT_RATIO",
@@ -62,6 +69,10 @@ _REPAIRS = (  # (com_cost, com_margin_target [m], lean kept) per repair attempt.
     (50.0, 0.04, 1.0),
     (200.0, 0.06, 0.5),
 )
+_REPAIR_CONTROL_COM_COST = (120.0, 120.0, 4.0)  # The controller's CoM weights in a repair.
+_STANCE_LIFT = 0.02  # A stance foot lifted by more has not stayed down [m].
+_STANCE_TIP = np.deg2rad(10.0)  # A stance foot tipped by more has not stayed down [rad].
+_REACHED_ERROR = 0.05  # Held pose within this mean keypoint distance of the IK pose [m].
 _CONTACT_HEIGHT = 0.005  # Geometry this close to the floor counts as support [m].
 _OBSERVE_EVERY = 5  # Balance metrics are taken every this many physics steps.
 _PD_KP_PER_KG = 60.0  # Software PD for motor-driven models: kp = this x subtree mass [N m/rad/kg].
@@ -84,11 +95,17 @@ class Trajectory:
         time: (T,) [s].
         qpos: (T, nq).
         torso_height: (T,) neck keypoint height [m].
-        tilt: (T,) torso axis angle from its direction at t = 0 [rad].
+        tilt: (T,) torso axis angle from its reference direction [rad] (for
+            :func:`simulate`, from its direction at t = 0).
         com_margin: (T,) signed CoM distance to the edge of the floor contact
             polygon, positive inside [m]; NaN while nothing touches the floor.
         model_name: The humanoid's name.
         model_path: Its MJCF path.
+        phase: (T,) index into ``phase_names`` of the phase each sample is in.
+        phase_names: Names of the phases, in order (empty for a plain simulation).
+        phase_starts: (P,) start time of each phase [s].
+        reference_height: (T,) the torso height below 85 % of which the body
+            counts as fallen, over 0.85 [m]; NaN where no plan gives one.
     """
 
     time: np.ndarray
@@ -98,22 +115,46 @@ class Trajectory:
     com_margin: np.ndarray
     model_name: str = ""
     model_path: str = ""
+    phase: np.ndarray | None = None
+    phase_names: tuple[str, ...] = ()
+    phase_starts: np.ndarray | None = None
+    reference_height: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = np.asarray(self.time).shape
         if len(n) != 1:
             raise ValueError(f"time must have shape (T,). Got {n}.")
-        for name in ("time", "qpos", "torso_height", "tilt", "com_margin"):
+        t = n[0]
+        if self.phase is None:
+            object.__setattr__(self, "phase", np.zeros(t, dtype=int))
+        if self.phase_starts is None:
+            object.__setattr__(self, "phase_starts", np.zeros(len(self.phase_names)))
+        if self.reference_height is None:
+            object.__setattr__(self, "reference_height", np.full(t, np.nan))
+        for name in ("time", "qpos", "torso_height", "tilt", "com_margin", "reference_height"):
             arr = np.asarray(getattr(self, name), dtype=float)
-            want = (n[0],) if name != "qpos" else (n[0], arr.shape[-1] if arr.ndim == 2 else -1)
+            want = (t,) if name != "qpos" else (t, arr.shape[-1] if arr.ndim == 2 else -1)
             if (
-                arr.shape[0] != n[0]
+                arr.shape[0] != t
                 or (name == "qpos" and arr.ndim != 2)
                 or (name != "qpos" and arr.ndim != 1)
             ):
                 raise ValueError(f"{name} must have shape {want}. Got {arr.shape}.")
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
+        phase = np.asarray(self.phase, dtype=int)
+        if phase.shape != (t,):
+            raise ValueError(f"phase must have shape ({t},). Got {phase.shape}.")
+        starts = np.asarray(self.phase_starts, dtype=float)
+        if starts.shape != (len(self.phase_names),):
+            raise ValueError(
+                f"phase_starts must have shape ({len(self.phase_names)},). Got {starts.shape}."
+            )
+        for arr in (phase, starts):
+            arr.setflags(write=False)
+        object.__setattr__(self, "phase", phase)
+        object.__setattr__(self, "phase_starts", starts)
+        object.__setattr__(self, "phase_names", tuple(self.phase_names))
 
     def __len__(self) -> int:
         return len(self.time)
@@ -123,46 +164,85 @@ class Trajectory:
         """Sampling rate [1/s]."""
         return float(1.0 / np.median(np.diff(self.time))) if len(self.time) > 1 else 0.0
 
+    def phase_at(self, t: float) -> str | None:
+        """Name of the phase running at time ``t`` [s] (None without phases)."""
+        if not self.phase_names:
+            return None
+        k = int(np.searchsorted(self.phase_starts, t, side="right")) - 1
+        return self.phase_names[max(k, 0)]
+
 
 @dataclass(frozen=True)
 class BalanceReport:
-    """What happened when the humanoid held a pose in physics.
+    """What happened when the humanoid went from standing into a pose and held it.
 
     Attributes:
-        upright: Torso height stayed >= 85 % of its start and tilt <= 20 deg.
+        upright: The body never fell in any phase (torso height and tilt within
+            the limits of the module docstring at every instant).
         fell_at: First time [s] the body was no longer upright, or None.
-        duration: Simulated time [s].
-        root_drift: Horizontal distance of the root from start to end [m].
-        max_root_drift: Largest horizontal root distance from its start [m].
-        min_height_ratio: Smallest torso height over its start.
-        max_tilt: Largest tilt [rad].
+        fell_phase: The phase it fell in, or None.
+        phases: ``({"name", "start", "end"}, ...)`` of the simulated motion [s].
+        duration: Simulated time, whole motion [s].
+        hold_duration: Length of the final hold [s].
+        reached: The held pose matches the IK pose: mean keypoint distance at the
+            end of the hold, after a rigid alignment, below 5 cm.
+        pose_error: That distance [m].
+        root_drift: Horizontal distance of the root from the start of the hold
+            to its end [m].
+        max_root_drift: Largest horizontal root distance from the hold's start [m].
+        min_torso_height: Lowest torso height over the whole motion [m].
+        min_height_ratio: Smallest torso height over its reference height.
+        max_tilt: Largest tilt over the whole motion [rad].
         com_margin_start: Static CoM margin of the pose that was simulated [m].
-        com_margin_min: Smallest CoM margin while upright [m] (NaN if never in contact).
-        foot_slip: Support foot -> largest horizontal displacement while upright [m].
-        non_foot_contacts: Geom name -> first time [s] it touched the floor.
+        com_margin_min: Smallest CoM margin during the hold (NaN if never in contact).
+        foot_slip: Foot -> largest horizontal displacement during the hold [m],
+            for the feet that carry the pose.
+        stance_foot_down: For a motion with a stance foot (one foot lifts or
+            steps), whether that foot stayed flat on the floor (lifted by at most
+            2 cm, tipped by at most 10 deg) while it alone carried the body, until
+            the body fell or the other foot landed; None otherwise.
+        stance_foot_slip: That foot's largest horizontal displacement from where
+            it started, until the body fell or the motion ended [m]; None
+            without a stance foot.
+        non_foot_contacts: Geom name -> first time [s] it touched the floor
+            (a seated pose's own seat included).
+        actuators_too_weak: Joint -> ``[needed, available]`` torque [N m] where
+            merely standing still in the start stance or in the pose (gravity,
+            on the support feet) needs more than the joint's actuator can give:
+            why a model falls that the controller cannot help.
         joint_limit_violations: Joint -> largest excursion beyond its range [rad],
             for excursions over ``limit_tol``.
         limit_tol: The tolerance used [rad].
         statically_stable: The pose's CoM was inside its support polygon by at
             least 1 cm before any repair.
         repaired: A balance repair was applied (see ``repair``).
-        repair: What the repair changed: attempts, joint changes [deg], CoM margins.
+        repair: What the repair changed: attempts, joint changes [deg], CoM
+            margins, PA-MPJPE of the repaired pose against the unrepaired one [m].
         ik: The IK result that was simulated (the repaired one when repaired).
-        trajectory: The simulated motion.
+        trajectory: The simulated motion: the video is drawn from it.
         original: Summary of the unrepaired run when a repair was tried.
     """
 
     upright: bool
     fell_at: float | None
+    fell_phase: str | None
+    phases: tuple[Mapping[str, Any], ...]
     duration: float
+    hold_duration: float
+    reached: bool
+    pose_error: float
     root_drift: float
     max_root_drift: float
+    min_torso_height: float
     min_height_ratio: float
     max_tilt: float
     com_margin_start: float
     com_margin_min: float
     foot_slip: Mapping[str, float]
+    stance_foot_down: bool | None
+    stance_foot_slip: float | None
     non_foot_contacts: Mapping[str, float]
+    actuators_too_weak: Mapping[str, Sequence[float]]
     joint_limit_violations: Mapping[str, float]
     limit_tol: float
     statically_stable: bool
@@ -177,15 +257,28 @@ class BalanceReport:
         return {
             "upright": bool(self.upright),
             "fell_at": None if self.fell_at is None else float(self.fell_at),
+            "fell_phase": self.fell_phase,
+            "phases": [dict(p) for p in self.phases],
             "duration": float(self.duration),
+            "hold_duration": float(self.hold_duration),
+            "reached": bool(self.reached),
+            "pose_error": float(self.pose_error),
             "root_drift": float(self.root_drift),
             "max_root_drift": float(self.max_root_drift),
+            "min_torso_height": float(self.min_torso_height),
             "min_height_ratio": float(self.min_height_ratio),
             "max_tilt": float(self.max_tilt),
             "com_margin_start": float(self.com_margin_start),
             "com_margin_min": _finite_or_none(self.com_margin_min),
             "foot_slip": {k: float(v) for k, v in self.foot_slip.items()},
+            "stance_foot_down": self.stance_foot_down,
+            "stance_foot_slip": _finite_or_none(self.stance_foot_slip)
+            if self.stance_foot_slip is not None
+            else None,
             "non_foot_contacts": {k: float(v) for k, v in self.non_foot_contacts.items()},
+            "actuators_too_weak": {
+                k: [float(x) for x in v] for k, v in self.actuators_too_weak.items()
+            },
             "joint_limit_violations": {k: float(v) for k, v in self.joint_limit_violations.items()},
             "limit_tol": float(self.limit_tol),
             "statically_stable": bool(self.statically_stable),
@@ -201,14 +294,20 @@ class BalanceReport:
         out["support_mode"] = self.ik.support_mode
         out["joint_targets"] = {k: float(v) for k, v in self.ik.joint_targets.items()}
         out["model_name"] = self.ik.model_name
+        out["model_path"] = self.ik.model_path
         out["com_margin_series"] = {
             "time": self.trajectory.time.tolist(),
             "margin": [_finite_or_none(v) for v in self.trajectory.com_margin],
         }
         out["definitions"] = {
-            "upright": "torso (neck keypoint) height >= 85 % of start and tilt <= 20 deg",
-            "tilt": "angle of the mid-hip->neck axis from its direction at t = 0",
+            "upright": (
+                "torso (neck keypoint) height >= 85 % of the lower of the running phase's "
+                "two keyframe heights, and tilt <= 20 deg, throughout the motion"
+            ),
+            "tilt": "angle of the mid-hip->neck axis from the nearest planned direction",
             "com_margin": "signed distance of CoM xy to the floor-contact polygon edge",
+            "foot_slip": "largest horizontal displacement of a support foot during the hold",
+            "reached": "mean keypoint distance to the IK pose at the end, rigidly aligned, < 5 cm",
         }
         return out
 
@@ -305,30 +404,36 @@ def _schedule_fn(targets: TargetSchedule, ctl: _Controller) -> Callable[[float],
     return fn
 
 
-def _level_root(h: Humanoid, qpos: np.ndarray, foot: str) -> np.ndarray:
-    """Turn the root so that ``foot`` is flat (its neutral orientation up to yaw)."""
+def actuator_strength(h: Humanoid) -> np.ndarray:
+    """The largest torque each joint's actuator can apply.
+
+    Position servos: their force range; motors: control range x gear (what the
+    software PD of :func:`simulate` is clipped to). Unlimited actuators and
+    joints without one: ``inf``.
+
+    Returns:
+        (J,) in :attr:`~humanoid_pose.model.Humanoid.joint_names` order [N m].
+    """
     m = h.model
-    data = mujoco.MjData(m)
-    rest = mujoco.MjData(m)
-    rest.qpos[:] = h.neutral_qpos()
-    mujoco.mj_kinematics(m, rest)
-    data.qpos[:] = qpos
-    mujoco.mj_kinematics(m, data)
-    body = m.body(h.feet[foot].body).id
-    r_foot = data.xmat[body].reshape(3, 3)
-    r_rest = rest.xmat[body].reshape(3, 3)
-    rel = r_foot @ r_rest.T
-    yaw = np.arctan2(rel[1, 0], rel[0, 0])
-    c, sn = np.cos(yaw), np.sin(yaw)
-    r_want = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]]) @ r_rest
-    a = h.root_qpos_adr
-    r_root = np.empty(9)
-    mujoco.mju_quat2Mat(r_root, qpos[a + 3 : a + 7])
-    r_new = r_want @ r_foot.T @ r_root.reshape(3, 3)
-    quat = np.empty(4)
-    mujoco.mju_mat2Quat(quat, r_new.ravel())
-    out = qpos.copy()
-    out[a + 3 : a + 7] = quat
+    out = np.full(len(h.joint_names), np.inf)
+    index = {int(j): k for k, j in enumerate(h.joint_ids)}
+    for a in range(m.nu):
+        if m.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT:
+            continue
+        k = index.get(int(m.actuator_trnid[a, 0]))
+        if k is None:
+            continue
+        gear = abs(float(m.actuator_gear[a, 0])) or 1.0
+        limits = []
+        if m.actuator_forcelimited[a]:
+            limits.append(float(np.abs(m.actuator_forcerange[a]).max()) * gear)
+        is_servo = m.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_AFFINE
+        if m.actuator_ctrllimited[a] and not is_servo:
+            limits.append(
+                float(np.abs(m.actuator_ctrlrange[a]).max() * m.actuator_gainprm[a, 0]) * gear
+            )
+        if limits:
+            out[k] = min(limits)
     return out
 
 
@@ -431,6 +536,14 @@ class _Probe:
         mid = 0.5 * (data.site_xpos[self.lhip] + data.site_xpos[self.rhip])
         axis = neck - mid
         return float(neck[2]), axis / max(np.linalg.norm(axis), 1e-12)
+
+    def touches_floor(self, data: mujoco.MjData, geoms: set[int]) -> bool:
+        """Whether any of ``geoms`` is in contact with the floor."""
+        for c in data.contact[: data.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if (g1 == self.floor and g2 in geoms) or (g2 == self.floor and g1 in geoms):
+                return True
+        return False
 
     def floor_contacts(self, data: mujoco.MjData) -> tuple[np.ndarray, list[int]]:
         pts, geoms = [], []
@@ -578,187 +691,220 @@ def humanoid_for(ik_result: IKResult) -> Humanoid:
     return load_humanoid(ik_result.model_path)
 
 
-def _smoothstep(x: float) -> float:
-    x = min(max(x, 0.0), 1.0)
-    return x * x * (3.0 - 2.0 * x)
+# ------------------------------------------------------------------ balance
+class _Reference:
+    """The planned torso height and direction over time, from the plan's keyframes."""
+
+    def __init__(self, h: Humanoid, plan: MotionPlan, probe: _Probe) -> None:
+        self.plan = plan
+        data = mujoco.MjData(h.model)
+        keys = [plan.start_qpos] + [p.keyframe for p in plan.phases]
+        self.height, self.axis = [], []
+        for q in keys:
+            data.qpos[:] = q
+            mujoco.mj_kinematics(h.model, data)
+            height, axis = probe.torso(data)
+            self.height.append(height)
+            self.axis.append(axis)
+
+    def at(self, t: float) -> tuple[int, float, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """(phase index, the lower keyframe height [m], (start, interpolated, end) axes).
+
+        A seated phase may go as low as the seated pose itself: sitting down ends
+        with the seat, not the keyframe's guess of it, on the floor."""
+        k = self.plan.phase_index(t)
+        ph = self.plan.phases[k]
+        s = smoothstep((t - ph.start) / ph.duration) if np.isfinite(ph.duration) else 1.0
+        a0, a1 = self.axis[k], self.axis[k + 1]
+        mid = (1 - s) * a0 + s * a1
+        mid /= max(np.linalg.norm(mid), 1e-12)
+        low = min(self.height[k], self.height[k + 1])
+        if ph.seated:
+            low = min(low, self.height[-1])
+        return k, low, (a0, mid, a1)
 
 
-def simulate_transition(
-    humanoid: Humanoid | None,
-    ik_result: IKResult,
-    transition: float = 1.5,
-    hold: float = 3.0,
+def _rigid_error(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean distance between two (K, 3) point sets after the best rotation and shift [m]."""
+    ca, cb = a - a.mean(0), b - b.mean(0)
+    u, _, vt = np.linalg.svd(ca.T @ cb)
+    d = np.sign(np.linalg.det(u @ vt))
+    rot = u @ np.diag([1.0, 1.0, d]) @ vt
+    return float(np.linalg.norm(ca @ rot - cb, axis=1).mean())
+
+
+def simulate_motion(
+    humanoid: Humanoid,
+    plan: MotionPlan,
     *,
     sample_hz: float = 30.0,
-    settle: float = 0.3,
+    com_cost: float | npt.ArrayLike | None = None,
+    _observer: Callable[[mujoco.MjData, int], None] | None = None,
 ) -> Trajectory:
-    """From a neutral stance into the IK pose (interpolated targets, in physics), then hold it.
+    """Simulate a :class:`~humanoid_pose.motion.MotionPlan` under the balance controller.
 
-    The joint targets move through keyframes with smooth steps, with gravity
-    feed-forward torques (:func:`static_torques`) at each keyframe:
-
-    * one-foot poses (tree pose): from the neutral stance shift the weight over
-      the support foot (an IK pose of the neutral stance with both feet flat and
-      the CoM over that foot), lift the other foot straight up, move into the pose;
-    * two-foot poses with the feet further apart than in the neutral stance
-      (warrior II, lunge, star): stepping is not simulated; the motion starts
-      from an upright stance, arms down, with the feet already where the pose
-      puts them, and moves straight into the pose;
-    * otherwise (and seated poses, which sit down rather than balance): straight
-      from the neutral stance into the pose.
+    Free root, gravity, the servos tracking the controller's commands with its
+    feed-forward torques; nothing else acts on the body.
 
     Args:
-        humanoid: The humanoid (default: the one ``ik_result`` was solved for).
-        ik_result: The pose to move into.
-        transition: Duration of each phase of the motion [s] (one phase, or three
-            for a one-foot pose).
-        hold: How long the pose is held afterwards [s].
-        sample_hz: Recording rate [1/s].
-        settle: Time standing still before the motion starts [s].
+        humanoid: The humanoid the plan was made for (with a floor).
+        plan: The motion, from its start stance to the end of its hold.
+        sample_hz: Recording rate [1/s] (30: one sample per video frame).
+        com_cost: CoM task weights of the controller (x, y, z); default its own.
 
     Returns:
-        The :class:`Trajectory` (the renderer draws it); its first sample is the
-        starting stance.
+        The :class:`Trajectory` with its phases and reference torso heights.
     """
-    h = humanoid_for(ik_result) if humanoid is None else humanoid
-    if not (np.isfinite(transition) and transition > 0 and np.isfinite(hold) and hold >= 0):
-        raise ValueError(f"transition must be > 0 and hold >= 0 [s]. Got {transition}, {hold}.")
-    start = h.neutral_qpos()
-    if len(ik_result.support) == 2 and _feet_apart(h, ik_result, start):
-        start = _wide_stance(h, ik_result)
-    plan = _transition_plan(h, ik_result, start)
-    torques = [_keyframe_torques(h, vec, feet) for _, vec, feet in plan]
-    keyframes: list[tuple[float, np.ndarray]] = [(0.0, plan[0][1]), (settle, plan[0][1])]
-    feedforward = [(0.0, torques[0]), (settle, torques[0])]
-    t = settle
-    n = 16  # Samples per smooth step between keyframes.
-    for k_plan in range(1, len(plan)):
-        prev, (phases, vec, _) = plan[k_plan - 1][1], plan[k_plan]
-        span = phases * transition
-        for k in range(1, n + 1):
-            w = _smoothstep(k / n)
-            keyframes.append((t + span * k / n, (1 - w) * prev + w * vec))
-            tau = (1 - w) * torques[k_plan - 1] + w * torques[k_plan]
-            feedforward.append((t + span * k / n, tau))
-        t += span
-    return simulate(h, start, keyframes, t + hold, sample_hz=sample_hz, feedforward=feedforward)
-
-
-_STEP_DISTANCE = 0.08  # Feet further apart than neutral by this start from a wide stance [m].
-_SHIFT_COM_COST = 200.0  # CoM task weight of the weight-shift keyframe.
-_SHIFT_MARGIN = 0.035  # CoM margin inside the stance foot after the shift [m].
-
-
-def _keyframe_torques(h: Humanoid, vec: np.ndarray, feet: tuple[str, ...]) -> np.ndarray:
-    """Gravity feed-forward of a keyframe, its first support foot flat on the floor."""
-    if not feet:
-        return np.zeros(len(h.joint_names))
-    qpos = h.qpos_from_joints(dict(zip(h.joint_names, vec)))
-    qpos = h.place_on_floor(_level_root(h, qpos, feet[0]))
-    return static_torques(h, qpos, feet)
-
-
-def _lifted(h: Humanoid, vec: np.ndarray, swing: str) -> np.ndarray:
-    """``vec`` with the swing leg's hip and knee flexed so its foot clears the floor."""
-    out = vec.copy()
-    names = {n: j for j, n in enumerate(h.joint_names)}
-    joints = (f"{swing}_hip_y", f"{swing}_knee", f"{swing}_ankle_y")
-    if all(j in names for j in joints):  # models/humanoid.xml names.
-        # Hip and knee flexion lift the foot; dorsiflexion by the knee-minus-hip
-        # angle keeps the sole level so the toes do not catch the floor.
-        for j, delta in zip(joints, (0.45, 0.9, 0.45)):
-            out[names[j]] += delta
-        out = np.clip(out, *h.joint_ranges.T)
-    return out
-
-
-def _transition_plan(
-    h: Humanoid, ik: IKResult, start: np.ndarray
-) -> list[tuple[float, np.ndarray, tuple[str, ...]]]:
-    """Keyframes ``[(duration in phases, joint targets, feet carrying), ...]``."""
-    both = ("left", "right")
-    start_vec = h.joint_vector(start)
-    final_vec = np.array([ik.joint_targets[n] for n in h.joint_names])
-    if len(ik.support) != 1:
-        return [(0.0, start_vec, both), (1.0, final_vec, ik.support)]
-    stance = ik.support[0]
-    shift = solve_ik(
-        h.keypoint_positions(start),
-        h,
-        support="both",
-        balance_feet=[stance],
-        com_cost=_SHIFT_COM_COST,
-        com_margin_target=_SHIFT_MARGIN,
-    )
-    shift_vec = h.joint_vector(shift.qpos)
-    # Lift the free foot straight up before it moves sideways: a leg swung out
-    # while its foot still touches the floor pushes the body off its stance.
-    lift_vec = _lifted(h, shift_vec, "right" if stance == "left" else "left")
-    return [
-        (0.0, start_vec, both),
-        (1.0, shift_vec, both),
-        (1.0, lift_vec, (stance,)),
-        (1.0, final_vec, ik.support),
-    ]
-
-
-def _feet_apart(h: Humanoid, ik: IKResult, start: np.ndarray) -> bool:
-    """Whether the pose's feet are further from each other than in ``start``'s stance."""
-    i = KEYPOINT_INDEX
-    k0, kf = h.keypoint_positions(start), np.asarray(ik.keypoints)
-    gap0 = k0[i["left_ankle"], :2] - k0[i["right_ankle"], :2]
-    gap1 = kf[i["left_ankle"], :2] - kf[i["right_ankle"], :2]
-    return bool(np.linalg.norm(gap1 - gap0) >= _STEP_DISTANCE)
-
-
-def _wide_stance(h: Humanoid, ik: IKResult) -> np.ndarray:
-    """An upright stance, arms down, straight legs, with the pelvis turned and the feet
-    placed as in the two-foot pose ``ik``."""
-    i = KEYPOINT_INDEX
-    kf = np.asarray(ik.keypoints)
-    k = h.keypoint_positions(h.neutral_qpos())
-    mid_f = 0.5 * (kf[i["left_hip"]] + kf[i["right_hip"]])
-    mid_0 = 0.5 * (k[i["left_hip"]] + k[i["right_hip"]])
-    k = k + [mid_f[0] - mid_0[0], mid_f[1] - mid_0[1], 0.0]
-    for side in ("left", "right"):
-        hip = kf[i[f"{side}_hip"]] + [0.0, 0.0, k[i[f"{side}_hip"], 2] - kf[i[f"{side}_hip"], 2]]
-        ankle = kf[i[f"{side}_ankle"]]
-        k[i[f"{side}_hip"]] = hip
-        k[i[f"{side}_ankle"]] = ankle
-        k[i[f"{side}_knee"]] = 0.5 * (hip + ankle)
-    return solve_ik(k, h, support="both").qpos
-
-
-# ------------------------------------------------------------------ balance
-def _run_balance(
-    h: Humanoid, ik: IKResult, duration: float, limit_tol: float, sample_hz: float
-) -> tuple[dict[str, Any], Trajectory]:
+    h = humanoid
+    m = h.model
+    if h.floor_geom < 0:
+        raise ValueError(
+            f"Model {h.name!r} has no floor; load it with load_humanoid(..., scene=True)."
+        )
+    if not (np.isfinite(sample_hz) and sample_hz > 0):
+        raise ValueError(f"sample_hz must be positive. Got {sample_hz!r}.")
+    servo = _Controller(h)
     probe = _Probe(h)
+    reference = _Reference(h, plan, probe)
+    controller = BalanceController(
+        h, plan, static_torques, com_cost=None if com_cost is None else np.asarray(com_cost)
+    )
+    data = mujoco.MjData(m)
+    data.qpos[:] = plan.start_qpos
+    data.qvel[:] = 0.0
+    mujoco.mj_forward(m, data)
+    controller.reset(data)
+
+    dt = m.opt.timestep
+    n_steps = int(round(plan.duration / dt))
+    every = max(1, int(round(1.0 / (sample_hz * dt))))
+    control_every = max(1, int(round(1.0 / (CONTROL_HZ * dt))))
+    rec: dict[str, list] = {k: [] for k in ("t", "q", "h", "tilt", "m", "phase", "ref")}
+
+    def record() -> None:
+        k, height_ref, axes = reference.at(data.time)
+        height, axis = probe.torso(data)
+        rec["t"].append(data.time)
+        rec["q"].append(data.qpos.copy())
+        rec["h"].append(height)
+        rec["tilt"].append(min(_angle(axis, a) for a in axes))
+        rec["m"].append(probe.com_margin(data))
+        rec["phase"].append(k)
+        rec["ref"].append(height_ref)
+
+    record()
+    if _observer is not None:
+        _observer(data, 0)
+    for step in range(n_steps):
+        if step % control_every == 0:
+            target, tau = controller(data)
+        servo.apply(data, target, tau)
+        mujoco.mj_step(m, data)
+        if _observer is not None and (step + 1) % _OBSERVE_EVERY == 0:
+            _observer(data, step + 1)
+        if (step + 1) % every == 0:
+            mujoco.mj_comPos(m, data)  # subtree_com after the step's positions.
+            record()
+    return Trajectory(
+        time=np.array(rec["t"]),
+        qpos=np.array(rec["q"]),
+        torso_height=np.array(rec["h"]),
+        tilt=np.array(rec["tilt"]),
+        com_margin=np.array(rec["m"]),
+        model_name=h.name,
+        model_path=str(h.path),
+        phase=np.array(rec["phase"], dtype=int),
+        phase_names=tuple(p.name for p in plan.phases),
+        phase_starts=np.array([p.start for p in plan.phases]),
+        reference_height=np.array(rec["ref"]),
+    )
+
+
+def _run_balance(
+    h: Humanoid,
+    ik: IKResult,
+    duration: float,
+    limit_tol: float,
+    sample_hz: float,
+    com_cost: np.ndarray | None = None,
+) -> tuple[dict[str, Any], Trajectory]:
+    plan = plan_motion(h, ik, hold=duration)
+    probe = _Probe(h)
+    reference = _Reference(h, plan, probe)
     m = h.model
     lo, hi = h.joint_ranges.T
     limit_excess = np.zeros(len(h.joint_names))
     non_foot: dict[str, float] = {}
-    feet_body = {f: m.body(h.feet[f].body).id for f in ik.support}
-    state: dict[str, Any] = {"start": None, "fell_at": None, "slip": dict.fromkeys(ik.support, 0.0)}
-    height0: list[float] = []
-    axis0: list[np.ndarray] = []
+    feet_body = {f: m.body(h.feet[f].body).id for f in ("left", "right")}
+    hold_feet = plan.phases[-1].planted
+    state: dict[str, Any] = {
+        "fell_at": None,
+        "fell_phase": None,
+        "hold_start": None,
+        "slip": dict.fromkeys(hold_feet, 0.0),
+        "stance_down": plan.stance is not None,
+        "landed": False,
+        "stance_slip": 0.0,
+        "stance_start": None,
+        "min_ratio": np.inf,
+        "min_height": np.inf,
+        "max_tilt": 0.0,
+        "margins": [],
+    }
+    rest = mujoco.MjData(m)
+    rest.qpos[:] = plan.start_qpos
+    mujoco.mj_kinematics(m, rest)
+    # Single support starts with the first phase that has only the stance foot down.
+    first_single = next(
+        (k for k, p in enumerate(plan.phases) if len(p.planted) == 1), len(plan.phases)
+    )
+    swing_sole = (
+        set(int(g) for g in h._sole_ids[_other_foot(plan.stance)]) if plan.stance else set()
+    )
 
-    def observe(data: mujoco.MjData) -> None:
-        if state["start"] is None:
-            state["start"] = {f: data.xpos[b][:2].copy() for f, b in feet_body.items()}
-            height, axis = probe.torso(data)
-            height0.append(height)
-            axis0.append(axis)
+    def observe(data: mujoco.MjData, step: int) -> None:
+        k, height_ref, axes = reference.at(data.time)
         height, axis = probe.torso(data)
-        fallen = height < UPRIGHT_HEIGHT_RATIO * height0[0] or _angle(axis, axis0[0]) > MAX_TILT
+        tilt = min(_angle(axis, a) for a in axes)
+        state["min_ratio"] = min(state["min_ratio"], height / height_ref)
+        state["min_height"] = min(state["min_height"], height)
+        state["max_tilt"] = max(state["max_tilt"], tilt)
+        fallen = height < UPRIGHT_HEIGHT_RATIO * height_ref or tilt > MAX_TILT
         if fallen and state["fell_at"] is None:
             state["fell_at"] = float(data.time)
+            state["fell_phase"] = plan.phases[k].name
         q = data.qpos[h.qpos_adr]
         np.maximum(limit_excess, np.maximum(lo - q, q - hi), out=limit_excess)
-        if state["fell_at"] is None:
-            for f, b in feet_body.items():
-                slip = float(np.linalg.norm(data.xpos[b][:2] - state["start"][f]))
-                state["slip"][f] = max(state["slip"][f], slip)
+        up = state["fell_at"] is None
+        if plan.stance is not None and up:
+            b = feet_body[plan.stance]
+            moved = np.linalg.norm(data.xpos[b][:2] - rest.xpos[b][:2])
+            rot = data.xmat[b].reshape(3, 3) @ rest.xmat[b].reshape(3, 3).T
+            tipped = np.arccos(np.clip(rot[2, 2], -1.0, 1.0))
+            lifted = data.xpos[b][2] - rest.xpos[b][2]
+            if k >= first_single and not state["landed"]:
+                state["landed"] = probe.touches_floor(data, swing_sole)
+            # Once the other foot has landed a stance heel may roll off the floor, as
+            # a walker's back foot does.
+            single = k >= first_single and not state["landed"]
+            if single and (tipped > _STANCE_TIP or lifted > _STANCE_LIFT):
+                state["stance_down"] = False
+            state["stance_slip"] = max(state["stance_slip"], float(moved))
+        if k == len(plan.phases) - 1:
+            if state["hold_start"] is None:
+                state["hold_start"] = {
+                    "feet": {f: data.xpos[feet_body[f]][:2].copy() for f in hold_feet},
+                    "root": data.qpos[h.root_qpos_adr : h.root_qpos_adr + 2].copy(),
+                }
+            if up:
+                for f in hold_feet:
+                    slip = float(
+                        np.linalg.norm(data.xpos[feet_body[f]][:2] - state["hold_start"]["feet"][f])
+                    )
+                    state["slip"][f] = max(state["slip"][f], slip)
+                if step % (_OBSERVE_EVERY * 5) == 0:
+                    mujoco.mj_comPos(m, data)
+                    state["margins"].append(probe.com_margin(data))
         for c in data.contact[: data.ncon]:
             g1, g2 = int(c.geom1), int(c.geom2)
             if probe.floor not in (g1, g2) or c.dist > 1e-3:
@@ -769,40 +915,51 @@ def _run_balance(
             name = m.geom(other).name or f"geom{other}"
             non_foot.setdefault(name, float(data.time))
 
-    # The start must already rest on the floor: the IK placed the support on it.
-    start = h.place_on_floor(np.asarray(ik.qpos), support=ik.support_mode)
-    tau = static_torques(h, start, ik.support)
-    traj = simulate(
-        h,
-        start,
-        dict(ik.joint_targets),
-        duration,
-        sample_hz=sample_hz,
-        feedforward=tau,
-        _observer=observe,
-    )
-    ratio = traj.torso_height / traj.torso_height[0]
-    fell_at = state["fell_at"]
-    upright_mask = traj.time < (fell_at if fell_at is not None else np.inf)
-    margins = traj.com_margin[upright_mask]
-    margins = margins[np.isfinite(margins)]
-    root = traj.qpos[:, h.root_qpos_adr : h.root_qpos_adr + 2]
-    drift = np.linalg.norm(root - root[0], axis=1)
+    traj = simulate_motion(h, plan, sample_hz=sample_hz, com_cost=com_cost, _observer=observe)
+    strength = actuator_strength(h)
+    overloaded: dict[str, list[float]] = {}
+    for key in (plan.start_qpos, plan.phases[-1].keyframe):
+        feet = plan.phases[-1].planted if key is not plan.start_qpos else ("left", "right")
+        need = np.abs(static_torques(h, key, feet)) if feet else np.zeros(len(strength))
+        for j in np.flatnonzero(need > strength):
+            name = h.joint_names[j]
+            worst = max(float(need[j]), overloaded.get(name, [0.0])[0])
+            overloaded[name] = [worst, float(strength[j])]
+    hold = traj.phase == len(plan.phases) - 1
+    root = traj.qpos[hold, h.root_qpos_adr : h.root_qpos_adr + 2]
+    drift = np.linalg.norm(root - root[0], axis=1) if len(root) else np.zeros(1)
     violations = {n: float(e) for n, e in zip(h.joint_names, limit_excess) if e > limit_tol}
+    margins = np.array([v for v in state["margins"] if np.isfinite(v)])
+    pose_error = _rigid_error(
+        h.keypoint_positions(traj.qpos[-1]), h.keypoint_positions(plan.phases[-1].keyframe)
+    )
     result = {
-        "upright": fell_at is None,
-        "fell_at": fell_at,
+        "upright": state["fell_at"] is None,
+        "fell_at": state["fell_at"],
+        "fell_phase": state["fell_phase"],
+        "phases": tuple(plan.timeline()),
         "duration": float(traj.time[-1]),
+        "hold_duration": float(duration),
+        "reached": bool(pose_error < _REACHED_ERROR and state["fell_at"] is None),
+        "pose_error": pose_error,
         "root_drift": float(drift[-1]),
         "max_root_drift": float(drift.max()),
-        "min_height_ratio": float(ratio.min()),
-        "max_tilt": float(traj.tilt.max()),
+        "min_torso_height": float(state["min_height"]),
+        "min_height_ratio": float(state["min_ratio"]),
+        "max_tilt": float(state["max_tilt"]),
         "com_margin_min": float(margins.min()) if len(margins) else float("nan"),
         "foot_slip": dict(state["slip"]),
+        "stance_foot_down": None if plan.stance is None else bool(state["stance_down"]),
+        "stance_foot_slip": None if plan.stance is None else float(state["stance_slip"]),
         "non_foot_contacts": non_foot,
+        "actuators_too_weak": overloaded,
         "joint_limit_violations": violations,
     }
     return result, traj
+
+
+def _other_foot(foot: str) -> str:
+    return "right" if foot == "left" else "left"
 
 
 def _static_margin(h: Humanoid, ik: IKResult) -> float:
@@ -841,21 +998,26 @@ def check_balance(
     limit_tol: float = JOINT_LIMIT_TOL,
     sample_hz: float = 30.0,
 ) -> BalanceReport:
-    """Hold the IK pose in physics with a free root and report whether it stays up.
+    """From the neutral stance into the IK pose and held, in one physics run.
 
     Args:
         ik_result: From :func:`~humanoid_pose.retarget.solve_ik`.
         humanoid: The humanoid (default: the one the IK was solved for).
-        duration: Simulated time [s].
-        repair: When the pose is not statically stable (CoM less than 1 cm inside
-            the support polygon) or falls, re-solve the IK with a stronger CoM task
-            (then also a smaller torso lean) and keep the first version that stays
-            upright; the report says what changed.
+        duration: How long the pose is held after the motion into it [s].
+        repair: When the humanoid falls (or the pose is not statically stable
+            and falls), re-solve the IK with a stronger CoM task (then also a
+            smaller torso lean), re-run the whole motion from standing with a
+            stronger CoM task in the controller, and keep the first version that
+            stays upright; the report says what changed.
         limit_tol: Joint-limit excursion tolerated before it is reported [rad].
         sample_hz: Recording rate of the trajectory [1/s].
 
     Returns:
-        The :class:`BalanceReport` (``to_dict()`` gives JSON).
+        The :class:`BalanceReport` (``to_dict()`` gives JSON); its ``trajectory``
+        is the motion the verdict describes.
+
+    Raises:
+        ValueError: A non-positive or non-finite ``duration``.
     """
     h = humanoid_for(ik_result) if humanoid is None else humanoid
     if not (np.isfinite(duration) and duration > 0):
@@ -865,7 +1027,7 @@ def check_balance(
     result, traj = _run_balance(h, ik_result, duration, limit_tol, sample_hz)
     chosen, chosen_traj, chosen_ik, chosen_margin = result, traj, ik_result, margin0
     attempts: list[dict[str, Any]] = []
-    needs_repair = repair and bool(ik_result.support) and (not stable or not result["upright"])
+    needs_repair = repair and bool(ik_result.support) and not result["upright"]
     if needs_repair:
         for com_cost, margin_target, keep in _REPAIRS:
             targets = _lean_reduced(h, ik_result, keep)
@@ -876,15 +1038,19 @@ def check_balance(
                 com_cost=com_cost,
                 com_margin_target=margin_target,
             )
-            res, tr = _run_balance(h, fixed, duration, limit_tol, sample_hz)
+            res, tr = _run_balance(
+                h, fixed, duration, limit_tol, sample_hz, com_cost=_REPAIR_CONTROL_COM_COST
+            )
             attempts.append(
                 {
                     "com_cost": com_cost,
                     "com_margin_target": margin_target,
                     "lean_kept": keep,
+                    "controller_com_cost": list(_REPAIR_CONTROL_COM_COST),
                     "com_margin": float(_static_margin(h, fixed)),
                     "upright": bool(res["upright"]),
                     "fell_at": res["fell_at"],
+                    "fell_phase": res["fell_phase"],
                     "max_direction_error": float(fixed.max_direction_error),
                 }
             )
@@ -895,23 +1061,28 @@ def check_balance(
     repaired = chosen_ik is not ik_result
     repair_info: dict[str, Any] = {"attempted": needs_repair, "attempts": attempts}
     if needs_repair:
-        reason = "statically unstable" if not stable else "fell in simulation"
-        repair_info["reason"] = reason
+        repair_info["reason"] = (
+            f"fell at {result['fell_at']:.2f} s in phase {result['fell_phase']!r}"
+            + ("" if stable else " (statically unstable)")
+        )
     if repaired:
         changes = {
             n: float(np.rad2deg(chosen_ik.joint_targets[n] - ik_result.joint_targets[n]))
             for n in h.joint_names
             if abs(chosen_ik.joint_targets[n] - ik_result.joint_targets[n]) > np.deg2rad(1.0)
         }
+        pa = float(pa_mpjpe(np.asarray(chosen_ik.keypoints), np.asarray(ik_result.keypoints)))
         repair_info.update(
             {
                 "joint_changes_deg": changes,
+                "pa_mpjpe": pa,
                 "com_margin_before": float(margin0),
                 "com_margin_after": float(chosen_margin),
                 "description": (
                     f"CoM task cost {attempts[-1]['com_cost']}, margin target "
                     f"{attempts[-1]['com_margin_target']} m, torso lean kept "
-                    f"{attempts[-1]['lean_kept']:.0%}; {len(changes)} joints changed by > 1 deg."
+                    f"{attempts[-1]['lean_kept']:.0%}; {len(changes)} joints changed by > 1 deg; "
+                    f"the repaired pose is {pa * 1000:.0f} mm PA-MPJPE from the lifted one."
                 ),
             }
         )
@@ -922,18 +1093,8 @@ def check_balance(
         original = {k: _jsonable(v) for k, v in result.items()}
         original["com_margin_start"] = float(margin0)
     return BalanceReport(
-        upright=bool(chosen["upright"]),
-        fell_at=chosen["fell_at"],
-        duration=chosen["duration"],
-        root_drift=chosen["root_drift"],
-        max_root_drift=chosen["max_root_drift"],
-        min_height_ratio=chosen["min_height_ratio"],
-        max_tilt=chosen["max_tilt"],
+        **chosen,
         com_margin_start=float(chosen_margin),
-        com_margin_min=chosen["com_margin_min"],
-        foot_slip=chosen["foot_slip"],
-        non_foot_contacts=chosen["non_foot_contacts"],
-        joint_limit_violations=chosen["joint_limit_violations"],
         limit_tol=float(limit_tol),
         statically_stable=stable,
         repaired=repaired,

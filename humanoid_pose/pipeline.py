@@ -43,9 +43,20 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 SCHEMA = "humanoid-pose/learned-pose"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: the balance check is the whole motion from standing, with phases.
 
 _REPORT_THUMBS = 16  # Images per contact sheet (final cluster, discarded).
+# The balance trajectory's arrays kept in pose.npz (as balance_<name>): the video and
+# the balance figure of a reloaded run are drawn from them.
+_TRAJECTORY_ARRAYS = (
+    "time",
+    "qpos",
+    "torso_height",
+    "tilt",
+    "com_margin",
+    "phase",
+    "reference_height",
+)
 _MIN_KEYPOINT_CONFIDENCE = 0.1  # BlazePose visibility below which a keypoint is missing.
 # Silhouette distance of learn_pose: squared Euclidean reproduces the paper's
 # convergence at 0.8 (see humanoid_pose.clustering's module docstring).
@@ -235,7 +246,7 @@ class LearnedPose:
                 arrays[f"level_{lv.level}_kept"] = np.asarray(lv.kept_indices, dtype=np.int64)
         if self.balance is not None and getattr(self.balance, "trajectory", None) is not None:
             traj = self.balance.trajectory
-            for name in ("time", "torso_height", "tilt", "com_margin"):
+            for name in _TRAJECTORY_ARRAYS:
                 arrays[f"balance_{name}"] = np.asarray(getattr(traj, name))
         return arrays
 
@@ -273,14 +284,18 @@ class LearnedPose:
         return paths
 
     def _render_outputs(self, out: Path, *, video: bool) -> dict[str, Path]:
+        """The still and the video, both drawn from the balance check's trajectory:
+        the picture is the motion the verdict describes, not a re-simulation."""
         from humanoid_pose import render
         from humanoid_pose.model import load_humanoid
 
         humanoid = load_humanoid(self.model)
+        traj = getattr(self.balance, "trajectory", None) if self.balance is not None else None
+        held = self.qpos if traj is None else np.asarray(traj.qpos)[-1]
         paths = {"still.png": out / "still.png"}
-        render.render_still(humanoid, self.qpos, path=out / "still.png")
-        if video:
-            render.render_pose_video(self.ik, out / "video.mp4", humanoid=humanoid)
+        render.render_still(humanoid, held, path=out / "still.png")
+        if video and traj is not None:
+            render.render_pose_video(traj, out / "video.mp4", humanoid=humanoid)
             paths["video.mp4"] = out / "video.mp4"
         return paths
 
@@ -349,24 +364,33 @@ class LearnedPose:
         if (out / "still.png").exists():
             figures.append(report.Figure("The humanoid holding the pose", out / "still.png"))
         if "balance_time" in a:
+            b = self.balance
+            phases = [(p["name"], float(p["start"])) for p in (getattr(b, "phases", None) or ())]
+            floor = a.get("balance_reference_height")
             figures.append(
                 report.Figure(
-                    "Balance in physics",
+                    "Balance in physics, from standing into the pose and held",
                     report.plot_balance(
                         a["balance_time"],
                         a["balance_torso_height"],
                         a["balance_tilt"],
                         a["balance_com_margin"],
                         fig_dir / "balance.png",
-                        height_floor=0.85 * float(a["balance_torso_height"][0]),
+                        height_floor=None if floor is None else 0.85 * np.asarray(floor),
                         tilt_limit_deg=20.0,
+                        phases=phases,
+                        fell_at=getattr(b, "fell_at", None),
                     ),
-                    "Torso height, tilt and centre-of-mass margin to the support polygon.",
+                    "Torso height (dotted: 85 % of the planned height, the fall line), tilt "
+                    "from the planned torso direction and centre-of-mass margin to the "
+                    "support polygon, over the one simulation the video shows; grey lines "
+                    "start the phases.",
                 )
             )
         verdict = "no balance check"
         if self.balance is not None:
-            verdict = "upright" if self.balance.upright else "fell"
+            b = self.balance
+            verdict = "upright" if b.upright else f"fell at {b.fell_at:.2f} s ({b.fell_phase})"
         summary: dict[str, object] = {
             "query": self.query,
             "source": self.source,
@@ -395,7 +419,9 @@ class LearnedPose:
             rows.append(("final silhouette", f"{last.kept_silhouette:.3f}"))
         rows.append(("converged", f"{self.converged} ({self.reason})"))
         if self.balance is not None:
-            rows.append(("balance", "upright" if self.balance.upright else "FELL"))
+            b = self.balance
+            fell = f"FELL at {b.fell_at:.2f} s ({b.fell_phase})" if b.fell_at is not None else ""
+            rows.append(("balance", "upright" if b.upright else fell or "FELL"))
         rows += [(f"time {k}", f"{v:.2f} s") for k, v in self.timings.items()]
         for name, path in (paths or {}).items():
             rows.append((name, str(path)))
@@ -487,11 +513,14 @@ def _from_document(doc: Mapping[str, Any], arrays: dict[str, np.ndarray]) -> Lea
     if doc.get("balance"):
         balance = _Record(_document=doc["balance"], **doc["balance"])
         if "balance_time" in arrays:
+            a = arrays
+            phases = doc["balance"].get("phases") or []
             balance.trajectory = _Record(
-                time=arrays["balance_time"],
-                torso_height=arrays["balance_torso_height"],
-                tilt=arrays["balance_tilt"],
-                com_margin=arrays["balance_com_margin"],
+                **{n: arrays[f"balance_{n}"] for n in _TRAJECTORY_ARRAYS if f"balance_{n}" in a},
+                phase_names=tuple(p["name"] for p in phases),
+                phase_starts=np.array([p["start"] for p in phases], dtype=float),
+                model_name=doc["model"],
+                model_path=doc["balance"].get("model_path", ""),
             )
     return LearnedPose(
         query=doc["query"],
@@ -621,7 +650,8 @@ def learn_pose(
         lift_method: Lifting method (see :func:`humanoid_pose.lifting.lift`).
         lift_noise: Expected 2D error of the approximate pose as a fraction of the
             body height, passed to :func:`~humanoid_pose.lifting.lift` as ``noise``.
-        balance_duration: Simulated time of the balance check in [s].
+        balance_duration: How long the physics check holds the pose after moving
+            into it from standing [s].
         silhouette_metric: ``"sqeuclidean"`` (default) or ``"euclidean"`` (equation 3
             read literally); see :mod:`humanoid_pose.clustering` for why.
         mirror_invariant: Bring every pose to the majority's handedness before
@@ -784,9 +814,11 @@ def render_saved_pose(
 ) -> Path:
     """Re-render a saved pose, optionally on another humanoid.
 
-    The saved 3D keypoints of the humanoid holding the pose are retargeted onto
-    ``model`` (mink IK, deterministic: on the saved model it reproduces the saved
-    configuration), then the humanoid moves into the pose in physics.
+    On the run's own humanoid the saved balance trajectory is drawn again (the
+    same arrays as the run's video). On another humanoid the saved 3D keypoints
+    of the humanoid holding the pose are retargeted onto ``model`` (mink IK),
+    and that humanoid's own balance check (from standing, into the pose, held)
+    is drawn; a fall is logged and shown, not hidden.
 
     Args:
         pose_json: A run's ``pose.json`` (or its folder).
@@ -799,7 +831,7 @@ def render_saved_pose(
     Raises:
         HumanoidPoseError: When the run learned no pose, or ``out`` has another suffix.
     """
-    from humanoid_pose import render, retarget
+    from humanoid_pose import physics, render, retarget
     from humanoid_pose.model import load_humanoid
 
     pose_json = Path(pose_json)
@@ -813,12 +845,30 @@ def render_saved_pose(
         keypoints = learned.pose_3d.keypoints
     if keypoints is None:
         raise HumanoidPoseError(f"{run_dir} holds no learned pose to render ({learned.reason}).")
+    same_model = model is None or str(model) == learned.model
     humanoid = load_humanoid(model if model is not None else learned.model)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    saved = getattr(learned.balance, "trajectory", None) if learned.balance is not None else None
+    if same_model and saved is not None and getattr(saved, "qpos", None) is not None:
+        # The run's own simulation, drawn again: the same arrays as its video.
+        if out.suffix.lower() == ".png":
+            render.render_still(humanoid, np.asarray(saved.qpos)[-1], path=out)
+        else:
+            render.render_pose_video(saved, out, humanoid=humanoid)
+        return out
     support = learned.ik.support if learned.ik is not None else None
     ik = retarget.solve_ik(keypoints, humanoid, support=support or None)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    balance = physics.check_balance(ik, humanoid)
+    if not balance.upright:
+        logger.warning(
+            "%s on %s fell at %.2f s (%s); the video shows the fall.",
+            learned.query,
+            humanoid.name,
+            balance.fell_at,
+            balance.fell_phase,
+        )
     if out.suffix.lower() == ".png":
-        render.render_still(humanoid, ik.qpos, path=out)
+        render.render_still(humanoid, balance.trajectory.qpos[-1], path=out)
         return out
-    render.render_pose_video(ik, out, humanoid=humanoid)
+    render.render_pose_video(balance.trajectory, out, humanoid=humanoid)
     return out

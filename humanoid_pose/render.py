@@ -366,6 +366,8 @@ class SceneRenderer:
         height: Image height in [px].
         shadows: Render shadows (about 3x slower on a CPU renderer).
         reflections: Render floor reflections.
+        multisample: Anti-alias with the model's off-screen multisampling (about
+            half the frame rate on a CPU renderer).
         skybox: Render the skybox (when the model has one).
 
     Raises:
@@ -381,6 +383,7 @@ class SceneRenderer:
         shadows: bool = False,
         reflections: bool = False,
         skybox: bool = True,
+        multisample: bool = True,
     ) -> None:
         if int(width) <= 0 or int(height) <= 0:
             raise ValueError(f"width and height must be positive [px]. Got {width}x{height}.")
@@ -394,10 +397,15 @@ class SceneRenderer:
         # The off-screen framebuffer is sized from the model: grow it when needed.
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        samples = model.vis.quality.offsamples
+        if not multisample:  # Read once, when the context is made.
+            model.vis.quality.offsamples = 0
         try:
             self._renderer = mujoco.Renderer(model, self.height, self.width)
         except Exception as exc:  # EGL/OSMesa raise a zoo of types (ImportError, GLError, ...).
             raise RenderError(f"{_no_gl_message()} Context creation said: {exc}") from exc
+        finally:
+            model.vis.quality.offsamples = samples
         global _GL_PID
         if _GL_PID is None:
             _GL_PID = os.getpid()
@@ -655,6 +663,7 @@ def write_video(
     fps: float = DEFAULT_FPS,
     *,
     crf: float = 20.0,
+    preset: str = "medium",
 ) -> Path:
     """Encode frames as an MP4 (H.264, yuv420p) with the ffmpeg of ``imageio-ffmpeg``.
 
@@ -666,6 +675,8 @@ def write_video(
         path: Output file (``.mp4``); parent folders are created.
         fps: Frame rate in [frames/s].
         crf: H.264 constant rate factor (lower: better quality, larger file).
+        preset: x264 speed preset ("veryfast" encodes about 2x faster than
+            "medium" at the same quality, in a somewhat larger file).
 
     Returns:
         The path written.
@@ -695,7 +706,9 @@ def write_video(
         raise ValueError(f"H.264 needs an even frame size. Got {shape[1]}x{shape[0]}.")
     count = 0
     try:
-        with mediapy.VideoWriter(path, shape, fps=fps, codec="h264", crf=crf) as writer:
+        with mediapy.VideoWriter(
+            path, shape, fps=fps, codec="h264", crf=crf, ffmpeg_args=["-preset", preset]
+        ) as writer:
             for frame in _chain(first, iterator):
                 frame = np.asarray(frame)
                 if frame.shape[:2] != shape or frame.shape[2:] != (3,):
@@ -744,61 +757,104 @@ def render_video(
     return write_video(frames, path, fps)
 
 
+def _frame_cameras(
+    model: mujoco.MjModel,
+    frames: np.ndarray,
+    fps: float,
+    orbit_deg_per_s: float,
+    camera: Camera | None,
+) -> list[Camera]:
+    """The orbiting, body-tracking camera of every frame (as iter_trajectory_frames)."""
+    data = mujoco.MjData(model)
+    data.qpos[:] = frames[0]
+    mujoco.mj_forward(model, data)
+    cam0 = camera if camera is not None else default_camera(model, data)
+    root = _root_body(model)
+    cams = []
+    for i, q in enumerate(frames):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        com = data.subtree_com[root]
+        cams.append(
+            cam0.replace(
+                azimuth=cam0.azimuth + orbit_deg_per_s * i / fps,
+                lookat=(com[0], com[1], cam0.lookat[2]),
+            )
+        )
+    return cams
+
+
+def _iter_frames(
+    model: mujoco.MjModel,
+    frames: np.ndarray,
+    cameras: list[Camera],
+    width: int,
+    height: int,
+    shadows: bool,
+) -> Iterator[np.ndarray]:
+    """The pictures of ``frames`` (F, nq) seen by ``cameras`` (one per frame)."""
+    # Multisampling halves the frame rate of a CPU renderer for slightly softer edges.
+    with SceneRenderer(model, width, height, shadows=shadows, multisample=False) as renderer:
+        data = renderer.data
+        for q, cam in zip(frames, cameras):
+            data.qpos[:] = q
+            mujoco.mj_forward(model, data)
+            yield renderer.render_data(data, cam)
+
+
 def render_pose_video(
-    ik_result: Any,
+    trajectory: Any,
     path: str | os.PathLike,
     *,
     humanoid: Any | None = None,
-    transition: float = 1.5,
-    hold: float = 3.0,
     fps: float = DEFAULT_FPS,
     orbit_deg_per_s: float = 15.0,
     width: int = DEFAULT_WIDTH,
     height: int = DEFAULT_HEIGHT,
-    shadows: bool = True,
+    shadows: bool = False,
     camera: Camera | None = None,
-) -> tuple[Path, Any]:
-    """The pose video: from the neutral stance into an IK pose, in physics, then held.
+) -> Path:
+    """Draw a simulated motion (a balance check's trajectory) as the pose video.
 
-    The motion is simulated by :func:`humanoid_pose.physics.simulate_transition`
-    (interpolated joint targets, free root, gravity on) and sampled once per
-    frame; the camera tracks the body and orbits slowly about it.
+    Nothing is simulated here: every frame is the trajectory's sample nearest
+    its time, so the video shows exactly the motion the verdict describes. The
+    camera tracks the body and orbits slowly about it. Frames are drawn without
+    multisampling (twice the frame rate on a CPU renderer) and streamed into the
+    encoder, so memory stays bounded.
 
     Args:
-        ik_result: A :class:`~humanoid_pose.retarget.IKResult`.
+        trajectory: A :class:`~humanoid_pose.physics.Trajectory` (or anything with
+            ``time`` (T,) [s], ``qpos`` (T, nq) and ``model_name``/``model_path``).
         path: Output ``.mp4``.
-        humanoid: The humanoid it was solved for (default: from ``ik_result``).
-        transition: Duration of the motion into the pose [s].
-        hold: How long the pose is held afterwards [s].
-        fps: Frame rate [frames/s] (also the physics recording rate).
+        humanoid: The humanoid it was simulated on (default: loaded from the
+            trajectory's model name or path).
+        fps: Frame rate [frames/s].
         orbit_deg_per_s: Camera orbit speed [deg/s].
         width: Frame width [px].
         height: Frame height [px].
-        shadows: Render shadows.
+        shadows: Render shadows (about 3x slower on a CPU renderer).
         camera: Start view; default frontal-left.
 
     Returns:
-        ``(path, trajectory)``: the MP4 written and the simulated
-        :class:`~humanoid_pose.physics.Trajectory`.
-    """
-    from humanoid_pose import physics
+        The MP4 written.
 
-    body = physics.humanoid_for(ik_result) if humanoid is None else humanoid
-    trajectory = physics.simulate_transition(
-        body, ik_result, transition=transition, hold=hold, sample_hz=fps
-    )
-    out = render_video(
-        body,
-        trajectory,
-        path,
-        fps=fps,
-        orbit_deg_per_s=orbit_deg_per_s,
-        width=width,
-        height=height,
-        shadows=shadows,
-        camera=camera,
-    )
-    return out, trajectory
+    Raises:
+        RenderError: When no OpenGL backend works or ffmpeg fails.
+        ValueError: On a trajectory of the wrong shape or with NaN.
+    """
+    if humanoid is None:
+        from humanoid_pose.model import MODEL_NAMES, load_humanoid
+
+        name = getattr(trajectory, "model_name", "")
+        humanoid = load_humanoid(name if name in MODEL_NAMES else trajectory.model_path)
+    model = _as_model(humanoid)
+    frames = _trajectory_frames(trajectory, model.nq, fps)
+    cameras = _frame_cameras(model, frames, fps, orbit_deg_per_s, camera)
+    # Drawn while ffmpeg (a separate process) encodes the frames before them. Mesa's
+    # llvmpipe already draws on every core: worker processes made it slower here.
+    stream = _iter_frames(model, frames, cameras, width, height, shadows)
+    return write_video(stream, path, fps, preset="veryfast")
 
 
 def read_video(path: str | os.PathLike) -> tuple[np.ndarray, float]:

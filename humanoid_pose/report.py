@@ -322,8 +322,10 @@ def plot_balance(
     com_margin: npt.ArrayLike,
     path: str | Path,
     *,
-    height_floor: float | None = None,
+    height_floor: float | npt.ArrayLike | None = None,
     tilt_limit_deg: float | None = None,
+    phases: Sequence[tuple[str, float]] = (),
+    fell_at: float | None = None,
 ) -> Path:
     """Torso height, torso tilt and CoM margin over the simulated time.
 
@@ -333,8 +335,11 @@ def plot_balance(
         tilt: (T,) torso tilt from vertical in [rad].
         com_margin: (T,) signed distance of the CoM to the support polygon edge in [m].
         path: PNG file to write.
-        height_floor: Height [m] below which the humanoid counts as fallen (a line).
+        height_floor: Height [m] below which the humanoid counts as fallen: one
+            value, or (T,) one per sample (a line).
         tilt_limit_deg: Tilt [deg] above which it counts as fallen (a line).
+        phases: ``(name, start [s])`` of the motion's phases (marked and named).
+        fell_at: Time [s] the humanoid fell, marked in red.
 
     Returns:
         The path written.
@@ -345,7 +350,8 @@ def plot_balance(
     axes[0].plot(t, np.asarray(torso_height) * 1.0)
     axes[0].set_ylabel("torso height [m]")
     if height_floor is not None:
-        axes[0].axhline(height_floor, color="r", ls=":", lw=1)
+        floor = np.broadcast_to(np.asarray(height_floor, dtype=float), t.shape)
+        axes[0].plot(t, floor, color="r", ls=":", lw=1)
     axes[1].plot(t, np.degrees(np.asarray(tilt, dtype=float)))
     axes[1].set_ylabel("tilt [deg]")
     if tilt_limit_deg is not None:
@@ -354,6 +360,20 @@ def plot_balance(
     axes[2].axhline(0.0, color="r", ls=":", lw=1)
     axes[2].set_ylabel("CoM margin [cm]")
     axes[2].set_xlabel("simulated time [s]")
+    for k, (name, start) in enumerate(phases):
+        for ax in axes:
+            ax.axvline(start, color="0.6", lw=0.6)
+        axes[0].annotate(
+            name,
+            (start, 1.0 - 0.12 * (k % 3)),
+            xycoords=("data", "axes fraction"),
+            fontsize=6,
+            va="top",
+            color="0.35",
+        )
+    if fell_at is not None:
+        for ax in axes:
+            ax.axvline(fell_at, color="r", lw=1.2)
     fig.tight_layout()
     return _save(fig, path)
 

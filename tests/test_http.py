@@ -158,8 +158,10 @@ def test_client_errors_are_not_retried(web, tmp_path):
 
 
 def test_timeout_then_success(web, tmp_path):
-    web.routes["/api"] = [Reply(delay=0.6, body=b"{}", content_type="application/json"),
-                          json_reply({"late": False})]
+    web.routes["/api"] = [
+        Reply(delay=0.6, body=b"{}", content_type="application/json"),
+        json_reply({"late": False}),
+    ]
     c = client(tmp_path, timeout=(1.0, 0.2))
     assert c.get_json(web.url("/api")) == {"late": False}
     assert web.hits["/api"] == 2
@@ -419,8 +421,11 @@ def test_permanent_image_failures_are_remembered_transient_ones_not(web, tmp_pat
     web.routes["/gone.jpg"] = [Reply(status=404, content_type="text/plain")]
     web.routes["/busy.jpg"] = [Reply(status=503, content_type="text/plain")]
     first = client(tmp_path, max_retries=0)
-    for path, error in (("/page.jpg", ContentTypeError), ("/gone.jpg", HttpStatusError),
-                        ("/busy.jpg", HttpStatusError)):
+    for path, error in (
+        ("/page.jpg", ContentTypeError),
+        ("/gone.jpg", HttpStatusError),
+        ("/busy.jpg", HttpStatusError),
+    ):
         with pytest.raises(error):
             first.get_image_bytes(web.url(path))
     # The next run does not ask again for what cannot change...

@@ -201,22 +201,28 @@ class TestProportionVariants:
     def _bones(humanoid) -> np.ndarray:
         kp = humanoid.keypoint_positions(humanoid.neutral_qpos())
         k = KEYPOINT_INDEX
-        pairs = [("left_hip", "left_knee"), ("left_knee", "left_ankle"),
-                 ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
-                 ("neck", "left_hip")]
+        pairs = [
+            ("left_hip", "left_knee"),
+            ("left_knee", "left_ankle"),
+            ("left_shoulder", "left_elbow"),
+            ("left_elbow", "left_wrist"),
+            ("neck", "left_hip"),
+        ]
         return np.array([np.linalg.norm(kp[k[a]] - kp[k[b]]) for a, b in pairs])
 
     def test_variant_zero_is_the_model_as_shipped(self):
         from humanoid_pose.model import load_humanoid
 
         shipped = self._bones(load_humanoid())
-        np.testing.assert_allclose(self._bones(_variant("humanoid", 0.1, 0, 640, 480).humanoid),
-                                   shipped, atol=1e-9)
+        np.testing.assert_allclose(
+            self._bones(_variant("humanoid", 0.1, 0, 640, 480).humanoid), shipped, atol=1e-9
+        )
 
     def test_variants_differ_within_the_jitter(self):
         base = self._bones(_variant("humanoid", 0.1, 0, 640, 480).humanoid)
-        ratios = np.array([self._bones(_variant("humanoid", 0.1, v, 640, 480).humanoid) / base
-                           for v in (1, 2, 3)])
+        ratios = np.array(
+            [self._bones(_variant("humanoid", 0.1, v, 640, 480).humanoid) / base for v in (1, 2, 3)]
+        )
         assert np.abs(ratios - 1).max() <= 0.1 + 1e-6  # Lengths within +-10 %.
         assert np.abs(ratios - 1).max() > 0.01  # And they do vary.
         # Symmetric: the left and right legs keep equal lengths within a variant.
@@ -224,7 +230,8 @@ class TestProportionVariants:
         kp = h.keypoint_positions(h.neutral_qpos())
         k = KEYPOINT_INDEX
         assert np.linalg.norm(kp[k["left_hip"]] - kp[k["left_ankle"]]) == pytest.approx(
-            np.linalg.norm(kp[k["right_hip"]] - kp[k["right_ankle"]]), abs=1e-9)
+            np.linalg.norm(kp[k["right_hip"]] - kp[k["right_ankle"]]), abs=1e-9
+        )
 
 
 class TestGroundTruth:
@@ -234,8 +241,9 @@ class TestGroundTruth:
             t = _truth(rec)
             if t["group"] != "strong":
                 continue
-            h = _variant(cfg.body_model, cfg.proportion_jitter, t["variant"], cfg.width,
-                         cfg.height).humanoid
+            h = _variant(
+                cfg.body_model, cfg.proportion_jitter, t["variant"], cfg.width, cfg.height
+            ).humanoid
             clean = posture_qpos("tree pose", h, mirrored=t["mirrored"])
             delta = np.rad2deg(np.abs(t["qpos"][h.qpos_adr] - clean[h.qpos_adr]))
             assert delta.max() <= cfg.joint_noise_deg + 1e-6
@@ -250,8 +258,9 @@ class TestGroundTruth:
             t = _truth(rec)
             if t["group"] == "empty":
                 continue
-            h = _variant(cfg.body_model, cfg.proportion_jitter, t["variant"], cfg.width,
-                         cfg.height).humanoid
+            h = _variant(
+                cfg.body_model, cfg.proportion_jitter, t["variant"], cfg.width, cfg.height
+            ).humanoid
             lowest = h.place_on_floor(t["qpos"], support="seated")[h.root_qpos_adr + 2]
             assert lowest == pytest.approx(t["qpos"][h.root_qpos_adr + 2], abs=1e-6)
 
@@ -307,9 +316,10 @@ class TestPixels:
         first = rec.load()
         clone = pickle.loads(pickle.dumps(rec))
         np.testing.assert_array_equal(clone.load(), first)
-        np.testing.assert_array_equal(RenderedLibrary(seed=2, width=320, height=240,
-                                                      n_variants=2).record("squat", 3).load(),
-                                      first)
+        np.testing.assert_array_equal(
+            RenderedLibrary(seed=2, width=320, height=240, n_variants=2).record("squat", 3).load(),
+            first,
+        )
 
     def test_keypoints_fall_on_the_rendered_body(self, small_lib):
         """Silhouette check: the person's pixels are where an empty render of the same
@@ -322,8 +332,9 @@ class TestPixels:
             if t["group"] == "empty":
                 continue
             loader = rec.loader
-            empty = LibraryImageLoader(loader.config, dataclasses.replace(loader.spec,
-                                                                          group="empty"))
+            empty = LibraryImageLoader(
+                loader.config, dataclasses.replace(loader.spec, group="empty")
+            )
             diff = np.abs(rec.load().astype(int) - empty().astype(int)).sum(-1) > 12
             mask = cv2.dilate(diff.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
             for x, y in t["keypoints_2d"]:
@@ -357,8 +368,9 @@ class TestOtherBodies:
         for rec in lib.search(query, 3):
             t = _truth(rec)
             assert t["group"] == "strong" and t["body_model"] == cfg.body_model
-            h = _variant(cfg.body_model, cfg.proportion_jitter, t["variant"], cfg.width,
-                         cfg.height).humanoid
+            h = _variant(
+                cfg.body_model, cfg.proportion_jitter, t["variant"], cfg.width, cfg.height
+            ).humanoid
             np.testing.assert_allclose(h.keypoint_positions(t["qpos"]), t["keypoints_3d"])
             assert np.isfinite(t["keypoints_3d"]).all()
             # Upright: head above the hips above the ankles, feet near the floor.
@@ -372,14 +384,22 @@ class TestOtherBodies:
 
     @pytest.mark.slow
     def test_dm_suite(self):
-        lib = RenderedLibrary(body_model="dm_suite", strong=1.0, weak=0.0, outlier=0.0,
-                              n_variants=1, width=160, height=120)
+        lib = RenderedLibrary(
+            body_model="dm_suite",
+            strong=1.0,
+            weak=0.0,
+            outlier=0.0,
+            n_variants=1,
+            width=160,
+            height=120,
+        )
         self._check(lib, "t-pose")
 
     @pytest.mark.slow
     def test_cmu(self):
-        lib = RenderedLibrary(body_model="cmu", strong=1.0, weak=0.0, outlier=0.0,
-                              n_variants=1, width=160, height=120)
+        lib = RenderedLibrary(
+            body_model="cmu", strong=1.0, weak=0.0, outlier=0.0, n_variants=1, width=160, height=120
+        )
         self._check(lib, "t-pose")
 
 

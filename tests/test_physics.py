@@ -2,27 +2,27 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 
 import mujoco
 import numpy as np
 import pytest
 
-from humanoid_pose.catalog import posture_keypoints
+from humanoid_pose.catalog import get_posture, posture_keypoints, posture_names
 from humanoid_pose.model import load_humanoid
+from humanoid_pose.motion import plan_motion
 from humanoid_pose.physics import (
     MAX_TILT,
+    UPRIGHT_HEIGHT_RATIO,
     Trajectory,
     check_balance,
     simulate,
-    simulate_transition,
     static_torques,
 )
-from humanoid_pose.retarget import direction_errors, solve_ik
+from humanoid_pose.retarget import solve_ik
 from tests.utils import assert_close
 
-UPRIGHT_POSTURES = ("standing", "t-pose", "arms raised", "squat", "warrior ii", "tree pose")
+CATALOG = [(name, mirrored) for name in posture_names() for mirrored in (False, True)]
 
 
 @pytest.fixture(scope="module")
@@ -42,20 +42,76 @@ def ik(humanoid):
     return get
 
 
+@pytest.fixture(scope="module")
+def catalog_report(humanoid):
+    cache = {}
+
+    def get(name, mirrored):
+        if (name, mirrored) not in cache:
+            k = posture_keypoints(name, humanoid, mirrored=mirrored)
+            cache[name, mirrored] = check_balance(solve_ik(k, humanoid), humanoid, duration=5.0)
+        return cache[name, mirrored]
+
+    return get
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", UPRIGHT_POSTURES)
-def test_upright_for_five_seconds(humanoid, ik, name):
-    report = check_balance(ik(name), humanoid, duration=5.0, repair=False)
-    assert report.upright and report.fell_at is None, report.summary()
-    assert report.duration == pytest.approx(5.0, abs=0.05)
-    assert report.min_height_ratio >= 0.85 and report.max_tilt <= MAX_TILT
-    assert report.max_root_drift < 0.05  # [m]
-    assert max(report.foot_slip.values()) < 0.04  # [m]
-    assert not report.non_foot_contacts
-    assert not report.joint_limit_violations  # Beyond 2 deg of soft-limit penetration.
-    assert report.com_margin_min > 0.0
-    assert report.statically_stable and not report.repaired
+@pytest.mark.parametrize(("name", "mirrored"), CATALOG)
+def test_catalog_posture_reached_from_standing_and_held(humanoid, catalog_report, name, mirrored):
+    """Every catalog posture and its mirror image, started from the neutral stance:
+    moved into, reached, and held for 5 s without falling, in one simulation."""
+    report = catalog_report(name, mirrored)
+    summary = report.summary()
+    assert report.upright and report.fell_at is None and report.fell_phase is None, summary
+    assert report.reached and report.pose_error < 0.05, summary  # [m], mean keypoint.
+    names = [p["name"] for p in report.phases]
+    assert names[0] == "settle" and names[-1] == "hold", names
+    assert report.hold_duration == 5.0
+    assert report.duration == pytest.approx(report.phases[-1]["end"], abs=0.05)
+    assert report.min_height_ratio >= UPRIGHT_HEIGHT_RATIO and report.max_tilt <= MAX_TILT
+    assert not report.joint_limit_violations, summary  # Beyond 2 deg of soft-limit play.
+    assert max(report.foot_slip.values(), default=0.0) < 0.02, summary  # [m] in the hold.
+    seated = get_posture(name).support == "seated"
+    if not seated:
+        assert not report.non_foot_contacts, summary
+        assert report.com_margin_min > 0.0, summary
+    if report.stance_foot_down is not None:  # One foot lifted or stepped: it stayed down.
+        assert report.stance_foot_down, summary
+        assert report.stance_foot_slip < 0.04, summary  # [m], all motion long.
     json.dumps(report.to_dict())
+
+
+def test_trajectory_is_the_one_the_verdict_describes(humanoid, catalog_report):
+    """The report's trajectory starts in the neutral stance, spans every phase, and
+    its own samples give the verdict: none below the fall line or past the tilt limit."""
+    report = catalog_report("tree pose", False)
+    traj = report.trajectory
+    assert_close(traj.qpos[0], humanoid.neutral_qpos(), 1e-9, "starts standing")
+    assert traj.phase_names == tuple(p["name"] for p in report.phases)
+    assert_close(traj.phase_starts, [p["start"] for p in report.phases], 1e-12, "phase starts")
+    assert traj.time[-1] == pytest.approx(report.duration, abs=1e-9)
+    assert set(np.unique(traj.phase)) == set(range(len(report.phases)))  # All phases sampled.
+    assert traj.phase_at(traj.time[-1]) == "hold"
+    assert np.all(traj.torso_height >= UPRIGHT_HEIGHT_RATIO * traj.reference_height)
+    assert np.all(traj.tilt <= MAX_TILT)
+    assert report.min_torso_height == pytest.approx(traj.torso_height.min(), abs=0.02)
+    # In the hold the body is where the IK put it (mean keypoint error [m]).
+    held = humanoid.keypoint_positions(traj.qpos[-1])
+    assert report.pose_error < 0.01 and np.isfinite(held).all()
+
+
+def test_phases_of_the_plan(humanoid):
+    def names(posture):
+        ik = solve_ik(posture_keypoints(posture, humanoid), humanoid)
+        return [p.name for p in plan_motion(humanoid, ik, hold=2.0).phases]
+
+    assert names("standing") == ["settle", "into pose", "hold"]
+    assert names("tree pose") == ["settle", "weight shift", "swing", "into pose", "hold"]
+    # Star's feet are wider apart than a leg reaches with the CoM over the other
+    # foot: it hovers at its reach, then lands as the body falls onto it.
+    star = ["settle", "weight shift", "swing", "step", "land", "into pose", "hold"]
+    assert names("star") == star
+    assert names("sitting")[:3] == ["settle", "crouch", "sit down"]
 
 
 def _leaning_skeleton(humanoid, degrees):
@@ -69,16 +125,22 @@ def _leaning_skeleton(humanoid, degrees):
     return leaning
 
 
-def test_unbalanced_pose_reported_falling(humanoid):
+def test_unbalanced_pose_reported_falling_in_its_phase(humanoid):
     # No CoM task: the IK keeps the lean, the feet flat, the CoM ~0.4 m past the ankles.
     result = solve_ik(_leaning_skeleton(humanoid, 25.0), humanoid, com_cost=0.0)
     assert result.com_margin < -0.1
     report = check_balance(result, humanoid, duration=3.0, repair=False)
-    assert not report.upright
-    assert report.fell_at is not None and report.fell_at < 3.0
+    assert not report.upright and not report.reached
     assert not report.statically_stable
     assert report.min_height_ratio < 0.85 or report.max_tilt > MAX_TILT
-    assert json.loads(json.dumps(report.to_dict()))["upright"] is False
+    # It leans out of its support while moving into the pose (or at the latest once
+    # there), and the phase named is the one running at fell_at.
+    assert report.fell_phase in ("into pose", "hold")
+    phase = next(p for p in report.phases if p["start"] <= report.fell_at < p["end"])
+    assert phase["name"] == report.fell_phase
+    assert report.trajectory.phase_at(report.fell_at) == report.fell_phase
+    doc = json.loads(json.dumps(report.to_dict()))
+    assert doc["upright"] is False and doc["fell_phase"] == report.fell_phase
 
 
 @pytest.mark.slow
@@ -86,10 +148,12 @@ def test_balance_repair_changes_pose_and_says_so(humanoid):
     result = solve_ik(_leaning_skeleton(humanoid, 12.0), humanoid, com_cost=0.0)
     assert result.com_margin < 0.0
     report = check_balance(result, humanoid, duration=3.0, repair=True)
-    assert report.repair["attempted"] and report.repair["reason"] == "statically unstable"
+    assert report.repair["attempted"] and "statically unstable" in report.repair["reason"]
     assert report.original is not None and report.original["upright"] is False
+    assert report.original["fell_phase"] in report.repair["reason"]
     assert report.repaired and report.upright
     assert report.repair["joint_changes_deg"]  # Some joints moved, in degrees.
+    assert 0.0 < report.repair["pa_mpjpe"] < 0.1  # [m] from the unrepaired pose.
     assert report.repair["com_margin_after"] > report.repair["com_margin_before"]
     assert report.ik is not result and report.com_margin_start > 0.0
     json.dumps(report.to_dict())
@@ -143,36 +207,6 @@ def test_simulate_tracks_a_schedule(humanoid):
     assert np.all(traj.com_margin > 0.0)
 
 
-def test_transition_into_pose(humanoid, ik):
-    result = ik("squat")
-    traj = simulate_transition(humanoid, result, transition=1.5, hold=1.0, settle=0.2)
-    assert traj.time[-1] == pytest.approx(2.7, abs=0.04)
-    assert traj.fps == pytest.approx(30.0, rel=0.02)
-    assert_close(traj.qpos[0], humanoid.neutral_qpos(), 1e-12, "starts at the neutral stance")
-    end = humanoid.joint_vector(traj.qpos[-1])
-    want = np.array([result.joint_targets[n] for n in humanoid.joint_names])
-    assert np.abs(end - want).max() < np.deg2rad(4.0)  # Reached and held.
-    assert np.nanmin(traj.com_margin) > 0.0  # Never left its feet.
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("name", ["tree pose", "star"])
-def test_transition_into_one_foot_and_wide_poses(humanoid, ik, name):
-    result = ik(name)
-    traj = simulate_transition(humanoid, result, transition=1.5, hold=1.0)
-    # Tree pose: shift, lift, move (3 phases); star: from a wide stance (1 phase).
-    phases = 3 if name == "tree pose" else 1
-    assert traj.time[-1] == pytest.approx(0.3 + 1.5 * phases + 1.0, abs=0.04)
-    ratio = traj.torso_height / traj.torso_height[0]
-    assert ratio.min() > 0.85 and traj.tilt.max() < MAX_TILT  # Never fell.
-    end = humanoid.keypoint_positions(traj.qpos[-1])
-    err = direction_errors(end, humanoid.keypoint_positions(result.qpos))
-    assert err.max() < np.deg2rad(20.0)  # In the pose at the end.
-    if name == "star":  # Started with the feet already apart.
-        k0 = humanoid.keypoint_positions(traj.qpos[0])
-        assert abs(k0[12, 1] - k0[13, 1]) > 0.5
-
-
 def test_motor_driven_model_runs():
     suite = load_humanoid("dm_suite")
     traj = simulate(suite, suite.neutral_qpos(), {}, 0.3)
@@ -198,21 +232,22 @@ def test_bad_inputs(humanoid, ik):
         Trajectory(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
 
 
-def test_joint_limit_violation_is_reported(humanoid, ik):
-    """A start beyond a joint's range (knee hyperextended 15 deg, range -5..140) is
-    reported with its excursion; the servos' ctrl range cannot pull it further."""
-    base = ik("standing")
-    qpos = np.array(base.qpos)
-    knee = humanoid.joint_index("left_knee")
-    qpos[humanoid.qpos_adr[knee]] = np.deg2rad(-20.0)
-    bent = dataclasses.replace(base, qpos=qpos)
-    report = check_balance(bent, humanoid, duration=0.5, repair=False)
+def test_joint_limit_violation_is_reported():
+    """A neutral stance beyond a joint's range (knee hyperextended 15 deg, range
+    -5..140) is reported with its excursion, from the first instant of the motion
+    (standing on a knee bent backwards, it then falls, and other joints are pushed
+    past their ranges too)."""
+    bent = load_humanoid(neutral_joints={"left_knee": np.deg2rad(-20.0)})
+    ik = solve_ik(posture_keypoints("standing", bent), bent)
+    report = check_balance(ik, bent, duration=0.5, repair=False)
     assert "left_knee" in report.joint_limit_violations
     assert report.joint_limit_violations["left_knee"] == pytest.approx(np.deg2rad(15.0), abs=0.02)
-    assert set(report.joint_limit_violations) == {"left_knee"}
+    assert "right_knee" not in report.joint_limit_violations
 
 
-@pytest.mark.parametrize("module", ["model", "catalog", "retarget", "physics"])
+@pytest.mark.parametrize(
+    "module", ["model", "catalog", "retarget", "physics", "motion", "controller"]
+)
 def test_public_names_resolve(module):
     import importlib
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from humanoid_pose import render
 from humanoid_pose.catalog import CATALOG, get_posture, posture_keypoints
 from humanoid_pose.lifting import mirror_3d, pa_mpjpe
 from humanoid_pose.model import load_humanoid
@@ -97,12 +98,24 @@ def test_run_folder_round_trip(learned, tmp_path):
 
     frames, fps = read_video(paths["video.mp4"])
     assert frames.shape[1:] == (480, 640, 3) and fps == pytest.approx(30.0)
-    assert frames.std() > 5.0
+    # The video is the verdict's trajectory: one frame per 1/30 s of the whole
+    # simulated motion, from standing through every phase to the end of the hold.
+    traj = result.balance.trajectory
+    assert len(frames) == len(render.frame_indices(traj.time, 30.0))
+    assert traj.time[-1] == pytest.approx(result.balance.duration)
 
     doc = json.loads(paths["pose.json"].read_text())
-    assert doc["schema_version"] == 1 and doc["upright"] is True
+    assert doc["schema_version"] == 2 and doc["upright"] is True
     assert set(doc["joint_targets"]) == set(result.joint_targets)
+    phases = doc["balance"]["phases"]
+    assert [p["name"] for p in phases][0] == "settle" and phases[-1]["name"] == "hold"
+    assert doc["balance"]["fell_at"] is None and doc["balance"]["fell_phase"] is None
     loaded = LearnedPose.load(tmp_path / "tree")
+    # The round trip keeps the phases and the very arrays the video was drawn from.
+    assert [dict(p) for p in loaded.balance.phases] == phases
+    assert loaded.balance.trajectory.phase_names == traj.phase_names
+    np.testing.assert_array_equal(loaded.balance.trajectory.qpos, traj.qpos)
+    np.testing.assert_array_equal(loaded.balance.trajectory.phase, traj.phase)
     assert loaded.converged and loaded.query == "tree pose"
     assert loaded.joint_targets == pytest.approx(result.joint_targets, abs=1e-6)
     np.testing.assert_allclose(loaded.pose_3d.keypoints, result.pose_3d.keypoints, atol=1e-6)
@@ -110,6 +123,28 @@ def test_run_folder_round_trip(learned, tmp_path):
     # The report rebuilds from the folder alone.
     (tmp_path / "tree" / "report.html").unlink()
     assert loaded.write_report(tmp_path / "tree").exists()
+
+
+def test_video_shows_the_humanoid_standing_at_the_end(learned, tmp_path):
+    """Decode the saved video and look at its last frame with the estimator: a person,
+    head above hips above ankles (image y grows downwards), so no test can pass
+    while the video shows a fall."""
+    from humanoid_pose.estimation import BlazePoseEstimator
+    from humanoid_pose.render import read_video
+    from humanoid_pose.skeleton import KEYPOINT_INDEX as K
+
+    paths = learned["warrior pose"].save(tmp_path / "warrior", video=True)
+    frames, _ = read_video(paths["video.mp4"])
+    with BlazePoseEstimator() as estimator:
+        people = estimator.estimate(frames[-1])
+    assert people, "no person in the video's last frame"
+    kp = people[0].keypoints
+    hips = np.nanmean(kp[[K["left_hip"], K["right_hip"]], 1])
+    ankles = np.nanmean(kp[[K["left_ankle"], K["right_ankle"]], 1])
+    assert kp[K["head"], 1] < hips < ankles, kp
+    # Standing, not lying: the body is taller than wide in the picture.
+    height = np.nanmax(kp[:, 1]) - np.nanmin(kp[:, 1])
+    assert height > 0.25 * frames.shape[1]
 
 
 def test_report_renders_its_images_in_chromium(learned, tmp_path):

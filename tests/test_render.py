@@ -83,7 +83,7 @@ class TestCamera:
         # The camera centre maps to the camera-frame origin.
         assert_close(proj.to_camera(cam.position), np.zeros(3), 1e-12, "camera centre")
         K = proj.intrinsics
-        homog = (K @ proj.extrinsics @ np.append(_MARKERS[1], 1.0))
+        homog = K @ proj.extrinsics @ np.append(_MARKERS[1], 1.0)
         assert_close(homog[:2] / homog[2], proj.project(_MARKERS[1]), 1e-9, "K[R|t] vs project")
 
     def test_point_behind_camera_is_nan(self):
@@ -131,8 +131,12 @@ class TestProjectionMatchesPixels:
         "cam, size",
         [
             (render.Camera(), (640, 480)),
-            (render.Camera(azimuth=37, elevation=15, distance=3, lookat=(0.1, 0.2, 0.8), fovy=60),
-             (640, 480)),
+            (
+                render.Camera(
+                    azimuth=37, elevation=15, distance=3, lookat=(0.1, 0.2, 0.8), fovy=60
+                ),
+                (640, 480),
+            ),
             (render.Camera(azimuth=-60, elevation=-30, distance=4, fovy=35), (320, 400)),
         ],
     )
@@ -280,25 +284,36 @@ class TestVideo:
 
 @needs_gl
 @pytest.mark.slow
-def test_pose_video_from_ik_in_physics(tmp_path):
-    """Neutral stance -> IK pose (t-pose) in physics, held, as an MP4 of the right length."""
+def test_pose_video_draws_the_balance_trajectory(tmp_path):
+    """The pose video is the balance check's trajectory, frame for frame: no physics of
+    its own. Each decoded frame matches a still of the trajectory sample at that time,
+    seen by the same camera, within the codec's error."""
     from humanoid_pose.catalog import posture_keypoints
     from humanoid_pose.model import load_humanoid
+    from humanoid_pose.physics import check_balance
     from humanoid_pose.retarget import solve_ik
 
     humanoid = load_humanoid()
     ik = solve_ik(posture_keypoints("t-pose"), humanoid)
-    path, traj = render.render_pose_video(
-        ik, tmp_path / "pose.mp4", transition=0.6, hold=0.4, width=96, height=64, fps=30
-    )
+    traj = check_balance(ik, humanoid, duration=0.5, repair=False).trajectory
+    path = render.render_pose_video(traj, tmp_path / "pose.mp4", width=128, height=96)
     video, fps = render.read_video(path)
     assert fps == pytest.approx(30)
-    assert len(video) == len(render.frame_indices(traj.time, 30)) >= 30
+    idx = render.frame_indices(traj.time, 30)
+    assert len(video) == len(idx) >= 60
     # The arms rise: the last frame differs from the first.
     assert np.abs(video[-1].astype(int) - video[0].astype(int)).mean() > 2
-    # The simulated body reached the pose: shoulders abducted about 90 deg at the end.
-    final = humanoid.joints_from_qpos(traj.qpos[-1])
-    assert final["left_shoulder_x"] == pytest.approx(ik.joint_targets["left_shoulder_x"], abs=0.2)
+    cams = render._frame_cameras(humanoid.model, traj.qpos[idx], 30, 15.0, None)
+    for k in (0, len(idx) // 2, len(idx) - 1):
+        with render.SceneRenderer(humanoid.model, 128, 96, multisample=False) as r:
+            still = r.render(traj.qpos[idx[k]], cams[k])
+        err = np.abs(still.astype(int) - video[k].astype(int)).mean()
+        other = np.abs(still.astype(int) - video[len(idx) - 1 - k].astype(int)).mean()
+        assert err < 4.0, (k, err)  # Codec error only [grey levels].
+        if k != len(idx) // 2:
+            assert other > err + 1.0, (k, err, other)  # Another sample would not match.
+    with pytest.raises(ValueError, match="trajectory"):
+        render.render_pose_video(np.zeros((3, 2)), tmp_path / "bad.mp4", humanoid=humanoid)
 
 
 def _render_in_child(model_xml: str, queue) -> None:
@@ -381,8 +396,9 @@ class TestBackendChoice:
             "except render.RenderError as e:\n"
             "    print('RenderError:', e)\n"
         )
-        proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
-                              text=True, timeout=120)
+        proc = subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+        )
         if proc.returncode == 3:
             pytest.skip("This machine renders without an EGL vendor file (e.g. OSMesa works).")
         assert proc.returncode == 0, proc.stderr
@@ -431,14 +447,14 @@ def test_hold_pose_example(tmp_path, capsys):
     spec.loader.exec_module(example)
     pose_json, video = tmp_path / "t.json", tmp_path / "t.mp4"  # Same stem and folder.
     assert example.main(["--write-example", "t-pose", str(pose_json)]) == 0
-    args = [str(pose_json), str(video), "--width", "64", "--height", "48",
-            "--transition", "0.5", "--hold", "0.5"]
+    args = [str(pose_json), str(video), "--width", "64", "--height", "48", "--hold", "0.5"]
     assert example.main(args) == 0
     frames, fps = render.read_video(video)
     assert frames.shape[1:] == (48, 64, 3) and len(frames) >= 30
     assert video.with_suffix(".png").is_file()
     report = json.loads(video.with_name("t_report.json").read_text())
     assert report["balance"]["upright"] is True  # A t-pose stands (physics regression).
+    assert [p["name"] for p in report["balance"]["phases"]] == ["settle", "into pose", "hold"]
     assert report["ik"]["support_mode"] == "both"
     assert "Physics: upright=" in capsys.readouterr().out
     assert "keypoints" in json.loads(pose_json.read_text())  # The input is left alone.

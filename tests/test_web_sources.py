@@ -149,7 +149,9 @@ def test_openverse_stops_requesting_pages_at_the_limit(web, tmp_path, workers):
     assert web.hits["/v1/images/"] == 1
     # Nothing past the limit was downloaded, even with threads fetching ahead.
     assert sorted(p for p in web.hits if p.startswith("/img/")) == [
-        "/img/0.png", "/img/1.png", "/img/2.png"
+        "/img/0.png",
+        "/img/1.png",
+        "/img/2.png",
     ]
     assert list(openverse(web, tmp_path).search("tree pose", limit=0)) == []
 
@@ -339,15 +341,22 @@ def commons_page(web: FakeWeb, index: int, name: str, **info) -> dict:
         "thumbheight": 48,
         "extmetadata": {
             "LicenseShortName": {"value": "CC BY-SA 4.0", "source": "commons-desc-page"},
-            "Artist": {"value": f'<a href="//commons.wikimedia.org/wiki/User:A{index}">'
-                       f"Ann <b>Smith</b> &amp; co {index}</a>"},
+            "Artist": {
+                "value": f'<a href="//commons.wikimedia.org/wiki/User:A{index}">'
+                f"Ann <b>Smith</b> &amp; co {index}</a>"
+            },
             "Credit": {"value": '<span class="int-own-work">Own work</span>'},
             "LicenseUrl": {"value": "https://creativecommons.org/licenses/by-sa/4.0"},
         },
     }
     base.update(info)
-    return {"pageid": 1000 + index, "ns": 6, "title": f"File:{name}", "index": index,
-            "imageinfo": [base]}
+    return {
+        "pageid": 1000 + index,
+        "ns": 6,
+        "title": f"File:{name}",
+        "index": index,
+        "imageinfo": [base],
+    }
 
 
 def serve_commons(web: FakeWeb):
@@ -397,8 +406,13 @@ def test_wikimedia_pages_with_continue_and_keeps_only_images(web, tmp_path, capl
     assert isinstance(source, ImageSource) and source.name == "wikimedia"
     with caplog.at_level(logging.INFO):
         records = list(source.search("tree pose", limit=50))
-    assert [r.id for r in records] == ["File:a.jpg", "File:b.svg", "File:c.png", "File:e.jpg",
-                                       "File:f.jpg"]
+    assert [r.id for r in records] == [
+        "File:a.jpg",
+        "File:b.svg",
+        "File:c.png",
+        "File:e.jpg",
+        "File:f.jpg",
+    ]
     offsets = [q.get("gsroffset") for p, q, _ in web.log if p == "/w/api.php"]
     assert offsets == [None, "4", "8"]
     first = web.log[0][1]

@@ -717,9 +717,7 @@ class HttpClient:
             wait = min(s.backoff * 2.0**attempt, s.max_wait)
             if retry_after is not None:
                 wait = min(max(wait, retry_after), s.max_wait)
-            logger.info(
-                "%s; retry %d/%d in %.2f s.", failure, attempt + 1, s.max_retries, wait
-            )
+            logger.info("%s; retry %d/%d in %.2f s.", failure, attempt + 1, s.max_retries, wait)
             self.stats.retries += 1
             self.stats.waited += wait
             self._sleep(wait)
@@ -739,7 +737,8 @@ class HttpClient:
         declared = resp.headers.get("Content-Length", "")
         if declared.strip().isdigit() and int(declared) > cap:
             raise ResponseTooLargeError(
-                url, f"Content-Length {int(declared)} exceeds the cap of {cap} bytes",
+                url,
+                f"Content-Length {int(declared)} exceeds the cap of {cap} bytes",
                 resp.status_code,
             )
         chunks: list[bytes] = []
@@ -758,8 +757,10 @@ class HttpClient:
                 )
             if time.monotonic() > deadline:
                 raise NetworkError(
-                    url, f"download took longer than max_time={self.settings.max_time} s "
-                    f"({received} bytes received)", resp.status_code,
+                    url,
+                    f"download took longer than max_time={self.settings.max_time} s "
+                    f"({received} bytes received)",
+                    resp.status_code,
                 )
             chunks.append(chunk)
         return b"".join(chunks)
@@ -809,8 +810,12 @@ def _is_permanent(exc: HttpError) -> bool:
 
 
 def _failure_record(exc: HttpError) -> bytes:
-    fields = {"error": type(exc).__name__, "url": exc.url, "reason": exc.reason,
-              "status": exc.status}
+    fields = {
+        "error": type(exc).__name__,
+        "url": exc.url,
+        "reason": exc.reason,
+        "status": exc.status,
+    }
     return json.dumps(fields).encode()
 
 
@@ -818,8 +823,9 @@ def _cached_failure(data: bytes, url: str) -> HttpError:
     try:
         fields = json.loads(data)
         cls = {c.__name__: c for c in (*_PERMANENT_ERRORS, HttpStatusError)}[fields["error"]]
-        return cls(fields["url"], f"{fields['reason']} [remembered from an earlier run]",
-                   fields["status"])
+        return cls(
+            fields["url"], f"{fields['reason']} [remembered from an earlier run]", fields["status"]
+        )
     except (ValueError, KeyError, TypeError):
         return HttpError(url, "remembered failure from an earlier run")
 
@@ -874,7 +880,6 @@ class WebImageLoader:
     def fetch_bytes(self) -> bytes:
         """The encoded bytes (cached), e.g. to hash the content before decoding."""
         return _client_for(self.settings).get_image_bytes(self.url)
-
 
 
 # ------------------------------------------------------------------ de-duplication
@@ -946,7 +951,9 @@ def unique_records(
         if outcome in seen_hashes:
             logger.info(
                 "Skipping %s image %s: same content as %s.",
-                record.source, record.url, seen_hashes[outcome],
+                record.source,
+                record.url,
+                seen_hashes[outcome],
             )
             continue
         seen_hashes[outcome] = record.url or ""

@@ -709,7 +709,6 @@ def _yaw_quat(yaw: float) -> np.ndarray:
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
-
 def _body_front(keypoints: np.ndarray) -> float:
     """Azimuth [rad] of the body's facing direction in the world xy plane.
 

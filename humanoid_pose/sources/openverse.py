@@ -124,8 +124,9 @@ class OpenverseSource:
         if category is not None and category not in CATEGORIES:
             raise UnknownNameError("Openverse category", category, CATEGORIES)
         if not isinstance(page_size, int) or not 1 <= page_size <= _MAX_PAGE_SIZE:
-            raise ValueError(f"page_size must be an integer in [1, {_MAX_PAGE_SIZE}]. "
-                             f"Got {page_size!r}.")
+            raise ValueError(
+                f"page_size must be an integer in [1, {_MAX_PAGE_SIZE}]. Got {page_size!r}."
+            )
         self.client = client or HttpClient(cache_dir or default_cache_dir())
         self.base_url = base_url if base_url.endswith("/") else base_url + "/"
         self.license_type = license_type
@@ -189,7 +190,10 @@ class OpenverseSource:
                 if page > 1 and exc.status in _DEPTH_REFUSALS:
                     logger.warning(
                         "Openverse refused page %d for %r (%s); stopping with %d results.",
-                        page, query, exc, rank,
+                        page,
+                        query,
+                        exc,
+                        rank,
                     )
                     return
                 raise
@@ -231,7 +235,10 @@ class OpenverseSource:
         ):
             logger.info(
                 "Skipping Openverse result %s: %dx%d px is over the cap of %d px.",
-                rid, width, height, cap,
+                rid,
+                width,
+                height,
+                cap,
             )
             return None
         licence = format_licence(result.get("license"), result.get("license_version"))

@@ -50,8 +50,15 @@ _FILE_NAMESPACE = 6
 _MAX_BATCH = 50  # Largest gsrlimit for clients without the bot right.
 # Formats the decoder reads directly; other image types go through the thumbnail.
 _RASTER_MIMES = frozenset({"image/jpeg", "image/png", "image/webp", "image/gif", "image/bmp"})
-_EXTMETADATA = ("LicenseShortName", "Artist", "Credit", "LicenseUrl", "ObjectName",
-                "ImageDescription", "UsageTerms")
+_EXTMETADATA = (
+    "LicenseShortName",
+    "Artist",
+    "Credit",
+    "LicenseUrl",
+    "ObjectName",
+    "ImageDescription",
+    "UsageTerms",
+)
 _MAX_BATCHES = 1000  # Guards against an API that keeps answering "continue" forever.
 
 
@@ -145,11 +152,13 @@ class WikimediaSource:
         if not isinstance(download_workers, int) or download_workers < 1:
             raise ValueError(f"download_workers must be an integer >= 1. Got {download_workers!r}.")
         if thumb_width is not None and (not isinstance(thumb_width, int) or thumb_width <= 0):
-            raise ValueError(f"thumb_width must be a positive integer in [px] or None. "
-                             f"Got {thumb_width!r}.")
+            raise ValueError(
+                f"thumb_width must be a positive integer in [px] or None. Got {thumb_width!r}."
+            )
         if not isinstance(batch_size, int) or not 1 <= batch_size <= _MAX_BATCH:
-            raise ValueError(f"batch_size must be an integer in [1, {_MAX_BATCH}]. "
-                             f"Got {batch_size!r}.")
+            raise ValueError(
+                f"batch_size must be an integer in [1, {_MAX_BATCH}]. Got {batch_size!r}."
+            )
         self.client = client or HttpClient(cache_dir or default_cache_dir())
         self.api_url = api_url
         self.thumb_width = thumb_width
@@ -267,7 +276,10 @@ class WikimediaSource:
         if isinstance(width, int) and isinstance(height, int) and width * height > cap:
             logger.info(
                 "Skipping Wikimedia %s: %dx%d px is over the cap of %d px.",
-                title, width, height, cap,
+                title,
+                width,
+                height,
+                cap,
             )
             return None
         ext = info.get("extmetadata") if isinstance(info.get("extmetadata"), dict) else {}
