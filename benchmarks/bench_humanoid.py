@@ -85,7 +85,7 @@ def bench_physics(h, quick: bool) -> dict:
         f"{'RTF':>6}  phases (start [s])"
     )
     rows = []
-    for name in CATALOG[: 3 if quick else None]:
+    for name in list(CATALOG)[: 3 if quick else None]:
         for mirrored in (False, True):
             if quick and mirrored:
                 continue

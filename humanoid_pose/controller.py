@@ -65,8 +65,8 @@ class BalanceController:
     Args:
         humanoid: The humanoid the plan was made for.
         plan: The motion to track.
-        feedforward: ``(humanoid, qpos, feet) -> (J,) torques [N m]``; see
-            :func:`humanoid_pose.physics.static_torques`.
+        feedforward: ``(humanoid, qpos, feet, data=scratch) -> (J,) torques [N m]``;
+            see :func:`humanoid_pose.physics.static_torques`.
         com_cost: Weights of the CoM task (x, y, z); raise them to repair balance.
     """
 
@@ -74,7 +74,7 @@ class BalanceController:
         self,
         humanoid: Humanoid,
         plan: MotionPlan,
-        feedforward: Callable[[Humanoid, np.ndarray, tuple[str, ...]], np.ndarray],
+        feedforward: Callable[..., np.ndarray],
         *,
         com_cost: np.ndarray | float | None = None,
     ) -> None:
@@ -114,7 +114,9 @@ class BalanceController:
         self._phase_com0 = np.asarray(h.com(plan.start_qpos), dtype=float)
         self._com_target: np.ndarray | None = None
         self._com_offset = np.zeros(3)
+        self._polygon: tuple[tuple[str, ...], np.ndarray] | None = None
         scratch = mujoco.MjData(m)
+        self._scratch = mujoco.MjData(m)  # For the feed-forward.
         self._keyframe_feet: list[dict[str, np.ndarray]] = []
         self._keyframe_quats: list[dict[str, np.ndarray]] = []
         self._slide_from: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -160,6 +162,7 @@ class BalanceController:
         if self._com_target is not None:
             self._phase_com0 = self._com_target.copy()
         self._com_offset = self._anchor_offset(k)
+        self._polygon = None
         self._phase = k
         self._swing_quat0 = None
         self._data = data
@@ -201,7 +204,12 @@ class BalanceController:
     def _inside_support(self, q: np.ndarray, target: np.ndarray) -> np.ndarray:
         """``target`` moved towards the centre of the planted feet's support polygon
         until it is ``_COM_MARGIN`` inside it."""
-        poly = self.h.support_polygon(q, tuple(self._planted))
+        key = tuple(sorted(self._planted))
+        if self._polygon is None or self._polygon[0] != key:
+            # The planted feet do not move while they are planted: one polygon each time
+            # the set of planted feet changes.
+            self._polygon = (key, self.h.support_polygon(q, key))
+        poly = self._polygon[1]
         if len(poly) < 3:
             return target
         d = signed_margin(target[:2], poly)
@@ -245,6 +253,7 @@ class BalanceController:
         self._com_prev = None
         self._com_integral = np.zeros(2)
         self._com_target = None
+        self._polygon = None
         self._phase_com0 = data.subtree_com[self._root_body].copy()
         self._enter_phase(0, data)
 
@@ -272,6 +281,7 @@ class BalanceController:
                 # Landed (early, if the body fell onto it): the foot carries from now on.
                 self._planted[ph.swing] = self._flat_pose(data, ph.swing)
                 self._com_offset = self._anchor_offset(k)
+                self._polygon = None
         prev = plan.previous_keyframe(k)
 
         q = data.qpos.copy()
@@ -333,5 +343,9 @@ class BalanceController:
         self.q_cmd = np.clip(q_new[h.qpos_adr], *h.joint_ranges.T)
         q_new[h.qpos_adr] = self.q_cmd
         feet = tuple(self._planted)
-        self.tau = self._feedforward(h, q_new, feet) if feet else np.zeros(len(h.joint_names))
+        self.tau = (
+            self._feedforward(h, q_new, feet, data=self._scratch)
+            if feet
+            else np.zeros(len(h.joint_names))
+        )
         return self.q_cmd.copy(), self.tau

@@ -10,12 +10,16 @@ that the feet that stay down do not move):
   stance foot, both feet flat) -> ``swing`` (the free foot lifted straight up) ->
   ``into pose`` -> ``hold``;
 * two-foot poses with the feet further apart than the neutral stance (warrior
-  II, lunge, star): the humanoid steps out: ``settle`` -> ``weight shift`` ->
-  ``swing`` -> ``step`` (the free foot carried over the floor to where the pose
-  puts it, and set down) -> ``weight transfer`` (CoM back between the feet) ->
+  II, lunge, star): the humanoid steps out with one foot while the other stays:
+  ``settle`` -> ``weight shift`` -> ``swing`` -> ``step`` (the free foot carried
+  over the floor as far towards its place as the leg reaches with the CoM still
+  over the stance foot, and set down there when that is its place) -> ``land``
+  (only when it is not: the foot hovers at its reach, the CoM moves towards it
+  and the body falls the rest of the way onto it, a controlled fall) ->
   ``into pose`` -> ``hold``;
-* seated poses: ``settle`` -> ``crouch`` (a deep squat, CoM over the feet) ->
-  ``sit down`` -> ``hold``.
+* seated poses: ``settle`` -> ``crouch`` (a deep squat, CoM between the feet)
+  -> ``sit down`` (seat behind the heels, feet sliding forward) -> ``into pose``
+  (legs stretched along the floor) -> ``hold``.
 
 The plan is pure kinematics; :mod:`humanoid_pose.controller` tracks it in
 physics and :mod:`humanoid_pose.physics` judges the result phase by phase.
@@ -30,7 +34,7 @@ import mujoco
 import numpy as np
 
 from humanoid_pose.model import Humanoid
-from humanoid_pose.retarget import IKResult, signed_margin, solve_ik
+from humanoid_pose.retarget import IKError, IKResult, signed_margin, solve_ik
 from humanoid_pose.skeleton import KEYPOINT_INDEX
 
 __all__ = ["Phase", "MotionPlan", "plan_motion", "PHASE_NAMES", "smoothstep", "slerp"]
@@ -465,15 +469,21 @@ def _add_swing(h: Humanoid, add, from_q: np.ndarray, stance: str) -> np.ndarray:
 
 def _shifted_onto(h: Humanoid, qpos: np.ndarray, stance: str) -> np.ndarray:
     """The stance of ``qpos`` with both feet flat and the CoM over ``stance``."""
-    shift = solve_ik(
-        h.keypoint_positions(qpos),
-        h,
-        support="both",
-        balance_feet=[stance],
-        com_cost=_SHIFT_COM_COST,
-        com_margin_target=_SHIFT_MARGIN,
-    )
-    return shift.qpos
+    # One start, the stance itself (the answer is its neighbour), with its joints
+    # inside their ranges: a start outside them leaves the IK's QP no feasible step.
+    start = qpos.copy()
+    start[h.qpos_adr] = np.clip(start[h.qpos_adr], *h.joint_ranges.T)
+    keypoints = h.keypoint_positions(qpos)
+    kw = {
+        "support": "both",
+        "balance_feet": [stance],
+        "com_cost": _SHIFT_COM_COST,
+        "com_margin_target": _SHIFT_MARGIN,
+    }
+    try:
+        return solve_ik(keypoints, h, initial_qpos=start, **kw).qpos
+    except IKError:  # Then the IK's own starts.
+        return solve_ik(keypoints, h, **kw).qpos
 
 
 def _foot_se3(h: Humanoid, qpos: np.ndarray, foot: str) -> tuple[np.ndarray, np.ndarray]:
@@ -525,7 +535,10 @@ def _keyframe(
     tasks.append(com)
     limits = [mink.ConfigurationLimit(m)]
     for _ in range(iterations):
-        vel = mink.solve_ik(configuration, tasks, 0.05, "daqp", damping=1e-3, limits=limits)
+        try:
+            vel = mink.solve_ik(configuration, tasks, 0.05, "daqp", damping=1e-3, limits=limits)
+        except mink.NoSolutionFound:  # A start outside the joint ranges: keep it.
+            break
         configuration.integrate_inplace(vel, 0.05)
         if np.abs(vel).max() * 0.05 < 1e-5:
             break

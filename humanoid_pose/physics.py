@@ -437,7 +437,13 @@ def actuator_strength(h: Humanoid) -> np.ndarray:
     return out
 
 
-def static_torques(h: Humanoid, qpos: npt.ArrayLike, feet: Sequence[str]) -> np.ndarray:
+def static_torques(
+    h: Humanoid,
+    qpos: npt.ArrayLike,
+    feet: Sequence[str],
+    *,
+    data: mujoco.MjData | None = None,
+) -> np.ndarray:
     """Joint torques that hold ``qpos`` still on the support ``feet`` (gravity feed-forward).
 
     Statics with vertical ground forces at the sole corners of the support feet:
@@ -448,6 +454,8 @@ def static_torques(h: Humanoid, qpos: npt.ArrayLike, feet: Sequence[str]) -> np.
         h: The humanoid.
         qpos: (nq,) configuration at rest on the floor.
         feet: Support feet; empty for none (then no feed-forward).
+        data: Scratch ``MjData`` of ``h.model`` to compute in (a controller calling
+            this 50 times a second keeps one); default a new one.
 
     Returns:
         (J,) torques for :attr:`~humanoid_pose.model.Humanoid.joint_names` [N m].
@@ -456,7 +464,7 @@ def static_torques(h: Humanoid, qpos: npt.ArrayLike, feet: Sequence[str]) -> np.
     q = np.asarray(qpos, dtype=float)
     if not feet:
         return np.zeros(len(h.joint_names))
-    data = mujoco.MjData(m)
+    data = mujoco.MjData(m) if data is None else data
     data.qpos[:] = q
     data.qvel[:] = 0.0
     mujoco.mj_forward(m, data)

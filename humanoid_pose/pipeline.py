@@ -244,11 +244,19 @@ class LearnedPose:
             arrays["final_cluster"] = np.asarray(self.clustering.indices, dtype=np.int64)
             for lv in self.clustering.levels:
                 arrays[f"level_{lv.level}_kept"] = np.asarray(lv.kept_indices, dtype=np.int64)
-        if self.balance is not None and getattr(self.balance, "trajectory", None) is not None:
-            traj = self.balance.trajectory
-            for name in _TRAJECTORY_ARRAYS:
-                arrays[f"balance_{name}"] = np.asarray(getattr(traj, name))
+        arrays.update(self._balance_arrays())
         return arrays
+
+    def _balance_arrays(self) -> dict[str, np.ndarray]:
+        """The balance trajectory's arrays as ``balance_<name>`` (empty without one)."""
+        traj = getattr(self.balance, "trajectory", None) if self.balance is not None else None
+        if traj is None:
+            return {}
+        return {
+            f"balance_{n}": np.asarray(getattr(traj, n))
+            for n in _TRAJECTORY_ARRAYS
+            if getattr(traj, n, None) is not None
+        }
 
     def _write_contact_sheets(self, out: Path) -> dict[str, Path]:
         """Thumbnails of final-cluster members (closest first) and of discarded poses.
@@ -306,7 +314,7 @@ class LearnedPose:
         out = Path(out_dir)
         fig_dir = out / "figures"
         figures: list[report.Figure] = []
-        a = self.arrays
+        a = {**self.arrays, **self._balance_arrays()}  # A run in memory has not saved them.
         if "features" in a and self.clustering is not None:
             kept = np.zeros(len(a["features"]), dtype=bool)
             kept[np.asarray(self.clustering.indices, dtype=int)] = True

@@ -94,6 +94,9 @@ def test_run_folder_round_trip(learned, tmp_path):
     paths = result.save(tmp_path / "tree", video=True)
     for name in ("pose.json", "pose.npz", "video.mp4", "still.png", "report.html"):
         assert paths[name].exists() and paths[name].stat().st_size > 0, name
+    # The balance figure of a run in memory (its trajectory not yet in pose.npz).
+    assert (tmp_path / "tree" / "figures" / "balance.png").is_file()
+    assert "from standing into the pose and held" in paths["report.html"].read_text()
     from humanoid_pose.render import read_video
 
     frames, fps = read_video(paths["video.mp4"])
