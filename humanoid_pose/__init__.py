@@ -5,7 +5,9 @@ Pipeline (one module per stage): keyword -> images (:mod:`~humanoid_pose.sources
 features (:mod:`~humanoid_pose.skeleton`) -> hierarchical binary clustering and
 approximate pose (:mod:`~humanoid_pose.clustering`) -> 3D skeleton
 (:mod:`~humanoid_pose.lifting`) -> mink IK (:mod:`~humanoid_pose.retarget`) ->
-balance and joint-limit check (:mod:`~humanoid_pose.physics`) -> off-screen video
+the motion from standing into the pose (:mod:`~humanoid_pose.motion`) under a
+balance controller (:mod:`~humanoid_pose.controller`), simulated once and judged
+(:mod:`~humanoid_pose.physics`) -> that trajectory drawn off-screen as the video
 (:mod:`~humanoid_pose.render`).
 """
 

@@ -51,8 +51,6 @@ _LAND_CARRY_END = 0.8  # Share of a landing by which the foot is over its spot.
 _LANDING_RADIUS = 0.04  # A swing foot touching down this near its spot has landed [m].
 _DAMPING = 1e-3  # Levenberg-Marquardt damping of the IK QP.
 _COM_VELOCITY_GAIN = 0.15  # CoM target moved against the measured CoM velocity by this [s].
-_COM_INTEGRAL_GAIN = 0.0  # CoM target moved by this x the integrated CoM error [1/s].
-_COM_INTEGRAL_MAX = 0.05  # Bound of that correction [m].
 _COM_MARGIN = 0.03  # With feet planted, the CoM target stays this far inside their polygon [m].
 
 
@@ -134,7 +132,6 @@ class BalanceController:
         self.tau = np.zeros(len(h.joint_names))
         self._root_body = m.body(h.root_body).id
         self._com_prev: np.ndarray | None = None
-        self._com_integral = np.zeros(2)
 
     # ------------------------------------------------------------ helpers
     def _flat_pose(self, data: mujoco.MjData, foot: str) -> mink.SE3:
@@ -251,15 +248,10 @@ class BalanceController:
         self._planted = {}
         self._phase = -1
         self._com_prev = None
-        self._com_integral = np.zeros(2)
         self._com_target = None
         self._polygon = None
         self._phase_com0 = data.subtree_com[self._root_body].copy()
         self._enter_phase(0, data)
-
-    def phase_at(self, t: float) -> int:
-        """Index of the plan's phase at time ``t`` [s]."""
-        return self.plan.phase_index(t)
 
     def __call__(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """One control step from the measured state.
@@ -304,10 +296,6 @@ class BalanceController:
             # a capture point does: a body already moving is stopped before the target.
             goal = ph.com + self._com_offset
             target = self._phase_com0 + s * (goal - self._phase_com0)
-            # The integral removes the steady offset that servo compliance leaves.
-            self._com_integral += _COM_INTEGRAL_GAIN * (target[:2] - com[:2]) * self.dt
-            self._com_integral = np.clip(self._com_integral, -_COM_INTEGRAL_MAX, _COM_INTEGRAL_MAX)
-            target[:2] += self._com_integral
             if not (ph.leaves_support or ph.seated):
                 target = self._inside_support(q, target)
             self._com_target = target.copy()

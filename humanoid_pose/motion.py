@@ -42,12 +42,12 @@ __all__ = ["Phase", "MotionPlan", "plan_motion", "PHASE_NAMES", "smoothstep", "s
 PHASE_NAMES = (
     "settle",
     "crouch",
+    "sit down",
     "weight shift",
     "swing",
     "step",
     "land",
     "into pose",
-    "sit down",
     "hold",
 )
 """Every phase name a plan may use, in the order they can occur."""
@@ -140,11 +140,6 @@ class MotionPlan:
     def duration(self) -> float:
         """Total planned time [s]."""
         return self.phases[-1].end
-
-    @property
-    def hold_start(self) -> float:
-        """Time the hold begins [s]."""
-        return self.phases[-1].start
 
     def phase_index(self, t: float) -> int:
         """Index of the phase running at time ``t`` [s]."""

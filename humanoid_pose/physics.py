@@ -41,7 +41,7 @@ from humanoid_pose._json import jsonable as _jsonable
 from humanoid_pose.controller import CONTROL_HZ, BalanceController
 from humanoid_pose.lifting import pa_mpjpe
 from humanoid_pose.model import MODEL_NAMES, Humanoid, load_humanoid
-from humanoid_pose.motion import MotionPlan, plan_motion, smoothstep
+from humanoid_pose.motion import MotionPlan, plan_motion, slerp, smoothstep
 from humanoid_pose.retarget import IKResult, signed_margin, solve_ik
 from humanoid_pose.skeleton import KEYPOINT_INDEX, KEYPOINTS, mid_hip
 
@@ -714,10 +714,22 @@ class _Reference:
             height, axis = probe.torso(data)
             self.height.append(height)
             self.axis.append(axis)
+        # Halfway through a phase the planned joints are halfway between its keyframes
+        # (on the floor): a crouch or a sit-down passes lower than either end.
+        self.halfway = []
+        a = h.root_qpos_adr
+        for k, ph in enumerate(plan.phases):
+            q = 0.5 * (keys[k] + keys[k + 1])
+            q[a + 3 : a + 7] = slerp(keys[k][a + 3 : a + 7], keys[k + 1][a + 3 : a + 7], 0.5)
+            q = h.place_on_floor(q, "seated" if ph.seated else "both")
+            data.qpos[:] = q
+            mujoco.mj_kinematics(h.model, data)
+            self.halfway.append(probe.torso(data)[0])
 
     def at(self, t: float) -> tuple[int, float, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """(phase index, the lower keyframe height [m], (start, interpolated, end) axes).
+        """(phase index, the lowest planned height [m], (start, interpolated, end) axes).
 
+        The planned heights of a phase: at its two keyframes and halfway between.
         A seated phase may go as low as the seated pose itself: sitting down ends
         with the seat, not the keyframe's guess of it, on the floor."""
         k = self.plan.phase_index(t)
@@ -726,7 +738,7 @@ class _Reference:
         a0, a1 = self.axis[k], self.axis[k + 1]
         mid = (1 - s) * a0 + s * a1
         mid /= max(np.linalg.norm(mid), 1e-12)
-        low = min(self.height[k], self.height[k + 1])
+        low = min(self.height[k], self.height[k + 1], self.halfway[k])
         if ph.seated:
             low = min(low, self.height[-1])
         return k, low, (a0, mid, a1)

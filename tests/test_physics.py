@@ -10,7 +10,7 @@ import pytest
 
 from humanoid_pose.catalog import get_posture, posture_keypoints, posture_names
 from humanoid_pose.model import load_humanoid
-from humanoid_pose.motion import plan_motion
+from humanoid_pose.motion import PHASE_NAMES, plan_motion
 from humanoid_pose.physics import (
     MAX_TILT,
     UPRIGHT_HEIGHT_RATIO,
@@ -103,7 +103,13 @@ def test_trajectory_is_the_one_the_verdict_describes(humanoid, catalog_report):
 def test_phases_of_the_plan(humanoid):
     def names(posture):
         ik = solve_ik(posture_keypoints(posture, humanoid), humanoid)
-        return [p.name for p in plan_motion(humanoid, ik, hold=2.0).phases]
+        plan = plan_motion(humanoid, ik, hold=2.0)
+        assert plan.phases[-1].duration == 2.0 and plan.phases[0].start == 0.0
+        for a, b in zip(plan.phases, plan.phases[1:]):
+            assert b.start == pytest.approx(a.end)
+        got = [p.name for p in plan.phases]
+        assert got == sorted(got, key=PHASE_NAMES.index)  # Listed in the order they occur.
+        return got
 
     assert names("standing") == ["settle", "into pose", "hold"]
     assert names("tree pose") == ["settle", "weight shift", "swing", "into pose", "hold"]
