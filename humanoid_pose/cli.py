@@ -41,7 +41,12 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument("--version", action="version", version=f"humanoid-pose {__version__}")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log every skipped image")
+    parser.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="log every skipped image, and the estimator's native log lines",
+    )
     sub = parser.add_subparsers(dest="command", parser_class=_Parser)
 
     learn = sub.add_parser("learn", help="learn the pose a keyword names, save a run folder")
@@ -145,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(levelname)s %(name)s: %(message)s",
     )
+    if args.verbose:  # The estimator's native log lines too, in every worker it spawns.
+        os.environ["HUMANOID_POSE_NATIVE_LOGS"] = "1"
     if args.command is None:
         parser.print_help()
         return EXIT_OK

@@ -29,7 +29,11 @@ person's heading, a rotation about z.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import sys
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -53,6 +57,64 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
+
+NATIVE_LOGS_ENV = "HUMANOID_POSE_NATIVE_LOGS"
+"""Set (to anything but "" or "0") to let MediaPipe's and TensorFlow Lite's own
+log lines through; ``humanoid-pose -v`` sets it, for its workers too."""
+
+
+_QUIET_FOR_GOOD = False  # This process's descriptor 2 already goes to the null device.
+
+
+def _silence_worker_for_good() -> None:
+    """In a worker process, send descriptor 2 to the null device for good: MediaPipe's
+    graph threads log whenever they like, not only inside our calls. A worker's
+    errors reach the parent as exceptions, not through its stderr."""
+    global _QUIET_FOR_GOOD
+    import multiprocessing
+
+    if _QUIET_FOR_GOOD or multiprocessing.parent_process() is None:
+        return
+    if os.environ.get(NATIVE_LOGS_ENV, "") not in ("", "0"):
+        return
+    try:
+        sys.stderr.flush()
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 2)
+        os.close(devnull)
+    except (OSError, ValueError):
+        return
+    _QUIET_FOR_GOOD = True
+
+
+@contextlib.contextmanager
+def _native_logs_silenced() -> Iterator[None]:
+    """Send what native code writes to file descriptor 2 to the null device.
+
+    MediaPipe and TensorFlow Lite log from C++ ("Created TensorFlow Lite XNNPACK
+    delegate", "Feedback manager requires a model with a single signature", ...)
+    straight to the process's stderr, once per graph and per worker, past Python's
+    logging; only the descriptor itself can be quieted. Python's own stderr is
+    flushed first and restored after, so progress bars and warnings stay.
+    """
+    if os.environ.get(NATIVE_LOGS_ENV, "") not in ("", "0") or _QUIET_FOR_GOOD:
+        yield
+        return
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # No descriptor 2 (a closed or replaced stderr).
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
 
 BLAZEPOSE_TO_KEYPOINTS: dict[str, tuple[int, ...]] = {
     "head": (7, 8),  # left ear, right ear: midpoint
@@ -417,7 +479,9 @@ class BlazePoseEstimator:
             )
         if model_complexity not in _BUNDLED_MODELS:
             raise EstimationError(f"model_complexity must be 0, 1 or 2. Got {model_complexity!r}.")
-        import mediapipe as mp
+        _silence_worker_for_good()
+        with _native_logs_silenced():
+            import mediapipe as mp
 
         # The legacy solution downloads a missing model into site-packages: refuse
         # first, so an offline machine never attempts it.
@@ -444,11 +508,12 @@ class BlazePoseEstimator:
             f"people={self.max_people};refine={int(self.refine_small)};"
             f"required={','.join(self.required_keypoints)};map={_MAPPING_VERSION}"
         )
-        self._pose = mp.solutions.pose.Pose(
-            static_image_mode=True,
-            model_complexity=self.model_complexity,
-            min_detection_confidence=self.min_detection_confidence,
-        )
+        with _native_logs_silenced():
+            self._pose = mp.solutions.pose.Pose(
+                static_image_mode=True,
+                model_complexity=self.model_complexity,
+                min_detection_confidence=self.min_detection_confidence,
+            )
 
     def __repr__(self) -> str:
         return f"BlazePoseEstimator({self.version})"
@@ -462,7 +527,8 @@ class BlazePoseEstimator:
     def close(self) -> None:
         """Release the MediaPipe graph. The estimator cannot be used afterwards."""
         if self._pose is not None:
-            self._pose.close()
+            with _native_logs_silenced():
+                self._pose.close()
             self._pose = None
 
     def _run(
@@ -471,7 +537,8 @@ class BlazePoseEstimator:
         if self._pose is None:
             raise EstimationError("The estimator was closed.")
         try:
-            results = self._pose.process(image)
+            with _native_logs_silenced():  # Its first call logs, once per graph.
+                results = self._pose.process(image)
         except (RuntimeError, ValueError) as exc:
             raise EstimationError(f"BlazePose failed on a {image.shape} image: {exc}") from exc
         if results.pose_landmarks is None:

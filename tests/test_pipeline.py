@@ -276,6 +276,40 @@ def test_cli_learn_success(learned, cache_dir, tmp_path):
     assert proc.returncode == 0 and (out / "report.html").exists()
 
 
+_NATIVE_CHATTER = ("XNNPACK", "feedback_manager", "absl::InitializeLog", "NORM_RECT")
+
+
+def test_cli_console_is_quiet_and_verbose_on_request(tmp_path):
+    """A normal run estimates (fresh cache, two workers) and prints none of MediaPipe's
+    or TensorFlow Lite's native log lines; -v lets them through."""
+    for verbose in (False, True):
+        cache = tmp_path / f"cache{int(verbose)}"
+        args = ["-v"] if verbose else []
+        proc = _cli(
+            *args,
+            "learn",
+            "standing",
+            "--images",
+            "12",
+            "--workers",
+            "2",
+            "--no-video",
+            "--no-progress",
+            "--cache-dir",
+            str(cache),
+            "--out",
+            str(tmp_path / f"run{int(verbose)}"),
+            cache_dir=tmp_path,
+        )
+        assert proc.returncode in (0, 3), proc.stderr[-3000:]
+        chatter = [w for w in _NATIVE_CHATTER if w in proc.stderr]
+        if verbose:
+            assert chatter, proc.stderr[-2000:]
+        else:
+            assert not chatter, proc.stderr[-2000:]
+            assert "images retrieved" in proc.stdout
+
+
 def test_cli_catalog_lists_postures(tmp_path):
     proc = _cli("catalog", cache_dir=tmp_path)
     assert proc.returncode == 0
