@@ -63,8 +63,14 @@ def main() -> None:
             f"{euclid.n_levels} levels; kept silhouettes "
             f"{np.round(euclid.kept_silhouettes, 3).tolist()}"
         )
-        if result.balance is not None:
-            print(f"  humanoid: {'upright' if result.balance.upright else 'FELL'} for 5 s")
+        b = result.balance
+        if b is not None:
+            verdict = "upright" if b.upright else f"FELL at {b.fell_at:.2f} s ({b.fell_phase})"
+            phases = ", ".join(p["name"] for p in b.phases)
+            print(
+                f"  humanoid, from standing ({phases}): {verdict}; lowest torso "
+                f"{b.min_torso_height:.2f} m{'; repaired' if b.repaired else ''}"
+            )
         paths = result.save(OUT / query.replace(" ", "_"), video=not args.no_video)
         print(f"  saved {paths['pose.json'].parent}")
 
