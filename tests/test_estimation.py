@@ -19,7 +19,7 @@ from humanoid_pose.estimation import (
     blazepose_to_keypoints,
     validate_image,
 )
-from tests.utils import kp
+from tests.utils import kp, skip_or_fail_without_gl
 
 _SMALL_PERSON_TOL_PX = 8.0  # Median keypoint error of the second pass vs the reference.
 
@@ -287,7 +287,7 @@ def test_rendered_library_frames(estimator):
         try:
             image = record.load()
         except RenderError as exc:  # No GL on this machine; CI has one.
-            pytest.skip(f"cannot render: {exc}")
+            skip_or_fail_without_gl(f"cannot render: {exc}")
         dets = estimator.estimate(image)
         if truth["group"] == "empty":
             assert dets == [], record.id

@@ -21,10 +21,7 @@ from humanoid_pose.sources.library import (
     RenderedLibrary,
     _variant,
 )
-
-needs_gl = pytest.mark.skipif(
-    render.GL_BACKEND is None, reason=f"No OpenGL backend: {render.GL_PROBE_ERRORS}"
-)
+from tests.utils import needs_gl
 
 N_MIX = 200  # Records per mixture check (metadata only, no pixels).
 MIX_TOL = 0.04  # Largest allowed |share - parameter| over N_MIX records.

@@ -7,13 +7,10 @@ import pytest
 
 from humanoid_pose import _gl, render
 from humanoid_pose.errors import RenderError
-from tests.utils import assert_close
+from tests.utils import assert_close, needs_gl
 
 mujoco = pytest.importorskip("mujoco")
 
-needs_gl = pytest.mark.skipif(
-    render.GL_BACKEND is None, reason=f"No OpenGL backend: {render.GL_PROBE_ERRORS}"
-)
 
 # A small world: floor, light, a box "torso" and a hinged "arm" so a qpos change moves pixels.
 _TOY_XML = """

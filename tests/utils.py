@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
+import pytest
 
 from humanoid_pose.skeleton import KEYPOINT_INDEX
 
@@ -38,3 +41,27 @@ def assert_close(actual, desired, atol: float, what: str = "") -> None:
 
 def kp(name: str) -> int:
     return KEYPOINT_INDEX[name]
+
+
+# Off-screen rendering. Where there is no OpenGL these tests skip, except where the
+# environment requires GL (CI sets HUMANOID_POSE_REQUIRE_GL=1): there they run and
+# fail, so no rendering test can vanish into the skip summary.
+GL_REQUIRED = bool(os.environ.get("HUMANOID_POSE_REQUIRE_GL"))
+
+
+def _gl_missing() -> str | None:
+    from humanoid_pose import render
+
+    return None if render.GL_BACKEND is not None else f"No OpenGL backend: {render.GL_PROBE_ERRORS}"
+
+
+needs_gl = pytest.mark.skipif(
+    _gl_missing() is not None and not GL_REQUIRED, reason=str(_gl_missing())
+)
+
+
+def skip_or_fail_without_gl(reason: str) -> None:
+    """Skip a test that found no GL, or fail it where GL is required."""
+    if GL_REQUIRED:
+        pytest.fail(f"OpenGL is required here: {reason}")
+    pytest.skip(reason)
