@@ -27,6 +27,21 @@ from tests.utils import assert_close
 # flat, and the posture regulariser pulls it a few degrees off.
 MAX_DIR_ERR = np.deg2rad(12.0)
 MEAN_DIR_ERR = np.deg2rad(3.0)
+# Per posture (worst bone, mean) [deg], measured (mirror images alike) plus about a
+# half: warrior II 9.8 / 2.8, squat 2.6 / 0.8, tree pose 1.4 / 0.5, sitting 1.0 / 0.3,
+# lunge 0.6 / 0.15, the rest below 0.1 / 0.05. One tolerance for all, set by warrior
+# II, would let a regression of any other posture pass.
+ROUND_TRIP_DEG = {
+    "standing": (0.5, 0.2),
+    "tree pose": (2.0, 0.8),
+    "warrior ii": (12.0, 3.5),
+    "t-pose": (0.5, 0.2),
+    "arms raised": (0.5, 0.2),
+    "squat": (3.5, 1.2),
+    "lunge": (1.0, 0.4),
+    "sitting": (1.5, 0.5),
+    "star": (0.5, 0.2),
+}
 LIMIT_TOL = 1e-6  # Joint-limit slack [rad].
 
 
@@ -70,8 +85,9 @@ def test_round_trip_catalog(humanoid, name, mirrored):
     keypoints = posture_keypoints(name, humanoid, mirrored=mirrored)
     result = solve_ik(keypoints, humanoid)
     assert result.support_mode == posture_support(name, mirrored=mirrored)
-    assert result.max_direction_error <= MAX_DIR_ERR, np.rad2deg(result.direction_error)
-    assert result.direction_error.mean() <= MEAN_DIR_ERR
+    worst, mean = np.deg2rad(ROUND_TRIP_DEG[name])
+    assert result.max_direction_error <= worst, np.rad2deg(result.direction_error)
+    assert result.direction_error.mean() <= mean
     assert _within_limits(humanoid, result)
     assert result.converged
     if result.support:
