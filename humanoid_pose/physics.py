@@ -25,7 +25,6 @@ heights and tilt <= 20 deg, at every instant of every phase.
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -59,7 +58,6 @@ __all__ = [
     "JOINT_LIMIT_TOL",
 ]
 
-_LOG = logging.getLogger(__name__)
 
 UPRIGHT_HEIGHT_RATIO = 0.85  # Torso height must stay above this share of its start.
 MAX_TILT = np.deg2rad(20.0)  # Largest torso tilt from its start that counts as upright [rad].
@@ -524,7 +522,6 @@ class _Probe:
     """Per-step measurements shared by simulate and check_balance."""
 
     def __init__(self, h: Humanoid) -> None:
-        m = h.model
         self.h = h
         self.neck = h.keypoint_site_ids[KEYPOINT_INDEX["neck"]]
         self.lhip = h.keypoint_site_ids[KEYPOINT_INDEX["left_hip"]]
@@ -537,7 +534,6 @@ class _Probe:
         self.floor = h.floor_geom
         self.sole_ids = np.array(sorted(sole), dtype=int)
         self.other_ids = np.array([g for g in h._body_geoms() if g not in sole], dtype=int)
-        self.body_geom = np.array([m.geom_bodyid[g] != 0 for g in range(m.ngeom)], dtype=bool)
 
     def torso(self, data: mujoco.MjData) -> tuple[float, np.ndarray]:
         neck = data.site_xpos[self.neck]
@@ -552,19 +548,6 @@ class _Probe:
             if (g1 == self.floor and g2 in geoms) or (g2 == self.floor and g1 in geoms):
                 return True
         return False
-
-    def floor_contacts(self, data: mujoco.MjData) -> tuple[np.ndarray, list[int]]:
-        pts, geoms = [], []
-        for c in data.contact[: data.ncon]:
-            g1, g2 = int(c.geom1), int(c.geom2)
-            if self.floor not in (g1, g2):
-                continue
-            other = g2 if g1 == self.floor else g1
-            if c.dist > 1e-3:
-                continue
-            pts.append(c.pos[:2].copy())
-            geoms.append(other)
-        return (np.array(pts) if pts else np.empty((0, 2))), geoms
 
     def com_margin(self, data: mujoco.MjData) -> float:
         """CoM margin to the hull of the geometry touching the floor (within 5 mm)."""
