@@ -215,7 +215,8 @@ class BalanceReport:
             least 1 cm before any repair.
         repaired: A balance repair was applied (see ``repair``).
         repair: What the repair changed: attempts, joint changes [deg], CoM
-            margins, PA-MPJPE of the repaired pose against the unrepaired one [m].
+            margins, PA-MPJPE of the repaired pose against the lifted one (the
+            IK targets) [m], and of the unrepaired IK pose for comparison.
         ik: The IK result that was simulated (the repaired one when repaired).
         trajectory: The simulated motion: the video is drawn from it.
         original: Summary of the unrepaired run when a repair was tried.
@@ -1074,18 +1075,23 @@ def check_balance(
             for n in h.joint_names
             if abs(chosen_ik.joint_targets[n] - ik_result.joint_targets[n]) > np.deg2rad(1.0)
         }
-        pa = float(pa_mpjpe(np.asarray(chosen_ik.keypoints), np.asarray(ik_result.keypoints)))
+        # Against the lifted pose, as retargeted onto this robot (its IK targets).
+        lifted = np.asarray(ik_result.target_keypoints)
+        pa = float(pa_mpjpe(np.asarray(chosen_ik.keypoints), lifted))
+        pa_before = float(pa_mpjpe(np.asarray(ik_result.keypoints), lifted))
         repair_info.update(
             {
                 "joint_changes_deg": changes,
                 "pa_mpjpe": pa,
+                "pa_mpjpe_unrepaired": pa_before,
                 "com_margin_before": float(margin0),
                 "com_margin_after": float(chosen_margin),
                 "description": (
                     f"CoM task cost {attempts[-1]['com_cost']}, margin target "
                     f"{attempts[-1]['com_margin_target']} m, torso lean kept "
                     f"{attempts[-1]['lean_kept']:.0%}; {len(changes)} joints changed by > 1 deg; "
-                    f"the repaired pose is {pa * 1000:.0f} mm PA-MPJPE from the lifted one."
+                    f"the repaired pose is {pa * 1000:.0f} mm PA-MPJPE from the lifted one "
+                    f"(the unrepaired IK pose {pa_before * 1000:.0f} mm)."
                 ),
             }
         )

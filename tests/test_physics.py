@@ -159,7 +159,8 @@ def test_balance_repair_changes_pose_and_says_so(humanoid):
     assert report.original["fell_phase"] in report.repair["reason"]
     assert report.repaired and report.upright
     assert report.repair["joint_changes_deg"]  # Some joints moved, in degrees.
-    assert 0.0 < report.repair["pa_mpjpe"] < 0.1  # [m] from the unrepaired pose.
+    # [m] from the lifted pose: the repair gave up some of it for balance.
+    assert report.repair["pa_mpjpe_unrepaired"] < report.repair["pa_mpjpe"] < 0.1
     assert report.repair["com_margin_after"] > report.repair["com_margin_before"]
     assert report.ik is not result and report.com_margin_start > 0.0
     json.dumps(report.to_dict())
