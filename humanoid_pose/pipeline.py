@@ -430,6 +430,10 @@ class LearnedPose:
             b = self.balance
             fell = f"FELL at {b.fell_at:.2f} s ({b.fell_phase})" if b.fell_at is not None else ""
             rows.append(("balance", "upright" if b.upright else fell or "FELL"))
+            phases = getattr(b, "phases", None) or ()
+            if phases:  # The motion the video shows, from standing.
+                motion = ", ".join(f"{p['name']} {float(p['start']):.1f} s" for p in phases)
+                rows.append(("motion", motion + (" (repaired)" if b.repaired else "")))
         rows += [(f"time {k}", f"{v:.2f} s") for k, v in self.timings.items()]
         for name, path in (paths or {}).items():
             rows.append((name, str(path)))

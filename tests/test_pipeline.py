@@ -256,6 +256,7 @@ def test_cli_learn_success(learned, cache_dir, tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "upright" in proc.stdout and "final silhouette" in proc.stdout
+    assert re.search(r"motion +settle 0\.0 s, .*hold \d+\.\d s", proc.stdout), proc.stdout
     doc = json.loads((out / "pose.json").read_text())
     assert doc["converged"] and doc["joint_targets"]
     # Re-render the saved targets as a still, on the same and on the CMU humanoid.
