@@ -158,21 +158,25 @@ class MotionPlan:
 
 
 # ---------------------------------------------------------------- geometry
-def _foot_pose(h: Humanoid, qpos: np.ndarray, foot: str) -> tuple[np.ndarray, float]:
-    """World position (3,) [m] and yaw [rad] of a foot body."""
+def _foot_se3(h: Humanoid, qpos: np.ndarray, foot: str) -> tuple[np.ndarray, np.ndarray]:
+    """(3,) position [m] and (4,) orientation (w, x, y, z) of a foot body."""
     data = mujoco.MjData(h.model)
     data.qpos[:] = qpos
     mujoco.mj_kinematics(h.model, data)
     body = h.model.body(h.feet[foot].body).id
-    rot = data.xmat[body].reshape(3, 3)
-    return data.xpos[body].copy(), float(np.arctan2(rot[1, 0], rot[0, 0]))
+    return data.xpos[body].copy(), data.xquat[body].copy()
+
+
+def _foot_pose(h: Humanoid, qpos: np.ndarray, foot: str) -> tuple[np.ndarray, float]:
+    """World position (3,) [m] and yaw [rad] of a foot body."""
+    pos, quat = _foot_se3(h, qpos, foot)
+    rot = np.empty(9)
+    mujoco.mju_quat2Mat(rot, quat)
+    return pos, float(np.arctan2(rot[3], rot[0]))
 
 
 def _foot_quat(h: Humanoid, qpos: np.ndarray, foot: str) -> np.ndarray:
-    data = mujoco.MjData(h.model)
-    data.qpos[:] = qpos
-    mujoco.mj_kinematics(h.model, data)
-    return data.xquat[h.model.body(h.feet[foot].body).id].copy()
+    return _foot_se3(h, qpos, foot)[1]
 
 
 def _rotz(yaw: float) -> np.ndarray:
@@ -430,17 +434,11 @@ def _miss(h: Humanoid, qpos: np.ndarray, feet: dict[str, np.ndarray], balance: s
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
-    """Spherical interpolation of unit quaternions (w, x, y, z), ``s`` in [0, 1]."""
-    q0 = q0 / np.linalg.norm(q0)
-    q1 = q1 / np.linalg.norm(q1)
-    if q0 @ q1 < 0:
-        q1 = -q1
-    dot = float(np.clip(q0 @ q1, -1.0, 1.0))
-    if dot > 0.9995:
-        q = q0 + s * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = np.arccos(dot)
-    return (np.sin((1 - s) * theta) * q0 + np.sin(s * theta) * q1) / np.sin(theta)
+    """Spherical interpolation of unit quaternions (w, x, y, z), ``s`` in [0, 1]
+    (mink's ``SO3.interpolate``: the shorter way round)."""
+    a = mink.SO3(np.asarray(q0, dtype=float) / np.linalg.norm(q0))
+    b = mink.SO3(np.asarray(q1, dtype=float) / np.linalg.norm(q1))
+    return a.interpolate(b, float(s)).wxyz.copy()
 
 
 def _add_swing(h: Humanoid, add, from_q: np.ndarray, stance: str) -> np.ndarray:
@@ -479,11 +477,6 @@ def _shifted_onto(h: Humanoid, qpos: np.ndarray, stance: str) -> np.ndarray:
         return solve_ik(keypoints, h, initial_qpos=start, **kw).qpos
     except IKError:  # Then the IK's own starts.
         return solve_ik(keypoints, h, **kw).qpos
-
-
-def _foot_se3(h: Humanoid, qpos: np.ndarray, foot: str) -> tuple[np.ndarray, np.ndarray]:
-    """(3,) position [m] and (4,) orientation (w, x, y, z) of a foot body."""
-    return _foot_pose(h, qpos, foot)[0], _foot_quat(h, qpos, foot)
 
 
 def _keyframe(

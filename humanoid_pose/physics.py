@@ -38,7 +38,7 @@ from scipy.spatial import ConvexHull, QhullError
 from humanoid_pose._json import finite_or_none as _finite_or_none
 from humanoid_pose._json import jsonable as _jsonable
 from humanoid_pose.controller import CONTROL_HZ, BalanceController
-from humanoid_pose.lifting import pa_mpjpe
+from humanoid_pose.lifting import pa_mpjpe, procrustes_align
 from humanoid_pose.model import MODEL_NAMES, Humanoid, load_humanoid
 from humanoid_pose.motion import MotionPlan, plan_motion, slerp, smoothstep
 from humanoid_pose.retarget import IKResult, signed_margin, solve_ik
@@ -728,15 +728,6 @@ class _Reference:
         return k, low, (a0, mid, a1)
 
 
-def _rigid_error(a: np.ndarray, b: np.ndarray) -> float:
-    """Mean distance between two (K, 3) point sets after the best rotation and shift [m]."""
-    ca, cb = a - a.mean(0), b - b.mean(0)
-    u, _, vt = np.linalg.svd(ca.T @ cb)
-    d = np.sign(np.linalg.det(u @ vt))
-    rot = u @ np.diag([1.0, 1.0, d]) @ vt
-    return float(np.linalg.norm(ca @ rot - cb, axis=1).mean())
-
-
 def simulate_motion(
     humanoid: Humanoid,
     plan: MotionPlan,
@@ -744,6 +735,7 @@ def simulate_motion(
     sample_hz: float = 30.0,
     com_cost: float | npt.ArrayLike | None = None,
     _observer: Callable[[mujoco.MjData, int], None] | None = None,
+    _reference: _Reference | None = None,
 ) -> Trajectory:
     """Simulate a :class:`~humanoid_pose.motion.MotionPlan` under the balance controller.
 
@@ -769,7 +761,7 @@ def simulate_motion(
         raise ValueError(f"sample_hz must be positive. Got {sample_hz!r}.")
     servo = _Controller(h)
     probe = _Probe(h)
-    reference = _Reference(h, plan, probe)
+    reference = _Reference(h, plan, probe) if _reference is None else _reference
     controller = BalanceController(
         h, plan, static_torques, com_cost=None if com_cost is None else np.asarray(com_cost)
     )
@@ -849,7 +841,6 @@ def _run_balance(
         "stance_down": plan.stance is not None,
         "landed": False,
         "stance_slip": 0.0,
-        "stance_start": None,
         "min_ratio": np.inf,
         "min_height": np.inf,
         "max_tilt": 0.0,
@@ -895,15 +886,12 @@ def _run_balance(
                 state["stance_down"] = False
             state["stance_slip"] = max(state["stance_slip"], float(moved))
         if k == len(plan.phases) - 1:
-            if state["hold_start"] is None:
-                state["hold_start"] = {
-                    "feet": {f: data.xpos[feet_body[f]][:2].copy() for f in hold_feet},
-                    "root": data.qpos[h.root_qpos_adr : h.root_qpos_adr + 2].copy(),
-                }
+            if state["hold_start"] is None:  # Where the feet are as the hold begins.
+                state["hold_start"] = {f: data.xpos[feet_body[f]][:2].copy() for f in hold_feet}
             if up:
                 for f in hold_feet:
                     slip = float(
-                        np.linalg.norm(data.xpos[feet_body[f]][:2] - state["hold_start"]["feet"][f])
+                        np.linalg.norm(data.xpos[feet_body[f]][:2] - state["hold_start"][f])
                     )
                     state["slip"][f] = max(state["slip"][f], slip)
                 if step % (_OBSERVE_EVERY * 5) == 0:
@@ -919,7 +907,9 @@ def _run_balance(
             name = m.geom(other).name or f"geom{other}"
             non_foot.setdefault(name, float(data.time))
 
-    traj = simulate_motion(h, plan, sample_hz=sample_hz, com_cost=com_cost, _observer=observe)
+    traj = simulate_motion(
+        h, plan, sample_hz=sample_hz, com_cost=com_cost, _observer=observe, _reference=reference
+    )
     strength = actuator_strength(h)
     overloaded: dict[str, list[float]] = {}
     for key in (plan.start_qpos, plan.phases[-1].keyframe):
@@ -934,9 +924,10 @@ def _run_balance(
     drift = np.linalg.norm(root - root[0], axis=1) if len(root) else np.zeros(1)
     violations = {n: float(e) for n, e in zip(h.joint_names, limit_excess) if e > limit_tol}
     margins = np.array([v for v in state["margins"] if np.isfinite(v)])
-    pose_error = _rigid_error(
-        h.keypoint_positions(traj.qpos[-1]), h.keypoint_positions(plan.phases[-1].keyframe)
-    )
+    held = h.keypoint_positions(traj.qpos[-1])
+    planned = h.keypoint_positions(plan.phases[-1].keyframe)
+    aligned = procrustes_align(held, planned, scale=False)  # Rotation and shift only.
+    pose_error = float(np.linalg.norm(aligned - planned, axis=1).mean())
     result = {
         "upright": state["fell_at"] is None,
         "fell_at": state["fell_at"],

@@ -583,20 +583,8 @@ def iter_trajectory_frames(
     """Yield video frames one by one (bounded memory); see :func:`render_trajectory`."""
     model = _as_model(humanoid)
     frames = _trajectory_frames(trajectory_or_qpos_seq, model.nq, fps)
-    with SceneRenderer(model, width, height, shadows=shadows) as renderer:
-        data = renderer.data
-        data.qpos[:] = frames[0]
-        mujoco.mj_forward(model, data)
-        cam0 = camera if camera is not None else default_camera(model, data)
-        root = _root_body(model)
-        for i, q in enumerate(frames):
-            data.qpos[:] = q
-            mujoco.mj_forward(model, data)
-            cam = cam0.replace(azimuth=cam0.azimuth + orbit_deg_per_s * i / fps)
-            if track:
-                com = data.subtree_com[root]
-                cam = cam.replace(lookat=(com[0], com[1], cam0.lookat[2]))
-            yield renderer.render_data(data, cam)
+    cameras = _frame_cameras(model, frames, fps, orbit_deg_per_s, camera, track=track)
+    yield from _iter_frames(model, frames, cameras, width, height, shadows)
 
 
 def render_trajectory(
@@ -763,8 +751,11 @@ def _frame_cameras(
     fps: float,
     orbit_deg_per_s: float,
     camera: Camera | None,
+    *,
+    track: bool = True,
 ) -> list[Camera]:
-    """The orbiting, body-tracking camera of every frame (as iter_trajectory_frames)."""
+    """The camera of every frame: orbiting about the vertical, and (``track``) keeping
+    the body's centre of mass in the middle horizontally."""
     data = mujoco.MjData(model)
     data.qpos[:] = frames[0]
     mujoco.mj_forward(model, data)
@@ -775,13 +766,11 @@ def _frame_cameras(
         data.qpos[:] = q
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
-        com = data.subtree_com[root]
-        cams.append(
-            cam0.replace(
-                azimuth=cam0.azimuth + orbit_deg_per_s * i / fps,
-                lookat=(com[0], com[1], cam0.lookat[2]),
-            )
-        )
+        cam = cam0.replace(azimuth=cam0.azimuth + orbit_deg_per_s * i / fps)
+        if track:
+            com = data.subtree_com[root]
+            cam = cam.replace(lookat=(com[0], com[1], cam0.lookat[2]))
+        cams.append(cam)
     return cams
 
 
@@ -792,10 +781,11 @@ def _iter_frames(
     width: int,
     height: int,
     shadows: bool,
+    *,
+    multisample: bool = True,
 ) -> Iterator[np.ndarray]:
     """The pictures of ``frames`` (F, nq) seen by ``cameras`` (one per frame)."""
-    # Multisampling halves the frame rate of a CPU renderer for slightly softer edges.
-    with SceneRenderer(model, width, height, shadows=shadows, multisample=False) as renderer:
+    with SceneRenderer(model, width, height, shadows=shadows, multisample=multisample) as renderer:
         data = renderer.data
         for q, cam in zip(frames, cameras):
             data.qpos[:] = q
@@ -853,7 +843,8 @@ def render_pose_video(
     cameras = _frame_cameras(model, frames, fps, orbit_deg_per_s, camera)
     # Drawn while ffmpeg (a separate process) encodes the frames before them. Mesa's
     # llvmpipe already draws on every core: worker processes made it slower here.
-    stream = _iter_frames(model, frames, cameras, width, height, shadows)
+    # Multisampling halves the frame rate of a CPU renderer for slightly softer edges.
+    stream = _iter_frames(model, frames, cameras, width, height, shadows, multisample=False)
     return write_video(stream, path, fps, preset="veryfast")
 
 

@@ -249,7 +249,8 @@ def test_joint_limit_violation_is_reported():
     report = check_balance(ik, bent, duration=0.5, repair=False)
     assert "left_knee" in report.joint_limit_violations
     assert report.joint_limit_violations["left_knee"] == pytest.approx(np.deg2rad(15.0), abs=0.02)
-    assert "right_knee" not in report.joint_limit_violations
+    knee = bent.qpos_adr[bent.joint_index("left_knee")]
+    assert report.trajectory.qpos[0, knee] == pytest.approx(np.deg2rad(-20.0))  # From t = 0.
 
 
 @pytest.mark.parametrize(
