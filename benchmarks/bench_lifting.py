@@ -36,7 +36,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 
 from humanoid_pose import lifting  # noqa: E402
 from humanoid_pose.catalog import CATALOG, posture_keypoints  # noqa: E402
-from humanoid_pose.corpus import sample_configurations  # noqa: E402
+from humanoid_pose.lifting.corpus import sample_configurations  # noqa: E402
 from humanoid_pose.model import load_humanoid  # noqa: E402
 from humanoid_pose.skeleton import KEYPOINT_INDEX as K  # noqa: E402
 
@@ -95,14 +95,14 @@ def vary_proportions(pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
-def random_camera(band: tuple[float, float], rng: np.random.Generator) -> lifting.Camera:
+def random_camera(band: tuple[float, float], rng: np.random.Generator) -> lifting.ProjectionCamera:
     az = rng.uniform(*band) * rng.choice([-1.0, 1.0])
     el = rng.uniform(-10.0, 30.0)  # Above the body (looking down) when positive.
     body = Rotation.from_euler("zy", [az, -el], degrees=True).as_matrix()
     offset = rng.uniform(-0.15, 0.15, size=2)
     trans = np.array([*offset, rng.uniform(3.0, 5.0)])
     pp = np.asarray(IMAGE_SIZE, dtype=float) / 2.0
-    return lifting.Camera(_FRONT @ body.T, trans, FOCAL, pp, "perspective")
+    return lifting.ProjectionCamera(_FRONT @ body.T, trans, FOCAL, pp, "perspective")
 
 
 def ground_truth(quick: bool, seed: int) -> list[tuple[str, np.ndarray]]:
@@ -136,7 +136,9 @@ def run_method(
     return pose.keypoints, pose
 
 
-def wrong_flips(pred: lifting.Pose3D, truth: np.ndarray, camera: lifting.Camera) -> tuple[int, int]:
+def wrong_flips(
+    pred: lifting.Pose3D, truth: np.ndarray, camera: lifting.ProjectionCamera
+) -> tuple[int, int]:
     t_sig = np.array(lifting.flip_signature(truth, camera))
     p_sig = np.array(pred.flip_signature)
     decided = t_sig != 0
@@ -160,7 +162,7 @@ def main() -> None:
     rng = np.random.default_rng(args.seed + 1)
     # Warm the corpus and the PMP dictionary so timings are per lift.
     t0 = time.perf_counter()
-    lifting._default_dictionary()
+    lifting.pmp.default_dictionary()
     sample_configurations(load_humanoid())
     print(f"corpus + dictionary ready in {time.perf_counter() - t0:.1f} s")
     stats: dict[tuple, list] = defaultdict(list)

@@ -1,4 +1,4 @@
-"""Tests for humanoid_pose.lifting, kinematic_lift and corpus: cameras, metrics,
+"""Tests for humanoid_pose.lifting (lifter, kinematic, pmp, corpus): cameras, metrics,
 projected matching pursuit, the kinematic fit, the BlazePose baseline, bad input."""
 
 from __future__ import annotations
@@ -8,11 +8,10 @@ import pytest
 from scipy import optimize
 from scipy.spatial.transform import Rotation
 
-from humanoid_pose import corpus as corpus_mod
 from humanoid_pose import lifting
 from humanoid_pose.errors import InvalidKeypointsError, UnknownNameError
 from humanoid_pose.lifting import (
-    Camera,
+    ProjectionCamera,
     build_dictionary,
     canonicalize,
     fit_camera,
@@ -23,7 +22,10 @@ from humanoid_pose.lifting import (
     procrustes_align,
     scale_translation_mpjpe,
 )
-from humanoid_pose.skeleton import mirror
+from humanoid_pose.lifting import camera as camera_mod
+from humanoid_pose.lifting import corpus as corpus_mod
+from humanoid_pose.lifting import pmp as pmp_mod
+from humanoid_pose.skeleton import PARTS, mirror
 from tests.utils import STANDING_2D, assert_close, kp
 
 # Body frame -> camera frame of a camera in front of the body (+x) looking back at it:
@@ -37,9 +39,9 @@ def _view(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
     return _FRONT @ body.T
 
 
-def _camera(az=20.0, el=10.0, model="weak-perspective", focal=1.0, depth=4.0) -> Camera:
+def _camera(az=20.0, el=10.0, model="weak-perspective", focal=1.0, depth=4.0) -> ProjectionCamera:
     pp = np.zeros(2) if model == "weak-perspective" else np.array([320.0, 240.0])
-    return Camera(_view(az, el), np.array([0.05, -0.1, depth]), focal, pp, model)
+    return ProjectionCamera(_view(az, el), np.array([0.05, -0.1, depth]), focal, pp, model)
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +76,9 @@ def test_all_names_resolve():
 
 
 def test_camera_projection_hand_computed():
-    cam = Camera(np.eye(3), np.array([0.0, 0.0, 2.0]), 100.0, np.array([10.0, 20.0]), "perspective")
+    cam = ProjectionCamera(
+        np.eye(3), np.array([0.0, 0.0, 2.0]), 100.0, np.array([10.0, 20.0]), "perspective"
+    )
     # (0.5, -0.2, 2) in camera frame -> 100 * (0.25, -0.1) + (10, 20).
     assert_close(cam.project([0.5, -0.2, 0.0]), [35.0, 10.0], 1e-12, "perspective")
     weak = cam.replace(model="weak-perspective")
@@ -97,7 +101,7 @@ def test_camera_rejects_bad_fields(kwargs):
     fields = dict(rotation=np.eye(3), translation=np.array([0, 0, 3.0]), focal_length=1.0)
     fields.update(kwargs)
     with pytest.raises((ValueError, UnknownNameError)):
-        Camera(**fields)
+        ProjectionCamera(**fields)
 
 
 @pytest.mark.parametrize("model", ["weak-perspective", "perspective"])
@@ -116,7 +120,7 @@ def test_fit_camera_recovers_known_camera(humanoid, model):
 def test_weak_camera_fit_is_the_least_squares_optimum(rng):
     x = rng.normal(size=(14, 3))
     u = rng.normal(size=(14, 2))  # No exact solution: a genuine fit.
-    rot, scale, t = lifting._weak_camera_params(x, u)
+    rot, scale, t = camera_mod.weak_camera_params(x, u)
 
     def cost(p):
         r = Rotation.from_rotvec(p[:3]).as_matrix()
@@ -137,7 +141,7 @@ def test_limb_constrained_solve_matches_generic_solver(rng):
         ridge = np.full(5, 0.01)
         m = rng.normal(size=(5, 5))
         quad, lin, const = m @ m.T, rng.normal(size=5), rng.normal() * 3 - 1
-        w = lifting._solve_limb_constrained(a, b, ridge, quad, lin, const)
+        w = pmp_mod.solve_limb_constrained(a, b, ridge, quad, lin, const)
 
         def f(v, a=a, b=b, ridge=ridge):
             return np.sum((a @ v - b) ** 2) + ridge @ v**2
@@ -208,7 +212,7 @@ def test_canonicalize_frame(humanoid):
 
 def test_flip_signature_hand_made(humanoid):
     pose = _model_pose(humanoid, {"left_shoulder_y": 1.2})  # left arm forward (+x)
-    sig = dict(zip([p.name for p in lifting.PARTS], flip_signature(pose, _camera(0.0, 0.0))))
+    sig = dict(zip([p.name for p in PARTS], flip_signature(pose, _camera(0.0, 0.0))))
     assert sig["left_upper_arm"] == 1  # Towards a frontal camera.
     assert sig["right_upper_arm"] == 0  # Hanging: level in depth.
     assert flip_signature(pose, _camera(180.0, 0.0))[1] == -1  # Away, seen from behind.
@@ -306,7 +310,7 @@ def test_pmp_candidates_sorted_and_distinct(dictionary):
     assert scores == sorted(scores) and pose.score == scores[0]
     assert_close(pose.candidates[0].keypoints, pose.keypoints, 0.0)
     assert pose.candidates[0].flip_signature == pose.flip_signature
-    assert set(pose.flips) == {p.name for p in lifting.PARTS}
+    assert set(pose.flips) == {p.name for p in PARTS}
 
 
 def test_user_corpus_path(tmp_path, corpus):
@@ -469,13 +473,13 @@ def test_flat_baseline():
 
 
 def test_scale_segments_keeps_directions_and_scales_lengths(humanoid):
-    from humanoid_pose.kinematic_lift import _SEGMENTS, scale_segments
+    from humanoid_pose.lifting.kinematic import SEGMENTS, scale_segments
 
     pose = _model_pose(humanoid, {"left_shoulder_y": 0.7, "right_knee": 1.0})
-    assert_close(scale_segments(pose, np.ones(len(_SEGMENTS))), pose, 1e-12, "identity")
-    factors = np.linspace(0.8, 1.2, len(_SEGMENTS))
+    assert_close(scale_segments(pose, np.ones(len(SEGMENTS))), pose, 1e-12, "identity")
+    factors = np.linspace(0.8, 1.2, len(SEGMENTS))
     out = scale_segments(pose, factors)
-    for f, (_, pairs) in zip(factors, _SEGMENTS):
+    for f, (_, pairs) in zip(factors, SEGMENTS):
         for child, parent in pairs:
             p_in = pose[kp(child)] - (
                 0.5 * (pose[kp("left_hip")] + pose[kp("right_hip")])
@@ -488,3 +492,36 @@ def test_scale_segments_keeps_directions_and_scales_lengths(humanoid):
                 else out[kp(parent)]
             )
             assert_close(p_out, f * p_in, 1e-12, f"{child} bone")
+
+
+def test_lifting_package_has_no_import_loop_and_no_private_names_across_modules():
+    import ast
+    from pathlib import Path
+
+    import humanoid_pose.lifting as package
+
+    root = Path(package.__file__).parent
+    graph: dict[str, set[str]] = {}
+    for path in sorted(root.glob("*.py")):
+        tree = ast.parse(path.read_text(), filename=str(path))
+        deps = graph.setdefault(path.stem, set())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("humanoid_pose"):
+                private = [a.name for a in node.names if a.name.startswith("_")]
+                assert not private, f"{path.name} imports private {private} from {node.module}"
+                if node.module.startswith("humanoid_pose.lifting."):
+                    deps.add(node.module.rsplit(".", 1)[1])
+            if isinstance(node, ast.Attribute) and node.attr.startswith("_"):
+                base = node.value
+                assert not (isinstance(base, ast.Name) and base.id in graph | {"lifting": 0}), (
+                    f"{path.name} uses {ast.unparse(node)}"
+                )
+    graph.pop("__init__")
+
+    def visit(name: str, stack: tuple[str, ...]) -> None:
+        assert name not in stack, f"import loop: {' -> '.join(stack + (name,))}"
+        for dep in graph.get(name, ()):
+            visit(dep, stack + (name,))
+
+    for name in graph:
+        visit(name, ())

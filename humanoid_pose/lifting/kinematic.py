@@ -21,19 +21,23 @@ Use it through :func:`humanoid_pose.lifting.lift` with ``method="kinematic"``.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import mujoco
 import numpy as np
 from scipy import optimize
 from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 
+from humanoid_pose.lifting.camera import (
+    NOMINAL_DEPTH,
+    ProjectionCamera,
+    batched_weak_cost,
+    fit_camera,
+)
+from humanoid_pose.lifting.corpus import sample_configurations
+from humanoid_pose.lifting.frames import TORSO_MASK, flip_signature, mirror_3d, recanonicalize
+from humanoid_pose.lifting.results import LiftCandidate
+from humanoid_pose.model import Humanoid, load_humanoid
 from humanoid_pose.skeleton import KEYPOINT_INDEX, MIRROR_PERMUTATION, mirror
-
-if TYPE_CHECKING:
-    from humanoid_pose.lifting import Camera, LiftCandidate
-    from humanoid_pose.model import Humanoid
 
 __all__ = ["KinematicFit", "lift_kinematic"]
 
@@ -66,7 +70,7 @@ _FLIPS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
 
 # Segments whose lengths the fit may scale (left and right together: people are
 # nearly symmetric), as (child keypoint, parent keypoint or "mid_hip").
-_SEGMENTS: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
+SEGMENTS: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
     ("hips", (("left_hip", "mid_hip"), ("right_hip", "mid_hip"))),
     ("torso", (("neck", "mid_hip"),)),
     ("head", (("head", "neck"),)),
@@ -86,8 +90,8 @@ def _scale_matrices() -> np.ndarray:
     segment group s; column 14 is the mid-hip point.
     """
     n = len(KEYPOINT_INDEX)
-    bones = np.zeros((len(_SEGMENTS), n, n + 1))
-    for s, (_, pairs) in enumerate(_SEGMENTS):
+    bones = np.zeros((len(SEGMENTS), n, n + 1))
+    for s, (_, pairs) in enumerate(SEGMENTS):
         for child, parent in pairs:
             c = KEYPOINT_INDEX[child]
             bones[s, c, c] = 1.0
@@ -97,15 +101,15 @@ def _scale_matrices() -> np.ndarray:
 
 _BONE = _scale_matrices()
 _LIMB_BONES = np.zeros((8, len(KEYPOINT_INDEX)))  # The 8 arm and leg bones.
-for _i, (_c, _p) in enumerate((c, p) for g in _SEGMENTS[4:] for c, p in g[1]):
+for _i, (_c, _p) in enumerate((c, p) for g in SEGMENTS[4:] for c, p in g[1]):
     _LIMB_BONES[_i, KEYPOINT_INDEX[_c]] = 1.0
     _LIMB_BONES[_i, KEYPOINT_INDEX[_p]] = -1.0
 
 _PARENT = np.full(len(KEYPOINT_INDEX), -1)
-for _, _pairs in _SEGMENTS:
+for _, _pairs in SEGMENTS:
     for _child, _parent in _pairs:
         _PARENT[KEYPOINT_INDEX[_child]] = -1 if _parent == "mid_hip" else KEYPOINT_INDEX[_parent]
-_ORDER = [KEYPOINT_INDEX[c] for _, pairs in _SEGMENTS for c, _ in pairs]
+_ORDER = [KEYPOINT_INDEX[c] for _, pairs in SEGMENTS for c, _ in pairs]
 
 
 def _chain_matrices() -> np.ndarray:
@@ -121,7 +125,7 @@ def _chain_matrices() -> np.ndarray:
         while node >= 0:
             group = next(
                 i
-                for i, (_, pairs) in enumerate(_SEGMENTS)
+                for i, (_, pairs) in enumerate(SEGMENTS)
                 if any(KEYPOINT_INDEX[c] == node for c, _ in pairs)
             )
             chain[group, k] += _BONE[group, node]
@@ -137,7 +141,7 @@ def scale_segments(keypoints: np.ndarray, factors: np.ndarray) -> np.ndarray:
 
     Args:
         keypoints: (14, 3) [m].
-        factors: (8,) length factors, one per group of :data:`_SEGMENTS`.
+        factors: (8,) length factors, one per group of :data:`SEGMENTS`.
 
     Returns:
         (14, 3) the skeleton with the mid-hip point fixed.
@@ -184,8 +188,6 @@ class KinematicFit:
         extent: float,
         noise: float = 0.0,
     ) -> None:
-        from humanoid_pose.lifting import _NOMINAL_DEPTH
-
         self.view_plane_weight = _VIEW_PLANE_PER_NOISE * noise
         # The reprojection term is in units of the 2D noise, so the priors count
         # for less the more exact the 2D is: at zero noise they only break ties.
@@ -201,13 +203,13 @@ class KinematicFit:
         self.extent = extent
         # Weak perspective from unit-less input: fix a nominal focal length so the
         # depth parameter sets the scale.
-        self.focal = float(focal_length) if focal_length is not None else extent * _NOMINAL_DEPTH
+        self.focal = float(focal_length) if focal_length is not None else extent * NOMINAL_DEPTH
         nj = len(humanoid.joint_names)
         self.nj = nj
         self.s_q = slice(0, nj)
         self.s_lean = slice(nj, nj + 2)
-        self.s_scale = slice(nj + 2, nj + 2 + len(_SEGMENTS))
-        self.s_cam = slice(nj + 2 + len(_SEGMENTS), nj + 8 + len(_SEGMENTS))
+        self.s_scale = slice(nj + 2, nj + 2 + len(SEGMENTS))
+        self.s_cam = slice(nj + 2 + len(SEGMENTS), nj + 8 + len(SEGMENTS))
         lo, hi = humanoid.joint_ranges[:, 0], humanoid.joint_ranges[:, 1]
         self.q_lo, self.q_hi = lo, hi
         neutral = humanoid.neutral_qpos()
@@ -238,7 +240,7 @@ class KinematicFit:
             ]
         )
         self.height = float(np.ptp(humanoid.keypoint_positions(neutral)[:, 2]))
-        ns = len(_SEGMENTS)
+        ns = len(SEGMENTS)
         self.lo = np.concatenate(
             [lo, [-_MAX_LEAN] * 2, [-_MAX_LOG_SCALE] * ns, [-np.inf] * 5, [np.log(0.3)]]
         )
@@ -254,11 +256,9 @@ class KinematicFit:
         q[self.h.qpos_adr] = params[self.s_q]
         return q
 
-    def camera(self, params: np.ndarray) -> Camera:
-        from humanoid_pose.lifting import Camera
-
+    def camera(self, params: np.ndarray) -> ProjectionCamera:
         c = params[self.s_cam]
-        return Camera(
+        return ProjectionCamera(
             Rotation.from_rotvec(c[:3]).as_matrix(),
             np.array([c[3], c[4], np.exp(c[5])]),
             self.focal,
@@ -324,12 +324,10 @@ class KinematicFit:
 
     # ------------------------------------------------------------- solving
     def initial(self) -> np.ndarray:
-        from humanoid_pose.lifting import _TORSO_MASK, fit_camera
-
         params = np.zeros(self.s_cam.stop)
         params[self.s_q] = self.q0
         kp = self.keypoints(params)[0]
-        sel = _TORSO_MASK & self.vis
+        sel = TORSO_MASK & self.vis
         if sel.sum() < 4:
             sel = self.vis
         cam = fit_camera(
@@ -347,9 +345,6 @@ class KinematicFit:
         Every corpus pose gets its best weak-perspective view; the ``count`` best
         matches give joint angles and lean, with the camera refit to them.
         """
-        from humanoid_pose.corpus import sample_configurations
-        from humanoid_pose.lifting import _batched_weak_cost, fit_camera, mirror_3d
-
         qpos, poses = sample_configurations(self.h)
         joints = np.clip(qpos[:, self.h.qpos_adr], self.q_lo, self.q_hi)
         quats = qpos[:, self.h.root_qpos_adr + 3 : self.h.root_qpos_adr + 7]
@@ -358,7 +353,7 @@ class KinematicFit:
         joints = np.concatenate([joints, joints[:, self._mirror_perm] * self._mirror_sign])
         leans = np.concatenate([leans, leans * [-1.0, 1.0]])
         poses = np.concatenate([poses, mirror_3d(poses)])
-        resid = _batched_weak_cost(poses[:, self.vis], self.u[self.vis])
+        resid = batched_weak_cost(poses[:, self.vis], self.u[self.vis])
         order = np.argsort(resid, kind="stable")[:count]
         starts = []
         for m in order:
@@ -376,7 +371,7 @@ class KinematicFit:
             starts.append(self._with_camera(p, cam))
         return starts
 
-    def _with_camera(self, params: np.ndarray, cam: Camera) -> np.ndarray:
+    def _with_camera(self, params: np.ndarray, cam: ProjectionCamera) -> np.ndarray:
         out = params.copy()
         t = cam.translation
         out[self.s_cam] = np.concatenate(
@@ -445,7 +440,7 @@ def lift_kinematic(
         pose_2d: (14, 2) [input units] (NaN rows are ignored through ``visible``).
         visible: (14,) bool.
         humanoid: The model (default ``load_humanoid()``).
-        model: Camera model name.
+        model: ProjectionCamera model name.
         focal_length: [input units] or None.
         principal_point: (2,) [input units].
         extent: Longest side of the 2D pose's bounding box [input units].
@@ -458,8 +453,6 @@ def lift_kinematic(
         The local minima as :class:`~humanoid_pose.lifting.LiftCandidate` (score:
         normalized reprojection RMS plus the prior RMS).
     """
-    from humanoid_pose.model import load_humanoid
-
     h = load_humanoid() if humanoid is None else humanoid
     pp = np.asarray(principal_point, dtype=float)
     u = np.asarray(pose_2d, dtype=float)
@@ -506,8 +499,6 @@ def _rescaled_candidate(
     ``u = f Xc[:2] / tz + centre`` is rewritten with the given principal point by
     shifting the camera's translation by ``(centre - principal_point) tz / f``.
     """
-    from humanoid_pose.lifting import LiftCandidate
-
     focal = cand.camera.focal_length * unit
     t = cand.camera.translation.copy()
     t[:2] += (centre - principal_point) * t[2] / focal
@@ -525,8 +516,6 @@ def _mirrored_candidate(cand: LiftCandidate) -> LiftCandidate:
     sides swapped) projects onto the original image through ``D2 R D3`` and
     ``D2 t``, D2 negating the camera's x and D3 the body's y.
     """
-    from humanoid_pose.lifting import LiftCandidate, flip_signature, mirror_3d
-
     d2, d3 = np.diag([-1.0, 1.0, 1.0]), np.diag([1.0, -1.0, 1.0])
     cam = cand.camera.replace(
         rotation=d2 @ cand.camera.rotation @ d3, translation=d2 @ cand.camera.translation
@@ -536,8 +525,6 @@ def _mirrored_candidate(cand: LiftCandidate) -> LiftCandidate:
 
 
 def _lift_kinematic(fit: KinematicFit, flips: bool) -> list[LiftCandidate]:
-    from humanoid_pose.lifting import LiftCandidate, _recanonicalize, flip_signature
-
     visible, extent = fit.vis, fit.extent
     init = fit.initial()
     solutions = [fit.solve(p) for p in [init, *fit.corpus_starts(init, _CORPUS_STARTS)]]
@@ -564,7 +551,7 @@ def _lift_kinematic(fit: KinematicFit, flips: bool) -> list[LiftCandidate]:
                 break
     out = []
     for params, kp in zip(solutions, found):
-        pose, cam = _recanonicalize(kp, fit.camera(params))
+        pose, cam = recanonicalize(kp, fit.camera(params))
         reproj, prior = fit.split(params)
         # Normalized reprojection RMS plus prior RMS: measured to rank depth flips
         # better than the raw objective (benchmarks/bench_lifting.py).

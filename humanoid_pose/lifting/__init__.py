@@ -1,0 +1,59 @@
+"""Lifting 2D poses to a 3D skeleton (section 4.4 of Al-Hami & Lakaemper).
+
+One concept per module:
+
+* :mod:`~humanoid_pose.lifting.lifter`: :func:`lift` (one 2D pose, method
+  dispatch) and the :func:`flat_lift` baseline;
+* :mod:`~humanoid_pose.lifting.views`: :func:`lift_views`, one 3D pose that
+  explains many photographs of the posture, each with its own camera;
+* :mod:`~humanoid_pose.lifting.kinematic`: the humanoid's joint angles and
+  proportions fitted to a 2D pose;
+* :mod:`~humanoid_pose.lifting.pmp`: projected matching pursuit (Ramakrishna et
+  al. 2012);
+* :mod:`~humanoid_pose.lifting.blazepose`: the BlazePose world-keypoint median;
+* :mod:`~humanoid_pose.lifting.camera`: weak-perspective and pinhole cameras;
+* :mod:`~humanoid_pose.lifting.frames`: the body frame, mirrors, depth flips;
+* :mod:`~humanoid_pose.lifting.metrics`: PA-MPJPE and friends;
+* :mod:`~humanoid_pose.lifting.results`: :class:`Pose3D`, :class:`LiftCandidate`;
+* :mod:`~humanoid_pose.lifting.corpus`: 3D poses sampled from the humanoid.
+
+Body frame of every returned 3D pose: origin at the mid-hip point (midpoint of
+the hips), z up, the hip axis (right hip -> left hip) along +y (the body's
+left), x = y cross z forward of the body, in [m].
+"""
+
+from humanoid_pose.lifting.camera import CAMERA_MODELS, ProjectionCamera, fit_camera
+from humanoid_pose.lifting.frames import (
+    BONES,
+    canonicalize,
+    describe_flips,
+    flip_signature,
+    mirror_3d,
+)
+from humanoid_pose.lifting.lifter import DEFAULT_METHOD, TYPICAL_FOCAL_RATIO, flat_lift, lift
+from humanoid_pose.lifting.metrics import pa_mpjpe, procrustes_align, scale_translation_mpjpe
+from humanoid_pose.lifting.pmp import PoseDictionary, build_dictionary
+from humanoid_pose.lifting.results import METHODS, LiftCandidate, Pose3D
+
+__all__ = [
+    "BONES",
+    "CAMERA_MODELS",
+    "DEFAULT_METHOD",
+    "METHODS",
+    "TYPICAL_FOCAL_RATIO",
+    "LiftCandidate",
+    "Pose3D",
+    "PoseDictionary",
+    "ProjectionCamera",
+    "build_dictionary",
+    "canonicalize",
+    "describe_flips",
+    "fit_camera",
+    "flat_lift",
+    "flip_signature",
+    "lift",
+    "mirror_3d",
+    "pa_mpjpe",
+    "procrustes_align",
+    "scale_translation_mpjpe",
+]

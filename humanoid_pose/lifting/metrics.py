@@ -1,0 +1,90 @@
+"""Errors between 3D poses: MPJPE after similarity or scale alignment."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from humanoid_pose.errors import InvalidKeypointsError
+
+__all__ = ["pa_mpjpe", "procrustes_align", "scale_translation_mpjpe"]
+
+
+def procrustes_align(
+    pred: npt.ArrayLike, gt: npt.ArrayLike, *, scale: bool = True, rotation: bool = True
+) -> np.ndarray:
+    """Align ``pred`` to ``gt`` by a similarity (Umeyama; reflections excluded).
+
+    Args:
+        pred: (K, 3) or (N, K, 3).
+        gt: Same shape as ``pred``.
+        scale: Whether to fit a scale.
+        rotation: Whether to fit a rotation (False: translation and scale only).
+
+    Returns:
+        ``pred`` aligned, same shape.
+    """
+    p = np.asarray(pred, dtype=float)
+    g = np.asarray(gt, dtype=float)
+    if p.shape != g.shape or p.ndim not in (2, 3) or p.shape[-1] != 3:
+        raise InvalidKeypointsError(
+            f"pred and gt must have the same shape (K, 3) or (N, K, 3). Got {p.shape}, {g.shape}."
+        )
+    single = p.ndim == 2
+    if single:
+        p, g = p[None], g[None]
+    pm, gm = p.mean(axis=1, keepdims=True), g.mean(axis=1, keepdims=True)
+    pc, gc = p - pm, g - gm
+    if rotation:
+        h = np.einsum("nki,nkj->nij", pc, gc)  # (N, 3, 3)
+        u, s, vt = np.linalg.svd(h)
+        d = np.sign(np.linalg.det(np.einsum("nij,njk->nik", u, vt)))
+        s = s.copy()
+        s[:, 2] *= d
+        vt = vt.copy()
+        vt[:, 2] *= d[:, None]
+        rot = np.einsum("nij,njk->nki", u, vt)  # R = V U^T (rows applied to pc)
+        pr = np.einsum("nij,nkj->nki", rot, pc)
+        trace = s.sum(axis=1)
+    else:
+        pr = pc
+        trace = np.einsum("nki,nki->n", pc, gc)
+    var = np.einsum("nki,nki->n", pc, pc)
+    c = np.where(var > 0, trace / np.where(var > 0, var, 1.0), 1.0) if scale else np.ones(len(p))
+    out = c[:, None, None] * pr + gm
+    return out[0] if single else out
+
+
+def _mpjpe(aligned: np.ndarray, gt: np.ndarray) -> np.ndarray | float:
+    err = np.linalg.norm(aligned - gt, axis=-1).mean(axis=-1)
+    return float(err) if np.ndim(err) == 0 else err
+
+
+def pa_mpjpe(pred: npt.ArrayLike, gt: npt.ArrayLike) -> np.ndarray | float:
+    """Mean per-joint position error after Procrustes (similarity) alignment.
+
+    Args:
+        pred: (K, 3) or (N, K, 3).
+        gt: Same shape.
+
+    Returns:
+        The error in the input's unit, a float or (N,).
+    """
+    return _mpjpe(procrustes_align(pred, gt), np.asarray(gt, dtype=float))
+
+
+def scale_translation_mpjpe(pred: npt.ArrayLike, gt: npt.ArrayLike) -> np.ndarray | float:
+    """Mean per-joint position error after aligning centroid and scale only.
+
+    Both poses must be in the same frame (e.g. the body frame); rotation errors
+    count.
+
+    Args:
+        pred: (K, 3) or (N, K, 3).
+        gt: Same shape.
+
+    Returns:
+        The error in the input's unit, a float or (N,).
+    """
+    aligned = procrustes_align(pred, gt, rotation=False)
+    return _mpjpe(aligned, np.asarray(gt, dtype=float))

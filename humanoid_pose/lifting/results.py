@@ -1,0 +1,134 @@
+"""What a lift returns: the pose, its camera and the competing solutions."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from humanoid_pose.errors import InvalidKeypointsError, UnknownNameError
+from humanoid_pose.lifting.camera import ProjectionCamera
+from humanoid_pose.lifting.frames import describe_flips, flip_signature
+from humanoid_pose.skeleton import NUM_KEYPOINTS
+
+__all__ = [
+    "METHODS",
+    "LiftCandidate",
+    "Pose3D",
+    "frozen_array",
+    "make_candidate",
+    "rank_candidates",
+]
+
+METHODS: tuple[str, ...] = ("pmp", "kinematic", "blazepose")
+_PRIOR_SCORE_WEIGHT = 0.5  # Weight of implausibility against reprojection in the score.
+_CANDIDATE_MARGIN = 0.05  # Candidates within this score of the best are "nearly as good".
+_MAX_CANDIDATES = 8
+_DEDUP_DISTANCE = 0.03  # Candidates closer than this mean joint distance [m] are one.
+
+
+def frozen_array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
+    arr = np.array(value, dtype=float)
+    if arr.shape != shape:
+        raise InvalidKeypointsError(f"{name} must have shape {shape}. Got {arr.shape}.")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class LiftCandidate:
+    """One local solution of a lift (a depth-flip hypothesis).
+
+    Attributes:
+        keypoints: (14, 3) body-frame pose [m].
+        camera: The camera found with it.
+        score: Objective, lower is better: normalized reprojection RMS plus the
+            weighted implausibility (distance to the nearest corpus pose relative
+            to body height).
+        reprojection_error: RMS over visible keypoints [input units].
+        flip_signature: See :func:`flip_signature`.
+    """
+
+    keypoints: np.ndarray
+    camera: ProjectionCamera
+    score: float
+    reprojection_error: float
+    flip_signature: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(
+            self, "keypoints", frozen_array("keypoints", self.keypoints, (NUM_KEYPOINTS, 3))
+        )
+
+
+@dataclass(frozen=True)
+class Pose3D:
+    """A lifted 3D pose.
+
+    Attributes:
+        keypoints: (14, 3) in the body frame [m]: origin at the mid-hip point, z
+            up, +y the body's left (right hip -> left hip), +x forward.
+        camera: The estimated camera (body -> camera).
+        reprojection_error: RMS distance between projected and given visible
+            keypoints [input units].
+        reprojection_error_normalized: The same divided by the longest side of the
+            given pose's bounding box (normalized box units).
+        method: The method that produced it.
+        candidates: The competing solutions, best first; ``candidates[0]`` is
+            this solution.
+        flip_signature: See :func:`flip_signature`.
+        visible: (14,) bool, keypoints the input had.
+        score: The best candidate's score.
+    """
+
+    keypoints: np.ndarray
+    camera: ProjectionCamera
+    reprojection_error: float
+    reprojection_error_normalized: float
+    method: str
+    candidates: tuple[LiftCandidate, ...]
+    flip_signature: tuple[int, ...]
+    visible: np.ndarray
+    score: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(
+            self, "keypoints", frozen_array("keypoints", self.keypoints, (NUM_KEYPOINTS, 3))
+        )
+        vis = np.array(self.visible, dtype=bool)
+        if vis.shape != (NUM_KEYPOINTS,):
+            raise InvalidKeypointsError(f"visible must have shape (14,). Got {vis.shape}.")
+        vis.setflags(write=False)
+        object.__setattr__(self, "visible", vis)
+        if self.method not in METHODS + ("flat",):
+            raise UnknownNameError("lifting method", self.method, METHODS)
+
+    @property
+    def flips(self) -> dict[str, str]:
+        """:attr:`flip_signature` by part name."""
+        return describe_flips(self.flip_signature)
+
+
+def make_candidate(
+    pose: np.ndarray, camera: ProjectionCamera, error: float, norm: float, implausibility: float
+) -> LiftCandidate:
+    score = error / norm + _PRIOR_SCORE_WEIGHT * implausibility
+    return LiftCandidate(pose, camera, float(score), float(error), flip_signature(pose, camera))
+
+
+def rank_candidates(candidates: list[LiftCandidate]) -> tuple[LiftCandidate, ...]:
+    ordered = sorted(candidates, key=lambda c: c.score)
+    kept: list[LiftCandidate] = []
+    for cand in ordered:
+        if cand.score > ordered[0].score + _CANDIDATE_MARGIN:
+            break
+        dup = any(
+            np.linalg.norm(cand.keypoints - k.keypoints, axis=1).mean() < _DEDUP_DISTANCE
+            for k in kept
+        )
+        if not dup:
+            kept.append(cand)
+        if len(kept) >= _MAX_CANDIDATES:
+            break
+    return tuple(kept)
