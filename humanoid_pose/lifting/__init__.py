@@ -33,7 +33,8 @@ from humanoid_pose.lifting.frames import (
 from humanoid_pose.lifting.lifter import DEFAULT_METHOD, TYPICAL_FOCAL_RATIO, flat_lift, lift
 from humanoid_pose.lifting.metrics import pa_mpjpe, procrustes_align, scale_translation_mpjpe
 from humanoid_pose.lifting.pmp import PoseDictionary, build_dictionary
-from humanoid_pose.lifting.results import METHODS, LiftCandidate, Pose3D
+from humanoid_pose.lifting.results import METHODS, LiftCandidate, MemberViews, Pose3D
+from humanoid_pose.lifting.views import lift_views
 
 __all__ = [
     "BONES",
@@ -42,6 +43,7 @@ __all__ = [
     "METHODS",
     "TYPICAL_FOCAL_RATIO",
     "LiftCandidate",
+    "MemberViews",
     "Pose3D",
     "PoseDictionary",
     "ProjectionCamera",
@@ -52,6 +54,7 @@ __all__ = [
     "flat_lift",
     "flip_signature",
     "lift",
+    "lift_views",
     "mirror_3d",
     "pa_mpjpe",
     "procrustes_align",

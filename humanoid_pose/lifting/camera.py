@@ -26,6 +26,7 @@ __all__ = [
     "ProjectionCamera",
     "batched_weak_cost",
     "fit_camera",
+    "fit_weak_cameras",
     "weak_camera_params",
 ]
 
@@ -274,3 +275,73 @@ def batched_weak_cost(points: np.ndarray, targets: np.ndarray, iterations: int =
         scale = (sv[:, 0] + sv[:, 1] + d * sv[:, 2]) / var
     proj = scale[:, None, None] * np.einsum("mij,mvj->mvi", rot[:, :2], xc)
     return np.einsum("mvi,mvi->m", proj - uc, proj - uc)
+
+
+def fit_weak_cameras(
+    points_3d: npt.ArrayLike,
+    targets: npt.ArrayLike,
+    mask: npt.ArrayLike | None = None,
+    *,
+    iterations: int = 30,
+    initial_rotation: npt.ArrayLike | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Scaled orthographic cameras of many views at once: ``u ~ s R[:2] X + t``.
+
+    The loop of :func:`weak_camera_params` (SVD start, then majorize-minimize
+    with the depth the current camera gives each point), batched over views and
+    with missing points masked out.
+
+    Args:
+        points_3d: (K, 3) one shape for every view, or (N, K, 3) one per view [m].
+        targets: (N, K, 2) image points [input units]; NaN where missing.
+        mask: (N, K) bool, points to use (default: the finite targets).
+        iterations: Majorize-minimize steps.
+        initial_rotation: (N, 3, 3) starting rotations (warm start), optional.
+
+    Returns:
+        ``(rotation, scale, translation, rms)``: (N, 3, 3) proper rotations body ->
+        camera, (N,) scales [input units per m], (N, 2) offsets [input units] and
+        (N,) RMS reprojection distances over the used points [input units] (NaN
+        for a view with fewer than 3 points).
+    """
+    u = np.asarray(targets, dtype=float)
+    if u.ndim != 3 or u.shape[2] != 2:
+        raise InvalidKeypointsError(f"targets must have shape (N, K, 2). Got {u.shape}.")
+    x = np.broadcast_to(np.asarray(points_3d, dtype=float), u.shape[:2] + (3,))
+    m = np.isfinite(u).all(axis=2) & np.isfinite(x).all(axis=2)
+    if mask is not None:
+        m &= np.asarray(mask, dtype=bool)
+    w = m.astype(float)
+    count = w.sum(axis=1)
+    safe = np.maximum(count, 1.0)
+    u0 = np.where(m[..., None], u, 0.0)
+    x0 = np.where(m[..., None], x, 0.0)
+    xm = np.einsum("nk,nkd->nd", w, x0) / safe[:, None]
+    um = np.einsum("nk,nkd->nd", w, u0) / safe[:, None]
+    xc = (x0 - xm[:, None]) * w[..., None]
+    uc = (u0 - um[:, None]) * w[..., None]
+    var = np.maximum(np.einsum("nki,nki->n", xc, xc), 1e-300)
+    if initial_rotation is None:
+        left, _, vt = np.linalg.svd(np.einsum("nki,nkj->nij", uc, xc))
+        r2 = left @ vt[:, :2]
+        rot = np.concatenate([r2, np.cross(r2[:, 0], r2[:, 1])[:, None]], axis=1)
+    else:
+        rot = np.array(initial_rotation, dtype=float).reshape(len(u), 3, 3)
+    proj = np.einsum("nij,nkj->nki", rot[:, :2], xc)
+    scale = np.einsum("nki,nki->n", proj, uc) / np.maximum(
+        np.einsum("nki,nki->n", proj, proj), 1e-300
+    )
+    scale = np.maximum(scale, 1e-12)
+    for _ in range(iterations):
+        depth = scale[:, None] * np.einsum("nkj,nj->nk", xc, rot[:, 2])
+        full = np.concatenate([uc, depth[..., None]], axis=2)
+        left, sv, vt = np.linalg.svd(np.einsum("nki,nkj->nij", full, xc))
+        d = np.sign(np.linalg.det(left @ vt))
+        left[:, :, 2] *= d[:, None]
+        rot = left @ vt
+        scale = np.maximum((sv[:, 0] + sv[:, 1] + d * sv[:, 2]) / var, 1e-12)
+    trans = um - scale[:, None] * np.einsum("nij,nj->ni", rot[:, :2], xm)
+    resid = scale[:, None, None] * np.einsum("nij,nkj->nki", rot[:, :2], xc) - uc
+    rms = np.sqrt(np.einsum("nki,nki->n", resid, resid) / safe)
+    rms[count < 3] = np.nan
+    return rot, scale, trans, rms

@@ -15,6 +15,7 @@ from humanoid_pose.skeleton import NUM_KEYPOINTS
 __all__ = [
     "METHODS",
     "LiftCandidate",
+    "MemberViews",
     "Pose3D",
     "frozen_array",
     "make_candidate",
@@ -63,6 +64,50 @@ class LiftCandidate:
 
 
 @dataclass(frozen=True)
+class MemberViews:
+    """How each member photograph of a cluster sees the shared 3D pose.
+
+    Attributes:
+        cameras: One camera per member (None where the member was unusable), body
+            -> camera, in that member's input units.
+        azimuth: (N,) where each photo was taken from, around the body [deg]: 0 in
+            front of the body, +90 on its left side, +-180 behind; NaN if unusable.
+        elevation: (N,) the camera's height angle seen from the mid-hip point
+            [deg], positive above; NaN if unusable.
+        residual: (N,) RMS reprojection distance of the member's keypoints under
+            its camera [input units]; NaN if unusable.
+        residual_normalized: (N,) the same over the member's 2D extent.
+        inlier: (N,) bool, members the pose was fitted to.
+        swapped: (N,) bool, members whose left/right labels were found swapped (a
+            detector error, not a mirrored image) and were swapped back.
+        weight: (N,) the robust weight each member had in the final fit.
+    """
+
+    cameras: tuple[ProjectionCamera | None, ...]
+    azimuth: np.ndarray
+    elevation: np.ndarray
+    residual: np.ndarray
+    residual_normalized: np.ndarray
+    inlier: np.ndarray
+    swapped: np.ndarray
+    weight: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.cameras)
+        for name in ("azimuth", "elevation", "residual", "residual_normalized", "weight"):
+            object.__setattr__(self, name, frozen_array(name, getattr(self, name), (n,)))
+        for name in ("inlier", "swapped"):
+            arr = np.array(getattr(self, name), dtype=bool)
+            if arr.shape != (n,):
+                raise InvalidKeypointsError(f"{name} must have shape ({n},). Got {arr.shape}.")
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    def __len__(self) -> int:
+        return len(self.cameras)
+
+
+@dataclass(frozen=True)
 class Pose3D:
     """A lifted 3D pose.
 
@@ -80,6 +125,8 @@ class Pose3D:
         flip_signature: See :func:`flip_signature`.
         visible: (14,) bool, keypoints the input had.
         score: The best candidate's score.
+        members: For a lift of many views (:func:`~humanoid_pose.lifting.lift_views`),
+            each member's camera, residual and inlier flag; None for one view.
     """
 
     keypoints: np.ndarray
@@ -91,6 +138,7 @@ class Pose3D:
     flip_signature: tuple[int, ...]
     visible: np.ndarray
     score: float = 0.0
+    members: MemberViews | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(
@@ -101,7 +149,7 @@ class Pose3D:
             raise InvalidKeypointsError(f"visible must have shape (14,). Got {vis.shape}.")
         vis.setflags(write=False)
         object.__setattr__(self, "visible", vis)
-        if self.method not in METHODS + ("flat",):
+        if self.method not in METHODS + ("flat", "views"):
             raise UnknownNameError("lifting method", self.method, METHODS)
 
     @property
