@@ -55,6 +55,7 @@ from humanoid_pose.lifting.camera import (
 from humanoid_pose.lifting.corpus import sample_configurations
 from humanoid_pose.lifting.frames import TORSO_MASK, canonicalize, flip_signature
 from humanoid_pose.lifting.kinematic import SEGMENTS, scale_segments
+from humanoid_pose.lifting.lifter import lift
 from humanoid_pose.lifting.metrics import procrustes_align
 from humanoid_pose.lifting.results import LiftCandidate, MemberViews, Pose3D
 from humanoid_pose.model import Humanoid, load_humanoid
@@ -67,8 +68,8 @@ logger = logging.getLogger(__name__)
 _EFFECTIVE_MEMBERS = 30.0  # The most members' worth of evidence a cluster carries.
 _MIN_KEYPOINTS = 8  # Fewest visible keypoints a member needs to take part.
 _ALTERNATIONS = 40  # Camera/shape alternations of the affine bundle adjustment.
-_CAUCHY_SIGMAS = 2.0  # Cauchy scale of the member weights, in robust residual sigmas.
-_OUTLIER_SIGMAS = 3.0  # Members beyond this many robust sigmas (and the floor) are outliers.
+_WEIGHT_SCALE = 1.5  # Scale of the member weights, in typical member residuals.
+_OUTLIER_RATIO = 2.0  # Members beyond this many typical residuals are outliers.
 _NOISE_FLOOR = 0.004  # Smallest 2D noise assumed [member extents]: sub-pixel rounding.
 _SWAP_GAIN = 0.7  # Swapped labels are adopted when they cut a member's residual below this share.
 _DAMPING = 1e-6  # Ridge that keeps a keypoint seen from one direction only where it was.
@@ -81,6 +82,7 @@ _SCALE_PRIOR = 2.5  # Weight of that prior.
 _BA_ITERATIONS = 80  # Levenberg-Marquardt iterations of the skeleton's bundle adjustment.
 _ROLL_SIGMA = np.sin(np.radians(5.0))  # Photos are level to about 5 deg...
 _ELEVATION_SIGMA = np.sin(np.radians(15.0))  # ...from about the body's height, +-15 deg...
+_AZIMUTH_SIGMA = np.sin(np.radians(45.0))  # ...and more often from the front than the side...
 _START_TILT = 6.0  # Elevation [deg] added to the cameras the skeleton's fit starts from.
 _FD_STEP = 1e-6  # Forward-difference step of the keypoint Jacobian (relative).
 _PLANAR = 1.5  # Third singular value below this many noise edges: a planar shape.
@@ -233,18 +235,24 @@ def _solve_shape(
     return np.linalg.solve(h, g[..., None])[..., 0]
 
 
-def _robust_weights(residual: np.ndarray, prior: np.ndarray, floor: float) -> np.ndarray:
-    """Cauchy weights from member residuals, with a robust scale (median) floored."""
+def _robust_scale(residual: np.ndarray, prior: np.ndarray, floor: float) -> float:
+    """The typical member residual (their median), floored by the expected noise."""
     ok = np.isfinite(residual) & (prior > 0)
-    sigma = max(1.4826 * float(np.median(residual[ok])), floor)
+    return max(float(np.median(residual[ok])), floor)
+
+
+def _robust_weights(residual: np.ndarray, prior: np.ndarray, floor: float) -> np.ndarray:
+    """Geman-McClure weights of the members from their residuals.
+
+    Redescending: a member three times as far off as the typical one counts
+    about 4 % as much, so a third of the cluster being another posture does not
+    bend the shape (a Cauchy weight would still give it a fifth of the say).
+    """
+    ok = np.isfinite(residual) & (prior > 0)
+    scale = _WEIGHT_SCALE * _robust_scale(residual, prior, floor)
     out = np.zeros_like(residual)
-    out[ok] = prior[ok] / (1.0 + (residual[ok] / (_CAUCHY_SIGMAS * sigma)) ** 2)
+    out[ok] = prior[ok] / (1.0 + (residual[ok] / scale) ** 2) ** 2
     return out
-
-
-def _robust_scale(residual: np.ndarray, weights: np.ndarray, floor: float) -> float:
-    ok = np.isfinite(residual) & (weights > 0)
-    return max(1.4826 * float(np.median(residual[ok])), floor)
 
 
 def _alternate(
@@ -317,9 +325,11 @@ def _upright_prior(rot: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.
     sin_el = -rot[:, 2, 2]  # Height of the camera seen from the body, as a sine.
     elev = sin_el / _ELEVATION_SIGMA
     d_elev = -np.stack([-rot[:, 2, 1], rot[:, 2, 0], np.zeros(len(rot))], axis=1) / _ELEVATION_SIGMA
-    res = np.stack([roll, elev], axis=1) * active[:, None]
-    jac = np.zeros((len(rot), 2, 6))
-    jac[:, 0, :3], jac[:, 1, :3] = d_roll, d_elev
+    side = -rot[:, 2, 1] / _AZIMUTH_SIGMA  # sin(azimuth) cos(elevation)
+    d_side = np.stack([-rot[:, 2, 2], np.zeros(len(rot)), rot[:, 2, 0]], axis=1) / _AZIMUTH_SIGMA
+    res = np.stack([roll, elev, side], axis=1) * active[:, None]
+    jac = np.zeros((len(rot), 3, 6))
+    jac[:, 0, :3], jac[:, 1, :3], jac[:, 2, :3] = d_roll, d_elev, d_side
     return res, jac * active[:, None, None]
 
 
@@ -429,12 +439,11 @@ class _HumanoidFit:
         az = np.abs(z)
         root = np.sqrt(np.log1p(z**2))
         slope = np.where(az > 1e-6, az / ((1.0 + z**2) * np.maximum(root, 1e-12)), 1.0)
-        jac = np.zeros((len(z) + len(SEGMENTS), self.size))
-        jac[np.arange(len(z)), np.arange(self.s_q.start, self.s_q.stop)] = (
-            _JOINT_PRIOR * slope / _JOINT_SIGMA
-        )
-        ns = len(SEGMENTS)
-        jac[len(z) + np.arange(ns), np.arange(self.s_scale.start, self.s_scale.stop)] = (
+        nj, ns = len(z), len(SEGMENTS)
+        jac = np.zeros((nj + ns, self.size))
+        joints = np.arange(self.s_q.start, self.s_q.stop)
+        jac[np.arange(nj), joints] = _JOINT_PRIOR * slope / _JOINT_SIGMA
+        jac[nj + np.arange(ns), np.arange(self.s_scale.start, self.s_scale.stop)] = (
             _SCALE_PRIOR / _SCALE_SIGMA
         )
         return jac
@@ -651,6 +660,22 @@ def _free_shapes(
     return out
 
 
+def _given_shape(
+    shape: np.ndarray, un: np.ndarray, mask: np.ndarray, prior: np.ndarray, floor: float
+) -> _FreeShape:
+    """A 3D pose given as a start (a single-view lift), with the members' cameras for it."""
+    rot, scale, trans, rms = fit_weak_cameras(shape, un, mask)
+    fix = _fix_swaps(shape, un, mask, rms)
+    un_s, mask_s = un.copy(), mask.copy()
+    if fix.any():
+        un_s[fix] = un[fix][:, MIRROR_PERMUTATION]
+        mask_s[fix] = mask[fix][:, MIRROR_PERMUTATION]
+        rot, scale, trans, rms = fit_weak_cameras(shape, un_s, mask_s)
+    return _FreeShape(
+        shape, (rot, scale, trans), rms, _robust_weights(rms, prior, floor), fix, un_s, mask_s
+    )
+
+
 def procrustes_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Mean distance between two (14, 3) shapes after aligning ``a`` onto ``b``."""
     return float(np.linalg.norm(procrustes_align(a, b) - b, axis=1).mean())
@@ -716,6 +741,7 @@ def lift_views(
     camera: str | None = None,
     focal_length: float | None = None,
     image_size: tuple[int, int] | None = None,
+    initial: npt.ArrayLike | None = None,
 ) -> Pose3D:
     """One 3D skeleton that explains every member photograph, each with its own camera.
 
@@ -737,6 +763,10 @@ def lift_views(
         focal_length: [px], for ``"perspective"``.
         image_size: (width, height) [px]: principal point at the centre and, without
             ``focal_length``, a typical phone lens; implies ``"perspective"``.
+        initial: (14, 3) a 3D pose [m] to start from besides the views' own shapes,
+            e.g. the single-view lift of the approximate pose; default: the
+            single-view lift (:func:`~humanoid_pose.lifting.lift`) of the members'
+            per-keypoint median.
 
     Returns:
         The :class:`Pose3D` in the body frame [m] (method ``"views"``), its camera the
@@ -776,6 +806,12 @@ def lift_views(
 
     with threadpool_limits(limits=1, user_api="blas"):
         free = _free_shapes(un, mask, prior, floor)
+        if initial is None:
+            # The single-view lift of the members' median: where the views cannot
+            # tell depth (a nearly planar body), its priors start nearer the truth.
+            median = np.nanmedian(np.where(mask[..., None], un, np.nan)[usable], axis=0)
+            initial = lift(median, noise=noise, humanoid=h).keypoints
+        free.append(_given_shape(np.asarray(initial, dtype=float), un, mask, prior, floor))
         fitter = _HumanoidFit(h, noise)
         fits = [
             _skeleton_fit(fitter, cand, prior, floor, reflect)
@@ -796,7 +832,7 @@ def lift_views(
     rot0 = chosen.cameras[0]
     r_fit, scale, trans, rms = fit_weak_cameras(kp, un, mask, iterations=10, initial_rotation=rot0)
     sigma = _robust_scale(rms, prior, floor)
-    inlier = usable & np.isfinite(rms) & (rms <= max(_OUTLIER_SIGMAS * sigma, 2.5 * floor))
+    inlier = usable & np.isfinite(rms) & (rms <= _OUTLIER_RATIO * sigma)
     fit_w = np.where(inlier, chosen.weights, 0.0)
     canon, rot_c, origin_c = canonicalize(kp)
     rot = np.einsum("nij,kj->nik", r_fit, rot_c)  # body frame -> camera: R rot_c^T
