@@ -76,6 +76,8 @@ _DAMPING = 1e-6  # Ridge that keeps a keypoint seen from one direction only wher
 _CORPUS_STARTS = 3  # Starts of the 3D fit from the nearest corpus configurations.
 _JOINT_SIGMA = 0.5  # Scale of the Cauchy joint prior [rad].
 _JOINT_PRIOR = 1.0  # Its weight, in units of one keypoint's 2D noise.
+_ANCHOR_SIGMA = np.radians(12.0)  # Scale [rad] of the pull towards the single-view lift...
+_ANCHOR_PRIOR = 2.0  # ...whose cost is bounded by this squared per joint.
 _SCALE_SIGMA = np.log(1.2)  # Segment factors: a prior of about +-20 %...
 _MAX_LOG_SCALE = np.log(1.35)  # ...bounded at +-35 %.
 _SCALE_PRIOR = 2.5  # Weight of that prior.
@@ -83,6 +85,7 @@ _BA_ITERATIONS = 80  # Levenberg-Marquardt iterations of the skeleton's bundle a
 _ROLL_SIGMA = np.sin(np.radians(5.0))  # Photos are level to about 5 deg...
 _ELEVATION_SIGMA = np.sin(np.radians(15.0))  # ...from about the body's height, +-15 deg...
 _AZIMUTH_SIGMA = np.sin(np.radians(45.0))  # ...and more often from the front than the side...
+_JITTER_PER_NOISE = np.radians(6.0) / 0.02  # Members' joints differ by 6 deg at 2 % noise.
 _START_TILT = 6.0  # Elevation [deg] added to the cameras the skeleton's fit starts from.
 _FD_STEP = 1e-6  # Forward-difference step of the keypoint Jacobian (relative).
 _PLANAR = 1.5  # Third singular value below this many noise edges: a planar shape.
@@ -365,6 +368,9 @@ class _HumanoidFit:
         self.lo = np.concatenate([lo, [-np.inf] * 6, [-_MAX_LOG_SCALE] * ns])
         self.hi = np.concatenate([hi, [np.inf] * 6, [_MAX_LOG_SCALE] * ns])
         self.noise = noise
+        # The single-view lift's joints, once known (see lift_views): a bounded pull.
+        self.anchor = self.q0.copy()
+        self.anchored = 0.0
         self.height = float(np.ptp(humanoid.keypoint_positions(neutral)[:, 2]))
 
     def qpos(self, params: np.ndarray) -> np.ndarray:
@@ -387,7 +393,8 @@ class _HumanoidFit:
         z = (params[self.s_q] - self.q0) / _JOINT_SIGMA
         joint = _JOINT_PRIOR * np.sign(z) * np.sqrt(np.log1p(z**2))
         scale = _SCALE_PRIOR * params[self.s_scale] / _SCALE_SIGMA
-        return np.concatenate([joint, scale])
+        anchor = _ANCHOR_PRIOR * np.tanh((params[self.s_q] - self.anchor) / _ANCHOR_SIGMA)
+        return np.concatenate([joint, scale, anchor * self.anchored])
 
     def start(self, joints: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Parameters with these joint angles, the root placed so the torso meets ``points``."""
@@ -440,11 +447,15 @@ class _HumanoidFit:
         root = np.sqrt(np.log1p(z**2))
         slope = np.where(az > 1e-6, az / ((1.0 + z**2) * np.maximum(root, 1e-12)), 1.0)
         nj, ns = len(z), len(SEGMENTS)
-        jac = np.zeros((nj + ns, self.size))
+        jac = np.zeros((2 * nj + ns, self.size))
         joints = np.arange(self.s_q.start, self.s_q.stop)
         jac[np.arange(nj), joints] = _JOINT_PRIOR * slope / _JOINT_SIGMA
         jac[nj + np.arange(ns), np.arange(self.s_scale.start, self.s_scale.stop)] = (
             _SCALE_PRIOR / _SCALE_SIGMA
+        )
+        th = np.tanh((params[self.s_q] - self.anchor) / _ANCHOR_SIGMA)
+        jac[nj + ns + np.arange(nj), joints] = (
+            self.anchored * _ANCHOR_PRIOR * (1.0 - th**2) / _ANCHOR_SIGMA
         )
         return jac
 
@@ -472,73 +483,97 @@ class _HumanoidFit:
         prior: np.ndarray,
         floor: float,
         iterations: int = _BA_ITERATIONS,
-    ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray], np.ndarray, np.ndarray]:
+    ) -> tuple[
+        np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray], np.ndarray, np.ndarray, np.ndarray
+    ]:
         """Joint angles, proportions and every member's camera, by Levenberg-Marquardt.
 
         Bundle adjustment of the skeleton: the residual of member ``i`` is
-        ``s_i R_i[:2] K(params) + t_i - u_i`` over its visible keypoints, in units
-        of the 2D noise, with robust (Cauchy) member weights re-estimated every
-        iteration. The camera blocks (rotation increment, scale, offset: 6 per
-        member) are eliminated by the Schur complement, so a step costs about as
-        much for 150 members as for 5.
+        ``s_i R_i[:2] K(params) + t_i - u_i`` over its visible keypoints. Members are
+        different people holding the posture a little differently, so the residual
+        is not white: it is whitened by its covariance ``sigma^2 I + s^2 J J^T
+        jitter^2``, J the projected keypoints' Jacobian in the joint angles, so that
+        a limb held a few degrees otherwise costs little, and cannot be explained
+        instead by depth and each member picking the side it is seen from (a
+        nearly planar body looks the same from +a and -a). Robust member weights
+        are re-estimated every iteration. The camera blocks (rotation increment,
+        scale, offset: 6 per member) are eliminated by the Schur complement, so a
+        step costs about as much for 150 members as for 5.
 
         Returns:
-            ``(params, cameras, rms, weights)``.
+            ``(params, cameras, rms, weights, logdet)``, ``rms`` the members' whitened
+            residuals expressed as 2D RMS distances [member extents], ``logdet`` (N,)
+            the log determinant of each member's residual covariance over the
+            white noise's.
         """
         rot, scale, trans = (np.array(c, dtype=float) for c in cams)
-        u = np.where(mask[..., None], un, 0.0)
-        m = mask.astype(float)
+        n = len(un)
+        u = np.where(mask[..., None], un, 0.0).reshape(n, -1)
+        m = np.repeat(mask, 2, axis=1).astype(float)  # (N, 28)
+        counts = np.maximum(m.sum(axis=1), 1.0)
         sigma = floor
+        jitter = _JITTER_PER_NOISE * self.noise
+        active = np.sqrt(prior)
         lam = 1e-3
 
-        def residuals(kp, rot, scale, trans, w):
+        def residuals(kp, rot, scale, trans):
             proj = np.einsum("nij,kj->nki", rot[:, :2], kp)
-            r = (scale[:, None, None] * proj + trans[:, None] - u) * m[..., None]
-            return r, proj
+            r = (scale[:, None, None] * proj + trans[:, None]).reshape(n, -1) - u
+            return r * m, proj
 
-        def member_rms(r):
-            return np.sqrt(np.einsum("nki,nki->n", r, r) / np.maximum(m.sum(axis=1), 1.0))
+        def whitening(dk, rot, scale):
+            jq = scale[:, None, None, None] * np.einsum(
+                "nij,kjq->nkiq", rot[:, :2], dk[:, :, self.s_q]
+            )
+            jq = jq.reshape(n, 2 * NUM_KEYPOINTS, -1) * m[..., None]
+            cov = jitter**2 * np.einsum("naq,nbq->nab", jq, jq) + sigma**2 * np.eye(len(m[0]))
+            return np.linalg.inv(np.linalg.cholesky(cov))  # (N, 28, 28): W r is white
 
-        kp = self.keypoints(params)
-        r, proj = residuals(kp, rot, scale, trans, None)
-        weights = _robust_weights(member_rms(r), prior, floor)
+        def chi2(white, r):
+            return np.einsum("nab,nb->na", white, r) ** 2
 
-        active = np.sqrt(prior)
-
-        def total(r, params, w, rot):
-            data = np.einsum("n,nki,nki->", w, r, r) / sigma**2
+        def total(r, params, w, rot, white):
+            data = float(np.sum(w * chi2(white, r).sum(axis=1)))
             upright = _upright_prior(rot, active)[0]
-            return float(data + np.sum(self.priors(params) ** 2) + np.sum(upright**2))
+            return data + float(np.sum(self.priors(params) ** 2) + np.sum(upright**2))
 
-        cost = total(r, params, weights, rot)
+        def as_rms(r, white):
+            return sigma * np.sqrt(chi2(white, r).sum(axis=1) / counts)
+
+        kp, dk = self.keypoint_jacobian(params)
+        white = whitening(dk, rot, scale)
+        r, proj = residuals(kp, rot, scale, trans)
+        weights = _robust_weights(as_rms(r, white), prior, floor)
         for _ in range(iterations):
             kp, dk = self.keypoint_jacobian(params)
-            r, proj = residuals(kp, rot, scale, trans, weights)
-            sw = np.sqrt(weights)[:, None, None] * m[..., None] / sigma  # (N, 14, 1)
-            rw = r * sw
+            white = whitening(dk, rot, scale)
+            r, proj = residuals(kp, rot, scale, trans)
+            cost = total(r, params, weights, rot, white)
+            sw = np.sqrt(weights)[:, None, None] * white  # (N, 28, 28)
+            rw = np.einsum("nab,nb->na", sw, r)
             # d r / d params: s R2 dK.
             j_p = scale[:, None, None, None] * np.einsum("nij,kjp->nkip", rot[:, :2], dk)
-            j_p = j_p * sw[..., None]
+            j_p = np.einsum("nab,nbp->nap", sw, j_p.reshape(n, -1, self.size) * m[..., None])
             # d r / d (rotation increment w, scale, offset): R exp([w]x) X ~ R (X + w x X).
             skew = np.zeros((NUM_KEYPOINTS, 3, 3))
             skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -kp[:, 2], kp[:, 1], -kp[:, 0]
             skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = kp[:, 2], -kp[:, 1], kp[:, 0]
             j_w = -scale[:, None, None, None] * np.einsum("nij,kjl->nkil", rot[:, :2], skew)
             j_c = np.concatenate(
-                [j_w, proj[..., None], np.broadcast_to(np.eye(2), r.shape + (2,))], axis=3
+                [j_w, proj[..., None], np.broadcast_to(np.eye(2), proj.shape + (2,))], axis=3
             )
-            j_c = j_c * sw[..., None]  # (N, 14, 2, 6)
+            j_c = np.einsum("nab,nbc->nac", sw, j_c.reshape(n, -1, 6) * m[..., None])
             e_up, j_up = _upright_prior(rot, active)
-            cc = np.einsum("nkia,nkib->nab", j_c, j_c) + np.einsum("nea,neb->nab", j_up, j_up)
-            cp = np.einsum("nkia,nkip->nap", j_c, j_p)
-            gc = np.einsum("nkia,nki->na", j_c, rw) + np.einsum("nea,ne->na", j_up, e_up)
+            cc = np.einsum("nka,nkb->nab", j_c, j_c) + np.einsum("nea,neb->nab", j_up, j_up)
+            cp = np.einsum("nka,nkp->nap", j_c, j_p)
+            gc = np.einsum("nka,nk->na", j_c, rw) + np.einsum("nea,ne->na", j_up, e_up)
             jpr = self.prior_jacobian(params)
             pr = self.priors(params)
-            hpp = np.einsum("nkip,nkiq->pq", j_p, j_p) + jpr.T @ jpr
+            hpp = np.einsum("nkp,nkq->pq", j_p, j_p) + jpr.T @ jpr
             hpp[self.s_pos, self.s_pos] += np.eye(3)  # Gauge: zero gradient, so no step.
             # The body's heading is another (the cameras turn with it): keep it put.
             hpp[self.s_rot, self.s_rot] += 1e-6 * np.trace(hpp) / self.size * np.eye(3)
-            gp = np.einsum("nkip,nki->p", j_p, rw) + jpr.T @ pr
+            gp = np.einsum("nkp,nk->p", j_p, rw) + jpr.T @ pr
             improved = False
             for _ in range(8):
                 diag = np.einsum("nii->ni", cc)[:, :, None] * np.eye(6)
@@ -564,22 +599,24 @@ class _HumanoidFit:
                 new_rot = np.einsum("nij,njk->nik", rot, _rotations(d_c[:, :3]))
                 new_scale = np.maximum(scale + d_c[:, 3], 1e-6)
                 new_trans = trans + d_c[:, 4:]
-                new_kp = self.keypoints(new_params)
-                new_r, _ = residuals(new_kp, new_rot, new_scale, new_trans, weights)
-                new_cost = total(new_r, new_params, weights, new_rot)
+                new_r, _ = residuals(self.keypoints(new_params), new_rot, new_scale, new_trans)
+                new_cost = total(new_r, new_params, weights, new_rot, white)
                 if new_cost < cost:
                     params, rot, scale, trans = new_params, new_rot, new_scale, new_trans
                     lam = max(lam / 3.0, 1e-7)
                     improved = cost - new_cost > 1e-6 * cost
                     break
                 lam *= 8.0
-            kp = self.keypoints(params)
-            r, _ = residuals(kp, rot, scale, trans, weights)
-            weights = _robust_weights(member_rms(r), prior, floor)
-            cost = total(r, params, weights, rot)
+            r, _ = residuals(self.keypoints(params), rot, scale, trans)
+            weights = _robust_weights(as_rms(r, white), prior, floor)
             if not improved:
                 break
-        return params, (rot, scale, trans), member_rms(r), weights
+        # The covariance's size (log det over the white noise's), for comparing fits:
+        # without it a pose could look better by making its own residuals cheap.
+        _, dk = self.keypoint_jacobian(params)
+        logdet = -2.0 * np.log(np.abs(np.einsum("nii->ni", whitening(dk, rot, scale)))).sum(axis=1)
+        logdet -= 2.0 * len(m[0]) * np.log(sigma)
+        return params, (rot, scale, trans), as_rms(r, whitening(dk, rot, scale)), weights, logdet
 
 
 def _corpus_joints(humanoid: Humanoid, points: np.ndarray, count: int) -> list[np.ndarray]:
@@ -715,11 +752,12 @@ def _skeleton_fit(
     cos, sin = np.cos(tilt), np.sin(tilt)
     tilt_x = np.array([[1.0, 0.0, 0.0], [0.0, cos, -sin], [0.0, sin, cos]])
     rot = np.einsum("ij,njk->nik", tilt_x, rot)
-    params, cams, rms, weights = fitter.bundle_adjust(
+    params, cams, rms, weights, logdet = fitter.bundle_adjust(
         params, (rot, scale, trans), free.un, free.mask, prior, floor
     )
     fixed = float(np.sum(fitter.priors(params) ** 2))
     fixed += float(np.sum(_upright_prior(cams[0], np.sqrt(prior))[0] ** 2))
+    fixed += float(np.sum(prior * logdet))
     return _SkeletonFit(np.inf, params, cams, weights, free, reflect, rms, fixed)
 
 
@@ -811,8 +849,17 @@ def lift_views(
             # tell depth (a nearly planar body), its priors start nearer the truth.
             median = np.nanmedian(np.where(mask[..., None], un, np.nan)[usable], axis=0)
             initial = lift(median, noise=noise, humanoid=h).keypoints
-        free.append(_given_shape(np.asarray(initial, dtype=float), un, mask, prior, floor))
+        initial = canonicalize(np.asarray(initial, dtype=float))[0]
+        free.append(_given_shape(initial, un, mask, prior, floor))
         fitter = _HumanoidFit(h, noise)
+        # Depth the views cannot tell (a nearly planar body, whose members each
+        # pick the side they are seen from to explain their own small differences)
+        # stays where the single-view lift's priors put it; depth the views do show
+        # outweighs the bounded pull.
+        anchor = fitter.start(fitter.q0, initial)
+        anchor = fitter.fit_3d(initial * (fitter.height / np.ptp(initial[:, 2])), anchor)[0]
+        fitter.anchor = anchor[fitter.s_q].copy()
+        fitter.anchored = 1.0
         fits = [
             _skeleton_fit(fitter, cand, prior, floor, reflect)
             for cand in free
