@@ -5,7 +5,9 @@ as the paper's 700-900), prints the clustering levels needed and the average
 silhouette of the selected and discarded clusters per level (Figure 10) beside
 the paper's outcome (warrior 5 levels, tree 9, standing 9, sitting fails), with
 both readings of equation 3's distance: squared Euclidean (what learn_pose uses)
-and plain Euclidean. Saves a run folder with a video for each learned pose under
+and plain Euclidean; and the learned 3D pose's PA-MPJPE against the catalog
+posture the library drew from, lifted from all the cluster's views and from the
+approximate pose, beside the flat guess. Saves a run folder with a video for each learned pose under
 ``examples/out/paper/<query>/``.
 
     python examples/paper_experiments.py [--images 800] [--no-video]
@@ -41,6 +43,29 @@ def _levels(result) -> str:
     return "\n".join(rows) if rows else "    (no split)"
 
 
+def _errors(result) -> str:
+    """PA-MPJPE [mm] of the lifts against the catalog posture the library drew from."""
+    from humanoid_pose.catalog import get_posture, posture_keypoints
+    from humanoid_pose.lifting import flat_lift, mirror_3d, pa_mpjpe
+
+    gt = posture_keypoints(get_posture(result.query))
+
+    def err(pose) -> float:  # Either mirror image: the library shows both.
+        return 1000.0 * min(pa_mpjpe(pose, gt), pa_mpjpe(pose, mirror_3d(gt)))
+
+    views = result.pose_3d if result.pose_3d.method == "views" else None
+    parts = []
+    if views is not None:
+        m = views.members
+        parts.append(
+            f"all views {err(views.keypoints):.0f} mm ({int(m.inlier.sum())} of {len(m)} "
+            "members inliers)"
+        )
+    parts.append(f"approximate pose {err(result.pose_3d_approximate.keypoints):.0f} mm")
+    parts.append(f"flat guess {err(flat_lift(result.pose_2d.keypoints)):.0f} mm")
+    return "PA-MPJPE against the catalog posture: " + ", ".join(parts)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--images", type=int, default=800)
@@ -63,6 +88,8 @@ def main() -> None:
             f"{euclid.n_levels} levels; kept silhouettes "
             f"{np.round(euclid.kept_silhouettes, 3).tolist()}"
         )
+        if result.pose_3d is not None:
+            print(f"  3D pose: {_errors(result)}")
         b = result.balance
         if b is not None:
             verdict = "upright" if b.upright else f"FELL at {b.fell_at:.2f} s ({b.fell_phase})"

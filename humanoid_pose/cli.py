@@ -63,6 +63,12 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--model", default=None, help="MJCF humanoid (models/humanoid.xml)")
     learn.add_argument("--workers", type=int, default=None, help="estimator processes")
     learn.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    learn.add_argument(
+        "--lift",
+        choices=("views", "approximate"),
+        default="views",
+        help="3D from every photo of the cluster (views; default) or from the approximate pose",
+    )
     learn.add_argument("--cache-dir", type=Path, default=None, help="pose database and downloads")
     learn.add_argument("--no-video", action="store_true", help="skip the MP4")
     learn.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -106,6 +112,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         cache_dir=args.cache_dir,
         workers=args.workers,
         progress=not args.no_progress,
+        lift_method=args.lift,
     )
     paths = result.save(args.out, video=not args.no_video)
     print(result.summary_table(paths))

@@ -28,7 +28,7 @@ import numpy as np
 
 from humanoid_pose import __version__
 from humanoid_pose._json import jsonable, write_json_atomic
-from humanoid_pose.errors import HumanoidPoseError
+from humanoid_pose.errors import HumanoidPoseError, InvalidKeypointsError, UnknownNameError
 
 __all__ = [
     "SCHEMA",
@@ -43,7 +43,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 SCHEMA = "humanoid-pose/learned-pose"
-SCHEMA_VERSION = 2  # 2: the balance check is the whole motion from standing, with phases.
+SCHEMA_VERSION = 3  # 3: the 3D pose lifted from all member views, beside the approximate pose's.
 
 _REPORT_THUMBS = 16  # Images per contact sheet (final cluster, discarded).
 # The balance trajectory's arrays kept in pose.npz (as balance_<name>): the video and
@@ -57,6 +57,7 @@ _TRAJECTORY_ARRAYS = (
     "phase",
     "reference_height",
 )
+_MEMBER_ARRAYS = ("azimuth", "elevation", "residual_normalized", "inlier", "swapped", "weight")
 _MIN_KEYPOINT_CONFIDENCE = 0.1  # BlazePose visibility below which a keypoint is missing.
 # Silhouette distance of learn_pose: squared Euclidean reproduces the paper's
 # convergence at 0.8 (see humanoid_pose.clustering's module docstring).
@@ -67,6 +68,8 @@ _SILHOUETTE_METRIC = "sqeuclidean"
 # PA-MPJPE warrior 84 -> 33 mm, standing 96 -> 24 mm, tree 159 -> 135 mm (measured
 # with the Gaussian joint prior that preceded the Cauchy one).
 _LIFT_NOISE = 0.02
+LIFT_METHODS: tuple[str, ...] = ("views", "approximate", "default", "kinematic", "pmp", "blazepose")
+"""What ``learn_pose(lift_method=...)`` accepts: the views' lift, or a single-view one."""
 
 
 class NoPoseFoundError(HumanoidPoseError):
@@ -98,7 +101,10 @@ class LearnedPose:
         qpos: The humanoid's configuration (nq,) holding the pose.
         pose_2d: The approximate pose of the final cluster (normalized box units).
         level_poses: The approximate pose at every clustering level, (L, 14, 2).
-        pose_3d: The lifted 3D skeleton.
+        pose_3d: The 3D skeleton the humanoid was driven into: lifted from all the
+            final cluster's views (``method == "views"``) or from the approximate pose.
+        pose_3d_approximate: The single-view lift of the approximate pose (the
+            paper's route), computed beside the views' lift for the report.
         ik: The IK result.
         clustering: The clustering result, every level included.
         balance: The physics report (``balance.upright`` is the verdict).
@@ -121,6 +127,7 @@ class LearnedPose:
     pose_2d: Any = None
     level_poses: np.ndarray | None = None
     pose_3d: Any = None
+    pose_3d_approximate: Any = None
     ik: Any = None
     clustering: Any = None
     balance: Any = None
@@ -160,6 +167,8 @@ class LearnedPose:
             keypoints["median_2d"] = _tolist(self.pose_2d.median_keypoints)
         if self.pose_3d is not None:
             keypoints["lifted_3d"] = _tolist(self.pose_3d.keypoints)
+        if self.pose_3d_approximate is not None:
+            keypoints["lifted_3d_approximate"] = _tolist(self.pose_3d_approximate.keypoints)
         if "humanoid_keypoints_3d" in self.arrays:
             keypoints["humanoid_3d"] = _tolist(self.arrays["humanoid_keypoints_3d"])
         balance = self.balance.to_dict() if self.balance is not None else None
@@ -179,13 +188,7 @@ class LearnedPose:
             "qpos": _tolist(self.qpos),
             "keypoint_names": list(_keypoint_names()),
             "keypoints": keypoints,
-            "lifting": None
-            if self.pose_3d is None
-            else {
-                "method": self.pose_3d.method,
-                "reprojection_error": jsonable(self.pose_3d.reprojection_error),
-                "candidates": len(self.pose_3d.candidates),
-            },
+            "lifting": self._lifting_dict(),
             "ik": None
             if self.ik is None
             else {
@@ -200,6 +203,37 @@ class LearnedPose:
             "counts": self.counts,
             "timings": {k: round(v, 4) for k, v in self.timings.items()},
             "provenance": self.images,
+        }
+
+    def _lifting_dict(self) -> dict[str, Any] | None:
+        """pose.json's ``lifting``: which lift drove the humanoid, and both lifts."""
+        if self.pose_3d is None:
+            return None
+
+        def describe(pose: Any) -> dict[str, Any]:
+            out = {
+                "method": pose.method,
+                "reprojection_error": jsonable(pose.reprojection_error),
+                "reprojection_error_normalized": jsonable(
+                    getattr(pose, "reprojection_error_normalized", None)
+                ),
+                "candidates": len(getattr(pose, "candidates", ()) or ()),
+            }
+            members = getattr(pose, "members", None)
+            if members is not None:
+                out["members"] = {
+                    "count": len(members.inlier),
+                    "inliers": int(np.sum(members.inlier)),
+                    "swapped_labels": int(np.sum(members.swapped)),
+                }
+            return out
+
+        approx = self.pose_3d_approximate
+        return {
+            "used": "views" if self.pose_3d.method == "views" else "approximate",
+            **describe(self.pose_3d),
+            "views": describe(self.pose_3d) if self.pose_3d.method == "views" else None,
+            "approximate": describe(approx) if approx is not None else None,
         }
 
     def save(self, out_dir: str | Path, *, video: bool = True) -> dict[str, Path]:
@@ -240,6 +274,12 @@ class LearnedPose:
             arrays["level_poses_2d"] = np.asarray(self.level_poses)
         if self.pose_3d is not None:
             arrays["pose_3d"] = np.asarray(self.pose_3d.keypoints)
+        if self.pose_3d_approximate is not None:
+            arrays["pose_3d_approximate"] = np.asarray(self.pose_3d_approximate.keypoints)
+        members = getattr(self.pose_3d, "members", None)
+        if members is not None:  # One entry per member of the final cluster.
+            for name in _MEMBER_ARRAYS:
+                arrays[f"views_{name}"] = np.asarray(getattr(members, name))
         if self.clustering is not None:
             arrays["final_cluster"] = np.asarray(self.clustering.indices, dtype=np.int64)
             for lv in self.clustering.levels:
@@ -309,7 +349,7 @@ class LearnedPose:
 
     def write_report(self, out_dir: str | Path) -> Path:
         """Write ``report.html`` and its figures into ``out_dir``; returns the HTML path."""
-        from humanoid_pose import report
+        from humanoid_pose import lifting, report
 
         out = Path(out_dir)
         fig_dir = out / "figures"
@@ -362,13 +402,48 @@ class LearnedPose:
                     )
                 )
         if self.pose_3d is not None:
+            approx = self.pose_3d_approximate
+            views = self.pose_3d.method == "views"
+            compare = None
+            if views and approx is not None:
+                compare = lifting.procrustes_align(approx.keypoints, self.pose_3d.keypoints)
+            caption = (
+                "Lifted from every photo of the final cluster, each with its own camera "
+                "(solid), beside the single-view lift of the approximate pose (dashed, "
+                "aligned by a similarity)."
+                if compare is not None
+                else f"Lifted from the approximate pose with method {self.pose_3d.method!r}."
+            )
             figures.append(
                 report.Figure(
                     "3D skeleton (Fig. 9)",
-                    report.plot_views_3d(self.pose_3d.keypoints, fig_dir / "skeleton_3d.png"),
-                    f"Lifted with method {self.pose_3d.method!r}.",
+                    report.plot_views_3d(
+                        self.pose_3d.keypoints,
+                        fig_dir / "skeleton_3d.png",
+                        compare=compare,
+                        labels=("all views", "approximate pose"),
+                    ),
+                    caption,
                 )
             )
+            members = getattr(self.pose_3d, "members", None)
+            if views and members is not None:
+                n_in = int(np.sum(members.inlier))
+                figures.append(
+                    report.Figure(
+                        "Where each photo of the cluster was taken from",
+                        report.plot_member_views(
+                            members.azimuth,
+                            members.elevation,
+                            members.inlier,
+                            fig_dir / "member_views.png",
+                            swapped=members.swapped,
+                        ),
+                        f"Camera of each member as the 3D pose explains it: {n_in} of "
+                        f"{len(members.inlier)} inliers, {int(np.sum(members.swapped))} "
+                        "with left/right labels swapped back.",
+                    )
+                )
         if (out / "still.png").exists():
             figures.append(report.Figure("The humanoid holding the pose", out / "still.png"))
         if "balance_time" in a:
@@ -406,6 +481,7 @@ class LearnedPose:
             "reason": self.reason,
             **{f"images {k}": v for k, v in self.counts.items()},
             "levels": 0 if self.clustering is None else len(self.clustering.levels),
+            "lifted": "no 3D pose" if self.pose_3d is None else self._lifted_row(),
             "balance": verdict,
         }
         summary.update({f"time {k} [s]": f"{v:.2f}" for k, v in self.timings.items()})
@@ -417,6 +493,17 @@ class LearnedPose:
         )
         return report.write_report(content, out / "report.html")
 
+    def _lifted_row(self) -> str:
+        """How the 3D pose was lifted, in words (summary table and report)."""
+        members = getattr(self.pose_3d, "members", None)
+        if self.pose_3d.method == "views" and members is not None:
+            n = len(members.inlier)
+            return (
+                f"from {n} views ({int(np.sum(members.inlier))} inliers, "
+                f"{int(np.sum(members.swapped))} labels swapped back)"
+            )
+        return f"from the approximate pose ({self.pose_3d.method})"
+
     def summary_table(self, paths: Mapping[str, Path] | None = None) -> str:
         """A plain-text summary: counts, levels, silhouette, balance verdict, outputs."""
         rows = [("query", self.query), ("source", self.source)]
@@ -426,6 +513,8 @@ class LearnedPose:
             rows.append(("clustering levels", str(len(self.clustering.levels))))
             rows.append(("final silhouette", f"{last.kept_silhouette:.3f}"))
         rows.append(("converged", f"{self.converged} ({self.reason})"))
+        if self.pose_3d is not None:
+            rows.append(("lifted", self._lifted_row()))
         if self.balance is not None:
             b = self.balance
             fell = f"FELL at {b.fell_at:.2f} s ({b.fell_phase})" if b.fell_at is not None else ""
@@ -501,12 +590,24 @@ def _from_document(doc: Mapping[str, Any], arrays: dict[str, np.ndarray]) -> Lea
             keypoints=np.asarray(kp["approximate_2d"]),
             median_keypoints=np.asarray(kp.get("median_2d", kp["approximate_2d"])),
         )
-    pose_3d = None
-    if "lifted_3d" in kp and doc.get("lifting"):
+    pose_3d = pose_3d_approximate = None
+    lifting_doc = doc.get("lifting") or {}
+    if "lifted_3d" in kp and lifting_doc:
+        members = None
+        if all(f"views_{n}" in arrays for n in _MEMBER_ARRAYS):
+            members = _Record(**{n: arrays[f"views_{n}"] for n in _MEMBER_ARRAYS})
         pose_3d = _Record(
             keypoints=np.asarray(kp["lifted_3d"]),
-            method=doc["lifting"]["method"],
-            reprojection_error=doc["lifting"]["reprojection_error"],
+            method=lifting_doc["method"],
+            reprojection_error=lifting_doc["reprojection_error"],
+            candidates=(),
+            members=members,
+        )
+    if "lifted_3d_approximate" in kp and lifting_doc.get("approximate"):
+        pose_3d_approximate = _Record(
+            keypoints=np.asarray(kp["lifted_3d_approximate"]),
+            method=lifting_doc["approximate"]["method"],
+            reprojection_error=lifting_doc["approximate"]["reprojection_error"],
             candidates=(),
         )
     ik = None
@@ -547,6 +648,7 @@ def _from_document(doc: Mapping[str, Any], arrays: dict[str, np.ndarray]) -> Lea
         pose_2d=pose_2d,
         level_poses=arrays.get("level_poses_2d"),
         pose_3d=pose_3d,
+        pose_3d_approximate=pose_3d_approximate,
         ik=ik,
         clustering=clustering,
         balance=balance,
@@ -566,7 +668,7 @@ def _from_document(doc: Mapping[str, Any], arrays: dict[str, np.ndarray]) -> Lea
                 "features",
                 "humanoid_keypoints_3d",
             )
-            or k.startswith("balance_")
+            or k.startswith(("balance_", "views_"))
         },
     )
 
@@ -630,7 +732,7 @@ def learn_pose(
     progress: bool = True,
     *,
     sigma: float | None = None,
-    lift_method: str = "default",
+    lift_method: str = "views",
     balance_duration: float = 5.0,
     silhouette_metric: str = _SILHOUETTE_METRIC,
     mirror_invariant: bool = True,
@@ -659,9 +761,15 @@ def learn_pose(
         progress: Show progress bars.
         sigma: Plausibility threshold in normalized box units (default
             :data:`~humanoid_pose.skeleton.DEFAULT_SIGMA`).
-        lift_method: Lifting method (see :func:`humanoid_pose.lifting.lift`).
-        lift_noise: Expected 2D error of the approximate pose as a fraction of the
-            body height, passed to :func:`~humanoid_pose.lifting.lift` as ``noise``.
+        lift_method: ``"views"`` (default): one 3D pose fitted to every member of
+            the final cluster, each with its own camera
+            (:func:`humanoid_pose.lifting.lift_views`); ``"approximate"``: the
+            paper's single-view lift of the approximate pose; or a single-view
+            method of :func:`humanoid_pose.lifting.lift` (``"kinematic"``,
+            ``"pmp"``, ``"blazepose"``) for that lift. The approximate pose's lift is
+            computed either way, for the report.
+        lift_noise: Expected 2D error of the approximate pose (and of each member)
+            as a fraction of the body height, passed to the lifts as ``noise``.
         balance_duration: How long the physics check holds the pose after moving
             into it from standing [s].
         silhouette_metric: ``"sqeuclidean"`` (default) or ``"euclidean"`` (equation 3
@@ -691,6 +799,8 @@ def learn_pose(
         raise ValueError(f"query must be a non-empty string. Got {query!r}.")
     if n_images < 1:
         raise ValueError(f"n_images must be at least 1. Got {n_images}.")
+    if lift_method not in LIFT_METHODS:
+        raise UnknownNameError("lifting method", lift_method, LIFT_METHODS)
     sigma = DEFAULT_SIGMA if sigma is None else sigma
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     cache.mkdir(parents=True, exist_ok=True)
@@ -800,13 +910,28 @@ def learn_pose(
     with _timed(timings, "lifting"):
         world = detections.world_keypoints[plausible][clustering.indices]
         world = world if np.isfinite(world).all(axis=(1, 2)).any() else None
-        pose_3d = lifting.lift(
+        single = "default" if lift_method in ("views", "approximate") else lift_method
+        approximate_3d = lifting.lift(
             pose_2d.keypoints,
-            method=lift_method,
+            method=single,
             world_keypoints=world,
             humanoid=humanoid,
             noise=lift_noise,
         )
+        pose_3d = approximate_3d
+        if lift_method == "views":
+            try:
+                pose_3d = lifting.lift_views(
+                    normalized[clustering.indices],
+                    noise=lift_noise,
+                    humanoid=humanoid,
+                    initial=approximate_3d.keypoints,
+                )
+            except InvalidKeypointsError as err:  # Fewer than 2 usable members.
+                logger.warning(
+                    "lifting from the views failed (%s); using the approximate pose", err
+                )
+    result.pose_3d_approximate = approximate_3d
     with _timed(timings, "ik"):
         ik = retarget.solve_ik(pose_3d.keypoints, humanoid)
     with _timed(timings, "physics"):

@@ -21,6 +21,7 @@ from humanoid_pose.skeleton import KEYPOINT_INDEX, PARTS, as_keypoints
 
 __all__ = [
     "BONES",
+    "plot_member_views",
     "Figure",
     "ReportContent",
     "draw_skeleton",
@@ -277,12 +278,21 @@ def contact_sheet(
     return save_image(sheet, path)
 
 
-def plot_views_3d(keypoints_3d: npt.ArrayLike, path: str | Path) -> Path:
+def plot_views_3d(
+    keypoints_3d: npt.ArrayLike,
+    path: str | Path,
+    *,
+    compare: npt.ArrayLike | None = None,
+    labels: tuple[str, str] = ("lifted", "compared"),
+) -> Path:
     """The 3D skeleton from the front, the side and above (Fig. 9).
 
     Args:
         keypoints_3d: (14, 3) in [m], body frame (x forward, y left, z up).
         path: PNG file to write.
+        compare: Optional second (14, 3) skeleton in the same frame, drawn thin and
+            dashed (grey) behind the first.
+        labels: Legend names of the two skeletons.
 
     Returns:
         The path written.
@@ -290,27 +300,111 @@ def plot_views_3d(keypoints_3d: npt.ArrayLike, path: str | Path) -> Path:
     plt = _pyplot()
     kp, _ = as_keypoints(keypoints_3d, dim=3)
     kp = kp[0]
+    other = None
+    if compare is not None:
+        other, _ = as_keypoints(compare, dim=3)
+        other = other[0]
     views = (
         ("front (looking along -x)", lambda p: (p[..., 1], p[..., 2])),
         ("side (looking along +y)", lambda p: (p[..., 0], p[..., 2])),
         ("top (looking down)", lambda p: (-p[..., 1], p[..., 0])),
     )
     fig, axes = plt.subplots(1, 3, figsize=(9, 3.6))
+    both = kp if other is None else np.concatenate([kp, other])
     for ax, (title, proj) in zip(axes, views):
+        if other is not None:
+            uo, vo = proj(other)
+            flat_o = np.stack([uo, vo], axis=-1)
+            for i, (a, b) in enumerate(BONES):
+                pa, pb = _point(flat_o, a), _point(flat_o, b)
+                ax.plot(
+                    [pa[0], pb[0]],
+                    [pa[1], pb[1]],
+                    color="0.55",
+                    lw=1.2,
+                    ls="--",
+                    label=labels[1] if i == 0 else None,
+                )
         u, v = proj(kp)
         flat = np.stack([u, v], axis=-1)
-        for a, b in BONES:
+        for i, (a, b) in enumerate(BONES):
             pa, pb = _point(flat, a), _point(flat, b)
-            ax.plot([pa[0], pb[0]], [pa[1], pb[1]], color=_bone_colour(a, b), lw=2)
+            ax.plot(
+                [pa[0], pb[0]],
+                [pa[1], pb[1]],
+                color=_bone_colour(a, b),
+                lw=2,
+                label=labels[0] if i == 0 and other is not None else None,
+            )
         ax.scatter(u, v, s=8, c="k", zorder=3)
         # One scale for all three views, so lengths compare across panels.
-        half = 0.55 * max(np.ptp(kp, axis=0).max(), 1e-6)
-        uc, vc = 0.5 * (u.min() + u.max()), 0.5 * (v.min() + v.max())
+        ub, vb = proj(both)
+        half = 0.55 * max(np.ptp(both, axis=0).max(), 1e-6)
+        uc, vc = 0.5 * (ub.min() + ub.max()), 0.5 * (vb.min() + vb.max())
         ax.set_xlim(uc - half, uc + half)
         ax.set_ylim(vc - half, vc + half)
         ax.set_aspect("equal")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("[m]")
+    if other is not None:
+        axes[0].legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_member_views(
+    azimuth_deg: npt.ArrayLike,
+    elevation_deg: npt.ArrayLike,
+    inlier: npt.ArrayLike,
+    path: str | Path,
+    *,
+    swapped: npt.ArrayLike | None = None,
+) -> Path:
+    """Where each photo of the cluster was taken from, seen from above the body.
+
+    Angle: the camera's azimuth around the body (0 in front, at the top; +90 on the
+    body's left); radius: 90 deg minus the elevation, so photos from above sit
+    nearer the centre. Inliers are dots, outliers crosses, swapped-label members
+    ringed.
+
+    Args:
+        azimuth_deg: (N,) [deg]; NaN for members that were not usable.
+        elevation_deg: (N,) [deg].
+        inlier: (N,) bool.
+        path: PNG file to write.
+        swapped: (N,) bool, optional.
+
+    Returns:
+        The path written.
+    """
+    plt = _pyplot()
+    az = np.radians(np.asarray(azimuth_deg, dtype=float))
+    radius = 90.0 - np.asarray(elevation_deg, dtype=float)
+    keep = np.asarray(inlier, dtype=bool)
+    ok = np.isfinite(az) & np.isfinite(radius)
+    fig = plt.figure(figsize=(4.2, 4.2))
+    ax = fig.add_subplot(projection="polar")
+    ax.set_theta_zero_location("N")  # The body's front at the top.
+    ax.set_theta_direction(1)  # Counter-clockwise: +90 deg (the body's left) to the left.
+    ax.scatter(az[ok & keep], radius[ok & keep], s=14, c="tab:blue", label="inlier")
+    ax.scatter(az[ok & ~keep], radius[ok & ~keep], s=22, c="tab:red", marker="x", label="outlier")
+    if swapped is not None:
+        sw = np.asarray(swapped, dtype=bool) & ok
+        ax.scatter(
+            az[sw],
+            radius[sw],
+            s=60,
+            facecolors="none",
+            edgecolors="tab:orange",
+            label="labels swapped back",
+        )
+    ax.set_rlim(0, 120)
+    ax.set_rticks([30, 60, 90])
+    ax.set_yticklabels(["60", "30", "0"], fontsize=7)
+    ax.set_title(
+        "Where the photos were taken from\n(front at the top; radius: elevation)", fontsize=9
+    )
+    ax.legend(fontsize=7, loc="lower right", bbox_to_anchor=(1.15, -0.1))
     fig.tight_layout()
     return _save(fig, path)
 

@@ -181,3 +181,19 @@ def test_bad_arguments(exact_tree):
         lift_views(u, noise=float("nan"))
     with pytest.raises(ValueError, match="perspective"):
         lift_views(u, camera="perspective")
+
+
+def test_pixel_members_give_the_same_pose_and_pinhole_cameras(exact_tree):
+    u, _, _, res = exact_tree
+    # The members as 800 px tall people at different places of 1920 x 1080 photos.
+    offsets = np.random.default_rng(7).uniform(200.0, 900.0, (len(u), 1, 2))
+    px = u * 800.0 + offsets
+    got = lift_views(px, noise=0.0, image_size=(1920, 1080))
+    assert np.abs(got.keypoints - res.keypoints).max() < 1e-3  # Each member is normalized.
+    cams = got.members.cameras
+    assert all(c.model == "perspective" and c.focal_length == 0.8 * 1920 for c in cams)
+    # Pinhole cameras fitted to views made without perspective: an 800 px tall body
+    # about 3.5 m from a 1536 px lens is off by up to 17 px (measured); < 3 %.
+    for i, cam in enumerate(cams):
+        assert np.abs(cam.project(got.keypoints) - px[i]).max() < 25.0
+    assert got.reprojection_error < 1.0  # [px]: the shape's fit, in the input's units.

@@ -21,6 +21,7 @@ import pytest
 
 from humanoid_pose import render
 from humanoid_pose.catalog import CATALOG, get_posture, posture_keypoints
+from humanoid_pose.errors import UnknownNameError
 from humanoid_pose.lifting import mirror_3d, pa_mpjpe
 from humanoid_pose.model import load_humanoid
 from humanoid_pose.pipeline import LearnedPose, NoPoseFoundError, learn_pose
@@ -30,14 +31,13 @@ pytestmark = pytest.mark.slow
 N_IMAGES = 120
 # PA-MPJPE of the learned 3D pose against the catalog posture the library drew
 # the strong images from (either mirror image), and what else the run must show.
-# Measured with 120 images: warrior 43 mm (the next posture, t-pose, 116 mm);
-# tree pose 129 mm, no nearer than "arms raised" (96 mm): the approximate pose
-# blends views from -45 to +45 deg, where the bent knee points sideways or at the
-# camera, so its per-part medians straighten the leg (with the ground-truth 2D of
-# the same members the lifted pose is as near arms raised as tree pose too).
+# Measured with 120 images, lifted from every member's view (lift_views): tree
+# pose 34 mm (the single-view lift of the approximate pose: 110 mm, its blend of
+# views from -45 to +45 deg straightens the bent leg), warrior 50 mm (approximate
+# pose 39 mm: a nearly planar body leaves depth to the priors).
 EXPECTED = {
-    "tree pose": {"pa_mpjpe": 0.16, "support": ("both", "left", "right"), "nearest": False},
-    "warrior pose": {"pa_mpjpe": 0.06, "support": ("both",), "nearest": True},
+    "tree pose": {"pa_mpjpe": 0.045, "support": ("left", "right"), "nearest": True},
+    "warrior pose": {"pa_mpjpe": 0.065, "support": ("both",), "nearest": True},
 }
 
 
@@ -108,7 +108,19 @@ def test_run_folder_round_trip(learned, tmp_path):
     assert traj.time[-1] == pytest.approx(result.balance.duration)
 
     doc = json.loads(paths["pose.json"].read_text())
-    assert doc["schema_version"] == 2 and doc["upright"] is True
+    assert doc["schema_version"] == 3 and doc["upright"] is True
+    # Both lifts are recorded, and which one drove the humanoid.
+    lifting_doc = doc["lifting"]
+    assert lifting_doc["used"] == "views" and lifting_doc["method"] == "views"
+    assert lifting_doc["approximate"]["method"] == "kinematic"
+    members = result.pose_3d.members
+    assert lifting_doc["views"]["members"]["count"] == len(result.clustering.indices)
+    assert lifting_doc["views"]["members"]["inliers"] == int(members.inlier.sum())
+    np.testing.assert_allclose(  # pose.json rounds to micrometres.
+        doc["keypoints"]["lifted_3d_approximate"], result.pose_3d_approximate.keypoints, atol=1e-6
+    )
+    assert (tmp_path / "tree" / "figures" / "member_views.png").is_file()
+    assert "Where each photo of the cluster was taken from" in paths["report.html"].read_text()
     assert set(doc["joint_targets"]) == set(result.joint_targets)
     phases = doc["balance"]["phases"]
     assert [p["name"] for p in phases][0] == "settle" and phases[-1]["name"] == "hold"
@@ -122,6 +134,11 @@ def test_run_folder_round_trip(learned, tmp_path):
     assert loaded.converged and loaded.query == "tree pose"
     assert loaded.joint_targets == pytest.approx(result.joint_targets, abs=1e-6)
     np.testing.assert_allclose(loaded.pose_3d.keypoints, result.pose_3d.keypoints, atol=1e-6)
+    np.testing.assert_allclose(
+        loaded.pose_3d_approximate.keypoints, result.pose_3d_approximate.keypoints, atol=1e-6
+    )
+    np.testing.assert_array_equal(loaded.pose_3d.members.inlier, members.inlier)
+    np.testing.assert_allclose(loaded.pose_3d.members.azimuth, members.azimuth)
     assert len(loaded.clustering.levels) == len(result.clustering.levels)
     # The report rebuilds from the folder alone.
     (tmp_path / "tree" / "report.html").unlink()
@@ -214,6 +231,25 @@ def test_bad_arguments():
         learn_pose("  ")
     with pytest.raises(ValueError, match="n_images"):
         learn_pose("tree pose", n_images=0)
+    # Before any image is searched or estimated: the message lists the choices.
+    with pytest.raises(UnknownNameError, match="approximate"):
+        learn_pose("tree pose", lift_method="triangulate")
+
+
+def test_approximate_lift_is_the_papers_route(cache_dir):
+    result = learn_pose(
+        "warrior pose",
+        n_images=N_IMAGES,
+        cache_dir=cache_dir,
+        workers=2,
+        progress=False,
+        lift_method="approximate",
+    )
+    assert result.pose_3d is result.pose_3d_approximate
+    assert result.pose_3d.method == "kinematic" and result.pose_3d.members is None
+    assert result.to_dict()["lifting"]["used"] == "approximate"
+    assert result.to_dict()["lifting"]["views"] is None
+    assert "from the approximate pose" in result.summary_table()
 
 
 def test_folder_without_usable_images(tmp_path, cache_dir):
