@@ -333,9 +333,9 @@ def fit_weak_cameras(
     )
     scale = np.maximum(scale, 1e-12)
     for _ in range(iterations):
-        depth = scale[:, None] * np.einsum("nkj,nj->nk", xc, rot[:, 2])
+        depth = scale[:, None] * (xc @ rot[:, 2, :, None])[..., 0]  # matmul: small, many
         full = np.concatenate([uc, depth[..., None]], axis=2)
-        left, sv, vt = np.linalg.svd(np.einsum("nki,nkj->nij", full, xc))
+        left, sv, vt = np.linalg.svd(full.transpose(0, 2, 1) @ xc)
         d = np.sign(np.linalg.det(left @ vt))
         left[:, :, 2] *= d[:, None]
         rot = left @ vt

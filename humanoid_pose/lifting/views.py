@@ -34,6 +34,7 @@ brought to one handedness (:func:`~humanoid_pose.clustering.align_mirror_images`
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 from dataclasses import dataclass
 
@@ -81,15 +82,19 @@ _ANCHOR_PRIOR = 2.0  # ...whose cost is bounded by this squared per joint.
 _SCALE_SIGMA = np.log(1.2)  # Segment factors: a prior of about +-20 %...
 _MAX_LOG_SCALE = np.log(1.35)  # ...bounded at +-35 %.
 _SCALE_PRIOR = 2.5  # Weight of that prior.
+_BA_TOLERANCE = 1e-6  # It stops when an iteration lowers the cost by less than this share.
 _BA_ITERATIONS = 80  # Levenberg-Marquardt iterations of the skeleton's bundle adjustment.
 _ROLL_SIGMA = np.sin(np.radians(5.0))  # Photos are level to about 5 deg...
 _ELEVATION_SIGMA = np.sin(np.radians(15.0))  # ...from about the body's height, +-15 deg...
 _AZIMUTH_SIGMA = np.sin(np.radians(45.0))  # ...and more often from the front than the side...
 _JITTER_PER_NOISE = np.radians(6.0) / 0.02  # Members' joints differ by 6 deg at 2 % noise.
+_PRIOR_NOISE = 0.02  # The 2D noise at which the pull towards the single-view lift is full.
+_SCREEN = 40  # Members the starts are screened on, beyond which they are a subset.
 _START_TILT = 6.0  # Elevation [deg] added to the cameras the skeleton's fit starts from.
 _FD_STEP = 1e-6  # Forward-difference step of the keypoint Jacobian (relative).
 _PLANAR = 1.5  # Third singular value below this many noise edges: a planar shape.
 _MIN_GRAM = 1e-3  # Smallest eigenvalue ratio of the metric upgrade's Gram matrix.
+_RIVAL_DISTANCE = 0.03  # A fit this far [m, mean keypoint] from the chosen is a rival.
 _SAME_SHAPE = 0.01  # Free shapes closer than this share of their size are one.
 _FLAT_DEPTH = 0.05  # A shape shallower than this share of its height has no reflection.
 _SAMPLE_SIZE = 5  # Members per random sample of the consensus start (RANSAC).
@@ -604,7 +609,7 @@ class _HumanoidFit:
                 if new_cost < cost:
                     params, rot, scale, trans = new_params, new_rot, new_scale, new_trans
                     lam = max(lam / 3.0, 1e-7)
-                    improved = cost - new_cost > 1e-6 * cost
+                    improved = cost - new_cost > _BA_TOLERANCE * cost
                     break
                 lam *= 8.0
             r, _ = residuals(self.keypoints(params), rot, scale, trans)
@@ -619,9 +624,15 @@ class _HumanoidFit:
         return params, (rot, scale, trans), as_rms(r, whitening(dk, rot, scale)), weights, logdet
 
 
+@functools.lru_cache(maxsize=4)
+def _corpus(humanoid: Humanoid) -> tuple[np.ndarray, np.ndarray]:
+    # Read from its disk cache once per process, not once per start.
+    return sample_configurations(humanoid)
+
+
 def _corpus_joints(humanoid: Humanoid, points: np.ndarray, count: int) -> list[np.ndarray]:
     """Joint vectors of the corpus configurations nearest ``points`` after alignment."""
-    qpos, poses = sample_configurations(humanoid)
+    qpos, poses = _corpus(humanoid)
     aligned = procrustes_align(poses, np.broadcast_to(points, poses.shape))
     err = np.linalg.norm(aligned - points, axis=2).mean(axis=1)
     order = np.argsort(err, kind="stable")[:count]
@@ -695,6 +706,16 @@ def _free_shapes(
             continue
         out.append(_FreeShape(shape, cams, rms, w, fix, un_s, mask_s))
     return out
+
+
+def _screening_subset(un: np.ndarray, prior: np.ndarray) -> np.ndarray:
+    """Indices of at most _SCREEN usable members, spread over an order-free sort of them."""
+    idx = np.flatnonzero(prior > 0)
+    if len(idx) <= _SCREEN:
+        return np.flatnonzero(prior >= 0)
+    key = np.nan_to_num(un[idx].reshape(len(idx), -1)) @ np.linspace(1.0, 2.0, 2 * NUM_KEYPOINTS)
+    order = idx[np.argsort(np.round(key, 9), kind="stable")]
+    return np.sort(order[np.linspace(0, len(order) - 1, _SCREEN).round().astype(int)])
 
 
 def _given_shape(
@@ -843,15 +864,13 @@ def lift_views(
     floor = max(noise, _NOISE_FLOOR)
 
     with threadpool_limits(limits=1, user_api="blas"):
-        free = _free_shapes(un, mask, prior, floor)
+        fitter = _HumanoidFit(h, noise)
         if initial is None:
             # The single-view lift of the members' median: where the views cannot
             # tell depth (a nearly planar body), its priors start nearer the truth.
             median = np.nanmedian(np.where(mask[..., None], un, np.nan)[usable], axis=0)
             initial = lift(median, noise=noise, humanoid=h).keypoints
         initial = canonicalize(np.asarray(initial, dtype=float))[0]
-        free.append(_given_shape(initial, un, mask, prior, floor))
-        fitter = _HumanoidFit(h, noise)
         # Depth the views cannot tell (a nearly planar body, whose members each
         # pick the side they are seen from to explain their own small differences)
         # stays where the single-view lift's priors put it; depth the views do show
@@ -859,28 +878,55 @@ def lift_views(
         anchor = fitter.start(fitter.q0, initial)
         anchor = fitter.fit_3d(initial * (fitter.height / np.ptp(initial[:, 2])), anchor)[0]
         fitter.anchor = anchor[fitter.s_q].copy()
-        fitter.anchored = 1.0
+        # Weighed by the noise: exact views need no pull, and would be bent by it.
+        fitter.anchored = min(1.0, noise / _PRIOR_NOISE)
+        # The starts are screened on a subset of the members (the priors weigh
+        # them as much as all), then the winner is refined on every member.
+        sub = _screening_subset(un, prior)
+        prior_s = prior[sub] * (prior.sum() / prior[sub].sum())
+        free = _free_shapes(un[sub], mask[sub], prior_s, floor)
+        free.append(_given_shape(initial, un[sub], mask[sub], prior_s, floor))
         fits = [
-            _skeleton_fit(fitter, cand, prior, floor, reflect)
+            _skeleton_fit(fitter, cand, prior_s, floor, reflect)
             for cand in free
             for reflect in (False, True)
         ]
         results = [f for f in fits if f is not None]
         # One noise level for all: the typical residual of the best-fitting skeleton.
-        sigma = max(min(float(np.nanmedian(r.rms[prior > 0])) for r in results), floor)
-        results = sorted((r.scored(prior, sigma) for r in results), key=lambda r: r.cost)
+        sigma = max(min(float(np.nanmedian(r.rms[prior_s > 0])) for r in results), floor)
+        results = sorted((r.scored(prior_s, sigma) for r in results), key=lambda r: r.cost)
         chosen = results[0]
-        un, mask, swapped = chosen.source.un, chosen.source.mask, chosen.source.swapped
-        kp = fitter.keypoints(chosen.params)
-        # The depth reflection of the chosen shape, as the skeleton fitted it.
-        rival = next((r for r in results[1:] if r.source is chosen.source), None)
+        # The best fit that is another pose (most often the depth reflection).
+        kp_chosen = fitter.keypoints(chosen.params)
+        rival = next(
+            (
+                r
+                for r in results[1:]
+                if procrustes_distance(fitter.keypoints(r.params), kp_chosen) > _RIVAL_DISTANCE
+            ),
+            None,
+        )
+        n_terms = max(float(np.sum(prior_s * 2.0 * chosen.source.mask.sum(axis=1))), 1.0)
+        scores = [float(np.sqrt(max(r.cost, 0.0) / n_terms)) for r in (chosen, rival) if r]
+        params = chosen.params
+        if len(sub) < len(un):
+            everyone = _given_shape(fitter.keypoints(params), un, mask, prior, floor)
+            cams = everyone.cameras
+            params, cams, _, weights, _ = fitter.bundle_adjust(
+                params, cams, everyone.un, everyone.mask, prior, floor
+            )
+            un, mask, swapped = everyone.un, everyone.mask, everyone.swapped
+        else:
+            un, mask, swapped = chosen.source.un, chosen.source.mask, chosen.source.swapped
+            cams, weights = chosen.cameras, chosen.weights
+        kp = fitter.keypoints(params)
+        rot0 = cams[0]  # The bundle adjustment's: converged, where a fresh fit may not be.
 
     # Report the members against the skeleton that was chosen.
-    rot0 = chosen.cameras[0]
     r_fit, scale, trans, rms = fit_weak_cameras(kp, un, mask, iterations=10, initial_rotation=rot0)
     sigma = _robust_scale(rms, prior, floor)
     inlier = usable & np.isfinite(rms) & (rms <= _OUTLIER_RATIO * sigma)
-    fit_w = np.where(inlier, chosen.weights, 0.0)
+    fit_w = np.where(inlier, weights, 0.0)
     canon, rot_c, origin_c = canonicalize(kp)
     rot = np.einsum("nij,kj->nik", r_fit, rot_c)  # body frame -> camera: R rot_c^T
     trans = trans + scale[:, None] * np.einsum("nij,j->ni", r_fit[:, :2], origin_c)
@@ -927,12 +973,9 @@ def lift_views(
     main = int(front[np.argmin(np.abs(azimuth[front]))]) if len(front) else int(np.argmin(rms))
     reproj = float(np.sqrt(np.average(rms_in[inlier] ** 2))) if inlier.any() else float("nan")
     reproj_n = float(np.sqrt(np.average(rms[inlier] ** 2))) if inlier.any() else float("nan")
-    n_terms = max(2 * int(mask[inlier].sum()), 1)
     candidates = []
-    for r in (chosen, rival):
-        if r is None:
-            continue
-        c_kp = canonicalize(fitter.keypoints(r.params))[0]
+    for r, score in zip((chosen, rival), scores):
+        c_kp = canonicalize(fitter.keypoints(params if r is chosen else r.params))[0]
         cam = cams_out[main]
         if r is not chosen:  # The rival's own view of the same member photo.
             u_main = u[main][MIRROR_PERMUTATION] if swapped[main] else u[main]
@@ -943,7 +986,6 @@ def lift_views(
                 focal_length=cam.focal_length,
                 principal_point=cam.principal_point,
             )
-        score = float(np.sqrt(r.cost / n_terms))
         candidates.append(LiftCandidate(c_kp, cam, score, reproj, flip_signature(c_kp, cam)))
     logger.info(
         "lift_views: %d members, %d inliers, %d swapped labels fixed, reprojection %.4f",
