@@ -328,7 +328,10 @@ def test_kinematic_round_trip_perspective(humanoid):
     u = cam.project(truth)
     pose = lift(u, "kinematic", focal_length=800.0, principal_point=(320.0, 240.0))
     assert pose.method == "kinematic" and pose.camera.model == "perspective"
-    assert pa_mpjpe(pose.keypoints, truth) < 0.01  # 10 mm
+    # The best minimum is the truth; the pose returned is the minima's posterior
+    # mean, which hedges where the priors tell two depth flips apart by little.
+    assert pa_mpjpe(pose.candidates[1].keypoints, truth) < 0.01  # 10 mm
+    assert pa_mpjpe(pose.keypoints, truth) < 0.025
     assert pose.reprojection_error < 1.0  # [px]
     # Same humanoid, so the metric scale is right too.
     assert scale_translation_mpjpe(pose.keypoints, truth) < 0.03
@@ -387,7 +390,9 @@ def test_kinematic_exact_2d_outweighs_the_prior(humanoid):
     noisy = lift(u, "kinematic", noise=0.05, **kwargs)
     assert exact.reprojection_error < 1.0  # [px]
     assert exact.reprojection_error < noisy.reprojection_error
-    assert pa_mpjpe(exact.keypoints, truth) < 0.03  # 30 mm
+    # 30 mm when the proportions were held near the humanoid's; free ones (for
+    # other people) leave the arms' depth less determined.
+    assert pa_mpjpe(exact.keypoints, truth) < 0.04
 
 
 def test_kinematic_scale_invariance(humanoid):
@@ -396,6 +401,140 @@ def test_kinematic_scale_invariance(humanoid):
     a = lift(u, "kinematic")
     b = lift(2.0 * u + 50.0, "kinematic")
     assert_close(b.keypoints, a.keypoints, 2e-3, "3D pose [m]")
+
+
+def test_kinematic_jacobian_matches_finite_differences(humanoid, rng):
+    from scipy.optimize._numdiff import approx_derivative
+
+    from humanoid_pose.lifting.kinematic import KinematicFit
+
+    truth = _model_pose(humanoid, {"left_shoulder_y": 0.7, "right_knee": 1.0, "left_hip_x": 0.4})
+    for model, noise in (("perspective", 0.0), ("weak-perspective", 0.03)):
+        focal = 800.0 if model == "perspective" else 1.0
+        cam = _camera(25.0, 10.0, model, focal)
+        u = cam.project(truth)
+        fit = KinematicFit(
+            humanoid,
+            u,
+            np.ones(14, bool),
+            model,
+            focal,
+            cam.principal_point,
+            float(np.ptp(u, axis=0).max()),
+            noise,
+        )
+        params = fit.initial() + rng.normal(scale=0.1, size=fit.size)
+        # Strictly inside every bound and joint range: the limit prior has a kink there.
+        params[fit.s_q] = rng.uniform(fit.lim_lo + 0.05, fit.lim_hi - 0.05)
+        params[fit.s_q][:3] = fit.lim_hi[:3] + 0.1  # Past the range: the limit prior's slope.
+        numeric = approx_derivative(fit.residuals, params, method="3-point")
+        assert_close(fit.jacobian(params), numeric, 1e-6, f"Jacobian ({model})")
+
+
+def test_bounded_lm_solves_a_hand_made_problem():
+    from humanoid_pose.lifting.kinematic import _bounded_lm
+
+    # min (x0 - 3)^2 + (x1 + 1)^2 + (x0 x1 - 1)^2 / 10 with x0 <= 2: x0 sits on its bound.
+    def fun(x):
+        return np.array([x[0] - 3.0, x[1] + 1.0, (x[0] * x[1] - 1.0) / np.sqrt(10.0)])
+
+    def jac(x):
+        return np.array([[1.0, 0.0], [0.0, 1.0], [x[1], x[0]] / np.sqrt(10.0)])
+
+    lo, hi = np.array([-np.inf, -np.inf]), np.array([2.0, np.inf])
+    x = _bounded_lm(fun, jac, np.zeros(2), lo, hi, 50)
+    # With x0 = 2 held, d/dx1: (x1 + 1) + 2 (2 x1 - 1) / 10 = 0 -> x1 = -0.8 / 1.4.
+    assert_close(x, [2.0, -0.8 / 1.4], 1e-6, "solution")
+    ref = optimize.least_squares(fun, np.zeros(2), jac=jac, bounds=(lo, hi)).x
+    assert_close(x, ref, 1e-6, "scipy's solution")
+
+
+def test_initializer_finds_a_projected_corpus_view(humanoid, tmp_path, monkeypatch):
+    from humanoid_pose.lifting import initializer
+    from humanoid_pose.lifting.kinematic import SEGMENTS, scale_segments_batch
+
+    table = initializer.start_table(humanoid, scale_segments_batch, len(SEGMENTS))
+    m = 1234
+    u = table.points[m] * 300.0 + 50.0  # Any scale and shift.
+    joints, lean, factors, rotation = initializer.nearest_starts(table, u, np.ones(14, bool), 3)[0]
+    c = table.config[m]
+    assert_close(joints, table.joints[c], 0.0, "joints")
+    assert_close(factors, table.log_factors[m], 1e-6, "log factors")
+    # Missing keypoints are left out of the comparison, not matched as zeros.
+    u[[kp("left_wrist"), kp("head")]] = np.nan
+    vis = np.isfinite(u).all(axis=1)
+    masked = initializer.nearest_starts(table, np.nan_to_num(u, nan=1e6), vis, 1)[0]
+    assert_close(masked[0], table.joints[c], 0.0, "joints, two keypoints missing")
+    # The table is built once and cached on disk, keyed by the corpus.
+    monkeypatch.setenv("HUMANOID_POSE_CACHE", str(tmp_path))
+    monkeypatch.setattr(initializer, "_TABLES", {})
+    assert corpus_mod.cache_dir() == tmp_path
+    monkeypatch.setattr(
+        initializer,
+        "sample_configurations",
+        lambda h: corpus_mod.sample_configurations(h, n=200, seed=3),
+    )
+    built = initializer.start_table(humanoid, scale_segments_batch, len(SEGMENTS))
+    assert len(list(tmp_path.glob("starts_*.npz"))) == 1
+    monkeypatch.setattr(initializer, "_TABLES", {})
+    again = initializer.start_table(humanoid, scale_segments_batch, len(SEGMENTS))
+    np.testing.assert_array_equal(again.points, built.points)
+
+
+@pytest.fixture(scope="module")
+def other_bodies():
+    from pathlib import Path
+
+    with np.load(Path(__file__).parent / "data" / "other_bodies.npz") as npz:
+        return dict(zip([str(n) for n in npz["names"]], npz["poses"]))
+
+
+# Measured PA-MPJPE [mm] plus a margin; the flat guess beside (issue: the fit
+# was 76 / 75 / 265 mm on standing, t-pose and lunge, against flat 8 / 6 / 144).
+@pytest.mark.parametrize(
+    "name, azimuth, tolerance",
+    [
+        ("hand/standing", 0.0, 0.03),
+        ("hand/t_pose", 0.0, 0.03),
+        ("hand/lunge", 0.0, 0.1),
+        ("hand/lunge", 25.0, 0.1),
+    ],
+)
+def test_kinematic_takes_other_proportions(other_bodies, name, azimuth, tolerance):
+    # Another person's proportions: torso 20 % longer, head keypoint 30 % nearer
+    # the neck; exact 2D through a perspective phone camera.
+    truth = canonicalize(other_bodies[name])[0]
+    cam = ProjectionCamera(
+        _view(azimuth, 10.0),
+        np.array([0.05, -0.1, 4.0]),
+        1536.0,
+        np.array([960.0, 540.0]),
+        "perspective",
+    )
+    u = cam.project(truth)
+    pose = lift(u, image_size=(1920, 1080))
+    error, flat = pa_mpjpe(pose.keypoints, truth), pa_mpjpe(lifting.flat_lift(u), truth)
+    assert pose.method == "kinematic" and pose.fallback is None
+    assert pose.reprojection_error < 1.0  # [px]: the skeleton takes the shape.
+    assert error < tolerance, f"{error * 1000:.0f} mm"
+    assert error < flat + 0.01, f"{error * 1000:.0f} mm, flat {flat * 1000:.0f} mm"
+
+
+def test_bad_reprojection_falls_back_to_flat(caplog):
+    # The neck keypoint far off the shoulders' midpoint (a detector's mistake): in
+    # the humanoid, as in people, it lies on the shoulder line in any view.
+    u = STANDING_2D.copy()
+    u[kp("neck")] = [75.0, 28.0]
+    with caplog.at_level("WARNING", logger="humanoid_pose.lifting.lifter"):
+        pose = lift(u)
+    assert pose.method == "flat" and "flat pose" in pose.fallback
+    assert any("reprojects" in r.message for r in caplog.records)
+    assert pose.reprojection_error_normalized < 1e-6  # The flat pose explains the 2D.
+    assert_close(pose.candidates[0].keypoints, pose.keypoints, 0.0, "candidates[0]")
+    assert len(pose.candidates) > 1  # The fit's solutions follow.
+    assert_close(pose.keypoints, canonicalize(lifting.flat_lift(u))[0], 1e-9, "flat pose")
+    # Nothing falls back on a pose the humanoid can take.
+    assert lift(STANDING_2D).fallback is None
 
 
 # ----------------------------------------------------------------------------- BlazePose

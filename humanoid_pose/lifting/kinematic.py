@@ -1,60 +1,83 @@
 """Kinematic lifting: fit the humanoid's joint angles and a camera to a 2D pose.
 
-The unknowns are the actuated joint angles (bounded by the joint ranges), the
-whole-body lean (root roll and pitch; yaw is the camera's), eight segment-length
-factors (left and right alike, within 30 % of the model's: the person is not
-the humanoid) and the camera extrinsics. Bounded least squares
-(``scipy.optimize.least_squares``, trust region reflective, finite-difference
+The unknowns are the actuated joint angles, the whole-body lean (root roll and
+pitch; yaw is the camera's), eight segment-length factors (:data:`SEGMENTS`,
+left and right alike: the person is not the humanoid) and the camera
+extrinsics. Bounded least squares (Levenberg-Marquardt with an analytic
 Jacobian) minimises the reprojection residual of the keypoint sites plus a
 prior: joint angles near the neutral stance (a heavy-tailed Cauchy density, so
-a few joints may go far), a small lean, proportions near the model's, and the
-centre of mass above the feet (a balanced pose). The priors are weighed against
-the expected 2D noise (``noise``): for exact 2D they only break ties between
-poses that reproject equally well. The fit starts from the neutral stance and
-from the corpus configurations whose best view matches the 2D pose; because a
-limb seen in 2D may point towards or away from the camera, it is restarted with
-each limb of the best solution reflected in depth about its root joint, for a
-few rounds while that finds a better minimum, and the minima are ranked.
+a few joints may go far) and within their ranges (past them at a cost, up to a
+margin: other bodies reach further), a small lean, proportions within the human
+range, and the centre of mass above the feet (a balanced pose). The priors are
+weighed against the expected 2D noise (``noise``): for exact 2D they only break
+ties between poses that reproject equally well.
+
+The segment factors are free within wide bounds under a weak prior, the head
+keypoint's (whose place varies between conventions) weakest. A prior that holds
+the proportions near the humanoid's makes the fit explain another person's
+longer torso or nearer head keypoint by bending limbs and the head in depth
+instead (a segment seen foreshortened may point at the camera), which costs
+the joint prior less: that was the fit's failure on other bodies.
+
+The fit starts from the neutral stance and from the nearest neighbours of the
+2D pose among projected corpus views (:mod:`~humanoid_pose.lifting.initializer`),
+a few steps each, the best few to the end; because a limb seen in 2D may point
+towards or away from the camera, it is restarted with each limb of the best
+solution reflected in depth about its root joint, while that finds a better
+minimum. The distinct minima are the candidates, led by their posterior mean.
 
 Use it through :func:`humanoid_pose.lifting.lift` with ``method="kinematic"``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import mujoco
 import numpy as np
-from scipy import optimize
 from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 
-from humanoid_pose.lifting.camera import (
-    NOMINAL_DEPTH,
-    ProjectionCamera,
-    batched_weak_cost,
-    fit_camera,
-)
-from humanoid_pose.lifting.corpus import sample_configurations
+from humanoid_pose.lifting.camera import NOMINAL_DEPTH, ProjectionCamera, fit_camera
 from humanoid_pose.lifting.frames import TORSO_MASK, flip_signature, mirror_3d, recanonicalize
+from humanoid_pose.lifting.initializer import nearest_starts, start_table
 from humanoid_pose.lifting.results import LiftCandidate
 from humanoid_pose.model import Humanoid, load_humanoid
 from humanoid_pose.skeleton import KEYPOINT_INDEX, MIRROR_PERMUTATION, mirror
 
-__all__ = ["KinematicFit", "lift_kinematic"]
+__all__ = ["SEGMENTS", "KinematicFit", "lift_kinematic", "scale_segments", "scale_segments_batch"]
 
 _JOINT_PRIOR = 0.01  # Weight of the joint prior (below) against normalized reprojection.
 _JOINT_SIGMA = 0.3  # Scale of the Cauchy joint prior [rad].
 _LEAN_PRIOR = 0.01  # Weight of the root lean / 45 deg.
 _BALANCE_PRIOR = 0.015  # Weight of the CoM's horizontal offset from the feet / height.
-_SCALE_PRIOR = 0.02 * np.log(1.15) / np.log(1.05)  # Weight of log segment factors / log(1.15).
+_SCALE_PRIOR = 0.01  # Weight of a log segment factor / _SCALE_SIGMA.
+_SCALE_SIGMA = np.log(1.2)  # Spread of a segment group's length factor (one sigma, log).
+_HEAD_SIGMA = np.log(1.5)  # The same for the head keypoint: where it sits varies by convention.
+_LOG_SCALE_BOUNDS = (np.log(0.55), np.log(1.6))  # Hard bounds of the segment factors (log).
 _MAX_LEAN = np.radians(60.0)  # Bound of root roll and pitch [rad].
-_MAX_LOG_SCALE = np.log(1.3)  # Segment lengths may differ from the model's by up to 30 %.
-_MAX_NFEV = 40  # Cap of residual evaluations per least-squares iteration budget (x n params).
+_MAX_NFEV = 40  # Steps of a local solve.
+_LM_DAMPING = 1e-3  # Initial Levenberg-Marquardt damping (relative to the curvature).
 _VIEW_PLANE_PER_NOISE = 2.0  # View-plane prior weight per unit of relative 2D noise.
+_PLANE_GROUPS = ("upper_arms", "forearms", "thighs", "shins")  # The bones it holds.
+_LIMIT_MARGIN = np.radians(45.0)  # Joints may pass their range by this, at a cost [rad].
+_LIMIT_PRIOR = 0.003  # Weight of a joint's excursion past its range / 10 deg.
+_ONE_SIDED = np.radians(10.0)  # A range starting within this of 0 is a hinge's stop (knee,
+# elbow), which is kept hard.
 _PRIOR_NOISE = 0.02  # The 2D noise (fraction of body height) the prior weights are set for.
 _NOISE_FLOOR = 0.0006  # Noise assumed for "exact" 2D: rounding to pixels, 0.5 px on 800 px.
-_CORPUS_STARTS = 12  # Restarts from the best-matching corpus configurations (per search).
+_NEIGHBOUR_STARTS = 12  # Starts from the nearest projected corpus configurations.
+_SCREEN_STEPS = 10  # Steps every start gets before the best few are solved to the end.
+_KEEP = 4  # Starts solved to the end.
+_RETRY_REPROJECTION = 0.005  # Worse reprojection RMS (x extent) tries _RETRY_STARTS more.
+_RETRY_STARTS = 12
+_FLIP_POLISH = 3.0  # A flip is solved to the end when a few steps bring it this near the best.
 _FLIP_ROUNDS = 3  # Rounds of depth-flip restarts from the best minimum so far.
+_FLIP_REFIT_STEPS = 10  # Steps of the refit of a flipped limb's joint angles.
+_MEAN_SHARPNESS = 3.0  # Inverse temperature of the posterior weights of the minima' mean.
 _DUPLICATE = 0.01  # Starts closer than this to a found minimum [m, mean keypoint] are skipped.
+_SOFTMIN_HEIGHT = 0.05  # Ankle-height scale of the support foot's weight [m].
+_SYMMETRY_TOL = 1e-9  # Mirror statistics below this (x extent) count as zero.
 _FLIPS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
     # (pivot keypoint, keypoints reflected, joint-name prefix whose angles are refit)
     ("left_shoulder", ("left_elbow", "left_wrist"), ("left_shoulder", "left_elbow")),
@@ -82,34 +105,45 @@ SEGMENTS: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
 )
 """Proportion groups, parents before children."""
 
+_N = len(KEYPOINT_INDEX)
+_LHIP, _RHIP = KEYPOINT_INDEX["left_hip"], KEYPOINT_INDEX["right_hip"]
+_ANKLES = [KEYPOINT_INDEX["left_ankle"], KEYPOINT_INDEX["right_ankle"]]
+
 
 def _scale_matrices() -> np.ndarray:
-    """(S, 14, 15) linear maps: scaled keypoints = sum_s f_s-dependent chain (see below).
+    """(S, 14, 15): row k of ``_BONE[s]`` picks keypoint k's bone vector if in group s.
 
-    Row k of ``_BONE[s]`` picks the bone vector of keypoint k if it belongs to
-    segment group s; column 14 is the mid-hip point.
+    Column 14 is the mid-hip point.
     """
-    n = len(KEYPOINT_INDEX)
-    bones = np.zeros((len(SEGMENTS), n, n + 1))
+    bones = np.zeros((len(SEGMENTS), _N, _N + 1))
     for s, (_, pairs) in enumerate(SEGMENTS):
         for child, parent in pairs:
             c = KEYPOINT_INDEX[child]
             bones[s, c, c] = 1.0
-            bones[s, c, n if parent == "mid_hip" else KEYPOINT_INDEX[parent]] -= 1.0
+            bones[s, c, _N if parent == "mid_hip" else KEYPOINT_INDEX[parent]] -= 1.0
     return bones
 
 
 _BONE = _scale_matrices()
-_LIMB_BONES = np.zeros((8, len(KEYPOINT_INDEX)))  # The 8 arm and leg bones.
-for _i, (_c, _p) in enumerate((c, p) for g in SEGMENTS[4:] for c, p in g[1]):
-    _LIMB_BONES[_i, KEYPOINT_INDEX[_c]] = 1.0
-    _LIMB_BONES[_i, KEYPOINT_INDEX[_p]] = -1.0
+_EXTEND = np.vstack([np.eye(_N), np.zeros((1, _N))])  # keypoints -> [keypoints; mid_hip]
+_EXTEND[_N, [_LHIP, _RHIP]] = 0.5
 
-_PARENT = np.full(len(KEYPOINT_INDEX), -1)
+
+def _plane_bones(groups: tuple[str, ...]) -> np.ndarray:
+    """(B, 14): the bone vectors of some segment groups as maps of the keypoints."""
+    rows = [
+        _BONE[s, KEYPOINT_INDEX[child]] @ _EXTEND
+        for s, (name, pairs) in enumerate(SEGMENTS)
+        if name in groups
+        for child, _ in pairs
+    ]
+    return np.array(rows)
+
+
+_PARENT = np.full(_N, -1)
 for _, _pairs in SEGMENTS:
     for _child, _parent in _pairs:
         _PARENT[KEYPOINT_INDEX[_child]] = -1 if _parent == "mid_hip" else KEYPOINT_INDEX[_parent]
-_ORDER = [KEYPOINT_INDEX[c] for _, pairs in SEGMENTS for c, _ in pairs]
 
 
 def _chain_matrices() -> np.ndarray:
@@ -118,9 +152,8 @@ def _chain_matrices() -> np.ndarray:
     C[s] sums, for each keypoint, the bone vectors of group s on its path from
     the mid-hip point (column 14).
     """
-    n = len(KEYPOINT_INDEX)
     chain = np.zeros_like(_BONE)
-    for k in range(n):
+    for k in range(_N):
         node = k
         while node >= 0:
             group = next(
@@ -134,6 +167,10 @@ def _chain_matrices() -> np.ndarray:
 
 
 _CHAIN = _chain_matrices()
+# The same as maps of the 14 keypoints alone: scaled = (_MID_ROWS + sum_s f_s _CHAIN14[s]) @ kp.
+_CHAIN14 = np.einsum("skj,jl->skl", _CHAIN, _EXTEND)
+_MID_ROWS = np.tile(_EXTEND[_N], (_N, 1))
+_CHAIN14_FLAT = _CHAIN14.reshape(len(SEGMENTS), -1)
 
 
 def scale_segments(keypoints: np.ndarray, factors: np.ndarray) -> np.ndarray:
@@ -146,9 +183,15 @@ def scale_segments(keypoints: np.ndarray, factors: np.ndarray) -> np.ndarray:
     Returns:
         (14, 3) the skeleton with the mid-hip point fixed.
     """
-    mid = 0.5 * (keypoints[KEYPOINT_INDEX["left_hip"]] + keypoints[KEYPOINT_INDEX["right_hip"]])
+    mid = 0.5 * (keypoints[_LHIP] + keypoints[_RHIP])
     ext = np.vstack([keypoints, mid])
     return mid + np.einsum("s,skj,jd->kd", factors, _CHAIN, ext)
+
+
+def scale_segments_batch(keypoints: np.ndarray, factors: np.ndarray) -> np.ndarray:
+    """:func:`scale_segments` of many skeletons: (M, 14, 3) [m] and (M, 8) -> (M, 14, 3)."""
+    maps = _MID_ROWS + np.einsum("ms,skl->mkl", factors, _CHAIN14)
+    return np.einsum("mkl,mld->mkd", maps, keypoints)
 
 
 def _lean_quat(roll: float, pitch: float) -> np.ndarray:
@@ -158,15 +201,131 @@ def _lean_quat(roll: float, pitch: float) -> np.ndarray:
     return np.array([cp * cr, cp * sr, sp * cr, -sp * sr])
 
 
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) cross-product matrices of (..., 3) vectors."""
+    out = np.zeros(v.shape + (3,))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis, broadcast (numpy's costs more on tiny arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def _rotvec_matrix(rotvec: np.ndarray) -> np.ndarray:
     """Rodrigues' formula (scipy's Rotation costs more than the whole residual)."""
     theta = float(np.linalg.norm(rotvec))
-    k = np.array(
-        [[0.0, -rotvec[2], rotvec[1]], [rotvec[2], 0.0, -rotvec[0]], [-rotvec[1], rotvec[0], 0.0]]
-    )
+    k = _skew(rotvec)
     if theta < 1e-8:
         return np.eye(3) + k
     return np.eye(3) + np.sin(theta) / theta * k + (1.0 - np.cos(theta)) / theta**2 * (k @ k)
+
+
+def _left_jacobian(rotvec: np.ndarray) -> np.ndarray:
+    """SO(3) left Jacobian: d(R(v) p)/dv = -[R(v) p]x J_l(v)."""
+    theta = float(np.linalg.norm(rotvec))
+    k = _skew(rotvec)
+    if theta < 1e-8:
+        return np.eye(3) + 0.5 * k
+    return (
+        np.eye(3)
+        + (1.0 - np.cos(theta)) / theta**2 * k
+        + (theta - np.sin(theta)) / theta**3 * (k @ k)
+    )
+
+
+def _bounded_lm(
+    fun: Callable[[np.ndarray], np.ndarray],
+    jac: Callable[[np.ndarray], np.ndarray],
+    x0: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    max_iter: int,
+) -> np.ndarray:
+    """Levenberg-Marquardt within bounds: damped Gauss-Newton steps, projected.
+
+    Parameters at a bound whose gradient pushes them out are held there; the
+    others take the step of ``(J^T J + lambda D) dx = -J^T r``, clipped to the
+    bounds, with ``D`` the geometric mean of ``diag(J^T J)`` and its largest
+    entry, and ``lambda`` updated from the ratio of actual to predicted gain
+    (Nielsen's rule). scipy's trust region reflective solver reaches about the
+    same cost in as many iterations but takes an SVD of the Jacobian in each,
+    which costs more than this problem's residuals and Jacobian together.
+
+    Args:
+        fun: Residuals (m,) of parameters (n,).
+        jac: Their Jacobian (m, n).
+        x0: Start (n,).
+        lo: Lower bounds (n,); -inf for none.
+        hi: Upper bounds (n,); +inf for none.
+        max_iter: Number of steps tried.
+
+    Returns:
+        The parameters (n,), within the bounds.
+    """
+    x = np.clip(x0, lo, hi)
+    r = fun(x)
+    cost = float(r @ r)
+    j = jac(x)
+    damping, growth = _LM_DAMPING, 2.0
+    for _ in range(max_iter):
+        g = j.T @ r
+        held = ((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0))
+        free = np.flatnonzero(~held)
+        if free.size == 0:  # Every parameter pinned at a bound: a minimum.
+            break
+        jf = j[:, free]
+        h = jf.T @ jf
+        d = np.maximum(np.diag(h), 1e-300)
+        d = np.sqrt(d * d.max())
+        try:
+            step = -np.linalg.solve(h + damping * np.diag(d), g[free])
+        except np.linalg.LinAlgError:
+            damping *= growth
+            growth *= 2.0
+            continue
+        x_new = x.copy()
+        x_new[free] += step
+        np.clip(x_new, lo, hi, out=x_new)
+        dx = x_new[free] - x[free]
+        predicted = -(2.0 * g[free] @ dx + dx @ h @ dx)
+        r_new = fun(x_new)
+        cost_new = float(r_new @ r_new)
+        if cost_new < cost and predicted > 0:
+            rho = (cost - cost_new) / predicted
+            x, r, cost = x_new, r_new, cost_new
+            j = jac(x)
+            damping *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            growth = 2.0
+        else:
+            damping *= growth
+            growth *= 2.0
+        if damping > 1e12:
+            break
+    return x
+
+
+class _State:
+    """Everything one parameter vector's residuals and Jacobian share."""
+
+    __slots__ = (
+        "kp",
+        "com",
+        "axis",
+        "anchor",
+        "sub_com",
+        "factors",
+        "scale_map",
+        "kps",
+        "rot",
+        "trans",
+        "pc",
+    )
 
 
 class KinematicFit:
@@ -188,14 +347,16 @@ class KinematicFit:
         extent: float,
         noise: float = 0.0,
     ) -> None:
+        self.noise = noise
         self.view_plane_weight = _VIEW_PLANE_PER_NOISE * noise
         # The reprojection term is in units of the 2D noise, so the priors count
         # for less the more exact the 2D is: at zero noise they only break ties.
         self.prior_gain = max(noise, _NOISE_FLOOR) / _PRIOR_NOISE
 
         self.h = humanoid
-        self._data = mujoco.MjData(humanoid.model)
-        self._root_body = humanoid.model.body(humanoid.root_body).id
+        m = humanoid.model
+        self._data = mujoco.MjData(m)
+        self._root_body = m.body(humanoid.root_body).id
         self.u = pose_2d
         self.vis = visible
         self.model = model
@@ -205,48 +366,61 @@ class KinematicFit:
         # depth parameter sets the scale.
         self.focal = float(focal_length) if focal_length is not None else extent * NOMINAL_DEPTH
         nj = len(humanoid.joint_names)
+        ns = len(SEGMENTS)
         self.nj = nj
         self.s_q = slice(0, nj)
         self.s_lean = slice(nj, nj + 2)
-        self.s_scale = slice(nj + 2, nj + 2 + len(SEGMENTS))
-        self.s_cam = slice(nj + 2 + len(SEGMENTS), nj + 8 + len(SEGMENTS))
+        self.s_scale = slice(nj + 2, nj + 2 + ns)
+        self.s_cam = slice(nj + 2 + ns, nj + 8 + ns)
+        self.size = nj + 8 + ns
         lo, hi = humanoid.joint_ranges[:, 0], humanoid.joint_ranges[:, 1]
         self.q_lo, self.q_hi = lo, hi
         neutral = humanoid.neutral_qpos()
         self.base = neutral.copy()
         self.base[humanoid.root_qpos_adr : humanoid.root_qpos_adr + 3] = 0.0
         self.q0 = np.clip(humanoid.joint_vector(neutral), lo, hi)
-        # Left/right mirror of a joint vector: twins swap, midline roll and yaw
-        # joints change sign (the axes of models/humanoid.xml's twins are mirrored).
-        names = humanoid.joint_names
-        index = {n: i for i, n in enumerate(names)}
-        self._mirror_perm = np.array(
-            [
-                index.get(
-                    "right_" + n[5:]
-                    if n.startswith("left_")
-                    else "left_" + n[6:]
-                    if n.startswith("right_")
-                    else n,
-                    i,
-                )
-                for i, n in enumerate(names)
-            ]
-        )
-        self._mirror_sign = np.array(
-            [
-                -1.0 if not n.startswith(("left_", "right_")) and n.endswith(("_x", "_z")) else 1.0
-                for n in names
-            ]
-        )
         self.height = float(np.ptp(humanoid.keypoint_positions(neutral)[:, 2]))
-        ns = len(SEGMENTS)
+        # Another body's joints reach further than the humanoid's: the bounds are
+        # widened, a prior charges the excursion (not a hinge's stop, a strong cue).
+        self.lim_lo, self.lim_hi = lo, hi
+        hinge_stop = np.abs(lo) < _ONE_SIDED
+        lo = np.where(hinge_stop, lo, lo - _LIMIT_MARGIN)
+        hi = hi + _LIMIT_MARGIN
+        self.q_lo, self.q_hi = lo, hi
         self.lo = np.concatenate(
-            [lo, [-_MAX_LEAN] * 2, [-_MAX_LOG_SCALE] * ns, [-np.inf] * 5, [np.log(0.3)]]
+            [lo, [-_MAX_LEAN] * 2, [_LOG_SCALE_BOUNDS[0]] * ns, [-np.inf] * 5, [np.log(0.3)]]
         )
         self.hi = np.concatenate(
-            [hi, [_MAX_LEAN] * 2, [_MAX_LOG_SCALE] * ns, [np.inf] * 5, [np.log(100.0)]]
+            [hi, [_MAX_LEAN] * 2, [_LOG_SCALE_BOUNDS[1]] * ns, [np.inf] * 5, [np.log(100.0)]]
         )
+        # Which joints move which keypoint sites (a joint moves its body's subtree).
+        site_body = m.site_bodyid[humanoid.keypoint_site_ids]
+        self._joint_body = m.jnt_bodyid[humanoid.joint_ids]
+        moves = np.zeros((_N, nj), dtype=bool)
+        for k, body in enumerate(site_body):
+            while body > 0:
+                moves[k] |= self._joint_body == body
+                body = m.body_parentid[body]
+        # (14, 1, nj + 2): the lean moves every site.
+        self._moves = np.hstack([moves, np.ones((_N, 2), dtype=bool)])[:, None, :]
+        self._mass_share = (
+            m.body_subtreemass[self._joint_body] / m.body_subtreemass[self._root_body]
+        )[:, None]
+        rows = 2 * int(visible.sum())
+        sigma = [_HEAD_SIGMA if name == "head" else _SCALE_SIGMA for name, _ in SEGMENTS]
+        self._scale_weight = _SCALE_PRIOR / np.array(sigma)
+        self._plane = _plane_bones(_PLANE_GROUPS)
+        n_plane = len(self._plane) if self.view_plane_weight > 0 else 0
+        self._n_prior = nj + 2 + ns + 2 + nj + n_plane
+        self.n_residuals = rows + self._n_prior
+        # The prior's constant derivatives: lean and segment factors.
+        self._prior_template = np.zeros((self._n_prior, self.size))
+        lean_scale = np.arange(nj, nj + 2 + ns)
+        self._prior_template[lean_scale, lean_scale] = np.concatenate(
+            [np.full(2, _LEAN_PRIOR / np.radians(45.0)), self._scale_weight]
+        )
+        self._cache_key: bytes | None = None
+        self._cache = _State()
 
     # ------------------------------------------------------------- pieces
     def qpos(self, params: np.ndarray) -> np.ndarray:
@@ -266,52 +440,137 @@ class KinematicFit:
             self.model,
         )
 
-    def _project(self, points: np.ndarray, params: np.ndarray) -> np.ndarray:
+    def _state(self, params: np.ndarray) -> _State:
+        key = params.tobytes()
+        st = self._cache
+        if key == self._cache_key:
+            return st
+        d, h = self._data, self.h
+        d.qpos[:] = self.qpos(params)
+        # One kinematics pass for keypoints, joint axes and CoMs.
+        mujoco.mj_kinematics(h.model, d)
+        mujoco.mj_comPos(h.model, d)
+        st.kp = d.site_xpos[h.keypoint_site_ids].copy()
+        st.com = d.subtree_com[self._root_body].copy()
+        st.axis = d.xaxis[h.joint_ids].copy()
+        st.anchor = d.xanchor[h.joint_ids].copy()
+        st.sub_com = d.subtree_com[self._joint_body].copy()
+        st.factors = np.exp(params[self.s_scale])
+        st.scale_map = _MID_ROWS + (st.factors @ _CHAIN14_FLAT).reshape(_N, _N)
+        st.kps = st.scale_map @ st.kp
         c = params[self.s_cam]
-        rot = _rotvec_matrix(c[:3])
-        pc = points @ rot.T + np.array([c[3], c[4], np.exp(c[5])])
-        depth = np.maximum(pc[:, 2:3], 1e-3) if self.model == "perspective" else np.exp(c[5])
-        return self.focal * pc[:, :2] / depth + self.pp
-
-    def _forward(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        # One kinematics pass for both keypoints and CoM (the Humanoid helpers do two).
-        self._data.qpos[:] = qpos
-        mujoco.mj_kinematics(self.h.model, self._data)
-        mujoco.mj_comPos(self.h.model, self._data)
-        kp = self._data.site_xpos[self.h.keypoint_site_ids].copy()
-        return kp, self._data.subtree_com[self._root_body].copy()
+        st.rot = _rotvec_matrix(c[:3])
+        st.trans = np.array([c[3], c[4], np.exp(c[5])])
+        st.pc = st.kps @ st.rot.T + st.trans
+        self._cache_key = key
+        return st
 
     def keypoints(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Scaled keypoints (14, 3) [m] and the model's CoM (3,) of a parameter vector."""
-        kp, com = self._forward(self.qpos(params))
-        return scale_segments(kp, np.exp(params[self.s_scale])), com
+        st = self._state(params)
+        return st.kps.copy(), st.com.copy()
+
+    def _support(self, kps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # The lower foot carries the weight; both when they are level (softmin).
+        ankles = kps[_ANKLES]
+        w = np.exp(-(ankles[:, 2] - ankles[:, 2].min()) / _SOFTMIN_HEIGHT)
+        w /= w.sum()
+        return w, w @ ankles[:, :2]
 
     def residuals(self, params: np.ndarray) -> np.ndarray:
-        kp, com = self.keypoints(params)
-        reproj = (self._project(kp[self.vis], params) - self.u[self.vis]) / self.extent
+        st = self._state(params)
+        pc = st.pc[self.vis]
+        depth = np.maximum(pc[:, 2:3], 1e-3) if self.model == "perspective" else st.trans[2]
+        reproj = (self.focal * pc[:, :2] / depth + self.pp - self.u[self.vis]) / self.extent
         # Cauchy, not Gaussian: most joints of a posture rest near neutral while a
         # few go far (an arm raised, a knee bent), and a Gaussian would rather bend
         # every joint a little, which in depth-ambiguous views picks the wrong flip.
-        # It also matches the corpus sampler (neutral perturbations, some joints
-        # redrawn uniformly); measured in benchmarks/bench_lifting.py.
         z = (params[self.s_q] - self.q0) / _JOINT_SIGMA
         prior_q = _JOINT_PRIOR * np.sign(z) * np.sqrt(np.log1p(z**2))
         lean = _LEAN_PRIOR * params[self.s_lean] / np.radians(45.0)
-        scale = _SCALE_PRIOR * params[self.s_scale] / np.log(1.15)
-        ankles = kp[[KEYPOINT_INDEX["left_ankle"], KEYPOINT_INDEX["right_ankle"]]]
-        # The lower foot carries the weight; both when they are level.
-        weights = np.exp(-(ankles[:, 2] - ankles[:, 2].min()) / 0.05)
-        support = weights @ ankles[:, :2] / weights.sum()
-        balance = _BALANCE_PRIOR * (com[:2] - support) / self.height
-        parts = [reproj.ravel(), prior_q, lean, scale, balance]
+        scale = self._scale_weight * params[self.s_scale]
+        _, support = self._support(st.kps)
+        balance = _BALANCE_PRIOR * (st.com[:2] - support) / self.height
+        q = params[self.s_q]
+        excess = np.maximum(q - self.lim_hi, 0.0) + np.minimum(q - self.lim_lo, 0.0)
+        limits = _LIMIT_PRIOR * excess / np.radians(10.0)
+        parts = [prior_q, lean, scale, balance, limits]
         if self.view_plane_weight > 0:
             # Noisy 2D: a limb's depth comes from its foreshortening, which is
             # ill-conditioned near the image plane, so noise would turn into depth.
-            rot = _rotvec_matrix(params[self.s_cam][:3])
-            dz = _LIMB_BONES @ (kp @ rot[2])
-            length = np.linalg.norm(_LIMB_BONES @ kp, axis=1)
-            parts.append(self.view_plane_weight * dz / np.maximum(length, 1e-6))
-        return np.concatenate([parts[0], self.prior_gain * np.concatenate(parts[1:])])
+            bones = self._plane @ st.pc
+            length = np.maximum(np.linalg.norm(bones, axis=1), 1e-6)
+            parts.append(self.view_plane_weight * bones[:, 2] / length)
+        return np.concatenate([reproj.ravel(), self.prior_gain * np.concatenate(parts)])
+
+    def jacobian(self, params: np.ndarray) -> np.ndarray:
+        """Analytic Jacobian of :meth:`residuals`, (n_residuals, size)."""
+        st = self._state(params)
+        nj, ns, size = self.nj, len(SEGMENTS), self.size
+        n_body = nj + 2 + ns  # Columns that move the body (not the camera).
+        # Derivatives of the unscaled sites, (14, 3, nj + 2): a hinge moves the
+        # sites below it about its axis; the lean turns the whole body about the
+        # root at the origin (pitch about y, roll about the pitched x).
+        pitch = params[nj + 1]
+        axes = np.vstack([st.axis, [[np.cos(pitch), 0.0, -np.sin(pitch)], [0.0, 1.0, 0.0]]])
+        arms = st.kp[:, None] - np.vstack([st.anchor, np.zeros((2, 3))])[None]  # (14, nj+2, 3)
+        d_kp = _cross(axes[None], arms).transpose(0, 2, 1) * self._moves
+        # Scaled sites, (14, 3, n_body): the scaling is linear in the sites and in
+        # each factor.
+        d_kps = np.empty((_N, 3, n_body))
+        d_kps[:, :, : nj + 2] = (st.scale_map @ d_kp.reshape(_N, -1)).reshape(_N, 3, nj + 2)
+        d_kps[:, :, nj + 2 :] = (st.factors[:, None, None] * (_CHAIN14 @ st.kp)).transpose(1, 2, 0)
+        # Camera-frame points, (14, 3, size).
+        d_pc = np.zeros((_N, 3, size))
+        d_pc[:, :, :n_body] = st.rot @ d_kps
+        c = params[self.s_cam]
+        d_pc[:, :, n_body : n_body + 3] = -_skew(st.pc - st.trans) @ _left_jacobian(c[:3])
+        d_pc[:, 0, n_body + 3] = 1.0
+        d_pc[:, 1, n_body + 4] = 1.0
+        d_pc[:, 2, n_body + 5] = st.trans[2]
+        pc, dv = st.pc[self.vis], d_pc[self.vis]
+        if self.model == "perspective":
+            z = np.maximum(pc[:, 2], 1e-3)[:, None, None]
+            d_u = (self.focal / z) * (dv[:, :2] - (pc[:, :2, None] / z) * dv[:, 2:3])
+        else:
+            d_u = (self.focal / st.trans[2]) * dv[:, :2]
+            d_u[:, :, n_body + 5] = -self.focal * pc[:, :2] / st.trans[2]
+        reproj = d_u.reshape(-1, size) / self.extent
+
+        prior = self._prior_template.copy()
+        z = (params[self.s_q] - self.q0) / _JOINT_SIGMA
+        az = np.abs(z)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            slope = np.where(az < 1e-6, 1.0, az / ((1.0 + z**2) * np.sqrt(np.log1p(z**2))))
+        diag = np.arange(nj)
+        prior[diag, diag] = _JOINT_PRIOR * slope / _JOINT_SIGMA
+        w, support = self._support(st.kps)
+        d_ankles = d_kps[_ANKLES]  # (2, 3, n_body)
+        d_support = np.einsum("i,icp->cp", w, d_ankles[:, :2]) - np.einsum(
+            "i,ip,ic->cp", w / _SOFTMIN_HEIGHT, d_ankles[:, 2], st.kps[_ANKLES, :2] - support
+        )
+        d_com = np.empty((n_body, 3))
+        d_com[:nj] = self._mass_share * _cross(st.axis, st.sub_com - st.anchor)
+        d_com[nj : nj + 2] = _cross(axes[nj:], st.com[None])
+        d_com[nj + 2 :] = 0.0
+        row = nj + 2 + ns
+        prior[row : row + 2, :n_body] = (_BALANCE_PRIOR / self.height) * (
+            d_com[:, :2].T - d_support
+        )
+        row += 2
+        q = params[self.s_q]
+        outside = (q > self.lim_hi) | (q < self.lim_lo)
+        prior[row + diag, diag] = outside * (_LIMIT_PRIOR / np.radians(10.0))
+        row += nj
+        if self.view_plane_weight > 0:
+            bones = self._plane @ st.pc
+            length = np.maximum(np.linalg.norm(bones, axis=1), 1e-6)[:, None]
+            d_bones = (self._plane @ d_pc.reshape(_N, -1)).reshape(len(bones), 3, size)
+            d_length = np.einsum("lc,lcp->lp", bones, d_bones) / length
+            prior[row:] = self.view_plane_weight * (
+                d_bones[:, 2] / length - bones[:, 2:3] * d_length / length**2
+            )
+        return np.vstack([reproj, self.prior_gain * prior])
 
     def split(self, params: np.ndarray) -> tuple[float, float]:
         """(reprojection RMS [input units], prior RMS) of a solution."""
@@ -322,56 +581,46 @@ class KinematicFit:
             np.sqrt(np.mean(r[n:] ** 2))
         )
 
+    def cost(self, params: np.ndarray) -> float:
+        """The objective, half the sum of squared residuals."""
+        return 0.5 * float(np.sum(self.residuals(params) ** 2))
+
     # ------------------------------------------------------------- solving
     def initial(self) -> np.ndarray:
-        params = np.zeros(self.s_cam.stop)
+        """The neutral stance with the camera fitted to its torso."""
+        params = np.zeros(self.size)
         params[self.s_q] = self.q0
+        return self.with_camera(params, TORSO_MASK)
+
+    def with_camera(
+        self,
+        params: np.ndarray,
+        mask: np.ndarray | None = None,
+        rotation: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """``params`` with the weak-perspective camera that best fits its keypoints.
+
+        Args:
+            params: Parameters whose camera part is replaced.
+            mask: (14,) keypoints to fit (default: the visible ones).
+            rotation: A rotation body -> camera to start from (a few refining steps
+                instead of a full fit).
+        """
         kp = self.keypoints(params)[0]
-        sel = TORSO_MASK & self.vis
+        sel = self.vis if mask is None else mask & self.vis
         if sel.sum() < 4:
             sel = self.vis
+        initial = None
+        if rotation is not None:
+            initial = ProjectionCamera(rotation, np.array([0.0, 0.0, 1.0]), self.focal, self.pp)
         cam = fit_camera(
             kp[sel],
             self.u[sel],
             model="weak-perspective",
             focal_length=self.focal,
             principal_point=self.pp,
+            initial=initial,
         )
-        return self._with_camera(params, cam)
-
-    def corpus_starts(self, params: np.ndarray, count: int) -> list[np.ndarray]:
-        """Starts from the corpus configurations whose projections best match the 2D pose.
-
-        Every corpus pose gets its best weak-perspective view; the ``count`` best
-        matches give joint angles and lean, with the camera refit to them.
-        """
-        qpos, poses = sample_configurations(self.h)
-        joints = np.clip(qpos[:, self.h.qpos_adr], self.q_lo, self.q_hi)
-        quats = qpos[:, self.h.root_qpos_adr + 3 : self.h.root_qpos_adr + 7]
-        leans = Rotation.from_quat(quats, scalar_first=True).as_euler("xyz")[:, :2]
-        # The corpus and its mirror image, so mirrored inputs find mirrored starts.
-        joints = np.concatenate([joints, joints[:, self._mirror_perm] * self._mirror_sign])
-        leans = np.concatenate([leans, leans * [-1.0, 1.0]])
-        poses = np.concatenate([poses, mirror_3d(poses)])
-        resid = batched_weak_cost(poses[:, self.vis], self.u[self.vis])
-        order = np.argsort(resid, kind="stable")[:count]
-        starts = []
-        for m in order:
-            p = params.copy()
-            p[self.s_q] = np.clip(joints[m], self.q_lo, self.q_hi)
-            p[self.s_lean] = np.clip(leans[m], -_MAX_LEAN, _MAX_LEAN)
-            kp = self.keypoints(p)[0]
-            cam = fit_camera(
-                kp[self.vis],
-                self.u[self.vis],
-                model="weak-perspective",
-                focal_length=self.focal,
-                principal_point=self.pp,
-            )
-            starts.append(self._with_camera(p, cam))
-        return starts
-
-    def _with_camera(self, params: np.ndarray, cam: ProjectionCamera) -> np.ndarray:
         out = params.copy()
         t = cam.translation
         out[self.s_cam] = np.concatenate(
@@ -379,18 +628,30 @@ class KinematicFit:
         )
         return np.clip(out, self.lo + 1e-9, self.hi - 1e-9)
 
-    def solve(self, start: np.ndarray) -> np.ndarray:
-        sol = optimize.least_squares(
-            self.residuals,
-            np.clip(start, self.lo + 1e-9, self.hi - 1e-9),
-            bounds=(self.lo, self.hi),
-            method="trf",
-            x_scale="jac",
-            max_nfev=_MAX_NFEV,
-            ftol=1e-6,
-            xtol=1e-6,
-        )
-        return sol.x
+    def start_from(
+        self,
+        joints: np.ndarray,
+        lean: np.ndarray,
+        log_factors: np.ndarray,
+        rotation: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Parameters of a configuration, with the camera fitted to it.
+
+        Args:
+            joints: (J,) joint angles [rad].
+            lean: (2,) root roll and pitch [rad].
+            log_factors: (8,) log segment factors.
+            rotation: (3, 3) the view's rotation body -> camera, if known.
+        """
+        params = np.zeros(self.size)
+        params[self.s_q] = np.clip(joints, self.q_lo, self.q_hi)
+        params[self.s_lean] = np.clip(lean, -_MAX_LEAN, _MAX_LEAN)
+        params[self.s_scale] = np.clip(log_factors, *_LOG_SCALE_BOUNDS)
+        return self.with_camera(params, rotation=rotation)
+
+    def solve(self, start: np.ndarray, max_nfev: int = _MAX_NFEV) -> np.ndarray:
+        """A local minimum of the objective from ``start`` (``max_nfev`` steps at most)."""
+        return _bounded_lm(self.residuals, self.jacobian, start, self.lo, self.hi, max_nfev)
 
     def flipped_start(
         self, params: np.ndarray, pivot: str, joints: tuple[str, ...], prefixes: tuple[str, ...]
@@ -406,21 +667,25 @@ class KinematicFit:
         free = np.array([n.startswith(prefixes) for n in self.h.joint_names])
         q_idx = np.flatnonzero(free)
 
-        def resid(qf: np.ndarray) -> np.ndarray:
+        def full(qf: np.ndarray) -> np.ndarray:
             p = params.copy()
             p[q_idx] = qf
-            return (self.keypoints(p)[0][idx] - target[idx]).ravel()
+            return p
 
-        sol = optimize.least_squares(
-            resid,
-            params[q_idx],
-            bounds=(self.q_lo[free], self.q_hi[free]),
-            method="trf",
-            max_nfev=30,
+        def resid(qf: np.ndarray) -> np.ndarray:
+            return (self.keypoints(full(qf))[0][idx] - target[idx]).ravel()
+
+        def jac(qf: np.ndarray) -> np.ndarray:
+            st = self._state(full(qf))
+            arms = st.kp[:, None] - st.anchor[None, q_idx]
+            d_kp = _cross(st.axis[None, q_idx], arms) * self._moves[:, 0, q_idx][:, :, None]
+            d_kps = np.einsum("kl,ljc->kjc", st.scale_map[idx], d_kp)
+            return d_kps.transpose(0, 2, 1).reshape(-1, len(q_idx))
+
+        x = _bounded_lm(
+            resid, jac, params[q_idx], self.q_lo[free], self.q_hi[free], _FLIP_REFIT_STEPS
         )
-        out = params.copy()
-        out[q_idx] = sol.x
-        return out
+        return full(x)
 
 
 def lift_kinematic(
@@ -457,9 +722,8 @@ def lift_kinematic(
     pp = np.asarray(principal_point, dtype=float)
     u = np.asarray(pose_2d, dtype=float)
     # Weak perspective: scaling or shifting the 2D changes only the camera. The
-    # search is path dependent (finite-difference steps follow the parameters'
-    # magnitudes), so it runs on the 2D centred on its box and of unit extent, and
-    # the cameras are mapped back; that makes the invariance exact.
+    # search is path dependent, so it runs on the 2D centred on its box and of
+    # unit extent, and the cameras are mapped back; that makes the invariance exact.
     centre, unit = np.zeros(2), 1.0
     if model == "weak-perspective":
         box = u[visible]
@@ -470,25 +734,44 @@ def lift_kinematic(
     if model == "weak-perspective":
         pp_n = np.zeros(2)
     focal_n = None if focal_length is None else float(focal_length) / unit
-    # The input and its mirror image may reach different minima (which flip is
-    # tried first, finite-difference steps): both are searched and pooled, so a
-    # mirrored input gives exactly the mirrored pose.
+    extent_n = extent / unit
+    # A mirrored input must give exactly the mirrored pose, and the search is path
+    # dependent: it runs on whichever of the input and its mirror image a
+    # mirror-antisymmetric statistic calls positive, so both inputs run the same
+    # search. A pose that no statistic tells from its mirror image runs both.
+    side = _mirror_side(u_n, visible, float(pp_n[0]))
     mirrored_2d = mirror(u_n, axis_x=float(pp_n[0]))
     mirrored_vis = visible[MIRROR_PERMUTATION]
-    extent_n = extent / unit
     # The solver's many tiny SVDs run 2-5x slower when BLAS spreads them over threads.
     with threadpool_limits(limits=1, user_api="blas"):
-        direct = _lift_kinematic(
-            KinematicFit(h, u_n, visible, model, focal_n, pp_n, extent_n, noise), flips
-        )
-        other = _lift_kinematic(
-            KinematicFit(h, mirrored_2d, mirrored_vis, model, focal_n, pp_n, extent_n, noise),
-            flips,
-        )
-    pooled = direct + [_mirrored_candidate(c) for c in other]
+        pooled: list[LiftCandidate] = []
+        if side >= 0:
+            fit = KinematicFit(h, u_n, visible, model, focal_n, pp_n, extent_n, noise)
+            pooled += _lift_kinematic(fit, flips)
+        if side <= 0:
+            fit = KinematicFit(h, mirrored_2d, mirrored_vis, model, focal_n, pp_n, extent_n, noise)
+            pooled += [_mirrored_candidate(c) for c in _lift_kinematic(fit, flips)]
     if model != "weak-perspective":
         return pooled
     return [_rescaled_candidate(c, centre, unit, pp) for c in pooled]
+
+
+def _mirror_side(u: np.ndarray, visible: np.ndarray, axis_x: float) -> int:
+    """+1 or -1, negated by mirroring the 2D pose about ``axis_x``; 0 when undecided.
+
+    Sums over the visible keypoints of functions odd in ``x - axis_x`` (sums do
+    not depend on which keypoint is which, so the left/right swap of a mirror
+    does not change them, while the reflection negates them).
+    """
+    x = u[visible, 0] - axis_x
+    y = u[visible, 1] - u[visible, 1].mean()
+    scale = max(float(np.abs(x).max()), 1e-12)
+    x, y = x / scale, y / scale
+    for stat in (x, x * y, x**3, x * y**2, x**3 * y):
+        value = float(np.sum(stat))
+        if abs(value) > _SYMMETRY_TOL * len(x):
+            return 1 if value > 0 else -1
+    return 0
 
 
 def _rescaled_candidate(
@@ -525,14 +808,35 @@ def _mirrored_candidate(cand: LiftCandidate) -> LiftCandidate:
 
 
 def _lift_kinematic(fit: KinematicFit, flips: bool) -> list[LiftCandidate]:
-    visible, extent = fit.vis, fit.extent
-    init = fit.initial()
-    solutions = [fit.solve(p) for p in [init, *fit.corpus_starts(init, _CORPUS_STARTS)]]
-    found = [fit.keypoints(p)[0] for p in solutions]
-    costs = [float(np.sum(fit.residuals(p) ** 2)) for p in solutions]
+    visible = fit.vis
+    table = start_table(fit.h, scale_segments_batch, len(SEGMENTS))
+    neighbours = nearest_starts(table, fit.u, visible, _NEIGHBOUR_STARTS + _RETRY_STARTS)
+    solutions: list[np.ndarray] = []
+    found: list[np.ndarray] = []
+    costs: list[float] = []
+
+    def keep(params: np.ndarray) -> None:
+        solutions.append(params)
+        found.append(fit.keypoints(params)[0])
+        costs.append(fit.cost(params))
+
+    def search(starts: list[np.ndarray]) -> None:
+        # A few steps from every start, then the most promising to convergence.
+        screened = [fit.solve(p, _SCREEN_STEPS) for p in starts]
+        order = np.argsort([fit.cost(p) for p in screened], kind="stable")
+        for i in order[:_KEEP]:
+            keep(fit.solve(screened[i], _MAX_NFEV - _SCREEN_STEPS))
+
+    first = [fit.initial()] + [fit.start_from(*n) for n in neighbours[:_NEIGHBOUR_STARTS]]
+    search(first)
+    reproj = fit.split(solutions[int(np.argmin(costs))])[0] / fit.extent
+    if reproj > _RETRY_REPROJECTION and len(neighbours) > _NEIGHBOUR_STARTS:
+        # The nearest views did not explain the 2D: the next ones, more of them kept.
+        search([fit.start_from(*n) for n in neighbours[_NEIGHBOUR_STARTS:]])
     if flips:
         # Iterated local search over the depth flips: flip each limb of the best
-        # minimum, keep the best, and go on while that improves.
+        # minimum, keep the best, and go on while that improves. A flip is
+        # polished only when a few steps bring it near the best cost.
         for _ in range(_FLIP_ROUNDS):
             best = int(np.argmin(costs))
             for pivot, joints, prefixes in _FLIPS:
@@ -544,17 +848,58 @@ def _lift_kinematic(fit: KinematicFit, flips: bool) -> list[LiftCandidate]:
                 # earlier round leads back to a known minimum.
                 if any(np.linalg.norm(kp - f, axis=1).mean() < _DUPLICATE for f in found):
                     continue
-                solutions.append(fit.solve(start))
-                found.append(fit.keypoints(solutions[-1])[0])
-                costs.append(float(np.sum(fit.residuals(solutions[-1]) ** 2)))
+                trial = fit.solve(start, _SCREEN_STEPS)
+                if fit.cost(trial) < _FLIP_POLISH * costs[best]:
+                    trial = fit.solve(trial, _MAX_NFEV - _SCREEN_STEPS)
+                keep(trial)
             if int(np.argmin(costs)) == best:
                 break
+    return _candidates(fit, solutions, found, costs)
+
+
+def _candidates(
+    fit: KinematicFit, solutions: list[np.ndarray], found: list[np.ndarray], costs: list[float]
+) -> list[LiftCandidate]:
+    """The distinct minima as candidates, their posterior mean first.
+
+    With free proportions a 2D pose has many exact 3D explanations (a limb
+    towards or away from the camera, longer or shorter), and the objective only
+    ranks them by the priors. Their mean weighted by posterior probability,
+    ``exp(-k objective / sigma^2)`` with ``sigma`` the 2D noise the priors were
+    weighed for (``k`` sharpens the weights: the priors are rough), is the
+    estimate of least expected squared error over them: it follows a clear
+    winner, and keeps an undecided limb near the image plane rather than betting
+    on one of its depths. It has the best minimum's camera and score.
+    """
+    order = np.argsort(costs, kind="stable")
+    distinct: list[int] = []
+    for i in order:
+        if all(np.linalg.norm(found[i] - found[k], axis=1).mean() >= _DUPLICATE for k in distinct):
+            distinct.append(int(i))
     out = []
-    for params, kp in zip(solutions, found):
+    normalized = []
+    for i in distinct:
+        params, kp = solutions[i], found[i]
         pose, cam = recanonicalize(kp, fit.camera(params))
         reproj, prior = fit.split(params)
-        # Normalized reprojection RMS plus prior RMS: measured to rank depth flips
-        # better than the raw objective (benchmarks/bench_lifting.py).
-        score = reproj / extent + prior
+        # Normalized reprojection RMS plus prior RMS, the scale of the candidate
+        # margin of rank_candidates.
+        score = reproj / fit.extent + prior
         out.append(LiftCandidate(pose, cam, score, reproj, flip_signature(pose, cam)))
-    return out
+        # Camera-frame points over the depth: the same 2D, whatever each one's scale.
+        points = cam.to_camera(pose) / cam.translation[2]
+        normalized.append(points - 0.5 * (points[_LHIP] + points[_RHIP]))
+    sigma2 = max(fit.noise, _NOISE_FLOOR) ** 2
+    log_weight = -_MEAN_SHARPNESS * (np.asarray(costs)[distinct] - costs[distinct[0]]) / sigma2
+    weight = np.exp(log_weight)
+    weight /= weight.sum()
+    best = out[0]
+    cam = best.camera
+    points = cam.to_camera(best.keypoints) / cam.translation[2]
+    mid = 0.5 * (points[_LHIP] + points[_RHIP])
+    mean = (np.einsum("i,ikd->kd", weight, np.asarray(normalized)) + mid) * cam.translation[2]
+    pose, cam = recanonicalize((mean - cam.translation) @ cam.rotation, cam)
+    offset = cam.project(pose[fit.vis]) - fit.u[fit.vis]
+    error = float(np.sqrt(np.mean(np.sum(offset**2, axis=1))))
+    mean_cand = LiftCandidate(pose, cam, best.score, error, flip_signature(pose, cam))
+    return [mean_cand, *out]

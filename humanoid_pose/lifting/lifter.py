@@ -12,6 +12,7 @@ it is by returning the competing solutions. Methods: ``"kinematic"``
 
 from __future__ import annotations
 
+import logging
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -19,11 +20,11 @@ import numpy.typing as npt
 
 from humanoid_pose.errors import InvalidKeypointsError, UnknownNameError
 from humanoid_pose.lifting.blazepose import lift_blazepose
-from humanoid_pose.lifting.camera import CAMERA_MODELS
-from humanoid_pose.lifting.frames import LHIP, RHIP
+from humanoid_pose.lifting.camera import CAMERA_MODELS, fit_camera
+from humanoid_pose.lifting.frames import LHIP, RHIP, flip_signature, recanonicalize
 from humanoid_pose.lifting.kinematic import lift_kinematic
 from humanoid_pose.lifting.pmp import PoseDictionary, as_dictionary, lift_pmp
-from humanoid_pose.lifting.results import METHODS, Pose3D, rank_candidates
+from humanoid_pose.lifting.results import METHODS, LiftCandidate, Pose3D, rank_candidates
 from humanoid_pose.skeleton import KEYPOINTS, NUM_KEYPOINTS, as_keypoints
 
 if TYPE_CHECKING:
@@ -38,8 +39,12 @@ TYPICAL_FOCAL_RATIO = 0.8
 """Focal length of a typical phone main camera (about 26 mm equivalent) as a
 fraction of the image's longer side, used when only ``image_size`` is given."""
 
+logger = logging.getLogger(__name__)
+
 MIN_VISIBLE = 8  # Fewest visible keypoints PMP and the kinematic fit accept.
 _COLLAPSE_RATIO = 1e-3  # Below this ratio of the 2D singular values the pose is a line.
+_FALLBACK_FLOOR = 0.01  # Reprojection RMS (x 2D extent) above which exact 2D falls back to flat.
+_FALLBACK_PER_NOISE = 3.0  # The same limit per unit of told 2D noise (the RMS grows with it).
 
 
 def validate_2d(pose_2d: npt.ArrayLike, min_visible: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -82,13 +87,13 @@ def lift(
 ) -> Pose3D:
     """Lift one 2D pose to a 3D skeleton.
 
-    ``method="default"`` runs :data:`DEFAULT_METHOD`, the kinematic fit: in
-    ``benchmarks/bench_lifting.py`` (24 poses x 3 view bands, exact 2D, seed 0)
-    it had the lowest PA-MPJPE in every view band (38 / 30 / 26 mm for azimuth
-    0-30 / 30-60 / 60-90 deg; PMP 132 / 102 / 90 mm; flat baseline 103 / 117 /
-    147 mm), and its output is a configuration the humanoid can hold. Told the
-    ``noise``, it also beats the flat baseline on noisy 2D (2 %: 91 / 78 / 66 mm
-    against 115 / 128 / 153 mm).
+    ``method="default"`` runs :data:`DEFAULT_METHOD`, the kinematic fit: it
+    was the most accurate method in ``benchmarks/bench_lifting.py`` (figures in
+    ``docs/lifting.md``), it takes other people's proportions, and its output is
+    a configuration the humanoid can nearly hold. When its best solution
+    reprojects badly (the skeleton cannot take the shape it is shown) the lift
+    falls back to the flat pose, says so in :attr:`Pose3D.fallback` and logs a
+    warning.
 
     Args:
         pose_2d: (14, 2) keypoints, image y down, in [px] or normalized box units;
@@ -118,7 +123,8 @@ def lift(
             exact 2D, which the fit then follows closely.
 
     Returns:
-        The :class:`Pose3D`, with the competing depth-flip solutions.
+        The :class:`Pose3D`, with the competing depth-flip solutions; ``method``
+        is ``"flat"`` where the kinematic fit fell back to the flat pose.
 
     Raises:
         InvalidKeypointsError: Wrong shape, infinite values, fewer visible
@@ -174,6 +180,21 @@ def lift(
             )
         )
     best = cands[0]
+    fallback = None
+    if name == "kinematic":
+        limit = max(_FALLBACK_FLOOR, _FALLBACK_PER_NOISE * float(noise))
+        error = best.reprojection_error / extent
+        if error > limit:
+            fallback = (
+                f"The kinematic fit reprojects with an RMS error of {error:.1%} of the 2D "
+                f"pose's extent (limit {limit:.1%}): the humanoid cannot take the shape it "
+                "is shown. The flat pose is returned; the fit's solutions follow it in "
+                "candidates."
+            )
+            logger.warning("lift: %s", fallback)
+            best = _flat_candidate(u, visible, best, camera, focal_length, pp)
+            cands = (best, *cands)
+            name = "flat"
     return Pose3D(
         keypoints=best.keypoints,
         camera=best.camera,
@@ -184,7 +205,36 @@ def lift(
         flip_signature=best.flip_signature,
         visible=visible,
         score=best.score,
+        fallback=fallback,
     )
+
+
+def _flat_candidate(
+    u: np.ndarray,
+    visible: np.ndarray,
+    fitted: LiftCandidate,
+    camera: str,
+    focal_length: float | None,
+    principal_point: np.ndarray,
+) -> LiftCandidate:
+    """The flat pose as a candidate, with its camera.
+
+    Keypoints missing from the 2D take the image position the fitted solution
+    gives them, so the flat pose is complete.
+    """
+    filled = np.where(visible[:, None], u, fitted.camera.project(fitted.keypoints))
+    flat = flat_lift(filled)
+    cam = fit_camera(
+        flat[visible],
+        u[visible],
+        model=camera,
+        focal_length=focal_length,
+        principal_point=principal_point,
+    )
+    pose, cam = recanonicalize(flat, cam)
+    error = float(np.sqrt(np.mean(np.sum((cam.project(pose[visible]) - u[visible]) ** 2, axis=1))))
+    extent = float(np.ptp(u[visible], axis=0).max())
+    return LiftCandidate(pose, cam, error / extent, error, flip_signature(pose, cam))
 
 
 def flat_lift(pose_2d: npt.ArrayLike, height: float = 1.7) -> np.ndarray:

@@ -127,6 +127,9 @@ class Pose3D:
         score: The best candidate's score.
         members: For a lift of many views (:func:`~humanoid_pose.lifting.lift_views`),
             each member's camera, residual and inlier flag; None for one view.
+        fallback: Why this is the flat pose (``method == "flat"``) rather than the
+            method's solution, which reprojected too badly to be trusted; the
+            solutions follow the flat pose in ``candidates``. None otherwise.
     """
 
     keypoints: np.ndarray
@@ -139,6 +142,7 @@ class Pose3D:
     visible: np.ndarray
     score: float = 0.0
     members: MemberViews | None = None
+    fallback: str | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(
