@@ -94,6 +94,8 @@ _START_TILT = 6.0  # Elevation [deg] added to the cameras the skeleton's fit sta
 _FD_STEP = 1e-6  # Forward-difference step of the keypoint Jacobian (relative).
 _PLANAR = 1.5  # Third singular value below this many noise edges: a planar shape.
 _MIN_GRAM = 1e-3  # Smallest eigenvalue ratio of the metric upgrade's Gram matrix.
+_TIE = 5.0  # Fits whose costs differ by less than this (in noise units squared)...
+_TIE_SHARE = 0.002  # ...or this share of the best cost are a tie.
 _RIVAL_DISTANCE = 0.03  # A fit this far [m, mean keypoint] from the chosen is a rival.
 _SAME_SHAPE = 0.01  # Free shapes closer than this share of their size are one.
 _FLAT_DEPTH = 0.05  # A shape shallower than this share of its height has no reflection.
@@ -895,7 +897,13 @@ def lift_views(
         # One noise level for all: the typical residual of the best-fitting skeleton.
         sigma = max(min(float(np.nanmedian(r.rms[prior_s > 0])) for r in results), floor)
         results = sorted((r.scored(prior_s, sigma) for r in results), key=lambda r: r.cost)
-        chosen = results[0]
+        # Fits the views cannot tell apart (a shape and its depth reflection often
+        # explain every member as well): the one nearer the single-view lift, whose
+        # priors and flip search see the whole body, is taken.
+        tie = results[0].cost + max(_TIE, _TIE_SHARE * abs(results[0].cost))
+        near = [r for r in results if r.cost <= tie]
+        chosen = min(near, key=lambda r: procrustes_distance(fitter.keypoints(r.params), initial))
+        results = [chosen] + [r for r in results if r is not chosen]
         # The best fit that is another pose (most often the depth reflection).
         kp_chosen = fitter.keypoints(chosen.params)
         rival = next(

@@ -1,0 +1,201 @@
+"""Measured accuracy of lifting a cluster of member photos (``lifting.lift_views``).
+
+Ground truth: catalog postures of the humanoid, random configurations of it (a
+corpus seed the lifting never sees), and other bodies (``bodies.py``: DeepMimic
+motion capture, the CMU humanoid, hand-made poses; every segment varied +-20 %).
+Each is seen by N members: upright scaled orthographic cameras, azimuth uniform
+within +-spread of the front, elevation -10 to +20 deg, each view normalized to
+the unit box as the clustering does; Gaussian 2D noise of a share of the body's
+2D height per coordinate; a share of the members replaced by another posture
+(outliers); optionally every member's joints jittered (another person holding
+the posture a little otherwise).
+
+Printed per condition, in one run: PA-MPJPE [mm] of ``lift_views``, of the
+paper's route (the single-view lift of the approximate pose, the per-part
+circular median of the members) and of the flat guess (the approximate pose at
+depth 0), mean and worst over the poses; time per call [s]. The row marked
+"target" is the issue's: 30 members, +-45 deg, 2 % noise, 10 % outliers, every
+catalog posture and random pose <= 25 mm. Other rows vary one factor.
+
+Run:  python benchmarks/bench_views.py [--quick] [--seed N]
+It is also the views section of ``bench_lifting.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import bodies  # noqa: E402
+import numpy as np  # noqa: E402
+
+from humanoid_pose import lifting  # noqa: E402
+from humanoid_pose.catalog import CATALOG, posture_qpos  # noqa: E402
+from humanoid_pose.clustering import approximate_pose  # noqa: E402
+from humanoid_pose.lifting.corpus import sample_configurations  # noqa: E402
+from humanoid_pose.model import load_humanoid  # noqa: E402
+from humanoid_pose.skeleton import normalize  # noqa: E402
+
+TARGET = {"members": 30, "spread": 45.0, "noise": 0.02, "outliers": 0.1}
+VARIATIONS = {
+    "members": (5, 10, 30, 150),
+    "spread": (15.0, 45.0, 90.0),
+    "noise": (0.0, 0.02, 0.05),
+    "outliers": (0.0, 0.1, 0.2),
+}
+TARGET_MM = 25.0
+_SITTING = "sitting"  # Not a standing posture the clustering converges on (section 5).
+
+
+def camera(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
+    """Rotation body -> camera of an upright camera at this azimuth and elevation."""
+    a, e = np.radians(azimuth_deg), np.radians(elevation_deg)
+    where = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+    z = -where
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z])
+
+
+def members(
+    poses: list[np.ndarray],
+    others: np.ndarray,
+    n: int,
+    spread: float,
+    noise: float,
+    outliers: float,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """(n, 14, 2) box-normalized member views; ``poses`` cycled (one, or jittered copies)."""
+    out = []
+    for i in range(n):
+        body = (
+            others[rng.integers(len(others))] if rng.random() < outliers else poses[i % len(poses)]
+        )
+        uv = body @ camera(rng.uniform(-spread, spread), rng.uniform(-10.0, 20.0))[:2].T
+        out.append(uv + rng.normal(0.0, noise * np.ptp(uv[:, 1]), uv.shape))
+    return normalize(np.array(out))
+
+
+def run(label: str, truths: dict[str, list[np.ndarray]], others: np.ndarray, cond: dict, seed: int):
+    rng = np.random.default_rng(seed)
+    errs = {"views": [], "approximate": [], "flat": []}
+    times = []
+    worst = ("", 0.0)
+    for name, poses in truths.items():
+        gt = poses[0] if len(poses) == 1 else np.mean(poses, axis=0)
+        u = members(
+            poses, others, cond["members"], cond["spread"], cond["noise"], cond["outliers"], rng
+        )
+        noise = max(cond["noise"], 0.005)
+        approx = approximate_pose(u, np.arange(len(u))).keypoints
+        single = lifting.lift(approx, noise=noise)
+        t0 = time.perf_counter()
+        views = lifting.lift_views(u, noise=noise, initial=single.keypoints)
+        times.append(time.perf_counter() - t0)
+        e = 1000.0 * lifting.pa_mpjpe(views.keypoints, gt)
+        errs["views"].append(e)
+        errs["approximate"].append(1000.0 * lifting.pa_mpjpe(single.keypoints, gt))
+        errs["flat"].append(1000.0 * lifting.pa_mpjpe(lifting.flat_lift(approx), gt))
+        if e > worst[1]:
+            worst = (name, e)
+    row = (
+        f"{label:34s} views {np.mean(errs['views']):6.1f} / {np.max(errs['views']):6.1f}"
+        f"  approx {np.mean(errs['approximate']):6.1f} / {np.max(errs['approximate']):6.1f}"
+        f"  flat {np.mean(errs['flat']):6.1f} / {np.max(errs['flat']):6.1f}"
+        f"  {np.mean(times):5.2f} s  worst {worst[0]}"
+    )
+    print(row, flush=True)
+    return errs, times
+
+
+def catalog_truths() -> dict[str, list[np.ndarray]]:
+    h = load_humanoid()
+    return {
+        n: [lifting.canonicalize(h.keypoint_positions(posture_qpos(n, h)))[0]]
+        for n in CATALOG
+        if n != _SITTING
+    }
+
+
+def jittered_truths(count: int, rng: np.random.Generator, degrees: float = 10.0):
+    """Each posture as ``count`` members whose joints differ by up to +-``degrees``."""
+    h = load_humanoid()
+    out = {}
+    for n in CATALOG:
+        if n == _SITTING:
+            continue
+        q0 = posture_qpos(n, h)
+        poses = []
+        for _ in range(count):
+            q = q0.copy()
+            q[h.qpos_adr] = np.clip(
+                q[h.qpos_adr] + np.radians(rng.uniform(-degrees, degrees, len(h.qpos_adr))),
+                h.joint_ranges[:, 0],
+                h.joint_ranges[:, 1],
+            )
+            poses.append(lifting.canonicalize(h.keypoint_positions(q))[0])
+        out[n] = poses
+    return out
+
+
+def views_section(quick: bool = False, seed: int = 0) -> dict[str, bool]:
+    """Print the views table; returns target name -> met."""
+    h = load_humanoid()
+    catalog = catalog_truths()
+    _, corpus = sample_configurations(h, n=400, seed=1000 + seed)
+    corpus = lifting.canonicalize(corpus)[0]
+    rng = np.random.default_rng(seed)
+    random_poses = {
+        f"random/{i}": [corpus[i]]
+        for i in rng.choice(len(corpus), 8 if quick else 20, replace=False)
+    }
+    names, other = bodies.load_other_bodies()
+    other = lifting.canonicalize(other)[0]
+    pick = rng.choice(len(other), 10 if quick else len(other), replace=False)
+    other_bodies = {names[i]: [other[i]] for i in pick}
+    outliers = np.concatenate([np.array([p[0] for p in catalog.values()]), corpus[:50]])
+
+    print("lift_views: PA-MPJPE [mm] mean / worst over the poses; time per call")
+    print(f"target: {TARGET}, every pose <= {TARGET_MM:g} mm\n")
+    met = {}
+    for label, truths in (("catalog", catalog), ("random poses", random_poses)):
+        errs, _ = run(f"{label}, target", truths, outliers, TARGET, seed)
+        met[label] = max(errs["views"]) <= TARGET_MM
+    run("other bodies +-20 %, target", other_bodies, outliers, TARGET, seed)
+    run(
+        "catalog, joints jittered +-10 deg",
+        jittered_truths(TARGET["members"], rng),
+        outliers,
+        TARGET,
+        seed,
+    )
+    if not quick:
+        for factor, values in VARIATIONS.items():
+            for value in values:
+                if value == TARGET[factor]:
+                    continue
+                cond = dict(TARGET, **{factor: value})
+                run(f"catalog, {factor} = {value:g}", catalog, outliers, cond, seed)
+    print()
+    for label, ok in met.items():
+        print(f"target {label}: every pose <= {TARGET_MM:g} mm: {'met' if ok else 'NOT met'}")
+    return met
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="fewer poses, no variations")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    views_section(args.quick, args.seed)
+
+
+if __name__ == "__main__":
+    main()
