@@ -5,7 +5,9 @@ One concept per module:
 * :mod:`~humanoid_pose.lifting.lifter`: :func:`lift` (one 2D pose, method
   dispatch) and the :func:`flat_lift` baseline;
 * :mod:`~humanoid_pose.lifting.views`: :func:`lift_views`, one 3D pose that
-  explains many photographs of the posture, each with its own camera;
+  explains many photographs of the posture, each with its own camera, built on
+  :mod:`~humanoid_pose.lifting.affine` (structure from motion of the shape) and
+  :mod:`~humanoid_pose.lifting.skeleton_fit` (the humanoid's bundle adjustment);
 * :mod:`~humanoid_pose.lifting.kinematic`: the humanoid's joint angles and
   proportions fitted to a 2D pose;
 * :mod:`~humanoid_pose.lifting.pmp`: projected matching pursuit (Ramakrishna et
