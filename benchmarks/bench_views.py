@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 from humanoid_pose import lifting  # noqa: E402
 from humanoid_pose.catalog import CATALOG, posture_qpos  # noqa: E402
 from humanoid_pose.clustering import approximate_pose  # noqa: E402
+from humanoid_pose.lifting.camera import upright_rotation  # noqa: E402
 from humanoid_pose.lifting.corpus import sample_configurations  # noqa: E402
 from humanoid_pose.model import load_humanoid  # noqa: E402
 from humanoid_pose.skeleton import normalize  # noqa: E402
@@ -51,16 +52,6 @@ VARIATIONS = {
 }
 TARGET_MM = 25.0
 _SITTING = "sitting"  # Not a standing posture the clustering converges on (section 5).
-
-
-def camera(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
-    """Rotation body -> camera of an upright camera at this azimuth and elevation."""
-    a, e = np.radians(azimuth_deg), np.radians(elevation_deg)
-    where = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
-    z = -where
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z])
 
 
 def members(
@@ -78,7 +69,8 @@ def members(
         body = (
             others[rng.integers(len(others))] if rng.random() < outliers else poses[i % len(poses)]
         )
-        uv = body @ camera(rng.uniform(-spread, spread), rng.uniform(-10.0, 20.0))[:2].T
+        cam = upright_rotation(rng.uniform(-spread, spread), rng.uniform(-10.0, 20.0))
+        uv = body @ cam[:2].T
         out.append(uv + rng.normal(0.0, noise * np.ptp(uv[:, 1]), uv.shape))
     return normalize(np.array(out))
 

@@ -278,6 +278,17 @@ def contact_sheet(
     return save_image(sheet, path)
 
 
+def _draw_bones(ax, flat: np.ndarray, label: str | None, **style) -> None:
+    """Draw BONES of a (14, 2) projected skeleton; bone colours unless ``style`` sets one."""
+    for i, (a, b) in enumerate(BONES):
+        pa, pb = _point(flat, a), _point(flat, b)
+        colour = style.get("color") or _bone_colour(a, b)
+        rest = {k: v for k, v in style.items() if k != "color"}
+        ax.plot(
+            [pa[0], pb[0]], [pa[1], pb[1]], color=colour, label=label if i == 0 else None, **rest
+        )
+
+
 def plot_views_3d(
     keypoints_3d: npt.ArrayLike,
     path: str | Path,
@@ -313,29 +324,11 @@ def plot_views_3d(
     both = kp if other is None else np.concatenate([kp, other])
     for ax, (title, proj) in zip(axes, views):
         if other is not None:
-            uo, vo = proj(other)
-            flat_o = np.stack([uo, vo], axis=-1)
-            for i, (a, b) in enumerate(BONES):
-                pa, pb = _point(flat_o, a), _point(flat_o, b)
-                ax.plot(
-                    [pa[0], pb[0]],
-                    [pa[1], pb[1]],
-                    color="0.55",
-                    lw=1.2,
-                    ls="--",
-                    label=labels[1] if i == 0 else None,
-                )
-        u, v = proj(kp)
-        flat = np.stack([u, v], axis=-1)
-        for i, (a, b) in enumerate(BONES):
-            pa, pb = _point(flat, a), _point(flat, b)
-            ax.plot(
-                [pa[0], pb[0]],
-                [pa[1], pb[1]],
-                color=_bone_colour(a, b),
-                lw=2,
-                label=labels[0] if i == 0 and other is not None else None,
+            _draw_bones(
+                ax, np.stack(proj(other), axis=-1), labels[1], color="0.55", lw=1.2, ls="--"
             )
+        u, v = proj(kp)
+        _draw_bones(ax, np.stack([u, v], axis=-1), labels[0] if other is not None else None, lw=2)
         ax.scatter(u, v, s=8, c="k", zorder=3)
         # One scale for all three views, so lengths compare across panels.
         ub, vb = proj(both)

@@ -19,18 +19,9 @@ from humanoid_pose.lifting import (
     mirror_3d,
     pa_mpjpe,
 )
+from humanoid_pose.lifting.camera import upright_rotation, view_angles
 from humanoid_pose.skeleton import MIRROR_PERMUTATION, mirror, normalize
 from tests.utils import kp
-
-
-def _camera(azimuth: float, elevation: float) -> np.ndarray:
-    """Rotation body -> camera of an upright camera at this azimuth/elevation [deg]."""
-    a, e = np.radians(azimuth), np.radians(elevation)
-    where = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
-    z = -where
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z])
 
 
 def _views(pose, n, rng, spread=45.0, noise=0.0):
@@ -39,7 +30,7 @@ def _views(pose, n, rng, spread=45.0, noise=0.0):
     el = rng.uniform(-10.0, 20.0, n)
     out = []
     for a, e in zip(az, el):
-        uv = pose @ _camera(a, e)[:2].T
+        uv = pose @ upright_rotation(a, e)[:2].T
         out.append(uv + rng.normal(0.0, noise * np.ptp(uv, axis=0).max(), uv.shape))
     return normalize(np.array(out)), az, el
 
@@ -197,3 +188,15 @@ def test_pixel_members_give_the_same_pose_and_pinhole_cameras(exact_tree):
     for i, cam in enumerate(cams):
         assert np.abs(cam.project(got.keypoints) - px[i]).max() < 25.0
     assert got.reprojection_error < 1.0  # [px]: the shape's fit, in the input's units.
+
+
+@pytest.mark.parametrize("az, el", [(0.0, 0.0), (30.0, 10.0), (-120.0, -5.0), (179.0, 45.0)])
+def test_upright_camera_angles_round_trip(az, el):
+    rot = upright_rotation(az, el)
+    np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-12)
+    assert abs(rot[0, 2]) < 1e-12  # Level: the image x axis is horizontal.
+    got = view_angles(rot)
+    assert got[0] == pytest.approx(az) and got[1] == pytest.approx(el)
+    # A frontal camera sees the body's left (+y) on the image's right (+x).
+    if az == 0.0:
+        assert (rot @ [0.0, 1.0, 0.0])[0] > 0.99

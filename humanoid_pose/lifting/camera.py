@@ -27,6 +27,8 @@ __all__ = [
     "batched_weak_cost",
     "fit_camera",
     "fit_weak_cameras",
+    "upright_rotation",
+    "view_angles",
     "weak_camera_params",
 ]
 
@@ -345,3 +347,43 @@ def fit_weak_cameras(
     rms = np.sqrt(np.einsum("nki,nki->n", resid, resid) / safe)
     rms[count < 3] = np.nan
     return rot, scale, trans, rms
+
+
+def upright_rotation(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
+    """The rotation body -> camera of a level camera looking at the body's origin.
+
+    Args:
+        azimuth_deg: Where the camera stands around the body [deg]: 0 in front
+            (+x), +90 on the body's left (+y).
+        elevation_deg: Its height angle seen from the origin [deg], positive above.
+
+    Returns:
+        (3, 3) rotation; camera frame x right, y down, z along the optical axis.
+        :func:`view_angles` is its inverse.
+    """
+    a, e = np.radians(azimuth_deg), np.radians(elevation_deg)
+    where = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+    z = -where
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    norm = np.linalg.norm(x)
+    if norm < 1e-9:
+        raise ValueError(f"A camera straight above or below has no level. Got {elevation_deg!r}.")
+    x /= norm
+    return np.stack([x, np.cross(z, x), z])
+
+
+def view_angles(rotation: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """Azimuth and elevation [deg] of cameras seen from the body (see :func:`upright_rotation`).
+
+    Args:
+        rotation: (3, 3) or (N, 3, 3) rotations body -> camera.
+
+    Returns:
+        ``(azimuth, elevation)`` [deg], floats or (N,) arrays.
+    """
+    rot = np.asarray(rotation, dtype=float)
+    # The camera looks along its +z, R[2] in the body frame; it sits on the other side.
+    where = -rot[..., 2, :]
+    azimuth = np.degrees(np.arctan2(where[..., 1], where[..., 0]))
+    elevation = np.degrees(np.arcsin(np.clip(where[..., 2], -1.0, 1.0)))
+    return azimuth, elevation

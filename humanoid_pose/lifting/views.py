@@ -55,6 +55,7 @@ from humanoid_pose.lifting.camera import (
     ProjectionCamera,
     fit_camera,
     fit_weak_cameras,
+    view_angles,
 )
 from humanoid_pose.lifting.frames import canonicalize, flip_signature
 from humanoid_pose.lifting.lifter import lift
@@ -270,15 +271,6 @@ def _skeleton_fit(
     return _SkeletonFit(np.inf, params, cams, weights, free, reflect, rms, fixed)
 
 
-def _view_angles(rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Azimuth and elevation [deg] of each camera seen from the body."""
-    # The camera looks along its +z, R[2] in the body frame; it sits on the other side.
-    where = -rot[:, 2]
-    azimuth = np.degrees(np.arctan2(where[:, 1], where[:, 0]))
-    elevation = np.degrees(np.arcsin(np.clip(where[:, 2], -1.0, 1.0)))
-    return azimuth, elevation
-
-
 def lift_views(
     poses_2d: npt.ArrayLike,
     *,
@@ -424,7 +416,7 @@ def lift_views(
     canon, rot_c, origin_c = canonicalize(kp)
     rot = np.einsum("nij,kj->nik", r_fit, rot_c)  # body frame -> camera: R rot_c^T
     trans = trans + scale[:, None] * np.einsum("nij,j->ni", r_fit[:, :2], origin_c)
-    azimuth, elevation = _view_angles(rot)
+    azimuth, elevation = view_angles(rot)
     cams_out: list[ProjectionCamera | None] = []
     for i in range(len(u)):
         if not usable[i]:
