@@ -18,7 +18,8 @@ depth 0), mean and worst over the poses; time per call [s]. The row marked
 catalog posture and random pose <= 25 mm. Other rows vary one factor.
 
 Run:  python benchmarks/bench_views.py [--quick] [--seed N]
-It is also the views section of ``bench_lifting.py``.
+The single-view lift has its own benchmark, ``bench_lifting.py``; figures of both
+are in ``docs/lifting.md`` and ``docs/lifting_views.md``.
 """
 
 from __future__ import annotations
