@@ -503,8 +503,8 @@ class KinematicFit:
             parts.append(self.view_plane_weight * bones[:, 2] / length)
         return np.concatenate([reproj.ravel(), self.prior_gain * np.concatenate(parts)])
 
-    def jacobian(self, params: np.ndarray) -> np.ndarray:
-        """Analytic Jacobian of :meth:`residuals`, (n_residuals, size)."""
+    def _point_jacobians(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Derivatives of the scaled sites, (14, 3, n_body) body frame, (14, 3, size) camera."""
         st = self._state(params)
         nj, ns, size = self.nj, len(SEGMENTS), self.size
         n_body = nj + 2 + ns  # Columns that move the body (not the camera).
@@ -528,6 +528,14 @@ class KinematicFit:
         d_pc[:, 0, n_body + 3] = 1.0
         d_pc[:, 1, n_body + 4] = 1.0
         d_pc[:, 2, n_body + 5] = st.trans[2]
+        return d_kps, d_pc
+
+    def jacobian(self, params: np.ndarray) -> np.ndarray:
+        """Analytic Jacobian of :meth:`residuals`, (n_residuals, size)."""
+        st = self._state(params)
+        nj, ns, size = self.nj, len(SEGMENTS), self.size
+        n_body = nj + 2 + ns
+        d_kps, d_pc = self._point_jacobians(params)
         pc, dv = st.pc[self.vis], d_pc[self.vis]
         if self.model == "perspective":
             z = np.maximum(pc[:, 2], 1e-3)[:, None, None]
@@ -551,7 +559,9 @@ class KinematicFit:
         )
         d_com = np.empty((n_body, 3))
         d_com[:nj] = self._mass_share * _cross(st.axis, st.sub_com - st.anchor)
-        d_com[nj : nj + 2] = _cross(axes[nj:], st.com[None])
+        pitch = params[nj + 1]
+        lean_axes = np.array([[np.cos(pitch), 0.0, -np.sin(pitch)], [0.0, 1.0, 0.0]])
+        d_com[nj : nj + 2] = _cross(lean_axes, st.com[None])
         d_com[nj + 2 :] = 0.0
         row = nj + 2 + ns
         prior[row : row + 2, :n_body] = (_BALANCE_PRIOR / self.height) * (

@@ -89,11 +89,12 @@ def lift(
 
     ``method="default"`` runs :data:`DEFAULT_METHOD`, the kinematic fit: it
     was the most accurate method in ``benchmarks/bench_lifting.py`` (figures in
-    ``docs/lifting.md``), it takes other people's proportions, and its output is
-    a configuration the humanoid can nearly hold. When its best solution
-    reprojects badly (the skeleton cannot take the shape it is shown) the lift
-    falls back to the flat pose, says so in :attr:`Pose3D.fallback` and logs a
-    warning.
+    ``docs/lifting.md``) and takes other people's proportions. Its candidates
+    after the first are configurations the humanoid can nearly hold; the first,
+    returned, is their mean weighted by posterior probability. When the best
+    solution reprojects badly (the skeleton cannot take the shape it is shown)
+    the lift falls back to the flat pose, says so in :attr:`Pose3D.fallback` and
+    logs a warning.
 
     Args:
         pose_2d: (14, 2) keypoints, image y down, in [px] or normalized box units;
