@@ -21,7 +21,7 @@ from humanoid_pose.lifting.affine import member_weights
 from humanoid_pose.lifting.corpus import sample_configurations
 from humanoid_pose.lifting.frames import TORSO_MASK
 from humanoid_pose.lifting.kinematic import SEGMENTS, scale_segments
-from humanoid_pose.lifting.metrics import procrustes_align
+from humanoid_pose.lifting.metrics import pa_mpjpe
 from humanoid_pose.model import Humanoid
 from humanoid_pose.skeleton import NUM_KEYPOINTS
 
@@ -29,7 +29,6 @@ __all__ = [
     "NOISE_FLOOR",
     "HumanoidViewsFit",
     "nearest_corpus_joints",
-    "rotation_matrices",
     "upright_prior",
 ]
 
@@ -50,23 +49,13 @@ _JITTER_PER_NOISE = np.radians(6.0) / 0.02  # Members' joints differ by 6 deg at
 _FD_STEP = 1e-6  # Forward-difference step of the keypoint Jacobian (relative).
 
 
-def rotation_matrices(rotvec: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotation matrices of (N, 3) rotation vectors (Rodrigues)."""
-    theta = np.linalg.norm(rotvec, axis=1)
-    safe = np.where(theta > 1e-12, theta, 1.0)
-    k = rotvec / safe[:, None]
-    kx = np.zeros((len(rotvec), 3, 3))
-    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    kx[:, 1, 0], kx[:, 2, 0], kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    sin, cos = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
-    return np.eye(3) + sin * kx + (1.0 - cos) * (kx @ kx)
-
-
 def upright_prior(rot: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Residuals (N, 2) and their Jacobians (N, 2, 6) of photos taken upright.
+    """Residuals (N, 3) and their Jacobians (N, 3, 6) of photos taken upright.
 
-    People hold cameras level: the image x axis is horizontal (no roll), and the
-    camera is near the body's height (elevation about 0 +- 15 deg). Without
+    People hold cameras level: the image x axis is horizontal (no roll), the
+    camera is near the body's height (elevation about 0 +- 15 deg), and more
+    photos show a person from the front than from the side (a weak prior on the
+    sine of the azimuth, sigma sin 45 deg). Without
     this prior, the shapes an affine camera cannot tell apart (a nearly planar
     body seen from views that turn about one axis stretches and tilts freely)
     all explain the members; with it the body's up is the photos' up.
@@ -348,7 +337,7 @@ class HumanoidViewsFit:
                     d_p[keep] = np.linalg.solve(schur[np.ix_(keep, keep)], rhs[keep])
                 d_c = -(ic_gc + np.einsum("nap,p->na", ic_cp, d_p))
                 new_params = np.clip(params + d_p, self.lo, self.hi)
-                new_rot = np.einsum("nij,njk->nik", rot, rotation_matrices(d_c[:, :3]))
+                new_rot = rot @ Rotation.from_rotvec(d_c[:, :3]).as_matrix()
                 new_scale = np.maximum(scale + d_c[:, 3], 1e-6)
                 new_trans = trans + d_c[:, 4:]
                 new_r, _ = residuals(self.keypoints(new_params), new_rot, new_scale, new_trans)
@@ -380,7 +369,6 @@ def _corpus(humanoid: Humanoid) -> tuple[np.ndarray, np.ndarray]:
 def nearest_corpus_joints(humanoid: Humanoid, points: np.ndarray, count: int) -> list[np.ndarray]:
     """Joint vectors of the corpus configurations nearest ``points`` after alignment."""
     qpos, poses = _corpus(humanoid)
-    aligned = procrustes_align(poses, np.broadcast_to(points, poses.shape))
-    err = np.linalg.norm(aligned - points, axis=2).mean(axis=1)
+    err = pa_mpjpe(poses, np.broadcast_to(points, poses.shape))
     order = np.argsort(err, kind="stable")[:count]
     return [qpos[i, humanoid.qpos_adr] for i in order]

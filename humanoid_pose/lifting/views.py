@@ -58,8 +58,8 @@ from humanoid_pose.lifting.camera import (
     view_angles,
 )
 from humanoid_pose.lifting.frames import canonicalize, flip_signature
-from humanoid_pose.lifting.lifter import lift
-from humanoid_pose.lifting.metrics import procrustes_align
+from humanoid_pose.lifting.lifter import TYPICAL_FOCAL_RATIO, lift
+from humanoid_pose.lifting.metrics import pa_mpjpe
 from humanoid_pose.lifting.results import LiftCandidate, MemberViews, Pose3D
 from humanoid_pose.lifting.skeleton_fit import (
     NOISE_FLOOR,
@@ -166,6 +166,16 @@ class _SkeletonFit:
         return dataclasses.replace(self, cost=float(data + self.prior_cost))
 
 
+def _swap_back(
+    un: np.ndarray, mask: np.ndarray, swapped: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Copies of the members and their visibility with the swapped ones' labels swapped back."""
+    un_s, mask_s = un.copy(), mask.copy()
+    un_s[swapped] = un[swapped][:, MIRROR_PERMUTATION]
+    mask_s[swapped] = mask[swapped][:, MIRROR_PERMUTATION]
+    return un_s, mask_s
+
+
 def _free_shapes(
     un: np.ndarray, mask: np.ndarray, prior: np.ndarray, floor: float
 ) -> list[_FreeShape]:
@@ -182,15 +192,12 @@ def _free_shapes(
             continue
         shape, cams, rms, w = affine_bundle_adjustment(start, un, mask, prior, floor)
         fix = swapped_members(shape, un, mask, rms)
-        un_s, mask_s = un.copy(), mask.copy()
+        un_s, mask_s = _swap_back(un, mask, fix)
         if fix.any():
-            un_s[fix] = un[fix][:, MIRROR_PERMUTATION]
-            mask_s[fix] = mask[fix][:, MIRROR_PERMUTATION]
             shape, cams, rms, w = affine_bundle_adjustment(shape, un_s, mask_s, prior, floor)
         scale = float(np.ptp(shape[:, :2], axis=0).max()) or 1.0
         if any(
-            procrustes_distance(shape, o.shape) < _SAME_SHAPE * scale and (fix == o.swapped).all()
-            for o in out
+            pa_mpjpe(shape, o.shape) < _SAME_SHAPE * scale and (fix == o.swapped).all() for o in out
         ):
             continue
         out.append(_FreeShape(shape, cams, rms, w, fix, un_s, mask_s))
@@ -213,19 +220,12 @@ def _given_shape(
     """A 3D pose given as a start (a single-view lift), with the members' cameras for it."""
     rot, scale, trans, rms = fit_weak_cameras(shape, un, mask)
     fix = swapped_members(shape, un, mask, rms)
-    un_s, mask_s = un.copy(), mask.copy()
+    un_s, mask_s = _swap_back(un, mask, fix)
     if fix.any():
-        un_s[fix] = un[fix][:, MIRROR_PERMUTATION]
-        mask_s[fix] = mask[fix][:, MIRROR_PERMUTATION]
         rot, scale, trans, rms = fit_weak_cameras(shape, un_s, mask_s)
     return _FreeShape(
         shape, (rot, scale, trans), rms, member_weights(rms, prior, floor), fix, un_s, mask_s
     )
-
-
-def procrustes_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """Mean distance between two (14, 3) shapes after aligning ``a`` onto ``b``."""
-    return float(np.linalg.norm(procrustes_align(a, b) - b, axis=1).mean())
 
 
 def _skeleton_fit(
@@ -309,9 +309,10 @@ def lift_views(
 
     Returns:
         The :class:`Pose3D` in the body frame [m] (method ``"views"``), its camera the
-        inlier member seen most frontally, ``candidates`` the pose and its depth
-        reflection (which the skeleton fitted worse), ``members`` the per-member
-        cameras, view angles, residuals, inlier and swapped-label flags.
+        inlier member seen most frontally, ``candidates`` the pose and the best fit
+        that is another pose (most often its depth reflection; scores from the
+        screening), ``members`` the per-member cameras, view angles, residuals,
+        inlier and swapped-label flags.
 
     Raises:
         InvalidKeypointsError: Wrong shape, infinite values, fewer than 2 usable members.
@@ -323,7 +324,7 @@ def lift_views(
         size = np.asarray(image_size, dtype=float)
         if size.shape != (2,) or not (size > 0).all():
             raise ValueError(f"image_size must be (width, height) > 0. Got {image_size!r}.")
-        focal_length = focal_length or 0.8 * float(size.max())
+        focal_length = focal_length or TYPICAL_FOCAL_RATIO * float(size.max())
         camera = camera or "perspective"
     camera = camera or ("perspective" if focal_length is not None else "weak-perspective")
     if camera not in CAMERA_MODELS:
@@ -380,7 +381,7 @@ def lift_views(
         # priors and flip search see the whole body, is taken.
         tie = results[0].cost + max(_TIE, _TIE_SHARE * abs(results[0].cost))
         near = [r for r in results if r.cost <= tie]
-        chosen = min(near, key=lambda r: procrustes_distance(fitter.keypoints(r.params), initial))
+        chosen = min(near, key=lambda r: pa_mpjpe(fitter.keypoints(r.params), initial))
         results = [chosen] + [r for r in results if r is not chosen]
         # The best fit that is another pose (most often the depth reflection).
         kp_chosen = fitter.keypoints(chosen.params)
@@ -388,7 +389,7 @@ def lift_views(
             (
                 r
                 for r in results[1:]
-                if procrustes_distance(fitter.keypoints(r.params), kp_chosen) > _RIVAL_DISTANCE
+                if pa_mpjpe(fitter.keypoints(r.params), kp_chosen) > _RIVAL_DISTANCE
             ),
             None,
         )
@@ -426,11 +427,13 @@ def lift_views(
         # Back to the member's input units: u = extent * un + centre.
         s_in = scale[i] * extent[i]
         t_in = trans[i] * extent[i] + centre[i]
-        focal = s_in * NOMINAL_DEPTH
-        weak = ProjectionCamera(
-            rot[i], np.array([*(t_in / s_in), NOMINAL_DEPTH]), focal, np.zeros(2)
-        )
-        if camera == "perspective":
+        if camera == "weak-perspective":
+            cams_out.append(
+                ProjectionCamera(
+                    rot[i], np.array([*(t_in / s_in), NOMINAL_DEPTH]), s_in * NOMINAL_DEPTH
+                )
+            )
+        else:
             pp = np.zeros(2) if image_size is None else np.asarray(image_size, float) / 2.0
             cams_out.append(
                 fit_camera(
@@ -441,8 +444,6 @@ def lift_views(
                     principal_point=pp,
                 )
             )
-        else:
-            cams_out.append(weak)
     rms_in = rms * extent
     inlier = inlier & np.isfinite(rms)
     members = MemberViews(
