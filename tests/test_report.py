@@ -1,4 +1,4 @@
-"""Tests for humanoid_pose.report: every figure is a real, non-blank PNG."""
+"""Tests for humanoid_pose.report: each figure draws its data where its axes say."""
 
 from __future__ import annotations
 
@@ -20,41 +20,53 @@ def _read(path):
     return img
 
 
-def _assert_not_blank(path):
-    img = _read(path)
-    assert img.std() > 5.0, f"{path} looks blank"
+# Colours the figures draw with (RGB, 0-255): report's bone colours and matplotlib's.
+_LEFT, _RIGHT, _CENTRE = (38, 115, 242), (242, 89, 38), (51, 178, 76)
+_TAB_BLUE, _TAB_ORANGE, _RED = (31, 119, 180), (255, 127, 14), (255, 0, 0)
 
 
-def test_draw_skeleton_draws_on_a_copy():
-    img = np.zeros((200, 120, 3), np.uint8)
-    out = report.draw_skeleton(img, STANDING_2D)
-    assert img.max() == 0, "input image was modified"
-    assert out.shape == img.shape and (out > 0).any(axis=-1).sum() > 300
-    # A NaN keypoint drops its bones instead of crashing.
-    pose = STANDING_2D.copy()
-    pose[6] = np.nan
-    partial = report.draw_skeleton(img, pose)
-    assert (partial > 0).sum() < (out > 0).sum()
+def _rgb(path) -> np.ndarray:
+    return _read(path)[:, :, ::-1].astype(int)
 
 
-def test_figures_are_written_and_not_blank(tmp_path):
-    rng = np.random.default_rng(0)
-    feats = rng.normal(size=(60, 28))
-    kept = np.arange(60) < 35
-    paths = [
-        report.plot_pca(feats, kept, tmp_path / "pca.png"),
-        report.plot_silhouettes([0.4, 0.6, 0.85], [0.3, 0.2, 0.1], 0.8, tmp_path / "sil.png"),
-        report.plot_level_poses([normalize(STANDING_2D)] * 4, tmp_path / "levels.png"),
-        report.contact_sheet(
-            [np.full((200, 120, 3), 90, np.uint8)] * 3,
-            [STANDING_2D, None, STANDING_2D],
-            tmp_path / "sheet.png",
-            labels=["a", "b", "c"],
-        ),
-        report.plot_views_3d(
-            np.c_[np.zeros(14), (STANDING_2D[:, 0] - 50) / 100, (170 - STANDING_2D[:, 1]) / 100],
-            tmp_path / "views.png",
-        ),
+def _where(img, colour, tol=30):
+    """(y, x) of the pixels within ``tol`` grey levels of ``colour``."""
+    return np.nonzero(np.abs(img - colour).max(axis=-1) <= tol)
+
+
+def _axes_frames(img):
+    """Pixel rows and columns of the axes' black frames (spines), top to bottom."""
+    dark = img.max(axis=-1) < 80
+    rows = np.flatnonzero(dark.sum(axis=1) > 0.2 * img.shape[1])
+    top, bottom = rows.min(), rows.max()
+    cols = np.flatnonzero(dark[top : bottom + 1].mean(axis=0) > 0.9)
+    return rows, cols
+
+
+def test_silhouette_figure_draws_the_values_where_the_axes_say(tmp_path):
+    """Known answer: the y axis is fixed to [-1, 1], so each plotted value has a pixel
+    row: the threshold line and the first and last markers of both curves sit there
+    (within 3 px, a marker's radius)."""
+    img = _rgb(report.plot_silhouettes([0.4, 0.6, 0.85], [0.3, 0.2, 0.1], 0.8, tmp_path / "s.png"))
+    rows, _ = _axes_frames(img)
+    top, bottom = rows.min(), rows.max()
+
+    def row(value):
+        return top + (1.0 - value) / 2.0 * (bottom - top)
+
+    assert np.min(np.abs(rows - row(0.8))) <= 1.0, "threshold line"
+    for colour, (first, last) in ((_TAB_BLUE, (0.4, 0.85)), (_TAB_ORANGE, (0.3, 0.1))):
+        ys, xs = _where(img, colour)
+        ys, xs = ys[ys < row(0.0)], xs[ys < row(0.0)]  # The curves, not the legend below.
+        for end, value in ((xs <= xs.min() + 6, first), (xs >= xs.max() - 6, last)):
+            assert abs(np.median(ys[end]) - row(value)) <= 3.0, (colour, value)
+
+
+def test_balance_figure_puts_each_curve_on_its_side_of_its_limit(tmp_path):
+    """Torso height 1.0 m over a 0.85 m fall line, tilt 0 under a 20 deg limit, CoM
+    margin 4 cm over the 0 line: in each of the three panels the blue curve is a flat
+    line on the right side of the red limit line."""
+    img = _rgb(
         report.plot_balance(
             np.linspace(0, 5, 50),
             np.ones(50),
@@ -63,10 +75,94 @@ def test_figures_are_written_and_not_blank(tmp_path):
             tmp_path / "balance.png",
             height_floor=0.85,
             tilt_limit_deg=20.0,
-        ),
-    ]
-    for p in paths:
-        _assert_not_blank(p)
+        )
+    )
+    rows, cols = _axes_frames(img)
+    assert len(rows) == 6, f"three panels expected, frame rows {rows}"
+    blue_ys, blue_xs = _where(img, _TAB_BLUE)
+    red_ys, _ = _where(img, _RED, tol=60)
+    for (top, bottom), curve_above in zip(rows.reshape(3, 2), (True, False, True)):
+        inside = (blue_ys > top) & (blue_ys < bottom)
+        assert np.ptp(blue_ys[inside]) <= 3, "a constant is a flat line"
+        assert np.ptp(blue_xs[inside]) > 0.8 * (cols.max() - cols.min()), "over all the time"
+        red = red_ys[(red_ys > top) & (red_ys < bottom)]
+        assert red.size, "limit line"
+        assert (np.median(blue_ys[inside]) < np.median(red)) == curve_above
+
+
+def test_level_poses_draw_the_skeleton_as_it_is(tmp_path):
+    """A frontal standing pose: the person's left bones (blue) right of the centre
+    line (green), the right bones (red) left of it; the body taller than wide."""
+    img = _rgb(report.plot_level_poses([normalize(STANDING_2D)], tmp_path / "levels.png"))
+    x = {name: _where(img, c)[1] for name, c in (("l", _LEFT), ("r", _RIGHT), ("c", _CENTRE))}
+    assert np.median(x["r"]) + 5 < np.median(x["c"]) < np.median(x["l"]) - 5
+    ys = np.concatenate([_where(img, c)[0] for c in (_LEFT, _RIGHT)])
+    assert np.ptp(ys) > 2.5 * np.ptp(np.concatenate([x["l"], x["r"]]))  # 165 x 32 [px].
+
+
+def test_views_figure_shows_the_three_views(tmp_path):
+    """A flat frontal skeleton (all x = 0): from the front it is the pose (left bones
+    on the image right), from the side a vertical line, from above a horizontal one
+    with the left on the image left."""
+    pose = np.c_[np.zeros(14), (STANDING_2D[:, 0] - 50) / 100, (170 - STANDING_2D[:, 1]) / 100]
+    img = _rgb(report.plot_views_3d(pose, tmp_path / "views.png"))
+    _, cols = _axes_frames(img)
+    assert len(cols) == 6, f"three panels expected, frame columns {cols}"
+    panels = cols.reshape(3, 2)
+    pts = {name: _where(img, c) for name, c in (("l", _LEFT), ("r", _RIGHT), ("c", _CENTRE))}
+
+    def in_panel(k, name):
+        ys, xs = pts[name]
+        keep = (xs > panels[k, 0]) & (xs < panels[k, 1])
+        return ys[keep], xs[keep]
+
+    front = {name: in_panel(0, name)[1] for name in pts}
+    assert np.median(front["r"]) + 5 < np.median(front["c"]) < np.median(front["l"]) - 5
+    side = np.concatenate([in_panel(1, name)[1] for name in pts])
+    assert side.size and np.ptp(side) <= 6  # x = 0 everywhere: one vertical line.
+    top_ys = np.concatenate([in_panel(2, name)[0] for name in pts])
+    assert top_ys.size and np.ptp(top_ys) <= 6
+    assert np.median(in_panel(2, "l")[1]) < np.median(in_panel(2, "r")[1])
+
+
+def test_pca_figure_colours_the_kept_poses(tmp_path):
+    """Two far-apart groups of features: whichever group is kept is drawn blue, so
+    keeping the other one moves the blue points across the figure."""
+    rng = np.random.default_rng(0)
+    feats = rng.normal(0.0, 0.2, (60, 28))
+    feats[:30, 0] += 4.0
+    feats[30:, 0] -= 4.0
+    first = np.arange(60) < 30
+    centres = []
+    for k, kept in enumerate((first, ~first)):
+        img = _rgb(report.plot_pca(feats, kept, tmp_path / f"pca{k}.png"))
+        bluish = (img[..., 2] - img[..., 0] > 40) & (img[..., 2] > 150)
+        bluish[: img.shape[0] // 6, : img.shape[1] // 3] = False  # The legend.
+        ys, xs = np.nonzero(bluish)
+        assert xs.size > 100, "kept points drawn"
+        centres.append(np.array([xs.mean(), ys.mean()]))
+    assert np.linalg.norm(centres[0] - centres[1]) > 100
+
+
+def test_contact_sheet_marks_the_keypoints_where_they_are(tmp_path):
+    """Each thumbnail is its image scaled to the tile, with white joint marks at the
+    scaled keypoints; the one without keypoints is the plain image."""
+    path = report.contact_sheet(
+        [np.full((200, 120, 3), 90, np.uint8)] * 3,
+        [STANDING_2D, None, STANDING_2D],
+        tmp_path / "sheet.png",
+        labels=["a", "b", "c"],
+    )
+    img = _rgb(path)
+    assert img.shape == (160, 480, 3)
+    scale, x0 = 160 / 200, (160 - 96) // 2  # 200 x 120 -> 160 x 96, centred in the tile.
+    for tile in (0, 2):
+        for x, y in STANDING_2D * scale + [x0 + 160 * tile, 0]:
+            patch = img[int(y) - 1 : int(y) + 2, int(x) - 1 : int(x) + 2]
+            assert patch.min(axis=-1).max() > 200, (tile, x, y)  # A white mark.
+    plain = img[:140, 160 + x0 : 160 + x0 + 96]  # Above its label.
+    assert (plain == 90).all()
+    assert (img[:140, 160 : 160 + x0] == 255).all()  # The sheet's white margin.
 
 
 def test_level_poses_differ_when_poses_differ(tmp_path):
