@@ -130,13 +130,37 @@ def test_query_many_record_ids(db):
 
 
 def test_export_npz(db, tmp_path):
+    """Known answer: the file holds, row by row, the three version-1 detections _fill
+    stored (h0's two people, then h2's one), with the provenance of each content's
+    first record, as written out here by hand."""
     _fill(db)
     path = db.export_npz(tmp_path / "out" / "poses", version="1")
     assert path.name == "poses.npz"
-    with np.load(path) as data:
-        q = db.query(version="1")
-        for name, arr in q.as_dict().items():
-            np.testing.assert_array_equal(data[name], arr)
+    keypoints = np.stack([STANDING_2D + 0.0, STANDING_2D + 100.0, STANDING_2D + 7.0])
+    keypoints[:, 6] = np.nan  # The left wrist _det leaves out.
+    world = np.arange(42, dtype=float).reshape(14, 3) / 10
+    want = {
+        "keypoints": keypoints,
+        "confidence": np.tile(np.linspace(0.5, 1.0, 14), (3, 1)),
+        "world_keypoints": np.stack([world, world, np.full((14, 3), np.nan)]),
+        "scores": [0.9, 0.5, 0.9],
+        "image_sizes": [[640, 480]] * 3,
+        "ranks": [0, 1, 0],
+        "content_hashes": ["h0", "h0", "h2"],
+        "estimators": ["est/1"] * 3,
+        "sources": ["folder"] * 3,  # h2's first record is img2 (folder), not the library's.
+        "record_ids": ["img0.jpg", "img0.jpg", "img2.jpg"],
+        "urls": ["file:///x/img0.jpg", "file:///x/img0.jpg", "file:///x/img2.jpg"],
+        "licences": ["CC0"] * 3,
+        "attributions": ["me 0", "me 0", "me 2"],
+    }
+    with np.load(path, allow_pickle=False) as data:  # Plain arrays, no pickled objects.
+        assert sorted(data.files) == sorted(want)
+        for name, expected in want.items():
+            np.testing.assert_array_equal(data[name], expected, err_msg=name)
+    # The filters are the query's: one tag, one row.
+    with np.load(db.export_npz(tmp_path / "run.npz", version="1", tag="run")) as data:
+        assert list(data["content_hashes"]) == ["h2"] and list(data["record_ids"]) == ["img2.jpg"]
 
 
 def test_empty_query_shapes(db):
