@@ -1,8 +1,10 @@
-"""Tests of humanoid_pose.estimation: BlazePose on real photographs, small people,
+"""Tests of humanoid_pose.estimation: BlazePose on real photographs (against
+hand-checked keypoints), small people (against the rendered library's exact 2D),
 the 33 -> 14 landmark mapping, input validation."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import cv2
@@ -19,9 +21,43 @@ from humanoid_pose.estimation import (
     blazepose_to_keypoints,
     validate_image,
 )
+from humanoid_pose.skeleton import KEYPOINTS
 from tests.utils import kp, skip_or_fail_without_gl
 
-_SMALL_PERSON_TOL_PX = 8.0  # Median keypoint error of the second pass vs the reference.
+# Real photographs against hand-checked keypoints (tests/data/real_people_keypoints.json,
+# read to about +-5 px, hips +-10 px; how: its README). Measured, worst keypoint: 11 px
+# on the four photos BlazePose gets right, 13 px for cam02_0 refined; the bounds are
+# those plus 5 px, the readings' own uncertainty.
+_REAL_TOL_PX = 16.0
+_REFINED_TOL_PX = 18.0
+# What the full-frame pass does on each photo (measured; the README's table): "right",
+# or a known miss, asserted as such so that a change either way is seen.
+_REAL_OUTCOME = {
+    "pose2sim_cam01_0.jpg": "right",
+    "pose2sim_cam01_1.jpg": "right",
+    "pose2sim_cam01_2.jpg": "right",
+    "pose2sim_cam02_0.jpg": "arms collapsed",  # Onto the chest, 48-117 px; refine fixes it.
+    "pose2sim_cam02_1.jpg": "sides swapped",  # As if seen from behind; within 5 px swapped.
+    "pose2sim_cam02_2.jpg": "right",
+}
+_ARMS = [kp(f"{s}_{j}") for s in ("left", "right") for j in ("shoulder", "elbow", "wrist")]
+# Small people rendered by the library, the truth its exact projected keypoints: a
+# person shrunk to 110 px is missed by the full-frame pass and found by the tiles.
+# Measured: median 0.8-1.8 px, worst keypoint 3.7 px (two postures, two places; 12 of
+# 14 found for standing, whose left arm lies along its body); two people side by side:
+# median 1.7 px, worst 4.3 px, all 14 found. Bounds: about 1.5x plus 0.5 px.
+_SMALL_MEDIAN_TOL_PX = 3.0
+_SMALL_WORST_TOL_PX = 6.0
+_SMALL_LIBRARY = {"seed": 0, "strong": 1.0, "weak": 0.0, "outlier": 0.0}
+_DATA = Path(__file__).resolve().parent / "data"
+
+
+def _swap_sides(keypoints: np.ndarray) -> np.ndarray:
+    """The same points with every left and right label exchanged."""
+    names = [
+        n.replace("left", "@").replace("right", "left").replace("@", "right") for n in KEYPOINTS
+    ]
+    return np.asarray(keypoints)[[kp(n) for n in names]]
 
 
 @pytest.fixture(scope="module")
@@ -29,6 +65,17 @@ def estimator():
     est = BlazePoseEstimator()
     yield est
     est.close()
+
+
+@pytest.fixture(scope="module")
+def hand_checked() -> dict[str, np.ndarray]:
+    """Hand-checked (14, 2) keypoints [px] per photo, NaN where not checked."""
+    doc = json.loads((_DATA / "real_people_keypoints.json").read_text())
+    assert tuple(doc["keypoints"]) == tuple(KEYPOINTS)
+    return {
+        name: np.array([[np.nan, np.nan] if pts[k] is None else pts[k] for k in KEYPOINTS])
+        for name, pts in doc["photos"].items()
+    }
 
 
 def _read_rgb(path: Path) -> np.ndarray:
@@ -39,12 +86,16 @@ def _photos(real_people_dir: Path) -> list[Path]:
     return sorted(real_people_dir.glob("*.jpg"))
 
 
-def _small_person_canvas(image, det, height_px, x0, y0, size=(640, 480)):
-    """The person of ``image`` cropped, shrunk to ``height_px`` and pasted at (x0, y0)
-    on a background made from the photo's top-left corner; the reference keypoints
-    follow the same transform."""
-    pts = det.keypoints
-    lo, hi = np.nanmin(pts, axis=0), np.nanmax(pts, axis=0)
+def _distances(keypoints, truth) -> np.ndarray:
+    """Per-keypoint distance [px]; NaN where the truth was not checked."""
+    return np.linalg.norm(np.asarray(keypoints) - truth, axis=1)
+
+
+def _small_person_canvas(image, truth, height_px, x0, y0, size=(640, 480)):
+    """The person of ``image`` (keypoints ``truth`` [px]) cropped, shrunk to
+    ``height_px`` and pasted at (x0, y0) on a background made from the image's
+    top-left corner; the keypoints follow the same transform."""
+    lo, hi = np.nanmin(truth, axis=0), np.nanmax(truth, axis=0)
     margin = 0.15 * (hi[1] - lo[1])
     lo = np.maximum(lo - margin, 0).astype(int)
     hi = np.minimum(hi + margin, [image.shape[1], image.shape[0]]).astype(int)
@@ -54,7 +105,21 @@ def _small_person_canvas(image, det, height_px, x0, y0, size=(640, 480)):
     )
     canvas = np.ascontiguousarray(cv2.resize(image[:80, :80], size))
     canvas[y0 : y0 + small.shape[0], x0 : x0 + small.shape[1]] = small
-    return canvas, (pts - lo) * scale + [x0, y0]
+    return canvas, (truth - lo) * scale + [x0, y0]
+
+
+def _library_person(query: str, index: int) -> tuple[np.ndarray, np.ndarray]:
+    """A fully framed library image and its exact projected keypoints [px]."""
+    from humanoid_pose.errors import RenderError
+    from humanoid_pose.sources.library import RenderedLibrary
+
+    record = RenderedLibrary(**_SMALL_LIBRARY).record(query, index)
+    truth = record.metadata["ground_truth"]
+    assert truth["framing"] == "full" and np.isfinite(truth["keypoints_2d"]).all(), record.id
+    try:
+        return record.load(), truth["keypoints_2d"]
+    except RenderError as exc:  # No GL on this machine; CI has one.
+        skip_or_fail_without_gl(f"cannot render: {exc}")
 
 
 def test_is_a_pose_estimator(estimator):
@@ -63,9 +128,12 @@ def test_is_a_pose_estimator(estimator):
     assert "complexity=1" in estimator.version and "mediapipe-" in estimator.version
 
 
-def test_real_photographs(estimator, real_people_dir):
+def test_real_photographs(estimator, real_people_dir, hand_checked):
+    """Known answer on real people: BlazePose's keypoints against hand-checked ones,
+    within the readings' uncertainty where it gets a photo right, and its two known
+    misses asserted as what they are."""
     photos = _photos(real_people_dir)
-    assert len(photos) >= 6
+    assert [p.name for p in photos] == sorted(_REAL_OUTCOME)
     for path in photos:
         image = _read_rgb(path)
         before = image.copy()
@@ -76,14 +144,20 @@ def test_real_photographs(estimator, real_people_dir):
         assert det.image_size == (image.shape[1], image.shape[0])
         assert det.present.all(), f"{path.name}: missing {np.flatnonzero(~det.present)}"
         assert np.all((det.confidence >= 0) & (det.confidence <= 1))
-        y = det.keypoints[:, 1]  # Image y grows downwards.
-        hips = max(y[kp("left_hip")], y[kp("right_hip")])
-        assert y[kp("head")] < y[kp("neck")] < min(y[kp("left_hip")], y[kp("right_hip")])
-        for side in ("left", "right"):
-            assert hips - 5 < y[kp(f"{side}_knee")] < y[kp(f"{side}_ankle")], path.name
-        # A standing person is tall: taller than wide, and over 20 % of the frame.
-        extent = np.ptp(det.keypoints, axis=0)
-        assert extent[1] > extent[0] and extent[1] > 0.2 * image.shape[0]
+        truth = hand_checked[path.name]
+        err = _distances(det.keypoints, truth)
+        swapped = _distances(_swap_sides(det.keypoints), truth)
+        outcome = _REAL_OUTCOME[path.name]
+        report = f"{path.name} ({outcome}): {np.round(err)} px, sides swapped {np.round(swapped)}"
+        if outcome == "right":
+            assert np.nanmax(err) <= _REAL_TOL_PX, report
+        elif outcome == "sides swapped":  # Right places, left and right exchanged.
+            assert np.nanmax(swapped) <= _REAL_TOL_PX, report
+            assert np.nanmin(err[_ARMS]) > 3 * _REAL_TOL_PX, report
+        else:  # Arms collapsed: the rest of the body in place, every arm joint far off.
+            rest = np.setdiff1d(np.arange(14), _ARMS)
+            assert np.nanmax(err[rest]) <= 25.0, report  # Measured 21 px.
+            assert np.nanmin(err[_ARMS]) > 40.0, report  # Measured 48 px.
         # World keypoints in [m], z up, origin at mid-hip; a person is 1.2-2.2 m.
         world = det.world_keypoints
         assert world.shape == (14, 3)
@@ -101,24 +175,20 @@ def test_blank_frame_gives_no_detection(estimator):
     assert estimator.estimate(noise) == []
 
 
-def test_second_pass_finds_small_person(estimator, real_people_dir):
-    """A person 110 px tall in a 640x480 frame: missed by the full-frame pass, found
-    by the tiles within a few pixels of the estimate on the full-size photograph."""
-    missed_then_found = 0
-    for name, (x0, y0) in (
-        ("pose2sim_cam01_0.jpg", (40, 300)),
-        ("pose2sim_cam02_2.jpg", (480, 40)),
-    ):
-        image = _read_rgb(real_people_dir / name)
-        [reference] = estimator.estimate(image)
-        canvas, truth = _small_person_canvas(image, reference, 110, x0, y0)
-        first = estimator.estimate_full_frame(canvas)
+@pytest.mark.parametrize(("query", "index"), [("standing", 1), ("warrior ii", 2)])
+def test_second_pass_finds_small_person(estimator, query, index):
+    """A rendered person shrunk to 110 px in a 640x480 frame: missed by the full-frame
+    pass, found by the tiles at the library's exact projected keypoints."""
+    image, truth_full = _library_person(query, index)
+    for x0, y0 in ((40, 300), (480, 40)):
+        canvas, truth = _small_person_canvas(image, truth_full, 110, x0, y0)
+        assert estimator.estimate_full_frame(canvas) == [], (x0, y0)
         dets = estimator.estimate(canvas)
-        assert len(dets) == 1, name
-        err = np.nanmedian(np.linalg.norm(dets[0].keypoints - truth, axis=1))
-        assert err < _SMALL_PERSON_TOL_PX, f"{name}: median error {err:.1f} px"
-        missed_then_found += (not first) and dets[0].stage == "tile"
-    assert missed_then_found == 2
+        assert len(dets) == 1 and dets[0].stage == "tile", (x0, y0)
+        err = _distances(dets[0].keypoints, truth)
+        assert dets[0].present.sum() >= 12, f"{(x0, y0)}: {np.round(err, 1)} px"
+        assert np.nanmedian(err) <= _SMALL_MEDIAN_TOL_PX, f"{(x0, y0)}: {np.round(err, 1)} px"
+        assert np.nanmax(err) <= _SMALL_WORST_TOL_PX, f"{(x0, y0)}: {np.round(err, 1)} px"
     without = BlazePoseEstimator(small_person_search=False)
     try:
         assert without.estimate(canvas) == []
@@ -127,21 +197,26 @@ def test_second_pass_finds_small_person(estimator, real_people_dir):
         without.close()
 
 
-def test_two_small_people(real_people_dir):
-    image = _read_rgb(real_people_dir / "pose2sim_cam01_0.jpg")
+def test_two_small_people():
+    """Two rendered people, 110 px tall, one lower left, one upper right: both found,
+    each at its own exact projected keypoints."""
+    (image_a, full_a), (image_b, full_b) = (
+        _library_person("standing", 3),
+        _library_person("warrior ii", 1),
+    )
+    canvas, truth_a = _small_person_canvas(image_a, full_a, 110, 60, 250)
+    other, truth_b = _small_person_canvas(image_b, full_b, 110, 450, 60)
+    canvas[60:210, 450:640] = other[60:210, 450:640]
     with BlazePoseEstimator(max_people=3) as est:
-        [reference] = est.estimate(image)
-        canvas, truth_a = _small_person_canvas(image, reference, 120, 60, 250)
-        person = canvas[250:370, 60:200].copy()
-        canvas[60:180, 450:590] = person
-        truth_b = truth_a + [390, -190]
         dets = est.estimate(canvas)
     assert len(dets) == 2
-    centres = sorted(np.nanmedian(d.keypoints, axis=0)[0] for d in dets)
-    assert centres[0] < 320 < centres[1]
     for det in dets:
         truth = truth_a if np.nanmedian(det.keypoints[:, 0]) < 320 else truth_b
-        assert np.nanmedian(np.linalg.norm(det.keypoints - truth, axis=1)) < 10
+        err = _distances(det.keypoints, truth)
+        assert det.present.sum() >= 12
+        assert np.nanmedian(err) <= _SMALL_MEDIAN_TOL_PX, np.round(err, 1)
+        assert np.nanmax(err) <= _SMALL_WORST_TOL_PX, np.round(err, 1)
+    assert {np.nanmedian(d.keypoints[:, 0]) < 320 for d in dets} == {True, False}
 
 
 def test_mapping_known_answer():
@@ -333,12 +408,14 @@ def test_tiles_cover_the_frame():
         BlazePoseEstimator(tile_levels=0)
 
 
-def test_refine_small_reruns_on_a_crop(real_people_dir):
+def test_refine_small_reruns_on_a_crop(real_people_dir, hand_checked):
+    """cam02_0, whose arms the full-frame pass collapses onto the chest: rerun on a
+    crop around the person, every keypoint is at its hand-checked place."""
     image = _read_rgb(real_people_dir / "pose2sim_cam02_0.jpg")
     with BlazePoseEstimator(refine_small=True) as est:
         [det] = est.estimate(image)
         assert "refine=1" in est.version
     assert det.stage == "refined" and det.present.all()
     assert det.image_size == (image.shape[1], image.shape[0])  # Full-frame pixels.
-    y = det.keypoints[:, 1]
-    assert y[kp("head")] < y[kp("neck")] < y[kp("left_hip")] < y[kp("left_knee")]
+    err = _distances(det.keypoints, hand_checked["pose2sim_cam02_0.jpg"])
+    assert np.nanmax(err) <= _REFINED_TOL_PX, np.round(err)
