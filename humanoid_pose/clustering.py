@@ -25,6 +25,12 @@ Reading of the paper, made precise here:
   gives that pose's cluster an average of 0.
 * Ties between the two cluster averages keep the larger cluster, then the one
   holding the lowest input row.
+* ``selection="total"`` (beyond the paper, what :func:`~humanoid_pose.consensus.find_consensus`
+  uses) keeps instead the cluster whose members' silhouettes *sum* higher (size x
+  average): the paper's average alone lets a small, very tight minority win, e.g.
+  the dozen detections whose left/right labels the estimator swapped, which are
+  alike among themselves. Under the total a cluster of ``m`` poses beats one of
+  ``n > m`` only if its average is more than ``n / m`` times higher.
 * Two more stops make every run end: a split whose kept cluster would have fewer
   than ``min_cluster_size`` poses is refused (the result is the set before that
   split, not converged), and at most ``max_levels`` splits are made. A set whose
@@ -93,6 +99,7 @@ from humanoid_pose.skeleton import (
 __all__ = [
     "SILHOUETTE_METHODS",
     "SILHOUETTE_METRICS",
+    "SELECTION_RULES",
     "DEFAULT_THRESHOLD",
     "DEFAULT_MIN_CLUSTER_SIZE",
     "DEFAULT_MAX_LEVELS",
@@ -113,10 +120,24 @@ __all__ = [
     "align_mirror_images",
 ]
 
+# The consensus step lives in humanoid_pose.consensus (it builds on this module);
+# its two main names are reachable from here too, as clustering.find_consensus
+# (imported on first use, not listed in __all__, which names this module's own).
+_CONSENSUS_NAMES = ("find_consensus", "ConsensusResult")
+
+
+def __getattr__(name: str):
+    if name in _CONSENSUS_NAMES:
+        from humanoid_pose import consensus
+
+        return getattr(consensus, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 _log = logging.getLogger(__name__)
 
 SILHOUETTE_METHODS = ("auto", "exact", "sampled")
 SILHOUETTE_METRICS = ("euclidean", "sqeuclidean")
+SELECTION_RULES = ("silhouette", "total")
 DEFAULT_THRESHOLD = 0.8  # The paper's stopping silhouette (section 5, Figure 10).
 DEFAULT_MIN_CLUSTER_SIZE = 5  # Fewer poses than this make no representative cluster.
 DEFAULT_MAX_LEVELS = 20  # The paper needed at most 9 levels.
@@ -555,6 +576,8 @@ class ClusteringResult:
     ``min_cluster_size``), kept for debugging; None otherwise."""
     metric: str = "euclidean"
     """Distance of the silhouette: ``"euclidean"`` or ``"sqeuclidean"``."""
+    selection: str = "silhouette"
+    """Which cluster each split kept: ``"silhouette"`` (higher average) or ``"total"``."""
 
     def __post_init__(self) -> None:
         idx = np.asarray(self.indices)
@@ -599,6 +622,7 @@ def binary_silhouette_clustering(
     exact_limit: int = DEFAULT_EXACT_LIMIT,
     n_init: int | None = None,
     metric: str = "euclidean",
+    selection: str = "silhouette",
 ) -> ClusteringResult:
     """Hierarchical binary clustering with the silhouette criterion (Figure 5).
 
@@ -631,6 +655,10 @@ def binary_silhouette_clustering(
         metric: Distance of the silhouette: ``"euclidean"`` (equation 3, the
             default) or ``"sqeuclidean"`` (see the module docstring for why it is
             offered). k-means itself always minimises squared Euclidean distances.
+        selection: Which cluster of a split is kept: ``"silhouette"`` (the paper:
+            the higher average silhouette) or ``"total"`` (the higher sum of
+            silhouettes, size x average, so a tight minority cannot win; see the
+            module docstring).
 
     Returns:
         A :class:`ClusteringResult`.
@@ -653,6 +681,10 @@ def binary_silhouette_clustering(
         )
     _check_sample_sizes(sample_size, reference_size)
     _check_metric(metric)
+    if selection not in SELECTION_RULES:
+        raise ValueError(
+            f"selection must be one of {', '.join(map(repr, SELECTION_RULES))}. Got {selection!r}."
+        )
     if not (isinstance(exact_limit, int | np.integer) and exact_limit >= 0):
         raise ValueError(f"exact_limit must be an integer >= 0. Got {exact_limit!r}.")
     if n_init is not None and not (isinstance(n_init, int | np.integer) and n_init >= 1):
@@ -666,7 +698,15 @@ def binary_silhouette_clustering(
     def result(converged: bool, reason: str, rejected: ClusteringLevel | None = None):
         _log.info("Binary clustering of %d poses: %s", len(x), reason)
         return ClusteringResult(
-            current, tuple(levels), converged, threshold, reason, len(x), rejected, metric
+            current,
+            tuple(levels),
+            converged,
+            threshold,
+            reason,
+            len(x),
+            rejected,
+            metric,
+            selection,
         )
 
     for level in range(1, max_levels + 1):
@@ -699,7 +739,7 @@ def binary_silhouette_clustering(
             sil = _cluster_silhouettes(
                 xc, codes, 2, method, sample_size, reference_size, rng_level, metric
             )
-        keep = _choose_kept(sil.mean, counts, codes)
+        keep = _choose_kept(sil.mean, counts, codes, selection)
         lv = ClusteringLevel(
             level=level,
             kept_indices=current[codes == keep],
@@ -745,10 +785,13 @@ def binary_silhouette_clustering(
     )
 
 
-def _choose_kept(mean: np.ndarray, counts: np.ndarray, codes: np.ndarray) -> int:
-    """The cluster to keep: higher average silhouette, then larger, then lowest row."""
-    if mean[0] != mean[1]:
-        return int(np.argmax(mean))
+def _choose_kept(
+    mean: np.ndarray, counts: np.ndarray, codes: np.ndarray, selection: str = "silhouette"
+) -> int:
+    """The cluster to keep: higher average (or total) silhouette, then larger, then lowest row."""
+    score = mean * counts if selection == "total" else mean
+    if score[0] != score[1]:
+        return int(np.argmax(score))
     if counts[0] != counts[1]:
         return int(np.argmax(counts))
     return int(codes[0])

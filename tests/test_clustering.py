@@ -382,6 +382,7 @@ def test_clustering_rejects_bad_features(features, match):
         ({"sample_size": 1}, "sample_size must be an integer >= 2"),
         ({"sample_size": 50, "reference_size": 20}, "reference_size must be an integer >= sample"),
         ({"n_init": 0}, "n_init"),
+        ({"selection": "largest"}, "'silhouette', 'total'"),
     ],
 )
 def test_clustering_rejects_bad_parameters(rng, kwargs, match):
@@ -634,17 +635,19 @@ def test_mirror_alignment_flips_the_minority_handedness():
     assert not again.mirrored.any()
 
 
-def test_mirror_alignment_keeps_symmetric_poses():
+def test_mirror_alignment_keeps_one_handedness():
+    """Tree pose on the right leg only: nothing to align, so nothing may be flipped.
+
+    The pose is asymmetric (its mirror image is 0.2 box units away), so a flip
+    changes the result; a symmetric pose would pass whatever the alignment did."""
     rng = np.random.default_rng(12)
-    batch = STANDING_2D + rng.normal(0, 0.5, size=(9, 14, 2))
+    batch = TREE + rng.normal(0, 0.5, size=(9, 14, 2))
+    truth = normalize(TREE)
+    assert np.abs(mirror(truth, axis_x=0.5) - truth).max() > 0.2  # Flips are visible.
     aligned = clustering.align_mirror_images(batch)
-    # A symmetric pose is its own mirror image up to noise: at most a few flips,
-    # and flipped or not, the aligned poses stay close to the input.
-    np.testing.assert_allclose(
-        clustering.approximate_pose(aligned.keypoints).keypoints,
-        clustering.approximate_pose(normalize(batch)).keypoints,
-        atol=0.02,
-    )
+    assert not aligned.mirrored.any()
+    np.testing.assert_allclose(aligned.keypoints, normalize(batch), atol=1e-12)
+    assert_close(clustering.approximate_pose(aligned.keypoints).keypoints, truth, atol=0.02)
 
 
 @pytest.mark.parametrize("bad", [np.zeros((3, 13, 2)), np.full((3, 14, 2), np.nan)])
