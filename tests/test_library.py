@@ -21,7 +21,7 @@ from humanoid_pose.sources.library import (
     RenderedLibrary,
     _variant,
 )
-from tests.utils import needs_gl
+from tests.utils import needs_gl, skip_or_fail_without_gl
 
 N_MIX = 200  # Records per mixture check (metadata only, no pixels).
 MIX_TOL = 0.04  # Largest allowed |share - parameter| over N_MIX records.
@@ -39,6 +39,78 @@ def tree_records(lib):
 
 def _truth(record):
     return record.metadata["ground_truth"]
+
+
+# Hand-built expected record: the shipped humanoid (models/humanoid.xml) in the t-pose
+# (both shoulder_x at 90 deg), facing +x, soles on the floor, in [m]: head centre 1.60,
+# shoulders 0.18 either side of the neck at 1.39, upper arm 0.30 and forearm 0.25 out
+# along y, hips 0.09 either side at 0.905, knees at 0.485, ankles at 0.075.
+_T_POSE_BODY = np.array(
+    [
+        [0, 0, 1.60],  # head
+        [0, 0, 1.39],  # neck
+        [0, 0.18, 1.39],  # left shoulder
+        [0, -0.18, 1.39],
+        [0, 0.48, 1.39],  # left elbow
+        [0, -0.48, 1.39],
+        [0, 0.73, 1.39],  # left wrist
+        [0, -0.73, 1.39],
+        [0, 0.09, 0.905],  # left hip
+        [0, -0.09, 0.905],
+        [0, 0.09, 0.485],  # left knee
+        [0, -0.09, 0.485],
+        [0, 0.09, 0.075],  # left ankle
+        [0, -0.09, 0.075],
+    ]
+)
+
+
+def _pinhole(camera, width: int, height: int, points: np.ndarray) -> np.ndarray:
+    """Pixels of world points seen by a pinhole at ``camera.position`` looking at
+    ``camera.lookat`` (image y down, pixel centres at integers, vertical field of view
+    ``fovy``): written out here, independent of render.Projection."""
+    position = np.asarray(camera.position, dtype=float)
+    forward = np.asarray(camera.lookat, dtype=float) - position
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    focal = 0.5 * height / np.tan(np.deg2rad(camera.fovy) / 2)
+    rel = np.asarray(points, dtype=float) - position
+    depth = rel @ forward
+    u = (width - 1) / 2 + focal * (rel @ right) / depth
+    v = (height - 1) / 2 - focal * (rel @ up) / depth
+    return np.stack([u, v], axis=-1)
+
+
+def _load(record):
+    """The record's pixels; no GL is a skip here and a failure where GL is required."""
+    try:
+        return record.load()
+    except render.RenderError as exc:
+        skip_or_fail_without_gl(f"cannot render: {exc}")
+
+
+def _silhouette(record) -> np.ndarray:
+    """Boolean (H, W) mask of the person: where the record's image differs from a
+    render of the same view with nobody in it."""
+    loader = record.loader
+    empty = LibraryImageLoader(loader.config, dataclasses.replace(loader.spec, group="empty"))
+    return np.abs(_load(record).astype(int) - empty().astype(int)).sum(-1) > 12
+
+
+def _on_silhouette(record) -> tuple[int, int]:
+    """(on, total): in-frame projected keypoints that fall on the person's pixels
+    (the mask grown by 2 px)."""
+    import cv2
+
+    mask = cv2.dilate(_silhouette(record).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    on = total = 0
+    for x, y in _truth(record)["keypoints_2d"]:
+        if np.isfinite(x):
+            total += 1
+            on += bool(mask[int(round(y)), int(round(x))])
+    return on, total
 
 
 class TestProtocol:
@@ -261,15 +333,39 @@ class TestGroundTruth:
             lowest = h.place_on_floor(t["qpos"], support="seated")[h.root_qpos_adr + 2]
             assert lowest == pytest.approx(t["qpos"][h.root_qpos_adr + 2], abs=1e-6)
 
-    def test_projection_is_consistent(self, tree_records):
+    def test_t_pose_record_is_the_hand_built_one(self):
+        """Known answer: with no joint noise and no proportion variants, a t-pose
+        record's 3D keypoints are _T_POSE_BODY turned about the vertical by the
+        library's +-15 deg yaw (fitted here), and its 2D keypoints are that body
+        through a pinhole written out in this file."""
+        lib = RenderedLibrary(
+            seed=0, strong=1.0, weak=0.0, outlier=0.0, joint_noise_deg=0.0, proportion_jitter=0.0
+        )
+        for index in range(6):
+            t = _truth(lib.record("t-pose", index))
+            kp3 = t["keypoints_3d"]
+            across = kp3[KEYPOINT_INDEX["left_wrist"]] - kp3[KEYPOINT_INDEX["right_wrist"]]
+            yaw = np.arctan2(-across[0], across[1])  # The body's left is +y at yaw 0.
+            assert abs(np.rad2deg(yaw)) <= 15.0 + 1e-9
+            c, s_ = np.cos(yaw), np.sin(yaw)
+            want = _T_POSE_BODY @ np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]]).T
+            np.testing.assert_allclose(kp3, want, atol=1e-3)  # [m]
+            px = _pinhole(t["camera"], lib.config.width, lib.config.height, kp3)
+            np.testing.assert_allclose(t["keypoints_2d_unclipped"], px, atol=1e-6)  # [px]
+
+    def test_2d_keypoints_are_the_pinhole_view_of_the_3d_ones(self, tree_records):
+        """Every record's 2D keypoints against the pinhole written out here, NaN
+        exactly where they fall outside [-0.5, size - 0.5]."""
         for rec in tree_records[:40]:
             t = _truth(rec)
-            proj = t["projection"]
-            again = t["camera"].projection(proj.width, proj.height).project(t["keypoints_3d"])
-            np.testing.assert_allclose(again, t["keypoints_2d_unclipped"], equal_nan=True)
-            inside = proj.in_frame(t["keypoints_2d_unclipped"])
+            if t["group"] == "empty":
+                assert np.isnan(t["keypoints_2d"]).all()
+                continue
+            px = _pinhole(t["camera"], 640, 480, t["keypoints_3d"])
+            np.testing.assert_allclose(t["keypoints_2d_unclipped"], px, atol=1e-6)
+            inside = (px >= -0.5).all(axis=1) & (px <= [639.5, 479.5]).all(axis=1)
             assert np.isnan(t["keypoints_2d"][~inside]).all()
-            assert np.isfinite(t["keypoints_2d"][inside]).all()
+            np.testing.assert_allclose(t["keypoints_2d"][inside], px[inside], atol=1e-6)
 
     def test_frontal_views_show_the_left_on_image_right(self, tree_records):
         """Within +-45 deg of the body's front, its left shoulder is right of its right one."""
@@ -301,12 +397,17 @@ def small_lib() -> RenderedLibrary:
 
 @needs_gl
 class TestPixels:
-    def test_shape_and_not_blank(self, small_lib):
-        recs = list(small_lib.search("warrior ii", 6))
-        for rec in recs:
-            img = rec.load()
+    def test_shape_and_the_person_where_projected(self, small_lib):
+        """Each image's person (its pixels against an empty render of the same view)
+        covers its projected keypoints; an empty frame is the empty render."""
+        for rec in small_lib.search("warrior ii", 6):
+            img = _load(rec)
             assert img.shape == (240, 320, 3) and img.dtype == np.uint8
-            assert img.std() > 5
+            if _truth(rec)["group"] == "empty":
+                assert not _silhouette(rec).any(), rec.id
+                continue
+            on, total = _on_silhouette(rec)
+            assert total >= 10 and on == total, (rec.id, on, total)  # Measured: all, 10-14.
 
     def test_same_record_same_pixels_and_pickles(self, small_lib):
         rec = small_lib.record("squat", 3)
@@ -321,25 +422,15 @@ class TestPixels:
     def test_keypoints_fall_on_the_rendered_body(self, small_lib):
         """Silhouette check: the person's pixels are where an empty render of the same
         view differs; in-frame projected keypoints (inside the limbs) must lie on them."""
-        import cv2
-
         on_body = total = 0
         for rec in small_lib.search("t-pose", 16):
             t = _truth(rec)
             if t["group"] == "empty":
                 continue
-            loader = rec.loader
-            empty = LibraryImageLoader(
-                loader.config, dataclasses.replace(loader.spec, group="empty")
-            )
-            diff = np.abs(rec.load().astype(int) - empty().astype(int)).sum(-1) > 12
-            mask = cv2.dilate(diff.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-            for x, y in t["keypoints_2d"]:
-                if np.isfinite(x):
-                    total += 1
-                    on_body += bool(mask[int(round(y)), int(round(x))])
+            on, n = _on_silhouette(rec)
+            on_body, total = on_body + on, total + n
             # And the silhouette sits in the projected keypoint box, grown by a limb width.
-            ys, xs = np.nonzero(diff)
+            ys, xs = np.nonzero(_silhouette(rec))
             if len(xs) > 50 and t["framing"] != "crop":
                 x0, y0, x1, y1 = t["bbox_px"]
                 grow = 0.25 * t["person_height_px"] + 6
@@ -361,23 +452,31 @@ class TestOtherBodies:
 
     @staticmethod
     def _check(lib: RenderedLibrary, query: str) -> None:
+        """A t-pose (no joint noise) on another body, known by its shape: upright, arms
+        out level with the shoulders (within 10 % of the height; measured 1.8 % on
+        dm_suite, 7.8 % on CMU, whose IK lifts the arms), the arm span about the
+        height (a t-pose's span is its height; within 25 %, measured 1.08 and 0.87),
+        feet on the floor; drawn where projected."""
         cfg = lib.config
+        k = KEYPOINT_INDEX
         for rec in lib.search(query, 3):
             t = _truth(rec)
             assert t["group"] == "strong" and t["body_model"] == cfg.body_model
-            h = _variant(
-                cfg.body_model, cfg.proportion_jitter, t["variant"], cfg.width, cfg.height
-            ).humanoid
-            np.testing.assert_allclose(h.keypoint_positions(t["qpos"]), t["keypoints_3d"])
-            assert np.isfinite(t["keypoints_3d"]).all()
-            # Upright: head above the hips above the ankles, feet near the floor.
             kp = t["keypoints_3d"]
-            k = KEYPOINT_INDEX
+            assert np.isfinite(kp).all()
+            height = kp[k["head"], 2] - kp[[k["left_ankle"], k["right_ankle"]], 2].min()
             assert kp[k["head"], 2] > kp[k["left_hip"], 2] > kp[k["left_ankle"], 2]
             assert kp[[k["left_ankle"], k["right_ankle"]], 2].min() < 0.2
-            if render.GL_BACKEND is not None:
-                img = rec.load()
-                assert img.shape == (cfg.height, cfg.width, 3) and img.std() > 5
+            for side in ("left", "right"):
+                for joint in ("elbow", "wrist"):
+                    drop = kp[k[f"{side}_shoulder"], 2] - kp[k[f"{side}_{joint}"], 2]
+                    assert abs(drop) < 0.1 * height, (rec.id, side, joint, drop)
+            span = np.linalg.norm(kp[k["left_wrist"], :2] - kp[k["right_wrist"], :2])
+            assert 0.75 * height < span < 1.25 * height, (rec.id, span, height)
+            img = _load(rec)
+            assert img.shape == (cfg.height, cfg.width, 3)
+            on, total = _on_silhouette(rec)
+            assert total >= 10 and on == total, (rec.id, on, total)  # Measured: all, 10-14.
 
     @pytest.mark.slow
     def test_dm_suite(self):
@@ -386,6 +485,7 @@ class TestOtherBodies:
             strong=1.0,
             weak=0.0,
             outlier=0.0,
+            joint_noise_deg=0.0,
             n_variants=1,
             width=160,
             height=120,
@@ -395,12 +495,19 @@ class TestOtherBodies:
     @pytest.mark.slow
     def test_cmu(self):
         lib = RenderedLibrary(
-            body_model="cmu", strong=1.0, weak=0.0, outlier=0.0, n_variants=1, width=160, height=120
+            body_model="cmu",
+            strong=1.0,
+            weak=0.0,
+            outlier=0.0,
+            joint_noise_deg=0.0,
+            n_variants=1,
+            width=160,
+            height=120,
         )
         self._check(lib, "t-pose")
 
 
-def _load(record):
+def _load_in_worker(record):
     return record.load()
 
 
@@ -412,8 +519,8 @@ def test_records_render_identically_in_a_spawn_pool(small_lib):
     from concurrent.futures import ProcessPoolExecutor
 
     records = list(small_lib.search("lunge", 4))
-    local = [r.load() for r in records]
+    local = [_load(r) for r in records]
     with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
-        remote = list(pool.map(_load, records, timeout=120))
+        remote = list(pool.map(_load_in_worker, records, timeout=120))
     for a, b in zip(local, remote):
         np.testing.assert_array_equal(a, b)
