@@ -52,6 +52,9 @@ VARIATIONS = {
     "outliers": (0.0, 0.1, 0.2),
 }
 TARGET_MM = 25.0
+PHONE = (2.5, 4.5)  # [m] distances of the pinhole rows' phone photos.
+_IMAGE = (640, 480)  # [px] their image size...
+_FOCAL = 0.8 * 640  # ...and focal length [px] (about 26 mm equivalent).
 _SITTING = "sitting"  # Not a standing posture the clustering converges on (section 5).
 
 
@@ -63,17 +66,33 @@ def members(
     noise: float,
     outliers: float,
     rng: np.random.Generator,
-) -> np.ndarray:
-    """(n, 14, 2) box-normalized member views; ``poses`` cycled (one, or jittered copies)."""
+    distance: tuple[float, float] | None = None,
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+    """(n, 14, 2) box-normalized member views; ``poses`` cycled (one, or jittered copies).
+
+    With ``distance`` (metres, a range), pinhole phone photos (640 x 480 px,
+    focal length 0.8 x 640 px, the person off-centre by up to 0.5 m) instead of
+    scaled orthographic views, and their lenses in box units
+    (:func:`~humanoid_pose.lifting.box_lenses`).
+    """
     out = []
     for i in range(n):
         body = (
             others[rng.integers(len(others))] if rng.random() < outliers else poses[i % len(poses)]
         )
         cam = upright_rotation(rng.uniform(-spread, spread), rng.uniform(-10.0, 20.0))
-        uv = body @ cam[:2].T
+        if distance is None:
+            uv = body @ cam[:2].T
+        else:
+            where = [rng.uniform(-0.5, 0.5), rng.uniform(-0.2, 0.2), rng.uniform(*distance)]
+            x = body @ cam.T + where
+            uv = _FOCAL * x[:, :2] / x[:, 2:] + np.asarray(_IMAGE) / 2.0
         out.append(uv + rng.normal(0.0, noise * np.ptp(uv[:, 1]), uv.shape))
-    return normalize(np.array(out))
+    out = np.array(out)
+    lenses = None
+    if distance is not None:
+        lenses = lifting.box_lenses(out, np.tile(_IMAGE, (n, 1)), _FOCAL)
+    return normalize(out), lenses
 
 
 def run(label: str, truths: dict[str, list[np.ndarray]], others: np.ndarray, cond: dict, seed: int):
@@ -83,14 +102,24 @@ def run(label: str, truths: dict[str, list[np.ndarray]], others: np.ndarray, con
     worst = ("", 0.0)
     for name, poses in truths.items():
         gt = poses[0] if len(poses) == 1 else np.mean(poses, axis=0)
-        u = members(
-            poses, others, cond["members"], cond["spread"], cond["noise"], cond["outliers"], rng
+        u, lenses = members(
+            poses,
+            others,
+            cond["members"],
+            cond["spread"],
+            cond["noise"],
+            cond["outliers"],
+            rng,
+            cond.get("distance"),
         )
         noise = max(cond["noise"], 0.005)
         approx = approximate_pose(u, np.arange(len(u))).keypoints
         single = lifting.lift(approx, noise=noise)
+        lens = {}
+        if lenses is not None and cond.get("lenses", True):
+            lens = {"focal_length": lenses[0], "principal_point": lenses[1]}
         t0 = time.perf_counter()
-        views = lifting.lift_views(u, noise=noise, initial=single.keypoints)
+        views = lifting.lift_views(u, noise=noise, initial=single.keypoints, **lens)
         times.append(time.perf_counter() - t0)
         e = 1000.0 * lifting.pa_mpjpe(views.keypoints, gt)
         errs["views"].append(e)
@@ -162,6 +191,10 @@ def views_section(quick: bool = False, seed: int = 0) -> dict[str, bool]:
         errs, _ = run(f"{label}, target", truths, outliers, TARGET, seed)
         met[label] = max(errs["views"]) <= TARGET_MM
     run("other bodies +-20 %, target", other_bodies, outliers, TARGET, seed)
+    for label, truths in (("catalog", catalog), ("random poses", random_poses)):
+        phone = dict(TARGET, distance=PHONE)
+        run(f"{label}, phone 2.5-4.5 m, lenses", truths, outliers, phone, seed)
+        run(f"{label}, phone 2.5-4.5 m, as weak", truths, outliers, dict(phone, lenses=False), seed)
     run(
         "catalog, joints jittered +-10 deg",
         jittered_truths(TARGET["members"], rng),

@@ -2,7 +2,8 @@
 
 Ground truth: catalog postures of the humanoid seen by known scaled orthographic
 cameras (azimuth within +-45 deg of the front, elevation -10 to +20 deg, upright),
-every view normalized to the unit box as the clustering does.
+every view normalized to the unit box as the clustering does, and by pinhole
+phone cameras 2.5-4 m away (640 x 480 px, f = 512 px).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from humanoid_pose.catalog import posture_keypoints
 from humanoid_pose.errors import InvalidKeypointsError
 from humanoid_pose.lifting import (
     Pose3D,
+    box_lenses,
     canonicalize,
     lift_views,
     mirror_3d,
@@ -174,20 +176,76 @@ def test_bad_arguments(exact_tree):
         lift_views(u, camera="perspective")
 
 
-def test_pixel_members_give_the_same_pose_and_pinhole_cameras(exact_tree):
-    u, _, _, res = exact_tree
-    # The members as 800 px tall people at different places of 1920 x 1080 photos.
-    offsets = np.random.default_rng(7).uniform(200.0, 900.0, (len(u), 1, 2))
-    px = u * 800.0 + offsets
-    got = lift_views(px, noise=0.0, image_size=(1920, 1080))
-    assert np.abs(got.keypoints - res.keypoints).max() < 1e-3  # Each member is normalized.
+def _phone_photos(pose, n, rng, distance=(2.5, 4.0)):
+    """(n, 14, 2) pinhole photos [px] of a body-frame pose: 640 x 480, f = 512 px."""
+    out = []
+    for a, e in zip(rng.uniform(-45.0, 45.0, n), rng.uniform(-10.0, 20.0, n)):
+        x = pose @ upright_rotation(a, e).T + [rng.uniform(-0.4, 0.4), 0.0, rng.uniform(*distance)]
+        out.append(512.0 * x[:, :2] / x[:, 2:] + [320.0, 240.0])
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def phone_warrior():
+    gt = canonicalize(posture_keypoints("warrior ii"))[0]
+    return gt, _phone_photos(gt, 12, np.random.default_rng(11))
+
+
+def test_phone_photos_are_fitted_as_pinhole_views(phone_warrior):
+    gt, px = phone_warrior
+    got = lift_views(px, noise=0.0, image_size=(640, 480))
+    # Measured 0.3 mm; fitted as scaled orthographic views the same photos give
+    # 43 mm (the near arm looks longer: a twisted body explains it).
+    assert pa_mpjpe(got.keypoints, gt) < 0.005
+    weak = lift_views(normalize(px), noise=0.0)
+    assert pa_mpjpe(weak.keypoints, gt) > 0.015
     cams = got.members.cameras
-    assert all(c.model == "perspective" and c.focal_length == 0.8 * 1920 for c in cams)
-    # Pinhole cameras fitted to views made without perspective: an 800 px tall body
-    # about 3.5 m from a 1536 px lens is off by up to 17 px (measured); < 3 %.
-    for i, cam in enumerate(cams):
-        assert np.abs(cam.project(got.keypoints) - px[i]).max() < 25.0
-    assert got.reprojection_error < 1.0  # [px]: the shape's fit, in the input's units.
+    assert all(c.model == "perspective" and c.focal_length == 0.8 * 640 for c in cams)
+    for i, cam in enumerate(cams):  # Measured under 0.1 px.
+        assert np.abs(cam.project(got.keypoints) - px[i]).max() < 1.0
+    assert got.reprojection_error < 0.5  # [px]
+
+
+def test_box_lenses_keep_normalized_members_pinhole_views(phone_warrior):
+    gt, px = phone_warrior
+    # Photos of the mirror-image person, mirrored by the alignment, are photos of
+    # the person: normalized and mirrored, with their lenses carried along.
+    rng = np.random.default_rng(12)
+    other = _phone_photos(mirror_3d(gt), 6, rng)
+    both = np.concatenate([px, other])
+    flip = np.r_[np.zeros(len(px), bool), np.ones(len(other), bool)]
+    boxes = normalize(both)
+    boxes[flip] = mirror(boxes[flip], axis_x=0.5)
+    focal, principal = box_lenses(both, np.tile([640, 480], (len(both), 1)), 512.0, flip)
+    got = lift_views(boxes, noise=0.0, focal_length=focal, principal_point=principal)
+    assert pa_mpjpe(got.keypoints, gt) < 0.005 and got.members.inlier.all()
+
+
+def test_box_lenses_known_answer():
+    # A pose whose box spans x 100..300, y 50..450 px: extent 400 px, centre (200, 250).
+    kp_px = np.zeros((1, 14, 2))
+    kp_px[0, :, 0] = np.linspace(100.0, 300.0, 14)
+    kp_px[0, :, 1] = np.linspace(50.0, 450.0, 14)
+    focal, principal = box_lenses(kp_px, [[640, 480]], 512.0)
+    assert focal == pytest.approx([512.0 / 400.0])
+    # Image centre (320, 240) -> ((320 - 200) / 400 + 0.5, (240 - 250) / 400 + 0.5).
+    np.testing.assert_allclose(principal, [[0.8, 0.475]])
+    _, mirrored = box_lenses(kp_px, [[640, 480]], 512.0, [True])
+    np.testing.assert_allclose(mirrored, [[0.2, 0.475]])
+    with pytest.raises(InvalidKeypointsError, match="image_sizes"):
+        box_lenses(kp_px, [[640, 480], [640, 480]], 512.0)
+
+
+def test_bad_lenses_are_clear_errors(exact_tree):
+    u = exact_tree[0][:4]
+    with pytest.raises(ValueError, match="image_size"):
+        lift_views(u, image_size=(640, 480, 3))
+    with pytest.raises(ValueError, match="focal_length"):
+        lift_views(u, focal_length=[1.0, 2.0])
+    with pytest.raises(ValueError, match="focal_length"):
+        lift_views(u, focal_length=-1.0)
+    with pytest.raises(ValueError, match="principal_point"):
+        lift_views(u, focal_length=2.0, principal_point=[np.nan, 0.5])
 
 
 @pytest.mark.parametrize("az, el", [(0.0, 0.0), (30.0, 10.0), (-120.0, -5.0), (179.0, 45.0)])

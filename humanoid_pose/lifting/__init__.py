@@ -24,7 +24,7 @@ the hips), z up, the hip axis (right hip -> left hip) along +y (the body's
 left), x = y cross z forward of the body, in [m].
 """
 
-from humanoid_pose.lifting.camera import CAMERA_MODELS, ProjectionCamera, fit_camera
+from humanoid_pose.lifting.camera import CAMERA_MODELS, ProjectionCamera, box_lenses, fit_camera
 from humanoid_pose.lifting.frames import (
     BONES,
     canonicalize,
@@ -52,6 +52,7 @@ __all__ = [
     "build_dictionary",
     "canonicalize",
     "describe_flips",
+    "box_lenses",
     "fit_camera",
     "flat_lift",
     "flip_signature",

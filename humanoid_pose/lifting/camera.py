@@ -25,6 +25,7 @@ __all__ = [
     "NOMINAL_DEPTH",
     "ProjectionCamera",
     "batched_weak_cost",
+    "box_lenses",
     "fit_camera",
     "fit_weak_cameras",
     "upright_rotation",
@@ -387,3 +388,52 @@ def view_angles(rotation: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     azimuth = np.degrees(np.arctan2(where[..., 1], where[..., 0]))
     elevation = np.degrees(np.arcsin(np.clip(where[..., 2], -1.0, 1.0)))
     return azimuth, elevation
+
+
+def box_lenses(
+    keypoints_px: npt.ArrayLike,
+    image_sizes: npt.ArrayLike,
+    focal_lengths: npt.ArrayLike,
+    mirrored: npt.ArrayLike | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each photo's lens in the normalized box units of its pose.
+
+    :func:`~humanoid_pose.skeleton.normalize` maps a pose's keypoint box to the
+    unit square (uniform scale, a shift), and mirror alignment reflects it about
+    x = 0.5; both keep a pinhole image a pinhole image, with the focal length
+    scaled and the principal point moved alike. This gives those, so that the
+    normalized members of a cluster can still be fitted as the perspective
+    photos they are (:func:`~humanoid_pose.lifting.lift_views`).
+
+    Args:
+        keypoints_px: (N, 14, 2) the poses as detected [px], NaN where missing.
+        image_sizes: (N, 2) (width, height) [px] of their images; the principal
+            point is taken at the image centre.
+        focal_lengths: (N,) or one focal length [px].
+        mirrored: (N,) bool, poses mirrored by the alignment (default none).
+
+    Returns:
+        ``(focal, principal)``: (N,) focal lengths and (N, 2) principal points in
+        normalized box units.
+
+    Raises:
+        InvalidKeypointsError: On wrong shapes or a pose without a finite extent.
+    """
+    kp = np.asarray(keypoints_px, dtype=float)
+    if kp.ndim != 3 or kp.shape[1:] != (14, 2):
+        raise InvalidKeypointsError(f"keypoints_px must have shape (N, 14, 2). Got {kp.shape}.")
+    n = len(kp)
+    size = _check_shape("image_sizes", np.asarray(image_sizes, dtype=float), (n, 2))
+    focal = np.array(np.broadcast_to(np.asarray(focal_lengths, dtype=float), (n,)))
+    flip = np.zeros(n, bool) if mirrored is None else np.asarray(mirrored, dtype=bool)
+    _check_shape("mirrored", flip, (n,))
+    finite = np.isfinite(kp).all(axis=2)
+    with np.errstate(invalid="ignore"):
+        lo = np.nanmin(np.where(finite[..., None], kp, np.nan), axis=1)
+        hi = np.nanmax(np.where(finite[..., None], kp, np.nan), axis=1)
+    extent = (hi - lo).max(axis=1)
+    if not (np.isfinite(extent).all() and (extent > 0).all()):
+        raise InvalidKeypointsError("Every pose needs a finite, non-zero keypoint extent.")
+    principal = (size / 2.0 - 0.5 * (lo + hi)) / extent[:, None] + 0.5
+    principal[flip, 0] = 1.0 - principal[flip, 0]
+    return focal / extent, principal

@@ -11,6 +11,7 @@ proportions, upright cameras and a bounded pull towards the single-view lift.
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -28,6 +29,7 @@ from humanoid_pose.skeleton import NUM_KEYPOINTS
 __all__ = [
     "NOISE_FLOOR",
     "HumanoidViewsFit",
+    "MemberLenses",
     "nearest_corpus_joints",
     "upright_prior",
 ]
@@ -47,6 +49,27 @@ _ELEVATION_SIGMA = np.sin(np.radians(15.0))  # ...from about the body's height, 
 _AZIMUTH_SIGMA = np.sin(np.radians(45.0))  # ...and more often from the front than the side...
 _JITTER_PER_NOISE = np.radians(6.0) / 0.02  # Members' joints differ by 6 deg at 2 % noise.
 _FD_STEP = 1e-6  # Forward-difference step of the keypoint Jacobian (relative).
+# A keypoint nearer the camera than this share of the body's distance is held
+# there: a step that would put it behind the lens is not a pose.
+_MIN_DEPTH_RATIO = 0.2
+
+
+@dataclass(frozen=True)
+class MemberLenses:
+    """Each member photo's lens, in its own units (member extents).
+
+    A pinhole camera of focal length ``f`` seen through the scaled orthographic
+    parametrization ``s, t``: the body's origin is ``f / s`` away [m].
+    """
+
+    focal: np.ndarray
+    """(N,) focal lengths [member extents]; infinite: a scaled orthographic view."""
+    principal: np.ndarray
+    """(N, 2) principal points [member extents], in the members' coordinates."""
+
+    def subset(self, index: np.ndarray) -> MemberLenses:
+        """The lenses of the members ``index`` (indices or a boolean mask)."""
+        return MemberLenses(self.focal[index], self.principal[index])
 
 
 def upright_prior(rot: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -224,13 +247,17 @@ class HumanoidViewsFit:
         prior: np.ndarray,
         floor: float,
         iterations: int = _BA_ITERATIONS,
+        lens: MemberLenses | None = None,
     ) -> tuple[
         np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray], np.ndarray, np.ndarray, np.ndarray
     ]:
         """Joint angles, proportions and every member's camera, by Levenberg-Marquardt.
 
         Bundle adjustment of the skeleton: the residual of member ``i`` is
-        ``s_i R_i[:2] K(params) + t_i - u_i`` over its visible keypoints. Members are
+        ``s_i R_i[:2] K(params) + t_i - u_i`` over its visible keypoints (scaled
+        orthographic), or with ``lens`` its pinhole version ``(s_i R_i[:2] K + t_i
+        - p_i) / (1 + s_i R_i[2] K / f_i) + p_i`` (focal length ``f_i`` and principal
+        point ``p_i`` known, the distance ``f_i / s_i`` free). Members are
         different people holding the posture a little differently, so the residual
         is not white: it is whitened by its covariance ``sigma^2 I + s^2 J J^T
         jitter^2``, J the projected keypoints' Jacobian in the joint angles, so that
@@ -240,6 +267,10 @@ class HumanoidViewsFit:
         are re-estimated every iteration. The camera blocks (rotation increment,
         scale, offset: 6 per member) are eliminated by the Schur complement, so a
         step costs about as much for 150 members as for 5.
+
+        Args:
+            lens: Each member's focal length and principal point [member extents];
+                None (or an infinite focal length) for scaled orthographic views.
 
         Returns:
             ``(params, cameras, rms, weights, logdet)``, ``rms`` the members' whitened
@@ -257,15 +288,35 @@ class HumanoidViewsFit:
         active = np.sqrt(prior)
         lam = 1e-3
 
-        def residuals(kp, rot, scale, trans):
+        inv_f = np.zeros(n) if lens is None else 1.0 / np.asarray(lens.focal, dtype=float)
+        pp = np.zeros((n, 2)) if lens is None else np.asarray(lens.principal, dtype=float)
+
+        def project(kp, rot, scale, trans):
+            # v: the image point relative to the principal point; g: depth over the
+            # distance of the body's origin (1 there; scaled orthographic: always 1).
             proj = np.einsum("nij,kj->nki", rot[:, :2], kp)
-            r = (scale[:, None, None] * proj + trans[:, None]).reshape(n, -1) - u
+            depth = np.einsum("nj,kj->nk", rot[:, 2], kp)
+            g = np.maximum(1.0 + (scale * inv_f)[:, None] * depth, _MIN_DEPTH_RATIO)
+            v = (scale[:, None, None] * proj + (trans - pp)[:, None]) / g[..., None]
+            return v, proj, depth, g
+
+        def residuals(kp, rot, scale, trans):
+            v, proj, _, _ = project(kp, rot, scale, trans)
+            r = (v + pp[:, None]).reshape(n, -1) - u
             return r * m, proj
 
-        def whitening(dk, rot, scale):
-            jq = scale[:, None, None, None] * np.einsum(
-                "nij,kjq->nkiq", rot[:, :2], dk[:, :, self.s_q]
+        def point_jacobian(kp, rot, scale, trans):
+            # d r / d X (N, 14, 2, 3) = s / g (R[:2] - v R[2] / f).
+            v, proj, depth, g = project(kp, rot, scale, trans)
+            d = rot[:, None, :2, :] - inv_f[:, None, None, None] * (
+                v[..., None] * rot[:, None, None, 2, :]
             )
+            d_scale = (proj - inv_f[:, None, None] * v * depth[..., None]) / g[..., None]
+            return (scale[:, None] / g)[..., None, None] * d, d_scale, 1.0 / g
+
+        def whitening(dk, rot, scale, trans, kp):
+            d_x = point_jacobian(kp, rot, scale, trans)[0]
+            jq = np.einsum("nkij,kjq->nkiq", d_x, dk[:, :, self.s_q])
             jq = jq.reshape(n, 2 * NUM_KEYPOINTS, -1) * m[..., None]
             cov = jitter**2 * np.einsum("naq,nbq->nab", jq, jq) + sigma**2 * np.eye(len(m[0]))
             return np.linalg.inv(np.linalg.cholesky(cov))  # (N, 28, 28): W r is white
@@ -282,27 +333,27 @@ class HumanoidViewsFit:
             return sigma * np.sqrt(chi2(white, r).sum(axis=1) / counts)
 
         kp, dk = self.keypoint_jacobian(params)
-        white = whitening(dk, rot, scale)
+        white = whitening(dk, rot, scale, trans, kp)
         r, proj = residuals(kp, rot, scale, trans)
         weights = member_weights(as_rms(r, white), prior, floor)
         for _ in range(iterations):
             kp, dk = self.keypoint_jacobian(params)
-            white = whitening(dk, rot, scale)
+            white = whitening(dk, rot, scale, trans, kp)
             r, proj = residuals(kp, rot, scale, trans)
             cost = total(r, params, weights, rot, white)
             sw = np.sqrt(weights)[:, None, None] * white  # (N, 28, 28)
             rw = np.einsum("nab,nb->na", sw, r)
-            # d r / d params: s R2 dK.
-            j_p = scale[:, None, None, None] * np.einsum("nij,kjp->nkip", rot[:, :2], dk)
+            d_x, d_scale, inv_g = point_jacobian(kp, rot, scale, trans)
+            # d r / d params: (d r / d X) dK.
+            j_p = np.einsum("nkij,kjp->nkip", d_x, dk)
             j_p = np.einsum("nab,nbp->nap", sw, j_p.reshape(n, -1, self.size) * m[..., None])
             # d r / d (rotation increment w, scale, offset): R exp([w]x) X ~ R (X + w x X).
             skew = np.zeros((NUM_KEYPOINTS, 3, 3))
             skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -kp[:, 2], kp[:, 1], -kp[:, 0]
             skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = kp[:, 2], -kp[:, 1], kp[:, 0]
-            j_w = -scale[:, None, None, None] * np.einsum("nij,kjl->nkil", rot[:, :2], skew)
-            j_c = np.concatenate(
-                [j_w, proj[..., None], np.broadcast_to(np.eye(2), proj.shape + (2,))], axis=3
-            )
+            j_w = -np.einsum("nkij,kjl->nkil", d_x, skew)
+            j_t = inv_g[..., None, None] * np.eye(2)
+            j_c = np.concatenate([j_w, d_scale[..., None], j_t], axis=3)
             j_c = np.einsum("nab,nbc->nac", sw, j_c.reshape(n, -1, 6) * m[..., None])
             e_up, j_up = upright_prior(rot, active)
             cc = np.einsum("nka,nkb->nab", j_c, j_c) + np.einsum("nea,neb->nab", j_up, j_up)
@@ -354,10 +405,11 @@ class HumanoidViewsFit:
                 break
         # The covariance's size (log det over the white noise's), for comparing fits:
         # without it a pose could look better by making its own residuals cheap.
-        _, dk = self.keypoint_jacobian(params)
-        logdet = -2.0 * np.log(np.abs(np.einsum("nii->ni", whitening(dk, rot, scale)))).sum(axis=1)
+        kp, dk = self.keypoint_jacobian(params)
+        white = whitening(dk, rot, scale, trans, kp)
+        logdet = -2.0 * np.log(np.abs(np.einsum("nii->ni", white))).sum(axis=1)
         logdet -= 2.0 * len(m[0]) * np.log(sigma)
-        return params, (rot, scale, trans), as_rms(r, whitening(dk, rot, scale)), weights, logdet
+        return params, (rot, scale, trans), as_rms(r, white), weights, logdet
 
 
 @functools.lru_cache(maxsize=4)

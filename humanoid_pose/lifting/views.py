@@ -64,6 +64,7 @@ from humanoid_pose.lifting.results import LiftCandidate, MemberViews, Pose3D
 from humanoid_pose.lifting.skeleton_fit import (
     NOISE_FLOOR,
     HumanoidViewsFit,
+    MemberLenses,
     nearest_corpus_joints,
     upright_prior,
 )
@@ -166,6 +167,17 @@ class _SkeletonFit:
         return dataclasses.replace(self, cost=float(data + self.prior_cost))
 
 
+def _per_member(value, shape: tuple[int, ...], name: str, what: str) -> np.ndarray:
+    """``value`` as one entry per member (broadcast), or a clear error."""
+    try:
+        return np.array(np.broadcast_to(np.asarray(value, dtype=float), shape))
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{name} must be {what}, one for all members or one per member "
+            f"(shape {shape}). Got {value!r}."
+        ) from None
+
+
 def _swap_back(
     un: np.ndarray, mask: np.ndarray, swapped: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -234,6 +246,7 @@ def _skeleton_fit(
     prior: np.ndarray,
     floor: float,
     reflect: bool,
+    lens: MemberLenses | None,
 ) -> _SkeletonFit | None:
     """Fit the humanoid to a free shape in 3D, then to every member's 2D keypoints."""
     h = fitter.h
@@ -263,7 +276,7 @@ def _skeleton_fit(
     tilt_x = np.array([[1.0, 0.0, 0.0], [0.0, cos, -sin], [0.0, sin, cos]])
     rot = np.einsum("ij,njk->nik", tilt_x, rot)
     params, cams, rms, weights, logdet = fitter.bundle_adjust(
-        params, (rot, scale, trans), free.un, free.mask, prior, floor
+        params, (rot, scale, trans), free.un, free.mask, prior, floor, lens=lens
     )
     fixed = float(np.sum(fitter.priors(params) ** 2))
     fixed += float(np.sum(upright_prior(cams[0], np.sqrt(prior))[0] ** 2))
@@ -278,8 +291,9 @@ def lift_views(
     noise: float = 0.02,
     humanoid: Humanoid | None = None,
     camera: str | None = None,
-    focal_length: float | None = None,
-    image_size: tuple[int, int] | None = None,
+    focal_length: float | npt.ArrayLike | None = None,
+    image_size: tuple[int, int] | npt.ArrayLike | None = None,
+    principal_point: npt.ArrayLike | None = None,
     initial: npt.ArrayLike | None = None,
 ) -> Pose3D:
     """One 3D skeleton that explains every member photograph, each with its own camera.
@@ -294,14 +308,22 @@ def lift_views(
             its 2D extent (about the body height); it scales the robust residual
             floor and how much the priors weigh.
         humanoid: The skeleton to fit (default our humanoid).
-        camera: ``"weak-perspective"`` (default) or ``"perspective"``. The shape is
-            always fitted with scaled orthographic views (a body seen from 2 m or
-            more is close to one); with ``"perspective"`` the member cameras are
-            then refined as pinhole cameras with ``focal_length`` [px] for the
-            returned :class:`MemberViews`.
-        focal_length: [px], for ``"perspective"``.
-        image_size: (width, height) [px]: principal point at the centre and, without
-            ``focal_length``, a typical phone lens; implies ``"perspective"``.
+        camera: ``"weak-perspective"`` (default without a lens) or
+            ``"perspective"``: the members are then pinhole views with known focal
+            lengths and principal points, each at its own free distance. The free
+            shapes are always found with scaled orthographic views; the skeleton's
+            bundle adjustment uses the members' lenses, which matters for photos
+            taken from 2-4 m: there the near hand of a T-pose seen from 45 deg
+            looks 15 % larger than the far one, which scaled orthographic views
+            can only explain by twisting the body.
+        focal_length: [px] (in the units of ``poses_2d``), one for all members or
+            (N,) one each, for ``"perspective"``.
+        image_size: (width, height) [px], or (N, 2) one per member: principal
+            points at the image centres and, without ``focal_length``, a typical
+            phone lens; implies ``"perspective"``.
+        principal_point: (2,) or (N, 2) principal points in the units of
+            ``poses_2d``, instead of the image centres (e.g. for members in
+            normalized box units: :func:`~humanoid_pose.lifting.camera.box_lenses`).
         initial: (14, 3) a 3D pose [m] to start from besides the views' own shapes,
             e.g. the single-view lift of the approximate pose; default: the
             single-view lift (:func:`~humanoid_pose.lifting.lift`) of the members'
@@ -320,18 +342,29 @@ def lift_views(
     """
     if not (np.isfinite(noise) and 0.0 <= noise < 1.0):
         raise ValueError(f"noise must be a fraction of the body height in [0, 1). Got {noise!r}.")
+    u, mask, usable, prior, extent, centre = _validate(poses_2d, weights)
+    focal, principal = None, np.zeros((len(u), 2))
     if image_size is not None:
-        size = np.asarray(image_size, dtype=float)
-        if size.shape != (2,) or not (size > 0).all():
-            raise ValueError(f"image_size must be (width, height) > 0. Got {image_size!r}.")
-        focal_length = focal_length or TYPICAL_FOCAL_RATIO * float(size.max())
+        size = _per_member(image_size, (len(u), 2), "image_size", "(width, height) > 0")
+        if not (size > 0).all():
+            raise ValueError(f"image_size must be > 0. Got {image_size!r}.")
+        principal = size / 2.0
+        if focal_length is None:
+            focal = TYPICAL_FOCAL_RATIO * size.max(axis=1)
         camera = camera or "perspective"
-    camera = camera or ("perspective" if focal_length is not None else "weak-perspective")
+    if principal_point is not None:
+        principal = _per_member(principal_point, (len(u), 2), "principal_point", "(x, y)")
+        if not np.isfinite(principal).all():
+            raise ValueError(f"principal_point must be finite. Got {principal_point!r}.")
+    if focal_length is not None:
+        focal = _per_member(focal_length, (len(u),), "focal_length", "> 0")
+        if not (np.isfinite(focal).all() and (focal > 0).all()):
+            raise ValueError(f"focal_length must be > 0, or (N,) of them. Got {focal_length!r}.")
+    camera = camera or ("perspective" if focal is not None else "weak-perspective")
     if camera not in CAMERA_MODELS:
         raise UnknownNameError("camera model", camera, CAMERA_MODELS)
-    if camera == "perspective" and focal_length is None:
+    if camera == "perspective" and focal is None:
         raise ValueError("A perspective camera needs focal_length or image_size.")
-    u, mask, usable, prior, extent, centre = _validate(poses_2d, weights)
     # The members are photos of different people, not measurements of one rigid
     # body: beyond a few dozen they add no evidence against the priors, only
     # averaging. Their weights are scaled so that they count as at most that many.
@@ -343,6 +376,9 @@ def lift_views(
     un = (u - centre[:, None]) / safe_extent[:, None, None]
     un = np.where(mask[..., None], un, np.nan)
     floor = max(noise, NOISE_FLOOR)
+    lens = None
+    if camera == "perspective":
+        lens = MemberLenses(focal / safe_extent, (principal - centre) / safe_extent[:, None])
 
     with threadpool_limits(limits=1, user_api="blas"):
         fitter = HumanoidViewsFit(h, noise)
@@ -367,8 +403,9 @@ def lift_views(
         prior_s = prior[sub] * (prior.sum() / prior[sub].sum())
         free = _free_shapes(un[sub], mask[sub], prior_s, floor)
         free.append(_given_shape(initial, un[sub], mask[sub], prior_s, floor))
+        lens_s = None if lens is None else lens.subset(sub)
         fits = [
-            _skeleton_fit(fitter, cand, prior_s, floor, reflect)
+            _skeleton_fit(fitter, cand, prior_s, floor, reflect, lens_s)
             for cand in free
             for reflect in (False, True)
         ]
@@ -400,7 +437,7 @@ def lift_views(
             everyone = _given_shape(fitter.keypoints(params), un, mask, prior, floor)
             cams = everyone.cameras
             params, cams, _, weights, _ = fitter.bundle_adjust(
-                params, cams, everyone.un, everyone.mask, prior, floor
+                params, cams, everyone.un, everyone.mask, prior, floor, lens=lens
             )
             un, mask, swapped = everyone.un, everyone.mask, everyone.swapped
         else:
@@ -410,13 +447,21 @@ def lift_views(
         rot0 = cams[0]  # The bundle adjustment's: converged, where a fresh fit may not be.
 
     # Report the members against the skeleton that was chosen.
-    r_fit, scale, trans, rms = fit_weak_cameras(kp, un, mask, iterations=10, initial_rotation=rot0)
-    sigma = typical_residual(rms, prior, floor)
-    inlier = usable & np.isfinite(rms) & (rms <= _OUTLIER_RATIO * sigma)
-    fit_w = np.where(inlier, weights, 0.0)
     canon, rot_c, origin_c = canonicalize(kp)
-    rot = np.einsum("nij,kj->nik", r_fit, rot_c)  # body frame -> camera: R rot_c^T
-    trans = trans + scale[:, None] * np.einsum("nij,j->ni", r_fit[:, :2], origin_c)
+    if lens is None:
+        r_fit, scale, trans, rms = fit_weak_cameras(
+            kp, un, mask, iterations=10, initial_rotation=rot0
+        )
+        rot = np.einsum("nij,kj->nik", r_fit, rot_c)  # body frame -> camera: R rot_c^T
+        trans = trans + scale[:, None] * np.einsum("nij,j->ni", r_fit[:, :2], origin_c)
+    else:
+        # The bundle adjustment's pinhole cameras: s, t stand for the distance f / s
+        # and the offset (t - p) / s [m] (see HumanoidViewsFit.bundle_adjust).
+        r_ba, s_ba, t_ba = cams
+        rot = np.einsum("nij,kj->nik", r_ba, rot_c)
+        offset = np.column_stack([(t_ba - lens.principal) / s_ba[:, None], lens.focal / s_ba])
+        offset = offset + np.einsum("nij,j->ni", r_ba, origin_c)
+        rms = np.full(len(u), np.nan)
     azimuth, elevation = view_angles(rot)
     cams_out: list[ProjectionCamera | None] = []
     for i in range(len(u)):
@@ -424,26 +469,24 @@ def lift_views(
             cams_out.append(None)
             azimuth[i] = elevation[i] = rms[i] = np.nan
             continue
-        # Back to the member's input units: u = extent * un + centre.
-        s_in = scale[i] * extent[i]
-        t_in = trans[i] * extent[i] + centre[i]
-        if camera == "weak-perspective":
+        if lens is None:
+            # Back to the member's input units: u = extent * un + centre.
+            s_in = scale[i] * extent[i]
+            t_in = trans[i] * extent[i] + centre[i]
             cams_out.append(
                 ProjectionCamera(
                     rot[i], np.array([*(t_in / s_in), NOMINAL_DEPTH]), s_in * NOMINAL_DEPTH
                 )
             )
-        else:
-            pp = np.zeros(2) if image_size is None else np.asarray(image_size, float) / 2.0
-            cams_out.append(
-                fit_camera(
-                    canon,
-                    u[i][MIRROR_PERMUTATION] if swapped[i] else u[i],
-                    model="perspective",
-                    focal_length=focal_length,
-                    principal_point=pp,
-                )
-            )
+            continue
+        cam = ProjectionCamera(rot[i], offset[i], float(focal[i]), principal[i], "perspective")
+        cams_out.append(cam)
+        seen = u[i][MIRROR_PERMUTATION] if swapped[i] else u[i]
+        d = (cam.project(canon) - seen)[mask[i]]
+        rms[i] = float(np.sqrt(np.mean(np.sum(d**2, axis=1)))) / extent[i]
+    sigma = typical_residual(rms, prior, floor)
+    inlier = usable & np.isfinite(rms) & (rms <= _OUTLIER_RATIO * sigma)
+    fit_w = np.where(inlier, weights, 0.0)
     rms_in = rms * extent
     inlier = inlier & np.isfinite(rms)
     members = MemberViews(
