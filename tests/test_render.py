@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
+import mujoco  # conftest has set MUJOCO_GL before any test module imports it.
 import numpy as np
 import pytest
 
 from humanoid_pose import _gl, render
 from humanoid_pose.errors import RenderError
 from tests.utils import assert_close, needs_gl
-
-mujoco = pytest.importorskip("mujoco")
-
 
 # A small world: floor, light, a box "torso" and a hinged "arm" so a qpos change moves pixels.
 _TOY_XML = """
@@ -158,13 +156,27 @@ class TestProjectionMatchesPixels:
 
 @needs_gl
 class TestStills:
-    def test_shape_and_not_blank(self, toy, tmp_path):
+    def test_shape_and_colours_where_projected(self, toy, tmp_path):
+        """Known answer: seen from the front, the torso's centre, the arm's middle and a
+        floor point far from the body project to pixels of the torso's blue, the
+        arm's skin colour and the floor's grey; the PNG holds the same pixels."""
         import cv2
 
+        cam = render.Camera(azimuth=180, elevation=-10, distance=3, lookat=(0, 0, 1))
         path = tmp_path / "sub" / "still.png"
-        img = render.render_still(toy, None, path, width=160, height=120)
+        img = render.render_still(toy, None, path, camera=cam, width=160, height=120)
         assert img.shape == (120, 160, 3) and img.dtype == np.uint8
-        assert img.std() > 10, "image is blank"
+        proj = cam.projection(160, 120)
+        points = {"torso": (0, 0, 1.0), "arm": (0, 0.3, 1.0), "floor": (-1.5, 1.5, 0)}
+        rgb = {}
+        for name, point in points.items():
+            u, v = np.round(proj.project(point)).astype(int)
+            rgb[name] = img[v - 1 : v + 2, u - 1 : u + 2].reshape(-1, 3).mean(axis=0)
+        r, g, b = rgb["torso"]  # rgba .2 .3 .8
+        assert b > r + 40 and b > g + 25, rgb
+        r, g, b = rgb["arm"]  # rgba .9 .6 .5
+        assert r > b + 40 and r > g + 15, rgb
+        assert np.ptp(rgb["floor"]) < 15, rgb  # Grey checker: r = g = b.
         back = cv2.imread(str(path))[:, :, ::-1]
         np.testing.assert_array_equal(back, img)
 
@@ -239,12 +251,29 @@ class TestVideo:
         time = np.linspace(0.0, 1.0, 501)  # 1 s at 500 Hz, like physics output.
         qpos = np.tile(toy.qpos0, (len(time), 1))
         qpos[:, 7] = np.linspace(0, np.pi / 2, len(time))
+        cam = render.Camera(azimuth=180, elevation=-5, distance=3, lookat=(0, 0, 1))
         frames = render.render_trajectory(
-            toy, _Trajectory(time, qpos), fps=30, width=96, height=64, shadows=False
+            toy,
+            _Trajectory(time, qpos),
+            fps=30,
+            width=96,
+            height=64,
+            shadows=False,
+            camera=cam,
+            orbit_deg_per_s=0.0,
+            track=False,
         )
         assert frames.shape == (31, 64, 96, 3) and frames.dtype == np.uint8
-        assert frames.std() > 10
-        assert not np.array_equal(frames[0], frames[-1])
+        # Frame k is the sample at k / 30 s: a still of that sample, same camera.
+        idx = render.frame_indices(time, 30)
+        for k in (0, 15, 30):
+            still = render.render_still(
+                toy, qpos[idx[k]], camera=cam, width=96, height=64, shadows=False
+            )
+            err = np.abs(still.astype(int) - frames[k].astype(int)).mean()
+            assert err < 0.5, (k, err)  # Measured 0: the same renderer, the same pixels.
+            other = np.abs(still.astype(int) - frames[30 - k].astype(int)).mean()
+            assert k == 15 or other > 1.0, (k, other)  # The arm moved.
         path = render.write_video(frames, tmp_path / "clip.mp4", fps=30)
         video, fps = render.read_video(path)
         assert video.shape == (31, 64, 96, 3)
@@ -376,7 +405,7 @@ class TestBackendChoice:
     def test_too_late_after_mujoco_import(self):
         assert render.configure_gl({}, mujoco_imported=True, probe=_never) == "glfw"
 
-    def test_no_gl_in_a_real_process_is_a_render_error(self):
+    def test_no_gl_in_a_real_process_is_a_render_error(self, tmp_path):
         """A process whose EGL finds no driver and that has no OSMesa gets a RenderError."""
         import os
         import subprocess
@@ -384,6 +413,12 @@ class TestBackendChoice:
 
         env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
         env["__EGL_VENDOR_LIBRARY_FILENAMES"] = "/nonexistent/egl_vendor.json"
+        # And no OSMesa, wherever the machine has one: a sitecustomize that makes its
+        # import fail, in this process and in the backend probes it starts.
+        site = tmp_path / "no_osmesa"
+        site.mkdir()
+        (site / "sitecustomize.py").write_text('import sys\nsys.modules["OpenGL.osmesa"] = None\n')
+        env["PYTHONPATH"] = os.pathsep.join([str(site), env.get("PYTHONPATH", "")])
         code = (
             "from humanoid_pose import render\n"
             "import mujoco\n"
@@ -396,9 +431,7 @@ class TestBackendChoice:
         proc = subprocess.run(
             [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
         )
-        if proc.returncode == 3:
-            pytest.skip("This machine renders without an EGL vendor file (e.g. OSMesa works).")
-        assert proc.returncode == 0, proc.stderr
+        assert proc.returncode == 0, proc.stderr or "a GL backend still worked"
         assert "RenderError: No OpenGL backend" in proc.stdout and "egl" in proc.stdout
 
 
@@ -448,8 +481,19 @@ def test_hold_pose_example(tmp_path, capsys):
     assert example.main(args) == 0
     frames, fps = render.read_video(video)
     assert frames.shape[1:] == (48, 64, 3) and len(frames) >= 30
-    assert video.with_suffix(".png").is_file()
     report = json.loads(video.with_name("t_report.json").read_text())
+    # The PNG shows the pose held: a render of the IK's own configuration, not of the
+    # neutral stance (mean grey-level difference; measured 0.13 against 1.02).
+    import cv2
+
+    from humanoid_pose.model import load_humanoid
+
+    still = cv2.imread(str(video.with_suffix(".png")))[:, :, ::-1].astype(int)
+    humanoid = load_humanoid()
+    posed = render.render_still(humanoid, np.array(report["ik"]["qpos"]), width=64, height=48)
+    neutral = render.render_still(humanoid, humanoid.neutral_qpos(), width=64, height=48)
+    assert np.abs(still - posed).mean() < 0.4
+    assert np.abs(still - neutral).mean() > 0.7
     assert report["balance"]["upright"] is True  # A t-pose stands (physics regression).
     assert [p["name"] for p in report["balance"]["phases"]] == ["settle", "into pose", "hold"]
     assert report["ik"]["support_mode"] == "both"
