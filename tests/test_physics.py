@@ -166,12 +166,34 @@ def test_balance_repair_changes_pose_and_says_so(humanoid):
     json.dumps(report.to_dict())
 
 
+# |statics - settled servos| [N m] as measured (MuJoCo 3, 2 s settle): the servos hold
+# the pose a little sagged, so the two differ by the torque of that sag. Tree pose on
+# the left foot, every joint: hip_x 0.5, hip_y 1.3, hip_z 0.5, knee 2.8, ankle_y 3.7,
+# ankle_x 5.8, upper body at most 1.1 (abdomen_y). Squat, left + right of each sagittal
+# leg joint: hip_y 1.5, knee 0.7, ankle_y 1.5; upper body at most 1.2. Bounds: the
+# measured difference x 1.5 + 0.5 N m.
+_TORQUE_MEASURED = {
+    "tree pose": {
+        "hip_x": 0.5,
+        "hip_y": 1.3,
+        "hip_z": 0.5,
+        "knee": 2.8,
+        "ankle_y": 3.7,
+        "ankle_x": 5.8,
+    },
+    "squat": {"hip_y": 1.5, "knee": 0.7, "ankle_y": 1.5},
+}
+_UPPER_BODY_MEASURED = {"tree pose": 1.1, "squat": 1.2}
+
+
 @pytest.mark.parametrize(("name", "feet"), [("tree pose", ("left",)), ("squat", ("left", "right"))])
 def test_static_torques_match_settled_servos(humanoid, ik, name, feet):
     """Known answer: after settling without feed-forward, the servos' torques are the
-    statics' torques (within 15 N m + 10 % of the largest) on the leg joints. With two
-    feet down the split between the legs is indeterminate, so for the (symmetric)
-    squat the left + right sum of each leg joint is compared."""
+    statics' torques, within 1.5x the measured difference + 0.5 N m, on every leg joint
+    and every upper-body joint. With two feet down the split between the legs is
+    indeterminate, so for the (symmetric) squat the left + right sum of each sagittal
+    leg joint is compared (the lateral ones, hip_x, hip_z and ankle_x, depend on the
+    split: the statics give 9 N m where the servos give 1 for hip_x)."""
     result = ik(name)
     tau = static_torques(humanoid, result.qpos, feet)
     m = humanoid.model
@@ -183,10 +205,15 @@ def test_static_torques_match_settled_servos(humanoid, ik, name, feet):
         mujoco.mj_step(m, data)
     settled = {m.joint(m.actuator_trnid[a, 0]).name: data.actuator_force[a] for a in range(m.nu)}
     want = dict(zip(humanoid.joint_names, tau))
-    tol = 15.0 + 0.1 * np.abs(tau).max()
-    for joint in ("hip_x", "hip_y", "knee", "ankle_y"):
+    for joint, measured in _TORQUE_MEASURED[name].items():
         names = [f"{f}_{joint}" for f in feet]
-        assert abs(sum(want[n] for n in names) - sum(settled[n] for n in names)) < tol, joint
+        err = abs(sum(want[n] for n in names) - sum(settled[n] for n in names))
+        assert err <= 1.5 * measured + 0.5, (joint, err)
+    upper = [n for n in humanoid.joint_names if not n.startswith(("left_hip", "right_hip"))]
+    upper = [n for n in upper if not any(j in n for j in ("knee", "ankle"))]
+    assert len(upper) == 13  # abdomen x3, neck x2, shoulders x3 and elbows, both sides.
+    worst = max(abs(want[n] - settled[n]) for n in upper)
+    assert worst <= 1.5 * _UPPER_BODY_MEASURED[name] + 0.5, worst
     assert abs(want[f"{feet[0]}_knee"]) + abs(want[f"{feet[0]}_hip_y"]) > 20.0  # Loaded.
 
 
