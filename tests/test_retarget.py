@@ -20,17 +20,15 @@ from humanoid_pose.retarget import (
     signed_margin,
     solve_ik,
 )
-from tests.utils import assert_close
+from tests.utils import assert_close, kp
 
-# Round-trip tolerances on the bone direction error [rad]. Warrior II is the
-# hardest: its front knee sits near the ankle's inversion limit with both soles
-# flat, and the posture regulariser pulls it a few degrees off.
-MAX_DIR_ERR = np.deg2rad(12.0)
-MEAN_DIR_ERR = np.deg2rad(3.0)
-# Per posture (worst bone, mean) [deg], measured (mirror images alike) plus about a
-# half: warrior II 9.8 / 2.8, squat 2.6 / 0.8, tree pose 1.4 / 0.5, sitting 1.0 / 0.3,
-# lunge 0.6 / 0.15, the rest below 0.1 / 0.05. One tolerance for all, set by warrior
-# II, would let a regression of any other posture pass.
+# Round-trip tolerances on the bone direction error. Warrior II is the hardest: its
+# front knee sits near the ankle's inversion limit with both soles flat, and the
+# posture regulariser pulls it a few degrees off. Per posture (worst bone, mean)
+# [deg], measured (mirror images alike) plus about a half: warrior II 9.8 / 2.8, squat
+# 2.6 / 0.8, tree pose 1.4 / 0.5, sitting 1.0 / 0.3, lunge 0.6 / 0.15, the rest below
+# 0.1 / 0.05. One tolerance for all, set by warrior II, would let a regression of any
+# other posture pass.
 ROUND_TRIP_DEG = {
     "standing": (0.5, 0.2),
     "tree pose": (2.0, 0.8),
@@ -41,6 +39,27 @@ ROUND_TRIP_DEG = {
     "lunge": (1.0, 0.4),
     "sitting": (1.5, 0.5),
     "star": (0.5, 0.2),
+}
+# Warrior II's excess is all in its bent leg: thigh 9.8 deg, shin 8.1 deg (its knee over
+# the ankle at the ankle's inversion limit with both soles flat); every other bone is
+# within 5.6 deg (the pelvis). Asserted, so an error that moves elsewhere is seen.
+WARRIOR_II_OTHER_BONES_DEG = 6.5
+# Noisy keypoints (every bone turned 4 deg, seed 0) and other proportions (bones
+# scaled 0.85-1.15, seed 0), per posture (worst bone, mean) [deg], measured x 1.5:
+# noisy tree pose 10.3 / 3.6, warrior II 9.7 / 4.4, squat 6.4 / 2.3, arms raised
+# 4.9 / 2.0; scaled standing 0.5 / 0.2, tree pose 0.8 / 0.5, lunge 1.0 / 0.4, star
+# 1.0 / 0.3. (Before: 16 / 5 and 12 / 3 for all.)
+NOISY_DEG = {
+    "tree pose": (15.5, 5.4),
+    "warrior ii": (14.6, 6.6),
+    "squat": (9.6, 3.5),
+    "arms raised": (7.3, 3.0),
+}
+SCALED_DEG = {
+    "standing": (0.8, 0.35),
+    "tree pose": (1.3, 0.8),
+    "lunge": (1.5, 0.6),
+    "star": (1.6, 0.5),
 }
 LIMIT_TOL = 1e-6  # Joint-limit slack [rad].
 
@@ -90,6 +109,11 @@ def test_round_trip_catalog(humanoid, name, mirrored):
     assert result.direction_error.mean() <= mean
     assert _within_limits(humanoid, result)
     assert result.converged
+    if name == "warrior ii":
+        bent = "right" if mirrored else "left"
+        leg = {(kp(f"{bent}_hip"), kp(f"{bent}_knee")), (kp(f"{bent}_knee"), kp(f"{bent}_ankle"))}
+        others = [e for bone, e in zip(BONES, result.direction_error) if bone not in leg]
+        assert np.rad2deg(max(others)) <= WARRIOR_II_OTHER_BONES_DEG, np.rad2deg(others)
     if result.support:
         # Support soles flat on the floor (1 mm), the CoM inside the support polygon.
         for foot in result.support:
@@ -105,8 +129,9 @@ def test_noisy_keypoints(humanoid, name, rng):
     result = solve_ik(noisy, humanoid)
     # Every bone is turned by 4 deg: the solution follows the noisy input nearly as
     # well as a clean one, and stays near the clean skeleton on average.
-    assert result.max_direction_error <= MAX_DIR_ERR + np.deg2rad(4.0)
-    assert result.direction_error.mean() <= MEAN_DIR_ERR + np.deg2rad(2.0)
+    worst, mean = np.deg2rad(NOISY_DEG[name])
+    assert result.max_direction_error <= worst, np.rad2deg(result.direction_error)
+    assert result.direction_error.mean() <= mean
     to_clean = direction_errors(result.keypoints, clean @ result.facing.T)  # Same frame.
     noise = direction_errors(noisy @ result.facing.T, clean)  # About 4 deg per bone.
     assert np.median(noise) == pytest.approx(np.deg2rad(4.0), abs=np.deg2rad(1.0))
@@ -119,9 +144,10 @@ def test_differently_proportioned_skeleton(humanoid, name, rng):
     clean = posture_keypoints(name, humanoid)
     scaled = _rotate_bones(clean, rng, scales=rng.uniform(0.85, 1.15, size=14))
     result = solve_ik(scaled, humanoid)
-    # Retargeting keeps directions, not lengths: the same tolerance as the round trip.
-    assert result.max_direction_error <= MAX_DIR_ERR
-    assert result.direction_error.mean() <= MEAN_DIR_ERR
+    # Retargeting keeps directions, not lengths: bone directions as in the round trip.
+    worst, mean = np.deg2rad(SCALED_DEG[name])
+    assert result.max_direction_error <= worst, np.rad2deg(result.direction_error)
+    assert result.direction_error.mean() <= mean
     assert result.support_mode == CATALOG[name].support
     assert _within_limits(humanoid, result)
 
