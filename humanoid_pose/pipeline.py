@@ -22,7 +22,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from itertools import islice
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -36,6 +36,8 @@ __all__ = [
     "NoPoseFoundError",
     "LearnedPose",
     "learn_pose",
+    "Retrieved",
+    "retrieve_detections",
     "default_cache_dir",
     "render_saved_pose",
 ]
@@ -43,7 +45,10 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 SCHEMA = "humanoid-pose/learned-pose"
-SCHEMA_VERSION = 3  # 3: the 3D pose lifted from all member views, beside the approximate pose's.
+# 3: the 3D pose lifted from all member views, beside the approximate pose's.
+# 4: the consensus step (clustering.consensus, swapped labels) and, for the rendered
+#    library, purity and recall per level (clustering.levels[].purity, .recall).
+SCHEMA_VERSION = 4
 
 _REPORT_THUMBS = 16  # Images per contact sheet (final cluster, discarded).
 # The balance trajectory's arrays kept in pose.npz (as balance_<name>): the video and
@@ -106,13 +111,20 @@ class LearnedPose:
         pose_3d_approximate: The single-view lift of the approximate pose (the
             paper's route), computed beside the views' lift for the report.
         ik: The IK result.
-        clustering: The clustering result, every level included.
+        clustering: The consensus step's result
+            (:class:`~humanoid_pose.consensus.ConsensusResult`: the hierarchy's every
+            level, the consensus set in ``indices``, each pose's mirror and label
+            choices).
         balance: The physics report (``balance.upright`` is the verdict).
         images: Provenance of every retrieved image (id, source, url, licence,
             attribution), with whether it yielded a plausible pose in the final cluster.
         counts: Images retrieved, with a person, plausible poses, in the final cluster.
         timings: Wall time per stage in [s].
         arrays: Named arrays of the run (detected poses, features, ...), saved to pose.npz.
+        scores: Where the source knows each image's posture (the rendered library):
+            ``purity`` and ``recall`` per level, ``final_purity``, ``final_recall``
+            and ``n_target`` (see :func:`humanoid_pose.consensus.purity_recall`);
+            None otherwise. Computed after the clustering, which never sees them.
     """
 
     query: str
@@ -136,6 +148,7 @@ class LearnedPose:
     timings: dict[str, float] = field(default_factory=dict)
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     records: list[Any] = field(default_factory=list, repr=False)
+    scores: dict[str, Any] | None = None
 
     # ----------------------------------------------------------------- output
     def to_dict(self) -> dict[str, Any]:
@@ -157,9 +170,12 @@ class LearnedPose:
                         "kept_silhouette": float(lv.kept_silhouette),
                         "discarded_silhouette": float(lv.discarded_silhouette),
                         "silhouette_method": lv.silhouette_method,
+                        **self._level_scores(i),
                     }
-                    for lv in self.clustering.levels
+                    for i, lv in enumerate(self.clustering.levels)
                 ],
+                "consensus": self._consensus_dict(),
+                **self._final_scores(),
             }
         keypoints: dict[str, Any] = {}
         if self.pose_2d is not None:
@@ -203,6 +219,40 @@ class LearnedPose:
             "counts": self.counts,
             "timings": {k: round(v, 4) for k, v in self.timings.items()},
             "provenance": self.images,
+        }
+
+    def _level_scores(self, i: int) -> dict[str, float]:
+        """Purity and recall of level ``i`` (0-based), where ground truth exists."""
+        sc = self.scores
+        if not sc:
+            return {}
+        return {"purity": float(sc["purity"][i]), "recall": float(sc["recall"][i])}
+
+    def _final_scores(self) -> dict[str, Any]:
+        sc = self.scores
+        if not sc:
+            return {}
+        return {
+            "purity": jsonable(sc["final_purity"]),
+            "recall": jsonable(sc["final_recall"]),
+            "n_target": int(sc["n_target"]),
+        }
+
+    def _consensus_dict(self) -> dict[str, Any] | None:
+        """pose.json's ``clustering.consensus``: what the consensus step made of the levels."""
+        c = self.clustering
+        if getattr(c, "clustering", None) is None:  # A loaded run keeps its document.
+            return getattr(c, "consensus", None)
+        return {
+            "size": len(c.indices),
+            "hierarchy_size": len(c.clustering.indices),
+            "selection": c.clustering.selection,
+            "radius": jsonable(c.radius),
+            "refinements": int(c.refinements),
+            "silhouette": jsonable(c.consensus_silhouette),
+            "swapped_labels": int(c.n_swapped),
+            "swapped_labels_all": int(np.sum(c.swapped)),
+            "mirrored": int(c.n_mirrored),
         }
 
     def _lifting_dict(self) -> dict[str, Any] | None:
@@ -282,6 +332,9 @@ class LearnedPose:
                 arrays[f"views_{name}"] = np.asarray(getattr(members, name))
         if self.clustering is not None:
             arrays["final_cluster"] = np.asarray(self.clustering.indices, dtype=np.int64)
+            hierarchy = getattr(self.clustering, "clustering", None)
+            if hierarchy is not None:
+                arrays["hierarchy_cluster"] = np.asarray(hierarchy.indices, dtype=np.int64)
             for lv in self.clustering.levels:
                 arrays[f"level_{lv.level}_kept"] = np.asarray(lv.kept_indices, dtype=np.int64)
         arrays.update(self._balance_arrays())
@@ -378,6 +431,23 @@ class LearnedPose:
                         fig_dir / "silhouettes.png",
                     ),
                     f"Selected and discarded clusters; the run stops at {self.threshold:g}.",
+                )
+            )
+        if self.scores and len(self.scores["purity"]):
+            sc = self.scores
+            figures.append(
+                report.Figure(
+                    "Purity and recall per level",
+                    report.plot_purity(
+                        sc["purity"],
+                        sc["recall"],
+                        fig_dir / "purity.png",
+                        final=(sc["final_purity"], sc["final_recall"]),
+                    ),
+                    "Share of each level's kept cluster that shows the queried posture "
+                    "(purity) and share of the posture's plausible images it holds "
+                    f"(recall, of {sc['n_target']}), from the rendered library's ground "
+                    "truth, which the clustering never sees; last: the consensus set.",
                 )
             )
         if self.level_poses is not None and len(self.level_poses):
@@ -481,6 +551,12 @@ class LearnedPose:
             "reason": self.reason,
             **{f"images {k}": v for k, v in self.counts.items()},
             "levels": 0 if self.clustering is None else len(self.clustering.levels),
+            **(
+                {"consensus": _consensus_row(c)}
+                if self.clustering is not None and (c := self._consensus_dict())
+                else {}
+            ),
+            **({"purity / recall": _scores_row(self.scores)} if self.scores else {}),
             "lifted": "no 3D pose" if self.pose_3d is None else self._lifted_row(),
             "balance": verdict,
         }
@@ -512,6 +588,11 @@ class LearnedPose:
             last = self.clustering.levels[-1]
             rows.append(("clustering levels", str(len(self.clustering.levels))))
             rows.append(("final silhouette", f"{last.kept_silhouette:.3f}"))
+        consensus = self._consensus_dict() if self.clustering is not None else None
+        if consensus:
+            rows.append(("consensus", _consensus_row(consensus)))
+        if self.scores:
+            rows.append(("purity / recall", _scores_row(self.scores)))
         rows.append(("converged", f"{self.converged} ({self.reason})"))
         if self.pose_3d is not None:
             rows.append(("lifted", self._lifted_row()))
@@ -582,6 +663,7 @@ def _from_document(doc: Mapping[str, Any], arrays: dict[str, np.ndarray]) -> Lea
             n_input=c["n_input"],
             indices=arrays.get("final_cluster", np.zeros(0, dtype=np.int64)),
             levels=levels,
+            consensus=c.get("consensus"),  # Schema 4; None before.
         )
     kp = doc.get("keypoints", {})
     pose_2d = None
@@ -635,6 +717,16 @@ def _from_document(doc: Mapping[str, Any], arrays: dict[str, np.ndarray]) -> Lea
                 model_name=doc["model"],
                 model_path=doc["balance"].get("model_path", ""),
             )
+    scores = None
+    c = doc.get("clustering") or {}
+    if "purity" in c:  # Schema 4, a run whose source knew the postures.
+        scores = {
+            "purity": np.array([lv.get("purity", np.nan) for lv in c["levels"]], dtype=float),
+            "recall": np.array([lv.get("recall", np.nan) for lv in c["levels"]], dtype=float),
+            "final_purity": np.nan if c["purity"] is None else float(c["purity"]),
+            "final_recall": np.nan if c["recall"] is None else float(c["recall"]),
+            "n_target": int(c.get("n_target", 0)),
+        }
     return LearnedPose(
         query=doc["query"],
         source=doc["source"],
@@ -652,6 +744,7 @@ def _from_document(doc: Mapping[str, Any], arrays: dict[str, np.ndarray]) -> Lea
         ik=ik,
         clustering=clustering,
         balance=balance,
+        scores=scores,
         images=list(doc.get("provenance", [])),
         counts=dict(doc.get("counts", {})),
         timings=dict(doc.get("timings", {})),
@@ -665,6 +758,7 @@ def _from_document(doc: Mapping[str, Any], arrays: dict[str, np.ndarray]) -> Lea
                 "plausible",
                 "normalized",
                 "mirrored",
+                "swapped",
                 "features",
                 "humanoid_keypoints_3d",
             )
@@ -674,6 +768,40 @@ def _from_document(doc: Mapping[str, Any], arrays: dict[str, np.ndarray]) -> Lea
 
 
 # ------------------------------------------------------------------- utilities
+def _consensus_row(c: Mapping[str, Any]) -> str:
+    """The consensus step in words (summary table and report)."""
+    return (
+        f"{c['size']} poses (hierarchy {c['hierarchy_size']}; radius {c['radius']:.3f}, "
+        f"{c['refinements']} rounds), {c['swapped_labels']} labels swapped back, "
+        f"silhouette {c['silhouette']:.3f}"
+        if c.get("radius") is not None
+        else f"{c['size']} poses (not refined), {c['swapped_labels']} labels swapped back"
+    )
+
+
+def _scores_row(sc: Mapping[str, Any]) -> str:
+    """Purity / recall per level, then of the final cluster."""
+    levels = ", ".join(f"{p:.2f}/{r:.2f}" for p, r in zip(sc["purity"], sc["recall"]))
+    return (
+        f"final {sc['final_purity']:.3f} / {sc['final_recall']:.3f} "
+        f"(levels {levels or '-'}; {sc['n_target']} posture images)"
+    )
+
+
+def _ground_truth_target(records: Sequence[Any], record_ids: Sequence[Any]) -> np.ndarray | None:
+    """(n,) True where a detection's image shows the queried posture, when the source
+    knows (the rendered library's ``ground_truth.group == "strong"``); else None."""
+    by_id = {r.id: r for r in records}
+    target = []
+    for rid in record_ids:
+        rec = by_id.get(str(rid))
+        truth = None if rec is None else rec.metadata.get("ground_truth")
+        if not isinstance(truth, Mapping) or "group" not in truth:
+            return None
+        target.append(truth["group"] == "strong")
+    return np.asarray(target, dtype=bool)
+
+
 def _keypoint_names() -> Sequence[str]:
     from humanoid_pose.skeleton import KEYPOINTS
 
@@ -720,6 +848,83 @@ def _estimator_factory():
     return functools.partial(BlazePoseEstimator, min_keypoint_confidence=_MIN_KEYPOINT_CONFIDENCE)
 
 
+class Retrieved(NamedTuple):
+    """What :func:`retrieve_detections` found: the images and their detected people."""
+
+    records: list[Any]
+    """The image records, in the source's order."""
+    detections: Any
+    """:class:`~humanoid_pose.posedb.PoseArrays` of this estimator for those records."""
+    summary: Any
+    """The :class:`~humanoid_pose.extraction.ExtractionSummary` of the estimation."""
+
+
+def retrieve_detections(
+    query: str,
+    source: str = "library",
+    n_images: int = 300,
+    *,
+    seed: int = 0,
+    cache_dir: str | Path | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+    timings: dict[str, float] | None = None,
+) -> Retrieved:
+    """The first stages of :func:`learn_pose`: search the images, estimate their poses.
+
+    Estimates are kept in the pose database under ``cache_dir``, so a second call
+    estimates nothing.
+
+    Args:
+        query: Posture keywords.
+        source: Image source spec (see :func:`learn_pose`).
+        n_images: Images to retrieve.
+        seed: Seed of the rendered library.
+        cache_dir: Pose database and downloads (default :func:`default_cache_dir`).
+        workers: Estimator processes (None: every core; 0: in this process).
+        progress: Show progress bars.
+        timings: Where to add the wall time of ``search`` and ``estimation`` [s].
+
+    Returns:
+        A :class:`Retrieved`.
+
+    Raises:
+        NoPoseFoundError: When the source returns no images.
+    """
+    from humanoid_pose.extraction import ANNOTATION_ESTIMATOR, DETECTIONS_KEY, extract_poses
+    from humanoid_pose.posedb import PoseDatabase
+
+    timings = {} if timings is None else timings
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    src = _make_source(source, seed, cache)
+    with _timed(timings, "search"):
+        records = list(islice(src.search(query, n_images), n_images))
+    if not records:
+        raise NoPoseFoundError(f"The source {source!r} returned no images for {query!r}.")
+
+    db = PoseDatabase(cache / "poses.sqlite")
+    try:
+        with _timed(timings, "estimation"):
+            summary = extract_poses(
+                records, _estimator_factory(), db, workers=workers, progress=progress, tag=query
+            )
+        ids = [r.id for r in records]
+        # Only this estimator's results: the database also keeps other estimators'
+        # (and older versions') answers for the same images.
+        annotated = all(r.metadata.get(DETECTIONS_KEY) is not None for r in records)
+        detections = db.query(
+            estimator=ANNOTATION_ESTIMATOR if annotated else summary.estimator,
+            version=None if annotated else summary.version,
+            source=records[0].source if len({r.source for r in records}) == 1 else None,
+            record_ids=ids,
+        )
+    finally:
+        db.close()
+    logger.info("extraction: %s", summary)
+    return Retrieved(records, detections, summary)
+
+
 def learn_pose(
     query: str,
     source: str = "library",
@@ -741,8 +946,10 @@ def learn_pose(
     """Learn the pose a keyword names, end to end.
 
     keyword -> images (``source``) -> 2D skeletons (BlazePose, cached in a pose
-    database) -> plausibility filter -> hierarchical binary clustering ->
-    approximate pose -> 3D skeleton -> mink IK -> physics balance check.
+    database) -> plausibility filter -> consensus (mirror alignment, left/right
+    labels, hierarchical binary clustering, consensus set:
+    :func:`humanoid_pose.consensus.find_consensus`) -> approximate pose -> 3D
+    skeleton -> mink IK -> physics balance check.
 
     Worker processes are spawned for the estimator: call this from under
     ``if __name__ == "__main__":`` in a script.
@@ -788,12 +995,10 @@ def learn_pose(
         NoPoseFoundError: No images, nobody detected, or fewer than 2 plausible poses.
         SourceError: When the source fails (network, unreadable folder).
     """
-    from humanoid_pose import clustering as clus
     from humanoid_pose import lifting, physics, retarget
-    from humanoid_pose.extraction import ANNOTATION_ESTIMATOR, DETECTIONS_KEY, extract_poses
+    from humanoid_pose.consensus import find_consensus, purity_recall
     from humanoid_pose.model import load_humanoid
-    from humanoid_pose.posedb import PoseDatabase
-    from humanoid_pose.skeleton import DEFAULT_SIGMA, feature_vector, is_plausible, normalize
+    from humanoid_pose.skeleton import DEFAULT_SIGMA, is_plausible
 
     if not isinstance(query, str) or not query.strip():
         raise ValueError(f"query must be a non-empty string. Got {query!r}.")
@@ -807,31 +1012,11 @@ def learn_pose(
     timings: dict[str, float] = {}
 
     humanoid = load_humanoid(model)  # Fail early on a bad model, before any estimation.
-    src = _make_source(source, seed, cache)
-    with _timed(timings, "search"):
-        records = list(islice(src.search(query, n_images), n_images))
-    if not records:
-        raise NoPoseFoundError(f"The source {source!r} returned no images for {query!r}.")
-
-    db = PoseDatabase(cache / "poses.sqlite")
-    try:
-        with _timed(timings, "estimation"):
-            summary = extract_poses(
-                records, _estimator_factory(), db, workers=workers, progress=progress, tag=query
-            )
-        ids = [r.id for r in records]
-        # Only this estimator's results: the database also keeps other estimators'
-        # (and older versions') answers for the same images.
-        annotated = all(r.metadata.get(DETECTIONS_KEY) is not None for r in records)
-        detections = db.query(
-            estimator=ANNOTATION_ESTIMATOR if annotated else summary.estimator,
-            version=None if annotated else summary.version,
-            source=records[0].source if len({r.source for r in records}) == 1 else None,
-            record_ids=ids,
-        )
-    finally:
-        db.close()
-    logger.info("extraction: %s", summary)
+    records, detections, summary = retrieve_detections(
+        query, source, n_images, seed=seed, cache_dir=cache, workers=workers,
+        progress=progress, timings=timings,
+    )  # fmt: skip
+    ids = [r.id for r in records]
 
     with _timed(timings, "filter"):
         kp_px = detections.keypoints
@@ -849,22 +1034,21 @@ def learn_pose(
             f"Only {n_plausible} plausible pose(s) among {len(records)} images for {query!r} "
             f"({summary}); at least 2 are needed to cluster."
         )
-    with _timed(timings, "features"):
-        if mirror_invariant:
-            alignment = clus.align_mirror_images(kp_px[plausible])
-            normalized, mirrored = alignment.keypoints, alignment.mirrored
-        else:
-            normalized, mirrored = normalize(kp_px[plausible]), np.zeros(n_plausible, bool)
-        features = feature_vector(normalized)
     with _timed(timings, "clustering"):
-        clustering = clus.binary_silhouette_clustering(
-            features, threshold=threshold, random_state=seed, metric=silhouette_metric
+        clustering = find_consensus(
+            kp_px[plausible],
+            threshold=threshold,
+            metric=silhouette_metric,
+            mirror_invariant=mirror_invariant,
+            random_state=seed,
         )
-        level_poses = np.array(
-            [p.keypoints for p in clus.approximate_poses_per_level(normalized, clustering)]
-        ).reshape(-1, 14, 2)
-        pose_2d = clus.approximate_pose(normalized, clustering.indices)
+        normalized = clustering.keypoints
+        level_poses = np.array([p.keypoints for p in clustering.level_poses]).reshape(-1, 14, 2)
+        pose_2d = clustering.approximate_pose
     counts["final_cluster"] = len(clustering.indices)
+    # Evaluation only, after the clustering: the library knows each image's posture.
+    target = _ground_truth_target(records, detections.record_ids[plausible])
+    scores = None if target is None else purity_recall(clustering, target)._asdict()
 
     # Provenance: every retrieved image, flagged when one of its poses is in the final cluster.
     plausible_rows = np.flatnonzero(plausible)
@@ -884,8 +1068,9 @@ def learn_pose(
         ),
         "plausible": plausible,
         "normalized": normalized,
-        "mirrored": mirrored,
-        "features": features,
+        "mirrored": np.asarray(clustering.mirrored),
+        "swapped": np.asarray(clustering.swapped),
+        "features": np.asarray(clustering.features),
     }
     result = LearnedPose(
         query=query,
@@ -903,6 +1088,7 @@ def learn_pose(
         timings=timings,
         arrays=arrays,
         records=records,
+        scores=scores,
     )
     if not clustering.converged:
         return result
@@ -920,12 +1106,26 @@ def learn_pose(
         )
         pose_3d = approximate_3d
         if lift_method == "views":
+            # The members are phone photos seen from a few metres: their lenses (a
+            # typical focal length, the image centre) carried into the box units.
+            rows = clustering.indices
+            sizes = np.asarray(detections.image_sizes[plausible][rows], dtype=float)
+            lens = {}
+            if len(rows) and (sizes > 0).all():
+                focal, principal = lifting.box_lenses(
+                    kp_px[plausible][rows],
+                    sizes,
+                    lifting.TYPICAL_FOCAL_RATIO * sizes.max(axis=1),
+                    clustering.mirrored[rows],
+                )
+                lens = {"focal_length": focal, "principal_point": principal}
             try:
                 pose_3d = lifting.lift_views(
-                    normalized[clustering.indices],
+                    clustering.member_keypoints,
                     noise=lift_noise,
                     humanoid=humanoid,
                     initial=approximate_3d.keypoints,
+                    **lens,
                 )
             except InvalidKeypointsError as err:  # Fewer than 2 usable members.
                 logger.warning(

@@ -27,6 +27,7 @@ __all__ = [
     "draw_skeleton",
     "plot_pca",
     "plot_silhouettes",
+    "plot_purity",
     "plot_level_poses",
     "contact_sheet",
     "plot_views_3d",
@@ -188,6 +189,46 @@ def plot_silhouettes(
     ax.set_ylabel("average silhouette")
     ax.set_ylim(-1.0, 1.0)
     ax.set_xticks(levels)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_purity(
+    purity: Sequence[float],
+    recall: Sequence[float],
+    path: str | Path,
+    *,
+    final: tuple[float, float] | None = None,
+) -> Path:
+    """Purity and recall of the kept cluster per level, against ground truth.
+
+    Args:
+        purity: Share of each level's kept cluster that is the queried posture.
+        recall: Share of the posture's poses in each level's kept cluster.
+        path: PNG file to write.
+        final: (purity, recall) of the final cluster, drawn after the last level
+            (the consensus set), or None.
+
+    Returns:
+        The path written.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    levels = np.arange(1, len(purity) + 1)
+    ax.plot(levels, purity, "o-", label="purity")
+    ax.plot(levels, recall, "s--", label="recall")
+    ticks, labels = list(levels), [str(x) for x in levels]
+    if final is not None:
+        x = len(purity) + 1
+        ax.plot([x], [final[0]], "o", color="C0", mfc="none", ms=9)
+        ax.plot([x], [final[1]], "s", color="C1", mfc="none", ms=9)
+        ticks.append(x)
+        labels.append("final")
+    ax.set_xlabel("clustering level")
+    ax.set_ylabel("share")
+    ax.set_ylim(0.0, 1.05)
+    ax.set_xticks(ticks, labels)
     ax.legend(fontsize=8)
     fig.tight_layout()
     return _save(fig, path)

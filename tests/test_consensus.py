@@ -35,6 +35,13 @@ from tests.utils import STANDING_2D
 _LIMBS = [p.name for p in PARTS if p.parent is not None]
 
 
+def test_all_names_resolve():
+    from humanoid_pose import consensus
+
+    for name in consensus.__all__:
+        assert hasattr(consensus, name), name
+
+
 def contaminated(
     rng: np.random.Generator,
     n: int = 400,

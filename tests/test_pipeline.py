@@ -54,6 +54,30 @@ def learned(cache_dir) -> dict[str, LearnedPose]:
     }
 
 
+def _read_png(path: Path) -> np.ndarray:
+    import cv2
+
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    assert image is not None, f"{path} does not decode as an image"
+    return image[:, :, ::-1]
+
+
+def _truth_scores(result: LearnedPose) -> tuple[list[float], float, float]:
+    """Purity per level, final purity and recall, from the library's ground truth,
+    computed here from the records (not with the pipeline's helper)."""
+    a = result.arrays
+    rows = np.flatnonzero(a["plausible"])
+    strong = np.array(
+        [
+            result.records[int(a["image_index"][det])].metadata["ground_truth"]["group"] == "strong"
+            for det in rows
+        ]
+    )
+    levels = [float(strong[lv.kept_indices].mean()) for lv in result.clustering.levels]
+    final = np.asarray(result.clustering.indices)
+    return levels, float(strong[final].mean()), float(strong[final].sum() / strong.sum())
+
+
 def _best_pa_mpjpe(pred: np.ndarray, name: str) -> float:
     gt = posture_keypoints(get_posture(name))
     return min(float(pa_mpjpe(pred, gt)), float(pa_mpjpe(pred, mirror_3d(gt))))
@@ -87,13 +111,34 @@ def test_learns_the_catalog_posture_and_holds_it(learned, query):
     assert len(result.images) == N_IMAGES
     assert all(img["licence"] and img["attribution"] for img in result.images)
     assert sum(img["in_final_cluster"] for img in result.images) >= 1
+    # Purity and recall against the library's ground truth, recomputed from the records.
+    levels, purity, recall = _truth_scores(result)
+    np.testing.assert_allclose(result.scores["purity"], levels)
+    assert result.scores["final_purity"] == pytest.approx(purity)
+    assert result.scores["final_recall"] == pytest.approx(recall)
+    # Measured at 120 images: tree pose 0.80 / 0.98, warrior 0.98 / 0.91.
+    assert purity >= 0.75 and recall >= 0.85, (purity, recall)
 
 
 def test_run_folder_round_trip(learned, tmp_path):
     result = learned["tree pose"]
     paths = result.save(tmp_path / "tree", video=True)
-    for name in ("pose.json", "pose.npz", "video.mp4", "still.png", "report.html"):
-        assert paths[name].exists() and paths[name].stat().st_size > 0, name
+    # The still is the humanoid at the end of the balance check: decoded, it is a
+    # fresh render of that configuration, and not the humanoid's reference pose.
+    still = _read_png(paths["still.png"])
+    humanoid = load_humanoid(result.model)
+    fresh = render.render_still(humanoid, result.balance.trajectory.qpos[-1])
+    assert np.abs(still.astype(int) - fresh.astype(int)).mean() < 1.0
+    neutral = render.render_still(humanoid, None)
+    assert np.abs(still.astype(int) - neutral.astype(int)).mean() > 2.0
+    # pose.npz holds the very arrays of the run.
+    with np.load(paths["pose.npz"]) as npz:
+        np.testing.assert_array_equal(npz["final_cluster"], result.clustering.indices)
+        np.testing.assert_array_equal(npz["swapped"], result.clustering.swapped)
+        hierarchy = result.clustering.clustering.indices
+        np.testing.assert_array_equal(npz["hierarchy_cluster"], hierarchy)
+        np.testing.assert_allclose(npz["normalized"], result.clustering.keypoints)
+        np.testing.assert_allclose(npz["approximate_pose_2d"], result.pose_2d.keypoints)
     # The balance figure of a run in memory (its trajectory not yet in pose.npz).
     assert (tmp_path / "tree" / "figures" / "balance.png").is_file()
     assert "from standing into the pose and held" in paths["report.html"].read_text()
@@ -108,7 +153,21 @@ def test_run_folder_round_trip(learned, tmp_path):
     assert traj.time[-1] == pytest.approx(result.balance.duration)
 
     doc = json.loads(paths["pose.json"].read_text())
-    assert doc["schema_version"] == 3 and doc["upright"] is True
+    assert doc["schema_version"] == 4 and doc["upright"] is True
+    # The clustering as the result has it: levels with their purity, the consensus step.
+    c = doc["clustering"]
+    assert c["final_size"] == len(result.clustering.indices) == result.counts["final_cluster"]
+    assert [lv["kept_size"] for lv in c["levels"]] == [
+        lv.kept_size for lv in result.clustering.levels
+    ]
+    assert [lv["purity"] for lv in c["levels"]] == pytest.approx(_truth_scores(result)[0])
+    assert c["purity"] == pytest.approx(result.scores["final_purity"])
+    assert c["consensus"]["size"] == len(result.clustering.indices)
+    assert c["consensus"]["hierarchy_size"] == len(result.clustering.clustering.indices)
+    assert c["consensus"]["swapped_labels"] == result.clustering.n_swapped
+    assert "purity / recall" in result.summary_table()
+    assert (tmp_path / "tree" / "figures" / "purity.png").is_file()
+    assert "Purity and recall per level" in paths["report.html"].read_text()
     # Both lifts are recorded, and which one drove the humanoid.
     lifting_doc = doc["lifting"]
     assert lifting_doc["used"] == "views" and lifting_doc["method"] == "views"
@@ -140,6 +199,9 @@ def test_run_folder_round_trip(learned, tmp_path):
     np.testing.assert_array_equal(loaded.pose_3d.members.inlier, members.inlier)
     np.testing.assert_allclose(loaded.pose_3d.members.azimuth, members.azimuth)
     assert len(loaded.clustering.levels) == len(result.clustering.levels)
+    np.testing.assert_allclose(loaded.scores["purity"], result.scores["purity"])
+    assert loaded.scores["final_recall"] == pytest.approx(result.scores["final_recall"])
+    assert loaded.summary_table().count("purity / recall") == 1
     # The report rebuilds from the folder alone.
     (tmp_path / "tree" / "report.html").unlink()
     assert loaded.write_report(tmp_path / "tree").exists()
@@ -212,18 +274,26 @@ def test_report_renders_its_images_in_chromium(learned, tmp_path):
 
 
 def test_sitting_is_reported_honestly(cache_dir):
+    """The paper's failure case, and ours at 120 images: BlazePose's sitting skeletons
+    vary too much for any split to reach silhouette 0.8, so the hierarchy splits down
+    to fewer than 5 poses and stops unconverged (measured: 5 levels, 6 poses left,
+    none of them the sitting posture)."""
     result = learn_pose(
         "sitting", n_images=N_IMAGES, cache_dir=cache_dir, workers=2, progress=False
     )
-    assert result.reason
-    assert result.converged == result.clustering.converged
-    if result.converged:
-        assert result.balance is not None and result.pose_3d is not None
-    else:
-        # Nothing downstream pretends: no 3D pose, no targets, no balance verdict.
-        assert result.pose_3d is None and result.joint_targets is None
-        assert result.balance is None
-        assert json.loads(json.dumps(result.to_dict()))["upright"] is None
+    assert not result.converged and not result.clustering.converged
+    assert re.match(
+        r"cluster would fall below min_cluster_size=5 at level \d+ \(kept \d of \d+ poses",
+        result.reason,
+    ), result.reason
+    assert len(result.clustering.indices) < 10
+    assert result.clustering.refinements == 0  # No consensus set grown from a failure.
+    # Nothing downstream pretends: no 3D pose, no targets, no balance verdict.
+    assert result.pose_3d is None and result.joint_targets is None
+    assert result.balance is None
+    doc = json.loads(json.dumps(result.to_dict()))
+    assert doc["upright"] is None and doc["converged"] is False
+    assert doc["clustering"]["reason"] == result.reason
 
 
 def test_bad_arguments():
@@ -293,8 +363,15 @@ def test_cli_learn_success(learned, cache_dir, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "upright" in proc.stdout and "final silhouette" in proc.stdout
     assert re.search(r"motion +settle 0\.0 s, .*hold \d+\.\d s", proc.stdout), proc.stdout
+    assert re.search(r"purity / recall +final \d\.\d{3} / \d\.\d{3}", proc.stdout), proc.stdout
     doc = json.loads((out / "pose.json").read_text())
-    assert doc["converged"] and doc["joint_targets"]
+    # The command learned what the API learned from the same images and seed.
+    api = learned["tree pose"]
+    assert doc["converged"] and doc["joint_targets"] == pytest.approx(api.joint_targets, abs=1e-5)
+    assert doc["clustering"]["final_size"] == len(api.clustering.indices)
+    assert doc["clustering"]["purity"] == pytest.approx(api.scores["final_purity"])
+    np.testing.assert_allclose(doc["keypoints"]["approximate_2d"], api.pose_2d.keypoints, atol=1e-6)
+    np.testing.assert_allclose(doc["keypoints"]["lifted_3d"], api.pose_3d.keypoints, atol=1e-5)
     # Re-render the saved targets as a still, on the same and on the CMU humanoid.
     for model in ("humanoid", "cmu"):
         still = tmp_path / f"{model}.png"
@@ -308,7 +385,15 @@ def test_cli_learn_success(learned, cache_dir, tmp_path):
             cache_dir=cache_dir,
         )
         assert proc.returncode == 0, proc.stderr[-3000:]
-        assert still.stat().st_size > 1000
+        image = _read_png(still)
+        humanoid = load_humanoid(model)
+        if model == "humanoid":  # The run's own balance trajectory, its last frame.
+            with np.load(out / "pose.npz") as npz:
+                fresh = render.render_still(humanoid, npz["balance_qpos"][-1])
+            assert np.abs(image.astype(int) - fresh.astype(int)).mean() < 1.0
+        # Not the reference pose: the humanoid moved into the learned one.
+        neutral = render.render_still(humanoid, None)
+        assert np.abs(image.astype(int) - neutral.astype(int)).mean() > 2.0
     proc = _cli("report", str(out), cache_dir=cache_dir)
     assert proc.returncode == 0 and (out / "report.html").exists()
 
