@@ -21,6 +21,29 @@ REAL_PEOPLE_DIR = Path(
 )
 
 
+# Where no test may skip (CI sets HUMANOID_POSE_REQUIRE_NO_SKIPS=1), a skip from any
+# cause (a missing GL, photo, browser, wheel or module; pytest.skip, importorskip,
+# skipif) is reported as a failure, so nothing can vanish into the skip summary.
+NO_SKIPS = bool(os.environ.get("HUMANOID_POSE_REQUIRE_NO_SKIPS"))
+
+
+def _no_skip(report) -> None:
+    if NO_SKIPS and report.skipped and not hasattr(report, "wasxfail"):
+        reason = report.longrepr[-1] if isinstance(report.longrepr, tuple) else report.longrepr
+        report.outcome = "failed"
+        report.longrepr = f"Skipped, and HUMANOID_POSE_REQUIRE_NO_SKIPS forbids skips: {reason}"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    _no_skip((yield).get_result())
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector):
+    _no_skip((yield).get_result())  # A module skipped whole (importorskip at its top).
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(0)
