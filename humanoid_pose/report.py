@@ -229,7 +229,7 @@ def plot_purity(
     ax.set_ylabel("share")
     ax.set_ylim(0.0, 1.05)
     ax.set_xticks(ticks, labels)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="lower left")  # Shares are mostly high: the corner is free.
     fig.tight_layout()
     return _save(fig, path)
 

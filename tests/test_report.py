@@ -62,6 +62,26 @@ def test_silhouette_figure_draws_the_values_where_the_axes_say(tmp_path):
             assert abs(np.median(ys[end]) - row(value)) <= 3.0, (colour, value)
 
 
+def test_purity_figure_draws_the_values_where_the_axes_say(tmp_path):
+    """Known answer: the y axis is fixed to [0, 1.05]; the first and last markers of
+    the purity (blue) and recall (orange) curves and the final cluster's hollow
+    markers after them sit at their values' pixel rows (within 3 px)."""
+    img = _rgb(
+        report.plot_purity([0.6, 0.8, 0.9], [0.95, 0.85, 0.7], tmp_path / "p.png", final=(0.5, 1.0))
+    )
+    rows, _ = _axes_frames(img)
+    top, bottom = rows.min(), rows.max()
+
+    def row(value):
+        return top + (1.05 - value) / 1.05 * (bottom - top)
+
+    for colour, (first, last) in ((_TAB_BLUE, (0.6, 0.5)), (_TAB_ORANGE, (0.95, 1.0))):
+        ys, xs = _where(img, colour)
+        ys, xs = ys[ys < row(0.35)], xs[ys < row(0.35)]  # The curves, not the legend.
+        for end, value in ((xs <= xs.min() + 6, first), (xs >= xs.max() - 4, last)):
+            assert abs(np.median(ys[end]) - row(value)) <= 3.0, (colour, value)
+
+
 def test_balance_figure_puts_each_curve_on_its_side_of_its_limit(tmp_path):
     """Torso height 1.0 m over a 0.85 m fall line, tilt 0 under a 20 deg limit, CoM
     margin 4 cm over the 0 line: in each of the three panels the blue curve is a flat
