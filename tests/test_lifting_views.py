@@ -200,10 +200,25 @@ def test_phone_photos_are_fitted_as_pinhole_views(phone_warrior):
     weak = lift_views(normalize(px), noise=0.0)
     assert pa_mpjpe(weak.keypoints, gt) > 0.015
     cams = got.members.cameras
-    assert all(c.model == "perspective" and c.focal_length == 0.8 * 640 for c in cams)
+    # The typical lens (0.8 x 640 px) is a prior; the fit keeps it within 1 % here.
+    assert all(c.model == "perspective" and abs(c.focal_length / 512.0 - 1) < 0.03 for c in cams)
     for i, cam in enumerate(cams):  # Measured under 0.1 px.
         assert np.abs(cam.project(got.keypoints) - px[i]).max() < 1.0
     assert got.reprojection_error < 0.5  # [px]
+
+
+def test_a_wider_lens_than_the_typical_one_is_found():
+    gt = canonicalize(posture_keypoints("warrior ii"))[0]
+    rng = np.random.default_rng(13)
+    px = []  # Photos taken 2-3 m away with f = 350 px: the prior says 512.
+    for a, e in zip(rng.uniform(-45.0, 45.0, 12), rng.uniform(-10.0, 20.0, 12)):
+        x = gt @ upright_rotation(a, e).T + [rng.uniform(-0.4, 0.4), 0.0, rng.uniform(2.0, 3.0)]
+        px.append(350.0 * x[:, :2] / x[:, 2:] + [320.0, 240.0])
+    got = lift_views(np.array(px), noise=0.0, image_size=(640, 480))
+    # Measured 0.4 mm, focal lengths 351-370 px.
+    assert pa_mpjpe(got.keypoints, gt) < 0.005
+    focal = np.array([c.focal_length for c in got.members.cameras])
+    assert np.median(focal) == pytest.approx(350.0, rel=0.03) and focal.max() < 400.0
 
 
 def test_box_lenses_keep_normalized_members_pinhole_views(phone_warrior):

@@ -52,6 +52,7 @@ _FD_STEP = 1e-6  # Forward-difference step of the keypoint Jacobian (relative).
 # A keypoint nearer the camera than this share of the body's distance is held
 # there: a step that would put it behind the lens is not a pose.
 _MIN_DEPTH_RATIO = 0.2
+_FOCAL_SIGMA = np.log(1.5)  # A photo's focal length is the typical one within a factor ~1.5.
 
 
 @dataclass(frozen=True)
@@ -288,8 +289,16 @@ class HumanoidViewsFit:
         active = np.sqrt(prior)
         lam = 1e-3
 
-        inv_f = np.zeros(n) if lens is None else 1.0 / np.asarray(lens.focal, dtype=float)
+        inv_f0 = np.zeros(n) if lens is None else 1.0 / np.asarray(lens.focal, dtype=float)
         pp = np.zeros((n, 2)) if lens is None else np.asarray(lens.principal, dtype=float)
+        # With lenses, each member's log focal length is a 7th camera parameter under
+        # a prior: the lens is a typical one, not a known one (zoom, crops).
+        nc = 6 if lens is None else 7
+        log_focal = np.zeros(n)
+        inv_f = inv_f0
+
+        def focal_prior(log_focal):
+            return active * log_focal / _FOCAL_SIGMA if nc == 7 else np.zeros(n)
 
         def project(kp, rot, scale, trans):
             # v: the image point relative to the principal point; g: depth over the
@@ -312,7 +321,9 @@ class HumanoidViewsFit:
                 v[..., None] * rot[:, None, None, 2, :]
             )
             d_scale = (proj - inv_f[:, None, None] * v * depth[..., None]) / g[..., None]
-            return (scale[:, None] / g)[..., None, None] * d, d_scale, 1.0 / g
+            # d r / d log f = v s depth / (f g).
+            d_focal = v * ((scale * inv_f)[:, None] * depth / g)[..., None]
+            return (scale[:, None] / g)[..., None, None] * d, d_scale, 1.0 / g, d_focal
 
         def whitening(dk, rot, scale, trans, kp):
             d_x = point_jacobian(kp, rot, scale, trans)[0]
@@ -324,10 +335,11 @@ class HumanoidViewsFit:
         def chi2(white, r):
             return np.einsum("nab,nb->na", white, r) ** 2
 
-        def total(r, params, w, rot, white):
+        def total(r, params, w, rot, white, log_focal):
             data = float(np.sum(w * chi2(white, r).sum(axis=1)))
             upright = upright_prior(rot, active)[0]
-            return data + float(np.sum(self.priors(params) ** 2) + np.sum(upright**2))
+            lens_cost = np.sum(focal_prior(log_focal) ** 2)
+            return data + float(np.sum(self.priors(params) ** 2) + np.sum(upright**2) + lens_cost)
 
         def as_rms(r, white):
             return sigma * np.sqrt(chi2(white, r).sum(axis=1) / counts)
@@ -340,10 +352,10 @@ class HumanoidViewsFit:
             kp, dk = self.keypoint_jacobian(params)
             white = whitening(dk, rot, scale, trans, kp)
             r, proj = residuals(kp, rot, scale, trans)
-            cost = total(r, params, weights, rot, white)
+            cost = total(r, params, weights, rot, white, log_focal)
             sw = np.sqrt(weights)[:, None, None] * white  # (N, 28, 28)
             rw = np.einsum("nab,nb->na", sw, r)
-            d_x, d_scale, inv_g = point_jacobian(kp, rot, scale, trans)
+            d_x, d_scale, inv_g, d_focal = point_jacobian(kp, rot, scale, trans)
             # d r / d params: (d r / d X) dK.
             j_p = np.einsum("nkij,kjp->nkip", d_x, dk)
             j_p = np.einsum("nab,nbp->nap", sw, j_p.reshape(n, -1, self.size) * m[..., None])
@@ -353,12 +365,18 @@ class HumanoidViewsFit:
             skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = kp[:, 2], -kp[:, 1], kp[:, 0]
             j_w = -np.einsum("nkij,kjl->nkil", d_x, skew)
             j_t = inv_g[..., None, None] * np.eye(2)
-            j_c = np.concatenate([j_w, d_scale[..., None], j_t], axis=3)
-            j_c = np.einsum("nab,nbc->nac", sw, j_c.reshape(n, -1, 6) * m[..., None])
-            e_up, j_up = upright_prior(rot, active)
+            blocks = [j_w, d_scale[..., None], j_t] + ([d_focal[..., None]] if nc == 7 else [])
+            j_c = np.concatenate(blocks, axis=3)
+            j_c = np.einsum("nab,nbc->nac", sw, j_c.reshape(n, -1, nc) * m[..., None])
+            e_up, j_up6 = upright_prior(rot, active)
+            j_up = np.zeros((n, 3, nc))
+            j_up[:, :, :6] = j_up6
             cc = np.einsum("nka,nkb->nab", j_c, j_c) + np.einsum("nea,neb->nab", j_up, j_up)
             cp = np.einsum("nka,nkp->nap", j_c, j_p)
             gc = np.einsum("nka,nk->na", j_c, rw) + np.einsum("nea,ne->na", j_up, e_up)
+            if nc == 7:
+                cc[:, 6, 6] += (active / _FOCAL_SIGMA) ** 2
+                gc[:, 6] += focal_prior(log_focal) * active / _FOCAL_SIGMA
             jpr = self.prior_jacobian(params)
             pr = self.priors(params)
             hpp = np.einsum("nkp,nkq->pq", j_p, j_p) + jpr.T @ jpr
@@ -368,8 +386,8 @@ class HumanoidViewsFit:
             gp = np.einsum("nkp,nk->p", j_p, rw) + jpr.T @ pr
             improved = False
             for _ in range(8):
-                diag = np.einsum("nii->ni", cc)[:, :, None] * np.eye(6)
-                cc_d = cc + lam * (diag + 1e-9 * np.eye(6))
+                diag = np.einsum("nii->ni", cc)[:, :, None] * np.eye(nc)
+                cc_d = cc + lam * (diag + 1e-9 * np.eye(nc))
                 inv = np.linalg.inv(cc_d)
                 ic_cp = inv @ cp  # (N, 6, P)
                 ic_gc = np.einsum("nab,nb->na", inv, gc)
@@ -390,15 +408,19 @@ class HumanoidViewsFit:
                 new_params = np.clip(params + d_p, self.lo, self.hi)
                 new_rot = rot @ Rotation.from_rotvec(d_c[:, :3]).as_matrix()
                 new_scale = np.maximum(scale + d_c[:, 3], 1e-6)
-                new_trans = trans + d_c[:, 4:]
+                new_trans = trans + d_c[:, 4:6]
+                new_log_focal = log_focal + d_c[:, 6] if nc == 7 else log_focal
+                inv_f = inv_f0 * np.exp(-new_log_focal)
                 new_r, _ = residuals(self.keypoints(new_params), new_rot, new_scale, new_trans)
-                new_cost = total(new_r, new_params, weights, new_rot, white)
+                new_cost = total(new_r, new_params, weights, new_rot, white, new_log_focal)
                 if new_cost < cost:
                     params, rot, scale, trans = new_params, new_rot, new_scale, new_trans
+                    log_focal = new_log_focal
                     lam = max(lam / 3.0, 1e-7)
                     improved = cost - new_cost > _BA_TOLERANCE * cost
                     break
                 lam *= 8.0
+                inv_f = inv_f0 * np.exp(-log_focal)
             r, _ = residuals(self.keypoints(params), rot, scale, trans)
             weights = member_weights(as_rms(r, white), prior, floor)
             if not improved:
@@ -409,7 +431,11 @@ class HumanoidViewsFit:
         white = whitening(dk, rot, scale, trans, kp)
         logdet = -2.0 * np.log(np.abs(np.einsum("nii->ni", white))).sum(axis=1)
         logdet -= 2.0 * len(m[0]) * np.log(sigma)
-        return params, (rot, scale, trans), as_rms(r, white), weights, logdet
+        fitted = None
+        if lens is not None:
+            fitted = MemberLenses(np.asarray(lens.focal, dtype=float) * np.exp(log_focal), pp)
+        prior_cost = float(np.sum(focal_prior(log_focal) ** 2))
+        return params, (rot, scale, trans), as_rms(r, white), weights, logdet, fitted, prior_cost
 
 
 @functools.lru_cache(maxsize=4)

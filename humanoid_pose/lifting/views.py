@@ -151,6 +151,7 @@ class _SkeletonFit:
     reflected: bool
     rms: np.ndarray  # (N,) member residuals under the fitted skeleton [member extents]
     prior_cost: float  # the priors' share of the cost
+    lens: MemberLenses | None  # the members' fitted lenses (pinhole members)
 
     def scored(self, prior: np.ndarray, sigma: float) -> _SkeletonFit:
         """This fit with its cost: member residuals in units of ``sigma``, truncated.
@@ -275,13 +276,13 @@ def _skeleton_fit(
     cos, sin = np.cos(tilt), np.sin(tilt)
     tilt_x = np.array([[1.0, 0.0, 0.0], [0.0, cos, -sin], [0.0, sin, cos]])
     rot = np.einsum("ij,njk->nik", tilt_x, rot)
-    params, cams, rms, weights, logdet = fitter.bundle_adjust(
+    params, cams, rms, weights, logdet, fitted_lens, lens_cost = fitter.bundle_adjust(
         params, (rot, scale, trans), free.un, free.mask, prior, floor, lens=lens
     )
-    fixed = float(np.sum(fitter.priors(params) ** 2))
+    fixed = float(np.sum(fitter.priors(params) ** 2)) + lens_cost
     fixed += float(np.sum(upright_prior(cams[0], np.sqrt(prior))[0] ** 2))
     fixed += float(np.sum(prior * logdet))
-    return _SkeletonFit(np.inf, params, cams, weights, free, reflect, rms, fixed)
+    return _SkeletonFit(np.inf, params, cams, weights, free, reflect, rms, fixed, fitted_lens)
 
 
 def lift_views(
@@ -436,13 +437,13 @@ def lift_views(
         if len(sub) < len(un):
             everyone = _given_shape(fitter.keypoints(params), un, mask, prior, floor)
             cams = everyone.cameras
-            params, cams, _, weights, _ = fitter.bundle_adjust(
+            params, cams, _, weights, _, fitted_lens, _ = fitter.bundle_adjust(
                 params, cams, everyone.un, everyone.mask, prior, floor, lens=lens
             )
             un, mask, swapped = everyone.un, everyone.mask, everyone.swapped
         else:
             un, mask, swapped = chosen.source.un, chosen.source.mask, chosen.source.swapped
-            cams, weights = chosen.cameras, chosen.weights
+            cams, weights, fitted_lens = chosen.cameras, chosen.weights, chosen.lens
         kp = fitter.keypoints(params)
         rot0 = cams[0]  # The bundle adjustment's: converged, where a fresh fit may not be.
 
@@ -459,7 +460,10 @@ def lift_views(
         # and the offset (t - p) / s [m] (see HumanoidViewsFit.bundle_adjust).
         r_ba, s_ba, t_ba = cams
         rot = np.einsum("nij,kj->nik", r_ba, rot_c)
-        offset = np.column_stack([(t_ba - lens.principal) / s_ba[:, None], lens.focal / s_ba])
+        focal = fitted_lens.focal * extent  # [input units]
+        offset = np.column_stack(
+            [(t_ba - fitted_lens.principal) / s_ba[:, None], fitted_lens.focal / s_ba]
+        )
         offset = offset + np.einsum("nij,j->ni", r_ba, origin_c)
         rms = np.full(len(u), np.nan)
     azimuth, elevation = view_angles(rot)
