@@ -16,6 +16,14 @@ the exact silhouette also runs (N <= 10,000), the difference between the exact
 and the sampled silhouettes on the same k-means splits and the ratio of their
 times (of whole runs, which may differ in their number of levels).
 
+Last, the whole consensus step (:func:`humanoid_pose.consensus.find_consensus`:
+mirror alignment, left/right labels, the hierarchy, the consensus set, the
+approximate poses) on (N, 14, 2) keypoints shaped like search results: 55 % a
+tree pose (half of it mirrored, 10 % of it with left/right labels swapped), 27 %
+other postures with random turns, 18 % random limbs; its time, peak memory,
+purity and recall, and the target of issue 12 at N = 1,000,000 (< 60 s, < 8 GB)
+with PASS / FAIL.
+
 Usage::
 
     python benchmarks/bench_clustering.py           # all sizes (several minutes)
@@ -39,11 +47,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from humanoid_pose.clustering import binary_silhouette_clustering  # noqa: E402
+from humanoid_pose.consensus import find_consensus, purity_recall  # noqa: E402
 from humanoid_pose.skeleton import (  # noqa: E402
     KEYPOINT_INDEX,
+    MIRROR_PERMUTATION,
     PART_INDEX,
     PARTS,
     feature_vector,
+    mirror,
     normalize,
 )
 
@@ -120,6 +131,59 @@ def make_features(n: int, kind: str, seed: int = 0) -> np.ndarray:
         poses = poses + rng.normal(scale=2.0, size=poses.shape)
         out[start : start + m] = feature_vector(normalize(poses))
     return out
+
+
+def make_keypoints(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 14, 2) poses [px] shaped like search results, and the (n,) target mask."""
+    rng = np.random.default_rng(seed)
+    tree = OTHERS[2]
+    out = np.empty((n, 14, 2))
+    is_target = np.zeros(n, dtype=bool)
+    for start in range(0, n, GEN_CHUNK):
+        m = min(GEN_CHUNK, n - start)
+        n_t = int(round(0.55 * m))
+        n_rel = int(round(0.6 * (m - n_t)))
+        target = np.broadcast_to(tree, (n_t, 14, 2)) + rng.normal(scale=2.0, size=(n_t, 14, 2))
+        flip = rng.random(n_t) < 0.5
+        target[flip] = mirror(target[flip], axis_x=50.0)
+        n_sw = int(round(0.1 * n_t))
+        target[:n_sw] = target[:n_sw][:, MIRROR_PERMUTATION]
+        base = OTHERS[[0, 1, 3]][rng.integers(0, 3, n_rel)]
+        related = posed(base, rng.normal(scale=0.3, size=(n_rel, len(LIMBS))))
+        random = posed(STANDING, rng.uniform(-np.pi, np.pi, (m - n_t - n_rel, len(LIMBS))))
+        poses = np.concatenate([target, related, random])
+        poses[n_t:] += rng.normal(scale=2.0, size=poses[n_t:].shape)
+        order = rng.permutation(m)
+        out[start : start + m] = poses[order]
+        is_target[start : start + m] = (np.arange(m) < n_t)[order]
+    return out, is_target
+
+
+def run_consensus(path: Path) -> dict:
+    """One find_consensus run in this process on the keypoints saved at ``path``."""
+    with np.load(path) as npz:
+        keypoints, target = npz["keypoints"], npz["target"]
+    rss_before = _rss_mib("VmRSS")
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    result = find_consensus(keypoints)
+    seconds = time.perf_counter() - t0
+    _, traced_peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    scores = purity_recall(result, target)
+    return {
+        "n": len(keypoints),
+        "seconds": seconds,
+        "traced_peak_mib": traced_peak / 2**20,
+        "rss_peak_mib": _rss_mib("VmHWM"),
+        "rss_before_mib": rss_before,
+        "converged": result.converged,
+        "levels": result.n_levels,
+        "n_final": len(result.indices),
+        "purity": scores.final_purity,
+        "recall": scores.final_recall,
+        "swapped": int(result.swapped.sum()),
+    }
 
 
 def _rss_mib(field: str) -> float:
@@ -217,13 +281,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="skip N = 1,000,000")
     parser.add_argument("--one", nargs=4, metavar=("NPY", "SILHOUETTE", "SAMPLE", "REFERENCE"))
+    parser.add_argument("--consensus-only", action="store_true", help="only the consensus step")
+    parser.add_argument("--consensus", metavar="NPZ", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.consensus:
+        print(json.dumps(run_consensus(Path(args.consensus))))
+        return
     if args.one:
         path, sil, m, r = args.one
         print(json.dumps(run_one(Path(path), sil, int(m), int(r))))
         return
     with tempfile.TemporaryDirectory() as tmp:
-        run_all(args.quick, Path(tmp))
+        if not args.consensus_only:
+            run_all(args.quick, Path(tmp))
+        run_consensus_all(args.quick, Path(tmp))
 
 
 def run_all(quick: bool, tmp: Path) -> None:
@@ -272,6 +343,40 @@ def run_all(quick: bool, tmp: Path) -> None:
                     f"{diff:>10.2e} {z:>6.2f} {common:>6} {se:>11.4f}",
                     flush=True,
                 )
+
+
+def run_consensus_all(quick: bool, tmp: Path) -> None:
+    """The consensus step at every size, each in a fresh interpreter."""
+    sizes = [n for n in SIZES if not (quick and n >= 1_000_000)]
+    print("\nConsensus step (find_consensus: alignment, labels, hierarchy, consensus set):")
+    print(
+        f"{'N':>9} {'time[s]':>8} {'traced[MiB]':>11} {'RSS[MiB]':>9} {'base[MiB]':>9} "
+        f"{'levels':>6} {'final':>8} {'purity':>6} {'recall':>6} {'swapped':>8}"
+    )
+    for n in sizes:
+        path = tmp / f"consensus_{n}.npz"
+        keypoints, target = make_keypoints(n)
+        np.savez(path, keypoints=keypoints, target=target)
+        del keypoints, target
+        out = subprocess.run(
+            [sys.executable, __file__, "--consensus", str(path)],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        print(
+            f"{n:>9,} {r['seconds']:>8.2f} {r['traced_peak_mib']:>11.1f} {r['rss_peak_mib']:>9.0f} "
+            f"{r['rss_before_mib']:>9.0f} {r['levels']:>6} {r['n_final']:>8} "
+            f"{r['purity']:>6.3f} {r['recall']:>6.3f} {r['swapped']:>8}",
+            flush=True,
+        )
+        if n == 1_000_000:
+            ok = r["seconds"] < 60 and r["rss_peak_mib"] < 8 * 1024
+            print(
+                f"issue 12 target, 10^6 poses in < 60 s and < 8 GB: {'PASS' if ok else 'FAIL'} "
+                f"({r['seconds']:.1f} s, peak RSS {r['rss_peak_mib'] / 1024:.2f} GiB)"
+            )
 
 
 if __name__ == "__main__":

@@ -118,6 +118,8 @@ __all__ = [
     "approximate_poses_per_level",
     "MirrorAlignment",
     "align_mirror_images",
+    "swapped_features",
+    "mirrored_features",
 ]
 
 # The consensus step lives in humanoid_pose.consensus (it builds on this module);
@@ -132,6 +134,7 @@ def __getattr__(name: str):
 
         return getattr(consensus, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 _log = logging.getLogger(__name__)
 
@@ -936,6 +939,8 @@ class ApproximatePose:
 
 
 _NECK = KEYPOINT_INDEX["neck"]
+# Above this many members the approximate pose's medians use a seeded sample of this many.
+_MEDIAN_ROWS = 100_000
 _SHOULDERS = np.array([KEYPOINT_INDEX["left_shoulder"], KEYPOINT_INDEX["right_shoulder"]])
 _HIPS = np.array([KEYPOINT_INDEX["left_hip"], KEYPOINT_INDEX["right_hip"]])
 _TORSO = PART_INDEX["torso"]
@@ -951,7 +956,10 @@ def _torso_frame(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def approximate_pose(
-    keypoints: npt.ArrayLike, indices: npt.ArrayLike | None = None
+    keypoints: npt.ArrayLike,
+    indices: npt.ArrayLike | None = None,
+    *,
+    normalized: bool = False,
 ) -> ApproximatePose:
     """The approximate pose of a cluster (section 4.3).
 
@@ -970,11 +978,18 @@ def approximate_pose(
     * every other part from its (already placed) proximal end, e.g. the elbow
       from the shoulder, the wrist from the elbow, the head from the neck.
 
+    Above 100,000 members the medians are taken over a seeded sample of
+    100,000 of them (their error, ~1e-4 box units for a pose spread of 0.02, is
+    far below the spread); ``member_distances`` are computed for every member.
+
     Args:
         keypoints: (N, 14, 2) poses, in [px] or normalized; the members must
             have no missing keypoint.
         indices: (n,) input rows of the cluster members (e.g.
             :attr:`ClusteringResult.indices`); None takes all rows.
+        normalized: True when the poses are already normalized (skips
+            :func:`~humanoid_pose.skeleton.normalize`, which would leave them as
+            they are).
 
     Returns:
         An :class:`ApproximatePose`. For one member it equals that member.
@@ -1006,7 +1021,12 @@ def approximate_pose(
         raise InvalidKeypointsError(
             f"Cluster members must have all 14 keypoints; rows {bad} hold NaN or inf."
         )
-    members = normalize(members)
+    if not normalized:
+        members = normalize(members)
+    everyone = members
+    if len(members) > _MEDIAN_ROWS:  # The medians from a seeded sample.
+        pick = np.random.default_rng(0).choice(len(members), size=_MEDIAN_ROWS, replace=False)
+        members = members[np.sort(pick)]
     ends = part_endpoints(members)  # (n, 10, 2, 2)
     vec = ends[:, :, 1] - ends[:, :, 0]
     angles_all = np.arctan2(vec[..., 1], vec[..., 0])
@@ -1044,7 +1064,7 @@ def approximate_pose(
         placed[part.distal] = placed[part.proximal] + part_lengths[p] * directions[p]
         out[KEYPOINT_INDEX[part.distal]] = placed[part.distal]
 
-    diff = members - out[None]
+    diff = everyone - out[None]
     member_distances = np.sqrt((diff**2).sum(-1).mean(-1))
     return ApproximatePose(
         keypoints=out,
@@ -1087,6 +1107,85 @@ def approximate_poses_per_level(
 
 
 # ----------------------------------------------------------------- mirror images
+# A reference median over more poses than this is taken over a seeded sample of
+# this many (its error, ~1e-3 box units, is far below a pose's spread).
+_REFERENCE_ROWS = 100_000
+# Relative difference of squared distances below which a pose and its mirror tie.
+_TIE_TOLERANCE = 1e-12
+
+
+def _feature_permutation() -> np.ndarray:
+    """Columns of the features of the label-swapped pose, in the pose's own features.
+
+    Found numerically from a random pose and checked on a second one, so it
+    follows :func:`~humanoid_pose.skeleton.feature_vector` whatever its layout.
+    """
+    from humanoid_pose.skeleton import MIRROR_PERMUTATION, feature_vector
+
+    rng = np.random.default_rng(0)
+    poses = rng.random((2, NUM_KEYPOINTS, 2))
+    f, g = feature_vector(poses), feature_vector(poses[:, MIRROR_PERMUTATION])
+    perm = np.array([int(np.argmin(np.abs(f[0] - v))) for v in g[0]])
+    if not np.allclose(f[:, perm], g, rtol=0, atol=1e-12):
+        raise RuntimeError("feature_vector does not permute under a left/right swap.")
+    return perm
+
+
+_SWAP_COLUMNS = _feature_permutation()
+# The x coordinates of the part centres: the first 2 * NUM_PARTS values are (x, y) pairs.
+_CENTRE_X = np.arange(0, 2 * NUM_PARTS, 2)
+
+
+def swapped_features(features: npt.ArrayLike) -> np.ndarray:
+    """Feature vectors of the same poses with left and right labels swapped.
+
+    ``swapped_features(feature_vector(p)) == feature_vector(p[:, MIRROR_PERMUTATION])``
+    (a column permutation, no keypoints needed).
+
+    Args:
+        features: (N, 28) or (28,) feature vectors.
+
+    Returns:
+        Array of the input's shape.
+    """
+    return np.asarray(features, dtype=float)[..., _SWAP_COLUMNS]
+
+
+def mirrored_features(features: npt.ArrayLike) -> np.ndarray:
+    """Feature vectors of the mirror images of normalized poses.
+
+    ``mirrored_features(feature_vector(p)) == feature_vector(mirror(p, axis_x=0.5))``
+    for normalized poses ``p``: the label swap's permutation, with each part
+    centre's x reflected about the box centre (x -> 1 - x).
+
+    Args:
+        features: (N, 28) or (28,) feature vectors of normalized poses.
+
+    Returns:
+        Array of the input's shape.
+    """
+    out = swapped_features(features).copy()
+    out[..., _CENTRE_X] = 1.0 - out[..., _CENTRE_X]
+    return out
+
+
+def squared_distances(features: np.ndarray, sq_norms: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """(N,) squared distances of ``features`` to ``point`` from their squared norms:
+    ``|f|^2 - 2 f.p + |p|^2``, one BLAS product instead of an (N, D) difference.
+
+    Rounding error is ~1e-15 of ``|f|^2``: compare with a tolerance above it.
+    """
+    return np.maximum(sq_norms - 2.0 * (features @ point) + float(point @ point), 0.0)
+
+
+def reference_median(features: np.ndarray, rows: int = _REFERENCE_ROWS) -> np.ndarray:
+    """Per-feature median, over a seeded sample of ``rows`` poses when there are more."""
+    if len(features) > rows:
+        pick = np.random.default_rng(0).choice(len(features), size=rows, replace=False)
+        features = features[np.sort(pick)]
+    return np.median(features, axis=0)
+
+
 class MirrorAlignment(NamedTuple):
     """Poses brought to one handedness by :func:`align_mirror_images`."""
 
@@ -1096,6 +1195,8 @@ class MirrorAlignment(NamedTuple):
     """(N,) True where the pose was mirrored."""
     reference: np.ndarray
     """(28,) the feature vector the poses were aligned to (a per-feature median)."""
+    features: np.ndarray | None = None
+    """(N, 28) feature vectors of ``keypoints``."""
 
 
 def align_mirror_images(keypoints: npt.ArrayLike, n_iter: int = 10) -> MirrorAlignment:
@@ -1112,7 +1213,8 @@ def align_mirror_images(keypoints: npt.ArrayLike, n_iter: int = 10) -> MirrorAli
     nearer to a reference, the per-feature median of the current choices;
     repeated until no choice changes (at most ``n_iter`` rounds). The first
     reference is the median of the poses as given, so a majority handedness
-    wins. Deterministic.
+    wins. Deterministic. Above 100,000 poses each reference is the median of
+    a seeded sample of 100,000.
 
     Args:
         keypoints: (N, 14, 2) poses without missing keypoints, in any unit.
@@ -1133,17 +1235,24 @@ def align_mirror_images(keypoints: npt.ArrayLike, n_iter: int = 10) -> MirrorAli
     if not np.isfinite(arr).all():
         raise InvalidKeypointsError("keypoints must have no missing (NaN) keypoint.")
     poses = normalize(arr)
-    flipped = mirror(poses, axis_x=0.5)
-    f_as_is, f_mirror = feature_vector(poses), feature_vector(flipped)
+    f_as_is = feature_vector(poses)
+    f_mirror = mirrored_features(f_as_is)
     choice = np.zeros(len(poses), dtype=bool)
-    reference = np.median(f_as_is, axis=0)
+    reference = reference_median(f_as_is)
+    sq_as_is, sq_mirror = (f_as_is**2).sum(axis=1), (f_mirror**2).sum(axis=1)
     for _ in range(int(n_iter)):
-        d_as_is = np.linalg.norm(f_as_is - reference, axis=1)
-        d_mirror = np.linalg.norm(f_mirror - reference, axis=1)
-        new_choice = d_mirror < d_as_is
+        d_as_is = squared_distances(f_as_is, sq_as_is, reference)
+        d_mirror = squared_distances(f_mirror, sq_mirror, reference)
+        # Below the rounding of the squared distances a pose is its own mirror image.
+        new_choice = d_mirror < d_as_is - _TIE_TOLERANCE * (1.0 + sq_as_is)
         if np.array_equal(new_choice, choice) and _ > 0:
             break
         choice = new_choice
-        reference = np.median(np.where(choice[:, None], f_mirror, f_as_is), axis=0)
-    aligned = np.where(choice[:, None, None], flipped, poses)
-    return MirrorAlignment(_readonly(aligned), _readonly(choice), _readonly(reference))
+        reference = reference_median(np.where(choice[:, None], f_mirror, f_as_is))
+    aligned = poses.copy()
+    if choice.any():
+        aligned[choice] = mirror(poses[choice], axis_x=0.5)
+    features = np.where(choice[:, None], f_mirror, f_as_is)
+    return MirrorAlignment(
+        _readonly(aligned), _readonly(choice), _readonly(reference), _readonly(features)
+    )

@@ -55,6 +55,9 @@ from humanoid_pose.clustering import (
     approximate_pose,
     binary_silhouette_clustering,
     cluster_silhouettes,
+    reference_median,
+    squared_distances,
+    swapped_features,
 )
 from humanoid_pose.errors import InvalidKeypointsError
 from humanoid_pose.skeleton import MIRROR_PERMUTATION, as_keypoints, feature_vector, normalize
@@ -64,6 +67,7 @@ __all__ = [
     "DEFAULT_SWAP_MARGIN",
     "ConsensusResult",
     "LevelScores",
+    "SideChoice",
     "find_consensus",
     "canonicalize_sides",
     "purity_recall",
@@ -83,13 +87,25 @@ DEFAULT_SWAP_MARGIN = 0.1
 _MAX_REFINEMENTS = 10  # Rounds of the consensus set; measured to settle in 1-5.
 
 
+class SideChoice(NamedTuple):
+    """Poses with their left/right labels as :func:`canonicalize_sides` chose them."""
+
+    keypoints: np.ndarray
+    """(N, 14, 2) the poses, each as given or with its labels swapped."""
+    swapped: np.ndarray
+    """(N,) True where the labels were swapped."""
+    features: np.ndarray
+    """(N, 28) feature vectors of ``keypoints``."""
+
+
 def canonicalize_sides(
     keypoints: npt.ArrayLike,
     reference: npt.ArrayLike | None = None,
     *,
     margin: float = DEFAULT_SWAP_MARGIN,
     n_iter: int = 10,
-) -> tuple[np.ndarray, np.ndarray]:
+    features: npt.ArrayLike | None = None,
+) -> SideChoice:
     """Swap back the left/right labels of detections that have them swapped.
 
     A detection with swapped labels keeps every keypoint where it is but calls
@@ -106,10 +122,13 @@ def canonicalize_sides(
             (at most ``n_iter`` rounds; the first is the poses as given).
         margin: Relative gain a swap must bring, in [0, 1).
         n_iter: Largest number of rounds when ``reference`` is None, >= 1.
+        features: (N, 28) feature vectors of ``keypoints`` when already known
+            (saves computing them); those of the swapped poses are a column
+            permutation of them (:func:`~humanoid_pose.clustering.swapped_features`).
 
     Returns:
-        ``(keypoints, swapped)``: the (N, 14, 2) poses with the chosen labels, and
-        the (N,) boolean mask of the poses swapped. The input is not modified.
+        A :class:`SideChoice`. The input is not modified. Above 100,000 poses
+        each median reference is taken over a seeded sample of 100,000.
 
     Raises:
         InvalidKeypointsError: On a wrong shape or missing keypoints.
@@ -122,8 +141,10 @@ def canonicalize_sides(
         raise ValueError(f"margin must lie in [0, 1). Got {margin!r}.")
     if not (isinstance(n_iter, int | np.integer) and n_iter >= 1):
         raise ValueError(f"n_iter must be an integer >= 1. Got {n_iter!r}.")
-    swapped_kp = arr[:, MIRROR_PERMUTATION]
-    f_as_is, f_swapped = feature_vector(arr), feature_vector(swapped_kp)
+    f_as_is = feature_vector(arr) if features is None else np.asarray(features, dtype=float)
+    if f_as_is.shape != (len(arr), 28):
+        raise ValueError(f"features must have shape ({len(arr)}, 28). Got {f_as_is.shape}.")
+    f_swapped = swapped_features(f_as_is)
     if reference is not None:
         ref = np.asarray(reference, dtype=float)
         if ref.shape != (f_as_is.shape[1],) or not np.isfinite(ref).all():
@@ -133,19 +154,23 @@ def canonicalize_sides(
             )
         rounds = 1
     else:
-        ref = np.median(f_as_is, axis=0)
+        ref = reference_median(f_as_is)
         rounds = int(n_iter)
     choice = np.zeros(len(arr), dtype=bool)
+    sq_as_is, sq_swapped = (f_as_is**2).sum(axis=1), (f_swapped**2).sum(axis=1)
+    keep = (1.0 - margin) ** 2
     for i in range(rounds):
-        d_as_is = np.linalg.norm(f_as_is - ref, axis=1)
-        d_swapped = np.linalg.norm(f_swapped - ref, axis=1)
-        new_choice = d_swapped < (1.0 - margin) * d_as_is
+        d_as_is = squared_distances(f_as_is, sq_as_is, ref)
+        d_swapped = squared_distances(f_swapped, sq_swapped, ref)
+        new_choice = d_swapped < keep * d_as_is
         if i > 0 and np.array_equal(new_choice, choice):
             break
         choice = new_choice
         if reference is None:
-            ref = np.median(np.where(choice[:, None], f_swapped, f_as_is), axis=0)
-    return np.where(choice[:, None, None], swapped_kp, arr), choice
+            ref = reference_median(np.where(choice[:, None], f_swapped, f_as_is))
+    out = arr.copy()
+    out[choice] = arr[choice][:, MIRROR_PERMUTATION]
+    return SideChoice(out, choice, np.where(choice[:, None], f_swapped, f_as_is))
 
 
 class LevelScores(NamedTuple):
@@ -379,12 +404,13 @@ def find_consensus(
     if mirror_invariant:
         alignment = align_mirror_images(arr)
         poses, mirrored = np.array(alignment.keypoints), np.array(alignment.mirrored)
+        features = np.array(alignment.features)
     else:
         poses, mirrored = normalize(arr), np.zeros(len(arr), dtype=bool)
+        features = feature_vector(poses)
     swapped = np.zeros(len(arr), dtype=bool)
     if canonicalize:
-        poses, swapped = canonicalize_sides(poses, margin=swap_margin)
-    features = feature_vector(poses)
+        poses, swapped, features = canonicalize_sides(poses, margin=swap_margin, features=features)
     hierarchy = binary_silhouette_clustering(
         features,
         threshold=threshold,
@@ -410,7 +436,9 @@ def find_consensus(
                     features, labels, method=method, metric=metric, random_state=random_state
                 ).mean[1]
             )
-    level_poses = tuple(approximate_pose(poses, lv.kept_indices) for lv in hierarchy.levels)
+    level_poses = tuple(
+        approximate_pose(poses, lv.kept_indices, normalized=True) for lv in hierarchy.levels
+    )
     result = ConsensusResult(
         indices=np.sort(members).astype(np.intp),
         clustering=hierarchy,
@@ -418,7 +446,7 @@ def find_consensus(
         features=features,
         mirrored=mirrored,
         swapped=swapped,
-        approximate_pose=approximate_pose(poses, np.sort(members).astype(np.intp)),
+        approximate_pose=approximate_pose(poses, np.sort(members).astype(np.intp), normalized=True),
         level_poses=level_poses,
         consensus_silhouette=sil,
         radius=radius,
@@ -445,6 +473,7 @@ def _consensus_set(
     canonicalize: bool,
 ):
     """Step 4: every pose within a fixed radius of the set's median, to a fixed point."""
+    was_swapped = swapped.copy()
     median = np.median(features[seed_members], axis=0)
     radius = radius_factor * float(
         np.median(np.linalg.norm(features[seed_members] - median, axis=1))
@@ -452,17 +481,31 @@ def _consensus_set(
     inside = np.zeros(len(poses), dtype=bool)
     inside[seed_members] = True
     rounds = 0
+    # Features of every pose with its labels as detected, and swapped.
+    f_as_detected = np.where(swapped[:, None], swapped_features(features), features)
+    f_swapped = swapped_features(f_as_detected)
+    sq_as, sq_sw = (f_as_detected**2).sum(axis=1), (f_swapped**2).sum(axis=1)
+    keep = (1.0 - swap_margin) ** 2
     while rounds < _MAX_REFINEMENTS:
         rounds += 1
-        if canonicalize:  # Labels re-checked against the consensus, from the poses as detected.
-            as_detected = np.where(swapped[:, None, None], poses[:, MIRROR_PERMUTATION], poses)
-            poses, swapped = canonicalize_sides(as_detected, median, margin=swap_margin)
-            features = feature_vector(poses)
-        new_inside = np.linalg.norm(features - median, axis=1) <= radius
+        d_as = squared_distances(f_as_detected, sq_as, median)
+        if canonicalize:  # Labels re-checked against the consensus median.
+            d_sw = squared_distances(f_swapped, sq_sw, median)
+            swapped = d_sw < keep * d_as
+            d2 = np.where(swapped, d_sw, d_as)
+        else:
+            d2 = d_as
+        new_inside = d2 <= radius**2
         if new_inside.sum() < 2:  # The radius holds no set: keep the hierarchy's.
             break
         if np.array_equal(new_inside, inside):
             break
         inside = new_inside
+        features = np.where(swapped[:, None], f_swapped, f_as_detected)
         median = np.median(features[inside], axis=0)
+    features = np.where(swapped[:, None], f_swapped, f_as_detected)
+    # The poses as detected (up to mirroring), with the labels finally chosen.
+    relabel = swapped != was_swapped
+    poses = poses.copy()
+    poses[relabel] = poses[relabel][:, MIRROR_PERMUTATION]
     return np.flatnonzero(inside), poses, features, swapped, radius, rounds

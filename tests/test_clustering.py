@@ -654,3 +654,30 @@ def test_mirror_alignment_keeps_one_handedness():
 def test_mirror_alignment_bad_input(bad):
     with pytest.raises(ValueError):
         clustering.align_mirror_images(bad)
+
+
+def test_swapped_and_mirrored_features_are_the_features_of_the_swapped_and_mirrored_poses(rng):
+    poses = normalize(random_poses(6, rng))
+    f = feature_vector(poses)
+    from humanoid_pose.skeleton import MIRROR_PERMUTATION
+
+    assert_close(
+        clustering.swapped_features(f), feature_vector(poses[:, MIRROR_PERMUTATION]), 1e-12
+    )
+    assert_close(clustering.mirrored_features(f), feature_vector(mirror(poses, axis_x=0.5)), 1e-12)
+    assert not np.allclose(clustering.swapped_features(f), f)  # Asymmetric poses: it moves.
+
+
+def test_approximate_pose_of_more_members_than_its_median_sample(rng):
+    """Above 100,000 members the medians come from a seeded sample: the pose stays
+    within 2e-3 box units of the noise-free one (noise 0.5 px of 170), and every
+    member still gets its distance."""
+    n = 120_000
+    poses = TREE[None] + rng.normal(scale=0.5, size=(n, 14, 2))
+    pose = approximate_pose(normalize(poses), normalized=True)
+    assert len(pose.member_distances) == n
+    assert_close(pose.keypoints, normalize(TREE), atol=2e-3)
+    small = approximate_pose(poses[:1000])
+    assert_close(
+        small.keypoints, approximate_pose(normalize(poses[:1000]), normalized=True).keypoints, 1e-12
+    )

@@ -144,12 +144,13 @@ def test_canonicalize_sides_swaps_back_hand_made_swaps():
     given = poses.copy()
     given[[2, 7]] = given[[2, 7]][:, MIRROR_PERMUTATION]
     before = given.copy()
-    fixed, swapped = canonicalize_sides(given)
+    fixed, swapped, features = canonicalize_sides(given)
     np.testing.assert_array_equal(given, before)  # Input left unmodified.
     assert np.flatnonzero(swapped).tolist() == [2, 7]
     np.testing.assert_allclose(fixed, poses)
+    np.testing.assert_allclose(features, feature_vector(poses), atol=1e-12)
     # Against an explicit reference the same swaps are found in one round.
-    _, swapped_ref = canonicalize_sides(given, feature_vector(normalize(TREE)))
+    _, swapped_ref, _ = canonicalize_sides(given, feature_vector(normalize(TREE)))
     assert np.flatnonzero(swapped_ref).tolist() == [2, 7]
 
 
