@@ -193,9 +193,19 @@ class HumanoidViewsFit:
         def residual(p: np.ndarray) -> np.ndarray:
             return self._residual_3d(p, points)
 
+        sigma = max(self.noise, NOISE_FLOOR) * self.height
+
+        def jacobian(p: np.ndarray) -> np.ndarray:
+            # The keypoints' own forward differences (scipy's would also difference
+            # the priors, whose derivative is known); the root position moves them all.
+            _, dk = self.keypoint_jacobian(p)
+            dk[:, :, self.s_pos] = np.eye(3)
+            return np.vstack([dk.reshape(3 * NUM_KEYPOINTS, -1) / sigma, self.prior_jacobian(p)])
+
         sol = optimize.least_squares(
             residual,
             np.clip(start, self.lo + 1e-9, self.hi - 1e-9),
+            jac=jacobian,
             bounds=(self.lo, self.hi),
             method="trf",
             x_scale="jac",

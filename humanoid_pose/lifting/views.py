@@ -78,7 +78,8 @@ logger = logging.getLogger(__name__)
 _EFFECTIVE_MEMBERS = 30.0  # The most members' worth of evidence a cluster carries.
 _MIN_KEYPOINTS = 8  # Fewest visible keypoints a member needs to take part.
 _OUTLIER_RATIO = 2.0  # Members beyond this many typical residuals are outliers.
-_CORPUS_STARTS = 3  # Starts of the 3D fit from the nearest corpus configurations.
+_CORPUS_STARTS = 3  # Starts of the 3D fit from the nearest corpus configurations...
+_FITTED_STARTS = 2  # ...of which the best this many (by their cost as they are) are fitted.
 _PRIOR_NOISE = 0.02  # The 2D noise at which the pull towards the single-view lift is full.
 _SCREEN = 40  # Members the starts are screened on, beyond which they are a subset.
 _START_TILT = 6.0  # Elevation [deg] added to the cameras the skeleton's fit starts from.
@@ -175,7 +176,7 @@ def _per_member(value, shape: tuple[int, ...], name: str, what: str) -> np.ndarr
     except (TypeError, ValueError):
         raise ValueError(
             f"{name} must be {what}, one for all members or one per member "
-            f"(shape {shape}). Got {value!r}."
+            f"(shape {shape}). Got shape {np.shape(value)}."
         ) from None
 
 
@@ -262,7 +263,7 @@ def _skeleton_fit(
     target = body @ refl * metres
     starts = [fitter.q0, *nearest_corpus_joints(h, target, _CORPUS_STARTS)]
     starts = sorted((fitter.start(q, target) for q in starts), key=fitter.cost_3d(target))
-    params = min((fitter.fit_3d(target, s) for s in starts[:2]), key=lambda f: f[1])[0]
+    params = min((fitter.fit_3d(target, s) for s in starts[:_FITTED_STARTS]), key=lambda f: f[1])[0]
     # The member cameras of the target: u = s R2 (rot_body^T refl target / metres + origin) + t.
     rot = np.einsum("nij,jk->nik", free.cameras[0], rot_body.T @ refl)
     rot[:, 2] = np.cross(rot[:, 0], rot[:, 1])
