@@ -7,7 +7,9 @@ the paper's outcome (warrior 5 levels, tree 9, standing 9, sitting fails), with
 both readings of equation 3's distance: squared Euclidean (what learn_pose uses)
 and plain Euclidean; and the learned 3D pose's PA-MPJPE against the catalog
 posture the library drew from, lifted from all the cluster's views and from the
-approximate pose, beside the flat guess. Saves a run folder with a video for each learned pose under
+approximate pose, beside the flat guess; and, from the library's ground truth
+(which the clustering never sees), the purity and recall of every level's kept
+cluster and of the final consensus set. Saves a run folder with a video for each learned pose under
 ``examples/out/paper/<query>/``.
 
     python examples/paper_experiments.py [--images 800] [--no-video]
@@ -34,12 +36,22 @@ PAPER = {
 }
 
 
-def _levels(result) -> str:
-    rows = [
-        f"    level {lv.level}: kept {lv.kept_size:4d} (silhouette {lv.kept_silhouette:+.3f})"
-        f"  discarded {lv.discarded_size:4d} ({lv.discarded_silhouette:+.3f})"
-        for lv in result.levels
-    ]
+def _levels(result, scores=None) -> str:
+    """One line per level; with ``scores`` (LearnedPose.scores) its purity and recall."""
+    rows = []
+    for i, lv in enumerate(result.levels):
+        row = (
+            f"    level {lv.level}: kept {lv.kept_size:4d} (silhouette {lv.kept_silhouette:+.3f})"
+            f"  discarded {lv.discarded_size:4d} ({lv.discarded_silhouette:+.3f})"
+        )
+        if scores:
+            row += f"  purity {scores['purity'][i]:.3f} recall {scores['recall'][i]:.3f}"
+        rows.append(row)
+    if scores:
+        rows.append(
+            f"    final ({len(result.indices)} poses): purity {scores['final_purity']:.3f} "
+            f"recall {scores['final_recall']:.3f} of {scores['n_target']} posture images"
+        )
     return "\n".join(rows) if rows else "    (no split)"
 
 
@@ -79,7 +91,7 @@ def main() -> None:
             f"  ours ({c.metric}): {'converged' if c.converged else 'did not converge'} after "
             f"{c.n_levels} levels, {len(c.indices)} of {c.n_input} plausible poses kept; {c.reason}"
         )
-        print(_levels(c))
+        print(_levels(c, result.scores))
         euclid = clustering.binary_silhouette_clustering(
             result.arrays["features"], threshold=result.threshold, random_state=result.seed
         )
