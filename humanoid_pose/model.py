@@ -19,6 +19,7 @@ one on its root body.
 from __future__ import annotations
 
 import functools
+import re
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -30,7 +31,6 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import ConvexHull, QhullError
 
-from humanoid_pose._paths import HUMANOID_XML, SCENE_XML
 from humanoid_pose.errors import InvalidModelError, UnknownNameError
 from humanoid_pose.skeleton import KEYPOINTS, NUM_KEYPOINTS
 
@@ -96,98 +96,39 @@ class Foot:
     sole_geoms: tuple[str, ...]
 
 
-def _site(body: str, *offset: float) -> KeypointSite:
-    return KeypointSite(body, offset if offset else (0.0, 0.0, 0.0))
+def _file_keypoint_map(name: str) -> KeypointMap:
+    """The keypoint map of a built-in robot map file (``humanoid_pose/data/robots``)."""
+    from humanoid_pose.robots import builtin_map
+
+    return {k: KeypointSite(e.body, e.offset) for k, e in builtin_map(name).keypoints.items()}
 
 
-HUMANOID_KEYPOINT_MAP: KeypointMap = {
-    "head": _site("head", 0, 0, 0.15),
-    "neck": _site("torso", 0, 0, 0.34),
-    "left_shoulder": _site("left_upper_arm"),
-    "right_shoulder": _site("right_upper_arm"),
-    "left_elbow": _site("left_lower_arm"),
-    "right_elbow": _site("right_lower_arm"),
-    "left_wrist": _site("left_lower_arm", 0, 0, -0.25),
-    "right_wrist": _site("right_lower_arm", 0, 0, -0.25),
-    "left_hip": _site("left_thigh"),
-    "right_hip": _site("right_thigh"),
-    "left_knee": _site("left_shin"),
-    "right_knee": _site("right_shin"),
-    "left_ankle": _site("left_foot"),
-    "right_ankle": _site("right_foot"),
-}
-"""Keypoint map of ``models/humanoid.xml`` (its sites already sit at these places)."""
+HUMANOID_KEYPOINT_MAP: KeypointMap = _file_keypoint_map("humanoid")
+"""Keypoint map of ``models/humanoid.xml`` (its sites already sit at these places);
+read from ``humanoid_pose/data/robots/humanoid.json``."""
 
-# dm_control suite humanoid (suite/humanoid.xml): the arm bodies' frames are not
-# along the limbs; elbow and hand positions are the lower arm / hand body origins.
-DM_SUITE_KEYPOINT_MAP: KeypointMap = {
-    "head": _site("head"),
-    "neck": _site("torso", 0, 0, 0.06),
-    "left_shoulder": _site("left_upper_arm"),
-    "right_shoulder": _site("right_upper_arm"),
-    "left_elbow": _site("left_lower_arm"),
-    "right_elbow": _site("right_lower_arm"),
-    "left_wrist": _site("left_hand"),
-    "right_wrist": _site("right_hand"),
-    "left_hip": _site("left_thigh"),
-    "right_hip": _site("right_thigh"),
-    "left_knee": _site("left_shin"),
-    "right_knee": _site("right_shin"),
-    "left_ankle": _site("left_foot"),
-    "right_ankle": _site("right_foot"),
-}
-"""Keypoint map of the dm_control suite humanoid (``dm_control/suite/humanoid.xml``)."""
+DM_SUITE_KEYPOINT_MAP: KeypointMap = _file_keypoint_map("dm_suite")
+"""Keypoint map of the dm_control suite humanoid (``dm_control/suite/humanoid.xml``);
+read from ``humanoid_pose/data/robots/dm_suite.json``."""
 
-# CMU humanoid (locomotion/walkers/assets/humanoid_CMU_V2020.xml): mocap-derived,
-# bodies are y-up in the model's own frame; joint centres are the body origins.
-CMU_KEYPOINT_MAP: KeypointMap = {
-    "head": _site("head", 0, 0.07, 0),
-    "neck": _site("thorax", 0, 0.2039, 0.0154),  # Midpoint of the humerus heads.
-    "left_shoulder": _site("lhumerus"),
-    "right_shoulder": _site("rhumerus"),
-    "left_elbow": _site("lradius"),
-    "right_elbow": _site("rradius"),
-    "left_wrist": _site("lwrist"),
-    "right_wrist": _site("rwrist"),
-    "left_hip": _site("lfemur"),
-    "right_hip": _site("rfemur"),
-    "left_knee": _site("ltibia"),
-    "right_knee": _site("rtibia"),
-    "left_ankle": _site("lfoot"),
-    "right_ankle": _site("rfoot"),
-}
-"""Keypoint map of the dm_control CMU humanoid (``humanoid_CMU_V2020.xml``)."""
+CMU_KEYPOINT_MAP: KeypointMap = _file_keypoint_map("cmu")
+"""Keypoint map of the dm_control CMU humanoid (``humanoid_CMU_V2020.xml``); read from
+``humanoid_pose/data/robots/cmu.json``."""
 
 
-def _dm_control_dir() -> Path:
-    import importlib.util
-
-    spec = importlib.util.find_spec("dm_control")
-    if spec is None or not spec.submodule_search_locations:
-        raise InvalidModelError("dm_control is not installed: the dm_suite and cmu models need it.")
-    return Path(next(iter(spec.submodule_search_locations)))
-
-
-# Root pose that stands the CMU model (y-up mocap frame) upright, from
-# dm_control.locomotion.walkers.cmu_humanoid (_UPRIGHT_QUAT).
-_CMU_UPRIGHT_QUAT = np.array([0.859, 1.0, 1.0, 0.859]) / np.linalg.norm([0.859, 1.0, 1.0, 0.859])
-
-# Joint angles [rad] of a flat-footed, straight-legged neutral stance where qpos0 is
-# not one: the CMU model's thighs are splayed 20 deg and its feet pitched.
-_NEUTRAL_JOINTS: dict[str, dict[str, float]] = {
-    "cmu": {"lfemurrz": -0.349, "rfemurrz": 0.349, "lfootrx": -0.34, "rfootrx": -0.34},
-}
-
-MODEL_NAMES = ("humanoid", "dm_suite", "cmu")
-"""Built-in model names accepted by :func:`load_humanoid`."""
+MODEL_NAMES = ("humanoid", "dm_suite", "cmu", "g1")
+"""Built-in model names accepted by :func:`load_humanoid` (each a robot map file in
+``humanoid_pose/data/robots``; "g1" needs ``humanoid-pose robots fetch g1`` first)."""
 
 
 def model_path(model: str | Path | None = None, *, scene: bool = True) -> Path:
-    """Path of a built-in model's MJCF file, or ``model`` itself as a path.
+    """Path of a built-in model's MJCF file, a robot map's MJCF, or ``model`` itself.
 
     Args:
-        model: None or "humanoid" (ours), "dm_suite", "cmu", or a path.
-        scene: For our model, the scene file (floor, lights) instead of the bare body.
+        model: None or "humanoid" (ours), "dm_suite", "cmu", "g1", a robot map file
+            (``.json``), or a path to an MJCF file.
+        scene: The MJCF with floor and lights (our model: ``models/scene.xml``)
+            instead of the bare body, where the map names both.
 
     Returns:
         The MJCF path.
@@ -195,23 +136,28 @@ def model_path(model: str | Path | None = None, *, scene: bool = True) -> Path:
     Raises:
         UnknownNameError: For a name that is neither built in nor an existing file.
     """
-    if model is None or model == "humanoid":
-        return SCENE_XML if scene else HUMANOID_XML
-    if model == "dm_suite":
-        return _dm_control_dir() / "suite" / "humanoid.xml"
-    if model == "cmu":
-        return _dm_control_dir() / "locomotion" / "walkers" / "assets" / "humanoid_CMU_V2020.xml"
+    robot_map = _robot_map_for(model)
+    if robot_map is not None:
+        return robot_map.mjcf_for(scene)
     path = Path(model)
     if isinstance(model, str) and not path.suffix and not path.exists():
-        raise UnknownNameError("model", model, MODEL_NAMES, hint="Or give a path to an MJCF file.")
+        raise UnknownNameError(
+            "model", model, MODEL_NAMES, hint="Or give a robot map file (.json) or an MJCF file."
+        )
     return path
 
 
-_DEFAULT_MAPS: dict[str, KeypointMap] = {
-    "humanoid": HUMANOID_KEYPOINT_MAP,
-    "dm_suite": DM_SUITE_KEYPOINT_MAP,
-    "cmu": CMU_KEYPOINT_MAP,
-}
+def _robot_map_for(model: str | Path | None):
+    """The robot map of a built-in name or a ``.json`` path; None for an MJCF path."""
+    from humanoid_pose.robots import builtin_map, load_robot_map
+
+    if model is None:
+        return builtin_map("humanoid")
+    if isinstance(model, str) and model in MODEL_NAMES:
+        return builtin_map(model)
+    if Path(model).suffix.lower() == ".json":
+        return load_robot_map(model)
+    return None
 
 
 def _spec_body_names(spec: mujoco.MjSpec) -> list[str]:
@@ -359,6 +305,8 @@ class Humanoid:
         root_qpos_adr: Address of the free joint's 7 values in ``qpos``.
         feet: "left" and "right" -> :class:`Foot`.
         floor_geom: Id of the floor plane geom, or -1 when the model has none.
+        map_path: The robot map file it was loaded through, or None.
+        self_collision: (geom names, minimum distance [m]) the IK keeps apart, or None.
     """
 
     def __init__(
@@ -370,8 +318,13 @@ class Humanoid:
         neutral_root_quat: npt.ArrayLike | None = None,
         scene: bool = True,
         neutral_joints: Mapping[str, float] | None = None,
+        feet: Mapping[str, tuple[str, Sequence[str]]] | None = None,
+        self_collision: tuple[tuple[str, ...], float] | None = None,
+        map_path: Path | None = None,
     ) -> None:
         self.model = model
+        self.map_path = Path(map_path) if map_path is not None else None
+        self.self_collision = self_collision
         self.name = name
         self.path = Path(path)
         self.keypoint_map = dict(keypoint_map)
@@ -411,7 +364,8 @@ class Humanoid:
         for arr in (self.keypoint_site_ids, self.joint_ids, self.joint_ranges, self.qpos_adr):
             arr.setflags(write=False)
 
-        self.feet = {side: self._make_foot(side) for side in ("left", "right")}
+        given = dict(feet or {})
+        self.feet = {side: self._make_foot(side, given.get(side)) for side in ("left", "right")}
         floors = [
             g
             for g in range(model.ngeom)
@@ -425,8 +379,13 @@ class Humanoid:
         self._neutral_root = root
         self._neutral_joints = dict(neutral_joints or {})
 
-    def _make_foot(self, side: str) -> Foot:
+    def _make_foot(self, side: str, given: tuple[str, Sequence[str]] | None = None) -> Foot:
         model = self.model
+        if given is not None:  # A robot map's feet: body and sole geoms by name.
+            body_name, soles = given
+            ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in soles])
+            self.__dict__.setdefault("_sole_ids", {})[side] = ids
+            return Foot(side=side, body=body_name, sole_geoms=tuple(soles))
         site = self.keypoint_site_ids[KEYPOINTS.index(f"{side}_ankle")]
         body = int(model.site_bodyid[site])
         subtree = {body}
@@ -470,6 +429,14 @@ class Humanoid:
     def total_mass(self) -> float:
         """Mass of the humanoid [kg]."""
         return float(self.model.body_subtreemass[self._root_body_id])
+
+    @property
+    def source_path(self) -> Path:
+        """What :func:`load_humanoid` reloads it from: the robot map file of a user's
+        map, else the MJCF file (built-in models reload by :attr:`name`)."""
+        if self.map_path is not None and self.name not in MODEL_NAMES:
+            return self.map_path
+        return self.path
 
     @property
     def nq(self) -> int:
@@ -753,6 +720,92 @@ def _convex_hull(points: np.ndarray) -> np.ndarray:
     return uniq[hull.vertices]
 
 
+def _add_actuators(spec: mujoco.MjSpec, groups: tuple, source: str) -> None:
+    """Position servos (and joint armature, damping) for a model without actuators."""
+    from humanoid_pose.robots.mapfile import RobotMapError
+
+    if len(spec.actuators):
+        raise RobotMapError(
+            source,
+            "actuators",
+            f"adds servos, but the MJCF has {len(spec.actuators)} actuators already; "
+            "remove the field to use the model's own.",
+        )
+    hinges = [j.name for j in spec.joints if j.type == mujoco.mjtJoint.mjJNT_HINGE]
+    owner: dict[str, int] = {}
+    for i, (patterns, *_rest) in enumerate(groups):
+        for k, pattern in enumerate(patterns):
+            try:
+                rx = re.compile(pattern)
+            except re.error as exc:
+                raise RobotMapError(
+                    source, f"actuators.groups[{i}].joints[{k}]", f"is not a valid pattern: {exc}"
+                ) from None
+            hits = [j for j in hinges if rx.fullmatch(j)]
+            if not hits:
+                raise RobotMapError(
+                    source,
+                    f"actuators.groups[{i}].joints[{k}]",
+                    f"({pattern!r}) matches no hinge joint. Hinge joints: {', '.join(hinges)}.",
+                )
+            for j in hits:
+                if owner.get(j, i) != i:
+                    raise RobotMapError(
+                        source,
+                        f"actuators.groups[{i}].joints[{k}]",
+                        f"puts joint {j!r} in a second group (also in groups[{owner[j]}]).",
+                    )
+                owner[j] = i
+    unmatched = [j for j in hinges if j not in owner]
+    if unmatched:
+        raise RobotMapError(
+            source,
+            "actuators.groups",
+            f"leave hinge joints without a servo: {', '.join(unmatched)}.",
+        )
+    for j in hinges:
+        _, kp, kv, torque, armature, damping = groups[owner[j]]
+        joint = spec.joint(j)
+        if armature is not None:
+            joint.armature = armature
+        if damping is not None:
+            joint.damping = damping
+        act = spec.add_actuator(name=j, target=j, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_position(kp=kp, kv=kv)
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.forcerange = [-torque, torque]
+
+
+def _check_map_names(spec: mujoco.MjSpec, keypoint_map: KeypointMap, feet: tuple, source: str):
+    """Bodies and geoms a robot map names must exist; the error names the field."""
+    from humanoid_pose.robots.mapfile import RobotMapError
+
+    bodies = _spec_body_names(spec)
+    for k in KEYPOINTS:
+        if k in keypoint_map and spec.body(keypoint_map[k].body) is None:
+            raise RobotMapError(
+                source,
+                f"keypoints.{k}.body",
+                f"names body {keypoint_map[k].body!r}, which the model lacks. "
+                f"Bodies: {', '.join(bodies)}.",
+            )
+    geoms = [g.name for g in spec.geoms if g.name]
+    for side, body, soles in feet:
+        if spec.body(body) is None:
+            raise RobotMapError(
+                source,
+                f"feet.{side}.body",
+                f"names body {body!r}, which the model lacks. Bodies: {', '.join(bodies)}.",
+            )
+        for i, g in enumerate(soles):
+            if spec.geom(g) is None:
+                raise RobotMapError(
+                    source,
+                    f"feet.{side}.sole_geoms[{i}]",
+                    f"names geom {g!r}, which the model lacks. Named geoms: {', '.join(geoms)}.",
+                )
+
+
 @functools.lru_cache(maxsize=8)
 def _load_cached(
     path_str: str,
@@ -762,15 +815,24 @@ def _load_cached(
     scene: bool,
     neutral_items: tuple | None = None,
     neutral_quat: tuple | None = None,
+    feet_items: tuple = (),
+    actuator_items: tuple = (),
+    collision: tuple | None = None,
+    map_source: str | None = None,
 ) -> Humanoid:
     path = Path(path_str)
     keypoint_map = {k: KeypointSite(b, o) for k, b, o in map_items}
     if not path.is_file():
-        raise InvalidModelError(f"MJCF file {str(path)!r} does not exist.")
+        hint = ""
+        if map_source is not None and name in _FETCHABLE:
+            hint = f" Fetch it first: humanoid-pose robots fetch {name}."
+        raise InvalidModelError(f"MJCF file {str(path)!r} does not exist.{hint}")
     try:
         spec = mujoco.MjSpec.from_file(str(path))
     except Exception as exc:  # mujoco raises ValueError with the parser's message.
         raise InvalidModelError(f"Cannot read MJCF {str(path)!r}: {exc}") from exc
+    if map_source is not None:
+        _check_map_names(spec, keypoint_map, feet_items, map_source)
     have_all = all(spec.site(k) is not None for k in KEYPOINTS)
     if keypoint_map:
         _add_keypoint_sites(spec, keypoint_map, replace=replace)
@@ -781,6 +843,8 @@ def _load_cached(
             f"Pass keypoint_map={{keypoint: KeypointSite(body, offset)}}; bodies: "
             f"{', '.join(_spec_body_names(spec))}."
         )
+    if actuator_items:
+        _add_actuators(spec, actuator_items, map_source or str(path))
     _ensure_free_root(spec)
     if scene:
         _add_scene(spec)
@@ -788,14 +852,17 @@ def _load_cached(
         model = spec.compile()
     except Exception as exc:
         raise InvalidModelError(f"Cannot compile MJCF {str(path)!r}: {exc}") from exc
-    quat = _CMU_UPRIGHT_QUAT if name == "cmu" else None
+    quat = None
     if neutral_quat is not None:
         quat = np.asarray(neutral_quat, dtype=float) / np.linalg.norm(neutral_quat)
-    joints = dict(neutral_items) if neutral_items is not None else _NEUTRAL_JOINTS.get(name)
+    joints = dict(neutral_items) if neutral_items is not None else None
     for joint in joints or {}:
         if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint) < 0:
             names = [model.joint(j).name for j in range(model.njnt)]
             raise UnknownNameError("joint", joint, names, hint="(in neutral_joints)")
+    self_collision = None
+    if collision is not None:
+        self_collision = _collision_geoms(model, collision, map_source or str(path))
     return Humanoid(
         model,
         name,
@@ -804,7 +871,33 @@ def _load_cached(
         neutral_root_quat=quat,
         scene=scene,
         neutral_joints=joints,
+        feet={side: (body, soles) for side, body, soles in feet_items} or None,
+        self_collision=self_collision,
+        map_path=Path(map_source) if map_source is not None else None,
     )
+
+
+_FETCHABLE = ("g1",)  # Built-in robots whose MJCF comes from `robots fetch`.
+
+
+def _collision_geoms(model: mujoco.MjModel, collision: tuple, source: str):
+    """(geom names, min distance) of a map's self_collision field, patterns expanded."""
+    from humanoid_pose.robots.mapfile import RobotMapError
+
+    patterns, distance = collision
+    names = [model.geom(g).name for g in range(model.ngeom) if model.geom(g).name]
+    chosen: list[str] = []
+    for k, pattern in enumerate(patterns):
+        rx = re.compile(pattern)
+        hits = [n for n in names if rx.fullmatch(n)]
+        if not hits:
+            raise RobotMapError(
+                source,
+                f"self_collision.geoms[{k}]",
+                f"({pattern!r}) matches no geom. Named geoms: {', '.join(names)}.",
+            )
+        chosen.extend(h for h in hits if h not in chosen)
+    return tuple(chosen), float(distance)
 
 
 def load_humanoid(
@@ -821,36 +914,67 @@ def load_humanoid(
 
     Args:
         model: None or "humanoid" for ``models/humanoid.xml``, "dm_suite" for the
-            dm_control suite humanoid, "cmu" for the dm_control CMU humanoid, or a
-            path to any MJCF humanoid.
+            dm_control suite humanoid, "cmu" for the dm_control CMU humanoid, "g1"
+            for the Unitree G1 (after ``humanoid-pose robots fetch g1``), a robot
+            map file (``.json``, see :mod:`humanoid_pose.robots.mapfile`), or a path
+            to any MJCF humanoid.
         keypoint_map: Where the keypoints sit on the model's bodies. Defaults to the
-            shipped map for a built-in model; for a path, the model must then
-            already have sites named as the keypoints. Given explicitly, it
-            replaces any such sites.
+            robot map's for a built-in model or a map file; for an MJCF path, the
+            model must then already have sites named as the keypoints. Given
+            explicitly, it replaces any such sites.
         scene: Load with a floor, lights and sky (our model: ``models/scene.xml``;
             others get a floor added when they have none).
         neutral_joints: Joint name -> angle [rad] of the model's neutral stance
             (upright, straight legs, soles flat) where ``qpos0`` is not one; other
-            joints keep ``qpos0`` (clipped into their ranges).
+            joints keep ``qpos0`` (clipped into their ranges). Default: the map's.
         neutral_root_quat: (4,) root orientation (w, x, y, z) that stands the model
-            upright facing +x, for models whose root frame is not z up.
+            upright facing +x, for models whose root frame is not z up. Default:
+            the map's.
 
     Returns:
         The :class:`Humanoid`.
 
     Raises:
         InvalidModelError: For an unreadable or invalid MJCF, a keypoint map naming
-            a body the model lacks (the message lists the bodies), or missing sites.
+            a body the model lacks (the message lists the bodies), missing sites,
+            or a G1 not fetched yet.
+        RobotMapError: For a malformed robot map file (the message names the field).
         UnknownNameError: For an unknown built-in model name.
     """
-    path = model_path(model, scene=scene)
-    if model is None or model in MODEL_NAMES:
-        name = "humanoid" if model is None else str(model)
+    robot_map = _robot_map_for(model)
+    map_source = None
+    feet_items: tuple = ()
+    actuator_items: tuple = ()
+    collision = None
+    if robot_map is not None:
+        path = robot_map.mjcf_for(scene)
+        name = robot_map.name
+        map_source = str(robot_map.path) if robot_map.path is not None else robot_map.source
+        replace = keypoint_map is not None or robot_map.existing_sites == "replace"
+        if keypoint_map is None:
+            keypoint_map = {
+                k: KeypointSite(e.body, e.offset) for k, e in robot_map.keypoints.items()
+            }
+        if neutral_joints is None and robot_map.neutral_joints:
+            neutral_joints = robot_map.neutral_joints
+        if neutral_root_quat is None and robot_map.neutral_root_quat is not None:
+            neutral_root_quat = robot_map.neutral_root_quat
+        feet_items = tuple(
+            (side, f.body, tuple(f.sole_geoms)) for side, f in sorted(robot_map.feet.items())
+        )
+        actuator_items = tuple(
+            (tuple(g.joints), g.kp, g.kv, g.torque_limit, g.armature, g.damping)
+            for g in robot_map.actuators
+        )
+        if robot_map.self_collision is not None:
+            sc = robot_map.self_collision
+            collision = (tuple(sc.geoms), float(sc.min_distance))
     else:
+        path = model_path(model, scene=scene)
         name = path.stem
-    replace = keypoint_map is not None
-    if keypoint_map is None:
-        keypoint_map = _DEFAULT_MAPS.get(name, {})
+        replace = keypoint_map is not None
+        if keypoint_map is None:
+            keypoint_map = {}
     items = tuple(
         (k, v.body, tuple(v.offset)) for k, v in sorted(keypoint_map.items(), key=lambda kv: kv[0])
     )
@@ -868,4 +992,16 @@ def load_humanoid(
         if q.shape != (4,) or not np.isfinite(q).all() or np.linalg.norm(q) < 1e-9:
             raise ValueError(f"neutral_root_quat must be a non-zero (4,) quaternion. Got {q!r}.")
         quat = tuple(q.tolist())
-    return _load_cached(str(path.resolve()), name, items, replace, scene, neutral_items, quat)
+    return _load_cached(
+        str(path.resolve()),
+        name,
+        items,
+        replace,
+        scene,
+        neutral_items,
+        quat,
+        feet_items,
+        actuator_items,
+        collision,
+        map_source,
+    )

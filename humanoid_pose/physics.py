@@ -672,7 +672,7 @@ def simulate(
         tilt=np.array(rec_tilt),
         com_margin=np.array(rec_m),
         model_name=h.name,
-        model_path=str(h.path),
+        model_path=str(h.source_path),
     )
 
 
@@ -808,7 +808,7 @@ def simulate_motion(
         tilt=np.array(rec["tilt"]),
         com_margin=np.array(rec["m"]),
         model_name=h.name,
-        model_path=str(h.path),
+        model_path=str(h.source_path),
         phase=np.array(rec["phase"], dtype=int),
         phase_names=tuple(p.name for p in plan.phases),
         phase_starts=np.array([p.start for p in plan.phases]),

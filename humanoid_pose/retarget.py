@@ -512,7 +512,7 @@ def solve_ik(
         converged=converged,
         info={"starts_tried": tried, "total_iterations": total_iterations},
         model_name=h.name,
-        model_path=str(h.path),
+        model_path=str(h.source_path),
         target_keypoints=world_targets,
         keypoints=keypoints,
         facing=rotation,

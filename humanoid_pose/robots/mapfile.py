@@ -1,0 +1,433 @@
+"""Robot map files: how any MJCF humanoid is driven, as data instead of code.
+
+A robot map is a JSON file (format ``humanoid-pose/robot-map``, version 1)::
+
+    {
+      "format": "humanoid-pose/robot-map",
+      "version": 1,
+      "name": "my_robot",
+      "mjcf": "my_robot.xml",
+      "keypoints": {"head": {"body": "head", "offset": [0, 0, 0.1]}, ...all 14...},
+      "feet": {"left": {"body": "l_foot", "sole_geoms": ["l_sole"]}, "right": {...}},
+      "neutral": {"root_quat": [1, 0, 0, 0], "joints": {"l_knee": 0.1}},
+      "actuators": {"groups": [{"joints": ["l_knee", "r_knee"], "kp": 300, "kv": 10,
+                                "torque_limit": 139}]},
+      "self_collision": {"geoms": ["l_shin", "r_shin"], "min_distance": 0.01},
+      "sources": ["where the figures come from"]
+    }
+
+Fields (see the README's "Robot map files" for the full description):
+
+* ``mjcf``: the model file. A path relative to the map file, an absolute path, or
+  ``models:<file>`` (this repository's ``models/``), ``dm_control:<path>`` (inside
+  the installed dm_control package), ``fetched:<robot>/<file>`` (a model fetched with
+  ``humanoid-pose robots fetch``). ``bare_mjcf`` optionally names the same robot
+  without floor and lights.
+* ``keypoints``: each of the 14 keypoints of :data:`humanoid_pose.skeleton.KEYPOINTS`
+  on a body, with an ``offset`` [m] in that body's frame (default 0). ``existing_sites``
+  ``"keep"`` leaves sites the model already has under those names (default ``"replace"``).
+* ``feet`` (optional): each foot's body and the geoms it stands on; default: the
+  ankle keypoint's body and every colliding geom of its subtree.
+* ``neutral`` (optional): the standing pose where ``qpos0`` is not one: root
+  orientation (w, x, y, z), normalised on load, that stands the model upright
+  facing +x, and joint angles [rad].
+* ``actuators`` (optional, for a model without actuators): position servos added
+  with ``mujoco.MjSpec``, one per joint of each group (joint names or regular
+  expressions, matched whole): ``kp`` [N m/rad] > 0, ``kv`` [N m s/rad] >= 0,
+  ``torque_limit`` [N m] > 0, optional ``armature`` [kg m^2] and ``damping``
+  [N m s/rad] >= 0 set on the joint. Every hinge must be in exactly one group.
+* ``self_collision`` (optional): geoms (names or regular expressions) whose pairs
+  the IK keeps ``min_distance`` [m] apart (mink's collision-avoidance limit).
+
+:func:`load_robot_map` reads and checks a file; a malformed one is a
+:class:`RobotMapError` naming the field.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from humanoid_pose.errors import InvalidModelError
+from humanoid_pose.skeleton import KEYPOINTS
+
+__all__ = [
+    "MAP_FORMAT",
+    "MAP_VERSION",
+    "RobotMapError",
+    "KeypointEntry",
+    "FootEntry",
+    "ActuatorGroup",
+    "SelfCollision",
+    "RobotMap",
+    "load_robot_map",
+    "parse_robot_map",
+]
+
+MAP_FORMAT = "humanoid-pose/robot-map"
+MAP_VERSION = 1
+_TOP_FIELDS = {
+    "format", "version", "name", "description", "mjcf", "bare_mjcf", "keypoints",
+    "existing_sites", "feet", "neutral", "actuators", "self_collision", "sources",
+}  # fmt: skip
+
+
+class RobotMapError(InvalidModelError):
+    """A robot map file that is malformed; the message names the field."""
+
+    def __init__(self, source: str, field_name: str, problem: str) -> None:
+        self.source = source
+        self.field = field_name
+        super().__init__(f"Robot map {source}: {field_name} {problem}")
+
+
+@dataclass(frozen=True)
+class KeypointEntry:
+    """A keypoint's body and offset in the body's frame [m]."""
+
+    body: str
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class FootEntry:
+    """A foot's body and the geoms it stands on."""
+
+    body: str
+    sole_geoms: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class ActuatorGroup:
+    """Position servos for a group of joints.
+
+    Attributes:
+        joints: Joint names or regular expressions (matched whole).
+        kp: Position gain [N m/rad].
+        kv: Velocity gain [N m s/rad].
+        torque_limit: Largest torque [N m].
+        armature: Joint armature [kg m^2], or None to keep the model's.
+        damping: Joint damping [N m s/rad], or None to keep the model's.
+    """
+
+    joints: tuple[str, ...]
+    kp: float
+    kv: float
+    torque_limit: float
+    armature: float | None = None
+    damping: float | None = None
+
+
+@dataclass(frozen=True)
+class SelfCollision:
+    """Geoms the IK keeps apart, and by how much [m]."""
+
+    geoms: tuple[str, ...]
+    min_distance: float = 0.01
+
+
+@dataclass(frozen=True)
+class RobotMap:
+    """A parsed, checked robot map (see the module docstring for the fields).
+
+    Attributes:
+        name: The robot's name.
+        source: Where the map came from (its path, for messages).
+        mjcf: The resolved MJCF path (with floor and lights when ``bare_mjcf`` exists).
+        bare_mjcf: The resolved bare MJCF, or None.
+        keypoints: Keypoint -> :class:`KeypointEntry`, all 14.
+        existing_sites: "keep" or "replace".
+        feet: "left"/"right" -> :class:`FootEntry`, or empty (derived on load).
+        neutral_root_quat: (w, x, y, z) as written (normalised on load), or None.
+        neutral_joints: Joint -> angle [rad].
+        actuators: Servo groups to add, or empty.
+        self_collision: Pairs kept apart in the IK, or None.
+        description: Free text.
+        sources: Citations of the figures.
+        path: The map file, or None for a map built in memory.
+    """
+
+    name: str
+    source: str
+    mjcf: Path
+    keypoints: Mapping[str, KeypointEntry]
+    bare_mjcf: Path | None = None
+    existing_sites: str = "replace"
+    feet: Mapping[str, FootEntry] = field(default_factory=dict)
+    neutral_root_quat: tuple[float, float, float, float] | None = None
+    neutral_joints: Mapping[str, float] = field(default_factory=dict)
+    actuators: tuple[ActuatorGroup, ...] = ()
+    self_collision: SelfCollision | None = None
+    description: str = ""
+    sources: tuple[str, ...] = ()
+    path: Path | None = None
+
+    def mjcf_for(self, scene: bool) -> Path:
+        """The MJCF to load: the bare one when ``scene`` is False and there is one."""
+        return self.bare_mjcf if (not scene and self.bare_mjcf is not None) else self.mjcf
+
+
+def _models_dir() -> Path:
+    from humanoid_pose._paths import MODELS_DIR
+
+    return MODELS_DIR
+
+
+def _dm_control_dir() -> Path:
+    import importlib.util
+
+    spec = importlib.util.find_spec("dm_control")
+    if spec is None or not spec.submodule_search_locations:
+        raise InvalidModelError("dm_control is not installed: the dm_suite and cmu models need it.")
+    return Path(next(iter(spec.submodule_search_locations)))
+
+
+def _fetched_dir() -> Path:
+    from humanoid_pose.robots.fetch import robots_cache_dir
+
+    return robots_cache_dir()
+
+
+def resolve_mjcf(spec: str, base: Path | None) -> Path:
+    """Resolve an ``mjcf`` value (see the module docstring) to a path."""
+    prefixes = {"models:": _models_dir, "dm_control:": _dm_control_dir, "fetched:": _fetched_dir}
+    for prefix, root in prefixes.items():
+        if spec.startswith(prefix):
+            return root() / spec[len(prefix) :]
+    path = Path(os.path.expanduser(spec))
+    if not path.is_absolute() and base is not None:
+        path = base / path
+    return path
+
+
+def _number(src: str, name: str, value: Any, *, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise RobotMapError(src, name, f"must be a finite number. Got {value!r}.")
+    if positive and value <= 0:
+        raise RobotMapError(src, name, f"must be positive. Got {value!r}.")
+    if not positive and value < 0:
+        raise RobotMapError(src, name, f"must not be negative. Got {value!r}.")
+    return float(value)
+
+
+def _string(src: str, name: str, value: Any) -> str:
+    if not isinstance(value, str) or not value:
+        raise RobotMapError(src, name, f"must be a non-empty string. Got {value!r}.")
+    return value
+
+
+def _strings(src: str, name: str, value: Any) -> tuple[str, ...]:
+    if isinstance(value, str) or not isinstance(value, Sequence) or not value:
+        raise RobotMapError(src, name, f"must be a non-empty list of strings. Got {value!r}.")
+    return tuple(_string(src, f"{name}[{i}]", v) for i, v in enumerate(value))
+
+
+def _object(src: str, name: str, value: Any) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise RobotMapError(src, name, f"must be an object. Got {type(value).__name__}.")
+    return value
+
+
+def _vector(src: str, name: str, value: Any, n: int) -> tuple[float, ...]:
+    if isinstance(value, str) or not isinstance(value, Sequence) or len(value) != n:
+        raise RobotMapError(src, name, f"must be a list of {n} numbers. Got {value!r}.")
+    out = []
+    for i, v in enumerate(value):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise RobotMapError(src, f"{name}[{i}]", f"must be a finite number. Got {v!r}.")
+        out.append(float(v))
+    return tuple(out)
+
+
+def parse_robot_map(doc: Mapping[str, Any], source: str, base: Path | None = None) -> RobotMap:
+    """Check a robot map document and build the :class:`RobotMap`.
+
+    Args:
+        doc: The parsed JSON.
+        source: Where it came from, for messages.
+        base: Directory relative ``mjcf`` paths are resolved against.
+
+    Raises:
+        RobotMapError: Naming the first malformed field.
+    """
+    src = source
+    doc = _object(src, "the document", doc)
+    unknown = sorted(set(doc) - _TOP_FIELDS)
+    if unknown:
+        raise RobotMapError(
+            src,
+            unknown[0],
+            f"is not a field of a robot map. Fields: {', '.join(sorted(_TOP_FIELDS))}.",
+        )
+    if doc.get("format") != MAP_FORMAT:
+        raise RobotMapError(src, "format", f"must be {MAP_FORMAT!r}. Got {doc.get('format')!r}.")
+    if doc.get("version") != MAP_VERSION:
+        raise RobotMapError(src, "version", f"must be {MAP_VERSION}. Got {doc.get('version')!r}.")
+    for required in ("name", "mjcf", "keypoints"):
+        if required not in doc:
+            raise RobotMapError(src, required, "is missing.")
+    name = _string(src, "name", doc["name"])
+    mjcf = resolve_mjcf(_string(src, "mjcf", doc["mjcf"]), base)
+    bare = None
+    if "bare_mjcf" in doc:
+        bare = resolve_mjcf(_string(src, "bare_mjcf", doc["bare_mjcf"]), base)
+
+    kps = _object(src, "keypoints", doc["keypoints"])
+    missing = [k for k in KEYPOINTS if k not in kps]
+    if missing:
+        raise RobotMapError(
+            src,
+            f"keypoints.{missing[0]}",
+            f"is missing. The map needs all of: {', '.join(KEYPOINTS)}.",
+        )
+    extra = sorted(set(kps) - set(KEYPOINTS))
+    if extra:
+        raise RobotMapError(
+            src, f"keypoints.{extra[0]}", f"is not a keypoint. Keypoints: {', '.join(KEYPOINTS)}."
+        )
+    keypoints = {}
+    for k in KEYPOINTS:
+        entry = _object(src, f"keypoints.{k}", kps[k])
+        bad = sorted(set(entry) - {"body", "offset"})
+        if bad:
+            raise RobotMapError(src, f"keypoints.{k}.{bad[0]}", "is not a field (body, offset).")
+        if "body" not in entry:
+            raise RobotMapError(src, f"keypoints.{k}.body", "is missing.")
+        offset = _vector(src, f"keypoints.{k}.offset", entry.get("offset", [0, 0, 0]), 3)
+        keypoints[k] = KeypointEntry(_string(src, f"keypoints.{k}.body", entry["body"]), offset)
+    existing = doc.get("existing_sites", "replace")
+    if existing not in ("keep", "replace"):
+        raise RobotMapError(
+            src, "existing_sites", f"must be 'keep' or 'replace'. Got {existing!r}."
+        )
+
+    feet = {}
+    if "feet" in doc:
+        f_doc = _object(src, "feet", doc["feet"])
+        if set(f_doc) != {"left", "right"}:
+            raise RobotMapError(src, "feet", f"must name 'left' and 'right'. Got {sorted(f_doc)}.")
+        for side in ("left", "right"):
+            e = _object(src, f"feet.{side}", f_doc[side])
+            for req in ("body", "sole_geoms"):
+                if req not in e:
+                    raise RobotMapError(src, f"feet.{side}.{req}", "is missing.")
+            feet[side] = FootEntry(
+                _string(src, f"feet.{side}.body", e["body"]),
+                _strings(src, f"feet.{side}.sole_geoms", e["sole_geoms"]),
+            )
+
+    quat, joints = None, {}
+    if "neutral" in doc:
+        n_doc = _object(src, "neutral", doc["neutral"])
+        bad = sorted(set(n_doc) - {"root_quat", "joints"})
+        if bad:
+            raise RobotMapError(src, f"neutral.{bad[0]}", "is not a field (root_quat, joints).")
+        if "root_quat" in n_doc:
+            quat = _vector(src, "neutral.root_quat", n_doc["root_quat"], 4)
+            if math.hypot(*quat) < 1e-9:
+                raise RobotMapError(src, "neutral.root_quat", "must not be zero.")
+        for j, v in _object(src, "neutral.joints", n_doc.get("joints", {})).items():
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise RobotMapError(
+                    src, f"neutral.joints.{j}", f"must be a finite angle [rad]. Got {v!r}."
+                )
+            joints[str(j)] = float(v)
+
+    groups = []
+    if "actuators" in doc:
+        a_doc = _object(src, "actuators", doc["actuators"])
+        bad = sorted(set(a_doc) - {"groups", "sources"})
+        if bad:
+            raise RobotMapError(src, f"actuators.{bad[0]}", "is not a field (groups, sources).")
+        g_list = a_doc.get("groups")
+        if not isinstance(g_list, Sequence) or isinstance(g_list, str) or not g_list:
+            raise RobotMapError(src, "actuators.groups", "must be a non-empty list of groups.")
+        for i, g in enumerate(g_list):
+            fld = f"actuators.groups[{i}]"
+            g = _object(src, fld, g)
+            allowed = {"joints", "kp", "kv", "torque_limit", "armature", "damping", "note"}
+            bad = sorted(set(g) - allowed)
+            if bad:
+                raise RobotMapError(
+                    src, f"{fld}.{bad[0]}", f"is not a field ({', '.join(sorted(allowed))})."
+                )
+            for req in ("joints", "kp", "torque_limit"):
+                if req not in g:
+                    raise RobotMapError(src, f"{fld}.{req}", "is missing.")
+            groups.append(
+                ActuatorGroup(
+                    joints=_strings(src, f"{fld}.joints", g["joints"]),
+                    kp=_number(src, f"{fld}.kp", g["kp"], positive=True),
+                    kv=_number(src, f"{fld}.kv", g.get("kv", 0.0)),
+                    torque_limit=_number(
+                        src, f"{fld}.torque_limit", g["torque_limit"], positive=True
+                    ),
+                    armature=None
+                    if "armature" not in g
+                    else _number(src, f"{fld}.armature", g["armature"]),
+                    damping=None
+                    if "damping" not in g
+                    else _number(src, f"{fld}.damping", g["damping"]),
+                )
+            )
+
+    collision = None
+    if "self_collision" in doc:
+        c_doc = _object(src, "self_collision", doc["self_collision"])
+        if "geoms" not in c_doc:
+            raise RobotMapError(src, "self_collision.geoms", "is missing.")
+        collision = SelfCollision(
+            _strings(src, "self_collision.geoms", c_doc["geoms"]),
+            _number(src, "self_collision.min_distance", c_doc.get("min_distance", 0.01)),
+        )
+    sources = ()
+    if "sources" in doc:
+        sources = _strings(src, "sources", doc["sources"])
+    description = doc.get("description", "")
+    if not isinstance(description, str):
+        raise RobotMapError(src, "description", "must be a string.")
+    return RobotMap(
+        name=name,
+        source=src,
+        mjcf=mjcf,
+        bare_mjcf=bare,
+        keypoints=keypoints,
+        existing_sites=existing,
+        feet=feet,
+        neutral_root_quat=quat,
+        neutral_joints=joints,
+        actuators=tuple(groups),
+        self_collision=collision,
+        description=description,
+        sources=sources,
+        path=None,
+    )
+
+
+def load_robot_map(path: str | os.PathLike) -> RobotMap:
+    """Read and check a robot map file.
+
+    Args:
+        path: The JSON file.
+
+    Returns:
+        The :class:`RobotMap`, its ``mjcf`` resolved relative to the file.
+
+    Raises:
+        RobotMapError: For a file that is not valid JSON or a malformed field.
+        InvalidModelError: For a file that does not exist.
+    """
+    p = Path(path).expanduser()
+    if not p.is_file():
+        raise InvalidModelError(f"Robot map file {str(p)!r} does not exist.")
+    try:
+        doc = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise RobotMapError(str(p), "the document", f"is not valid JSON: {exc}") from exc
+    m = parse_robot_map(doc, str(p), base=p.resolve().parent)
+    return RobotMap(**{**m.__dict__, "path": p.resolve()})
