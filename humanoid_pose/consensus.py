@@ -84,7 +84,7 @@ DEFAULT_RADIUS_FACTOR = 2.5
 # reference by more than this share of its own distance (near ties, e.g. side
 # views whose left and right overlap, stay as detected).
 DEFAULT_SWAP_MARGIN = 0.1
-_MAX_REFINEMENTS = 10  # Rounds of the consensus set; measured to settle in 1-5.
+_MAX_REFINEMENTS = 10  # Rounds of the consensus set; on the library it settled in 2-6.
 
 
 class SideChoice(NamedTuple):
