@@ -307,6 +307,7 @@ class Humanoid:
         floor_geom: Id of the floor plane geom, or -1 when the model has none.
         map_path: The robot map file it was loaded through, or None.
         self_collision: (geom names, minimum distance [m]) the IK keeps apart, or None.
+        ik_seeds: Further IK starting poses (joint -> angle [rad]) from the robot map.
     """
 
     def __init__(
@@ -321,10 +322,12 @@ class Humanoid:
         feet: Mapping[str, tuple[str, Sequence[str]]] | None = None,
         self_collision: tuple[tuple[str, ...], float] | None = None,
         map_path: Path | None = None,
+        ik_seeds: Sequence[Mapping[str, float]] = (),
     ) -> None:
         self.model = model
         self.map_path = Path(map_path) if map_path is not None else None
         self.self_collision = self_collision
+        self.ik_seeds = tuple(dict(seed) for seed in ik_seeds)
         self.name = name
         self.path = Path(path)
         self.keypoint_map = dict(keypoint_map)
@@ -819,6 +822,7 @@ def _load_cached(
     actuator_items: tuple = (),
     collision: tuple | None = None,
     map_source: str | None = None,
+    seed_items: tuple = (),
 ) -> Humanoid:
     path = Path(path_str)
     keypoint_map = {k: KeypointSite(b, o) for k, b, o in map_items}
@@ -863,6 +867,11 @@ def _load_cached(
     self_collision = None
     if collision is not None:
         self_collision = _collision_geoms(model, collision, map_source or str(path))
+    for i, seed in enumerate(seed_items):
+        for joint, _ in seed:
+            if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint) < 0:
+                names = [model.joint(j).name for j in range(model.njnt)]
+                raise UnknownNameError("joint", joint, names, hint=f"(in ik_seeds[{i}])")
     return Humanoid(
         model,
         name,
@@ -874,6 +883,7 @@ def _load_cached(
         feet={side: (body, soles) for side, body, soles in feet_items} or None,
         self_collision=self_collision,
         map_path=Path(map_source) if map_source is not None else None,
+        ik_seeds=tuple(dict(seed) for seed in seed_items),
     )
 
 
@@ -946,6 +956,7 @@ def load_humanoid(
     feet_items: tuple = ()
     actuator_items: tuple = ()
     collision = None
+    seed_items: tuple = ()
     if robot_map is not None:
         path = robot_map.mjcf_for(scene)
         name = robot_map.name
@@ -966,6 +977,7 @@ def load_humanoid(
             (tuple(g.joints), g.kp, g.kv, g.torque_limit, g.armature, g.damping)
             for g in robot_map.actuators
         )
+        seed_items = tuple(tuple(sorted(seed.items())) for seed in robot_map.ik_seeds)
         if robot_map.self_collision is not None:
             sc = robot_map.self_collision
             collision = (tuple(sc.geoms), float(sc.min_distance))
@@ -1004,4 +1016,5 @@ def load_humanoid(
         actuator_items,
         collision,
         map_source,
+        seed_items,
     )

@@ -94,6 +94,13 @@ _SUPPORT_ANKLE_COST = 20.0  # Ankles of the support feet: pinned to the floor.
 _FOOT_ORIENTATION_COST = 20.0  # Support soles flat.
 _VELOCITY_LIMIT = 4.0  # [rad/s] per hinge; with _DT it caps a step at 0.2 rad.
 _DT = 0.05  # Integration step of the differential IK [s] (a pseudo time).
+# Self-collision pairs closer than the minimum distance plus this are constrained:
+# more than one IK step can move a hand (0.2 rad x 0.4 m) [m].
+_COLLISION_DETECTION = 0.15
+# mink bounds the approach per step by gain x (distance - minimum) / dt, in the units
+# of a velocity, while its QP variable is the step itself: gain = 0.5 dt lets one step
+# close half the remaining gap.
+_COLLISION_GAIN = 0.5 * _DT
 
 
 class IKError(HumanoidPoseError):
@@ -472,6 +479,8 @@ def solve_ik(
         starts = [q_init]
     else:
         starts = [_seed_qpos(h, seed) for seed in _SEEDS] if h.name == "humanoid" else [neutral]
+        if h.name != "humanoid":  # A robot map's own further starts.
+            starts += [_seed_qpos(h, _with_neutral(h, seed)) for seed in h.ik_seeds]
 
     com_feet = feet
     if balance_feet is not None:
@@ -584,6 +593,50 @@ def _seed_qpos(h: Humanoid, seed: Mapping[str, float]) -> np.ndarray:
     return h.place_on_floor(h.qpos_from_joints(seed))
 
 
+def _with_neutral(h: Humanoid, seed: Mapping[str, float]) -> dict[str, float]:
+    """A map's seed over the neutral stance: joints it does not name stay neutral."""
+    joints = h.joints_from_qpos(h.neutral_qpos())
+    joints.update(seed)
+    return joints
+
+
+def _self_collision_limit(h: Humanoid) -> mink.CollisionAvoidanceLimit | None:
+    """mink's collision-avoidance limit on the robot map's self-collision geoms: every
+    pair of them MuJoCo would collide, minus pairs the MJCF excludes and pairs already
+    closer than the minimum distance in the neutral stance (a limit on those would
+    make the QP infeasible from the start)."""
+    if h.self_collision is None:
+        return None
+    names, distance = h.self_collision
+    model = h.model
+    ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names]
+    excluded = {(int(b1), int(b2)) for b1, b2 in zip(*divmod(model.exclude_signature, 1 << 16))}
+    data = mujoco.MjData(model)
+    data.qpos[:] = h.neutral_qpos()
+    mujoco.mj_kinematics(model, data)
+    pairs = []
+    for i, a in enumerate(ids):
+        for b in ids[i + 1 :]:
+            ba, bb = int(model.geom_bodyid[a]), int(model.geom_bodyid[b])
+            if ba == bb or (ba, bb) in excluded or (bb, ba) in excluded:
+                continue
+            if model.body_parentid[ba] == bb or model.body_parentid[bb] == ba:
+                continue
+            dist = mujoco.mj_geomDistance(model, data, a, b, distance + 1.0, None)
+            if dist < distance:
+                continue
+            pairs.append(([a], [b]))
+    if not pairs:
+        return None
+    return mink.CollisionAvoidanceLimit(
+        model,
+        geom_pairs=pairs,
+        gain=_COLLISION_GAIN,
+        minimum_distance_from_collisions=distance,
+        collision_detection_distance=distance + _COLLISION_DETECTION,
+    )
+
+
 class _Problem:
     """The mink tasks and limits of one retargeted skeleton."""
 
@@ -635,6 +688,9 @@ class _Problem:
             mink.ConfigurationLimit(model),
             mink.VelocityLimit(model, {n: _VELOCITY_LIMIT for n in h.joint_names}),
         ]
+        collision = _self_collision_limit(h)
+        if collision is not None:
+            self.limits.append(collision)
 
     def solve(self, q0: np.ndarray, max_iters: int, tol: float) -> tuple[np.ndarray, int, bool]:
         h = self.h

@@ -36,6 +36,9 @@ Fields (see the README's "Robot map files" for the full description):
   expressions, matched whole): ``kp`` [N m/rad] > 0, ``kv`` [N m s/rad] >= 0,
   ``torque_limit`` [N m] > 0, optional ``armature`` [kg m^2] and ``damping``
   [N m s/rad] >= 0 set on the joint. Every hinge must be in exactly one group.
+* ``ik_seeds`` (optional): joint angles [rad] of further IK starting poses, tried
+  in turn after the neutral one when it does not solve well (e.g. arms overhead
+  through the shoulder's pitch, for a robot whose shoulder cannot abduct that far).
 * ``self_collision`` (optional): geoms (names or regular expressions) whose pairs
   the IK keeps ``min_distance`` [m] apart (mink's collision-avoidance limit).
 
@@ -73,7 +76,7 @@ MAP_FORMAT = "humanoid-pose/robot-map"
 MAP_VERSION = 1
 _TOP_FIELDS = {
     "format", "version", "name", "description", "mjcf", "bare_mjcf", "keypoints",
-    "existing_sites", "feet", "neutral", "actuators", "self_collision", "sources",
+    "existing_sites", "feet", "neutral", "actuators", "self_collision", "ik_seeds", "sources",
 }  # fmt: skip
 
 
@@ -147,6 +150,7 @@ class RobotMap:
         neutral_joints: Joint -> angle [rad].
         actuators: Servo groups to add, or empty.
         self_collision: Pairs kept apart in the IK, or None.
+        ik_seeds: Further IK starts, joint -> angle [rad] each.
         description: Free text.
         sources: Citations of the figures.
         path: The map file, or None for a map built in memory.
@@ -163,6 +167,7 @@ class RobotMap:
     neutral_joints: Mapping[str, float] = field(default_factory=dict)
     actuators: tuple[ActuatorGroup, ...] = ()
     self_collision: SelfCollision | None = None
+    ik_seeds: tuple[Mapping[str, float], ...] = ()
     description: str = ""
     sources: tuple[str, ...] = ()
     path: Path | None = None
@@ -385,6 +390,19 @@ def parse_robot_map(doc: Mapping[str, Any], source: str, base: Path | None = Non
             _strings(src, "self_collision.geoms", c_doc["geoms"]),
             _number(src, "self_collision.min_distance", c_doc.get("min_distance", 0.01)),
         )
+    seeds = []
+    if "ik_seeds" in doc:
+        s_list = doc["ik_seeds"]
+        if not isinstance(s_list, Sequence) or isinstance(s_list, str):
+            raise RobotMapError(src, "ik_seeds", "must be a list of {joint: angle} objects.")
+        for i, seed in enumerate(s_list):
+            seed = _object(src, f"ik_seeds[{i}]", seed)
+            for j, v in seed.items():
+                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                    raise RobotMapError(
+                        src, f"ik_seeds[{i}].{j}", f"must be a finite angle [rad]. Got {v!r}."
+                    )
+            seeds.append({str(j): float(v) for j, v in seed.items()})
     sources = ()
     if "sources" in doc:
         sources = _strings(src, "sources", doc["sources"])
@@ -403,6 +421,7 @@ def parse_robot_map(doc: Mapping[str, Any], source: str, base: Path | None = Non
         neutral_joints=joints,
         actuators=tuple(groups),
         self_collision=collision,
+        ik_seeds=tuple(seeds),
         description=description,
         sources=sources,
         path=None,
