@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from humanoid_pose.sources.base import decode_image  # noqa: E402
-from humanoid_pose.sources.http import HttpClient  # noqa: E402
+from humanoid_pose.sources.http import LOOPBACK_NETWORKS, HttpClient  # noqa: E402
 from humanoid_pose.sources.openverse import OpenverseSource  # noqa: E402
 from tests.fake_web import FakeWeb, image_reply, json_reply  # noqa: E402
 
@@ -77,9 +77,9 @@ def serve(web: FakeWeb, n: int, latency: float) -> list[bytes]:
 
 
 def timed_search(web: FakeWeb, cache: Path, n: int, workers: int) -> tuple[float, list]:
-    source = OpenverseSource(
-        HttpClient(cache, backoff=0.01), base_url=web.url("/v1/"), download_workers=workers
-    )
+    # The fake web is on loopback, which a client must be allowed to reach.
+    client = HttpClient(cache, backoff=0.01, allowed_networks=LOOPBACK_NETWORKS)
+    source = OpenverseSource(client, base_url=web.url("/v1/"), download_workers=workers)
     start = time.perf_counter()
     records = list(source.search("bench", limit=n))
     elapsed = time.perf_counter() - start

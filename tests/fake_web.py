@@ -1,4 +1,4 @@
-"""A scriptable HTTP server on 127.0.0.1 for the web-source tests (never another address).
+"""A scriptable HTTP server on 127.0.0.1 for the web-source tests (never off loopback).
 
 Routes map a path to a list of :class:`Reply` (the n-th hit gets the n-th reply,
 the last one repeats) or to a function of the query parameters returning a
@@ -89,9 +89,17 @@ Route = list[Reply] | Callable[[dict[str, str]], Reply]
 
 
 class FakeWeb:
-    """The server; use as a context manager. ``url(path)`` gives an absolute URL."""
+    """The server; use as a context manager. ``url(path)`` gives an absolute URL.
 
-    def __init__(self) -> None:
+    Args:
+        host: The loopback address to listen on (127.0.0.1, or another of 127/8 to
+            play a second host the client must refuse).
+    """
+
+    def __init__(self, host: str = LOOPBACK) -> None:
+        if not host.startswith("127."):
+            raise ValueError(f"FakeWeb listens on loopback only. Got {host!r}.")
+        self.host = host
         self.routes: dict[str, Route] = {}
         self.hits: Counter[str] = Counter()
         self.log: list[tuple[str, dict[str, str], dict[str, str]]] = []
@@ -137,7 +145,7 @@ class FakeWeb:
             def log_message(self, *args) -> None:
                 pass
 
-        self._server = ThreadingHTTPServer((LOOPBACK, 0), Handler)
+        self._server = ThreadingHTTPServer((host, 0), Handler)
         self._server.daemon_threads = True
         self.port = self._server.server_address[1]
         self._thread = threading.Thread(
@@ -157,7 +165,7 @@ class FakeWeb:
         return route[min(n, len(route) - 1)]
 
     def url(self, path: str) -> str:
-        return f"http://{LOOPBACK}:{self.port}{path}"
+        return f"http://{self.host}:{self.port}{path}"
 
     def __enter__(self) -> FakeWeb:
         self._thread.start()

@@ -15,6 +15,7 @@ from humanoid_pose.errors import SourceError, UnknownNameError
 from humanoid_pose.sources.base import UnreadableImageError
 from humanoid_pose.sources.http import (
     DEFAULT_USER_AGENT,
+    LOOPBACK_NETWORKS,
     ClientSettings,
     ContentTypeError,
     DisallowedSchemeError,
@@ -45,6 +46,7 @@ def client(tmp_path, **kw) -> HttpClient:
     kw.setdefault("timeout", (1.0, 1.0))
     kw.setdefault("backoff", 0.01)
     kw.setdefault("max_retries", 2)
+    kw.setdefault("allowed_networks", LOOPBACK_NETWORKS)  # The fake web on 127.0.0.1.
     return HttpClient(tmp_path / "cache", **kw)
 
 
@@ -454,7 +456,7 @@ def test_permanent_image_failures_are_remembered_transient_ones_not(web, tmp_pat
 
 def test_no_cache_dir_always_downloads(web, tmp_path):
     web.routes["/a.png"] = [image_reply(PNG)]
-    c = HttpClient(None, backoff=0.01)
+    c = HttpClient(None, backoff=0.01, allowed_networks=LOOPBACK_NETWORKS)
     c.get_image_bytes(web.url("/a.png"))
     c.get_image_bytes(web.url("/a.png"))
     assert web.hits["/a.png"] == 2 and c.cache_dir is None

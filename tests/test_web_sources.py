@@ -17,6 +17,7 @@ import pytest
 from humanoid_pose.errors import SourceError, UnknownNameError
 from humanoid_pose.sources import ImageRecord, ImageSource, content_hash, get_source
 from humanoid_pose.sources.http import (
+    LOOPBACK_NETWORKS,
     ContentTypeError,
     HttpClient,
     HttpStatusError,
@@ -43,6 +44,7 @@ def fast_client(tmp_path, **kw) -> HttpClient:
     kw.setdefault("timeout", (1.0, 1.0))
     kw.setdefault("backoff", 0.01)
     kw.setdefault("max_retries", 1)
+    kw.setdefault("allowed_networks", LOOPBACK_NETWORKS)  # The fake web on 127.0.0.1.
     return HttpClient(tmp_path / "cache", **kw)
 
 

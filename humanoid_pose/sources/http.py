@@ -10,6 +10,15 @@ over a :class:`requests.Session` that adds what a polite, robust crawler needs:
   (seconds or HTTP-date, capped by ``max_wait``);
 * redirects followed by hand so the scheme of *every* hop is checked: only
   http/https, a redirect to ``file://`` or ``ftp://`` is refused;
+* no request to a non-public address: on every hop, the host's addresses are
+  checked when the connection is made (loopback, private, link-local, shared,
+  reserved and multicast addresses are refused unless listed in
+  ``allowed_networks``), and the connection goes to the address checked, not to a
+  second lookup of the name;
+* one deadline, ``max_time``, over everything a fetch does on the network
+  (connecting, waiting for headers, the body, every redirect hop and retry): when
+  it passes, the fetch's sockets are shut down, which ends any blocking read, so
+  a server dripping headers, or bytes inside one large chunk, cannot stall it;
 * streaming downloads that stop as soon as the body passes ``max_bytes`` (the
   ``Content-Length`` header is checked first but never trusted);
 * content-type checks (``image/*`` for images, JSON for API calls) and a pixel
@@ -33,10 +42,12 @@ from __future__ import annotations
 import email.utils
 import hashlib
 import io
+import ipaddress
 import itertools
 import json
 import logging
 import os
+import socket
 import tempfile
 import threading
 import time
@@ -51,7 +62,10 @@ from urllib.parse import urljoin, urlsplit
 
 import numpy as np
 import requests
+import requests.adapters
 import urllib3
+import urllib3.connection
+import urllib3.connectionpool
 
 from humanoid_pose import __version__
 from humanoid_pose.errors import HumanoidPoseError, SourceError, UnknownNameError
@@ -72,6 +86,8 @@ __all__ = [
     "NetworkError",
     "HttpStatusError",
     "DisallowedSchemeError",
+    "DisallowedAddressError",
+    "LOOPBACK_NETWORKS",
     "InvalidUrlError",
     "TooManyRedirectsError",
     "ContentTypeError",
@@ -111,6 +127,9 @@ DEFAULT_TIMEOUT = (5.0, 30.0)
 
 SUPPORTED_SCHEMES = ("http", "https")
 """The only URL schemes the client will ever fetch."""
+
+LOOPBACK_NETWORKS = ("127.0.0.0/8", "::1/128")
+"""The loopback networks, for ``allowed_networks`` (e.g. a test server on 127.0.0.1)."""
 
 _RETRY_STATUS_MIN = 500  # Every 5xx is retried, together with 429 Too Many Requests.
 _TOO_MANY_REQUESTS = 429
@@ -153,6 +172,16 @@ class HttpStatusError(HttpError):
 
 class DisallowedSchemeError(HttpError):
     """A URL, or a redirect, with a scheme other than the allowed ones."""
+
+
+class DisallowedAddressError(HttpError):
+    """A URL, or a redirect, whose host is (or resolves to) a non-public address.
+
+    Loopback, private, link-local, shared (carrier-grade NAT), reserved, unspecified
+    and multicast addresses are refused unless ``allowed_networks`` lists them: a
+    search result or a redirect must not make the client reach the machine it runs
+    on, its network or a cloud metadata service.
+    """
 
 
 class InvalidUrlError(HttpError):
@@ -202,11 +231,17 @@ class ClientSettings:
             the size cap, 4xx other than 408/429, disallowed redirect) in the cache,
             so a resumed run does not ask again; transient ones (5xx, 429, network)
             are always retried on the next run.
-        max_time: Longest time to receive one body in [s] (a slow trickle is
-            stopped; not retried).
+        max_time: Longest time one fetch may spend on the network in [s]:
+            connecting, waiting for headers and receiving the body, over all its
+            redirect hops and retries (the waits between retries not counted). A
+            server dripping headers or body bytes is cut off there; not retried.
         json_max_age: Age in [s] past which a cached API page is fetched again, or
             None to keep API pages forever (a resumed search then sees the same
             results). Images never expire.
+        allowed_networks: Networks (``"127.0.0.1/32"``, ``"10.0.0.0/8"``, ``"::1"``)
+            the client may reach although they are not public; none by default
+            (:data:`LOOPBACK_NETWORKS` names loopback). Public addresses are always
+            allowed.
     """
 
     cache_dir: str | None = None
@@ -222,6 +257,7 @@ class ClientSettings:
     cache_failures: bool = True
     max_time: float = 120.0
     json_max_age: float | None = None
+    allowed_networks: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         timeout = self.timeout
@@ -263,6 +299,17 @@ class ClientSettings:
             )
         if not self.user_agent.strip():
             raise ValueError("user_agent must not be empty.")
+        if isinstance(self.allowed_networks, str):
+            raise ValueError(
+                f"allowed_networks must be a sequence of networks. Got {self.allowed_networks!r}."
+            )
+        networks = []
+        for net in self.allowed_networks:
+            try:
+                networks.append(str(ipaddress.ip_network(str(net), strict=False)))
+            except ValueError as exc:
+                raise ValueError(f"allowed_networks: {net!r} is not a network ({exc}).") from None
+        object.__setattr__(self, "allowed_networks", tuple(networks))
 
 
 @dataclass
@@ -410,6 +457,242 @@ def _is_image(mime: str) -> bool:
     return mime.startswith("image/") and mime != "image/svg+xml"
 
 
+# ---------------------------------------------------------- addresses and the deadline
+
+_NAT64 = ipaddress.ip_network("64:ff9b::/96")  # IPv4 addresses embedded in IPv6.
+
+
+def _embedded_ipv4(ip: ipaddress.IPv4Address | ipaddress.IPv6Address):
+    """The IPv4 address an IPv6 one carries (mapped, 6to4, Teredo, NAT64), else itself."""
+    if isinstance(ip, ipaddress.IPv6Address):
+        if ip.ipv4_mapped is not None:
+            return ip.ipv4_mapped
+        if ip.sixtofour is not None:
+            return ip.sixtofour
+        if ip.teredo is not None:
+            return ip.teredo[1]
+        if ip in _NAT64:
+            return ipaddress.IPv4Address(int(ip) & 0xFFFFFFFF)
+    return ip
+
+
+class _AddressRefused(Exception):  # noqa: N818 (internal signal)
+    """Raised inside urllib3 when a host resolves to a refused address.
+
+    Not an OSError nor a urllib3/requests exception, so neither wraps it nor
+    retries it: it comes out of ``Session.get`` as it is.
+    """
+
+
+def _resolve(host: str, port: int) -> list[str]:
+    """The addresses of a host (a literal address is its own), in resolver order."""
+    infos = socket.getaddrinfo(host.strip("[]"), port, 0, socket.SOCK_STREAM)
+    return list(dict.fromkeys(str(info[4][0]) for info in infos))
+
+
+class _Budget:
+    """Network time left to one fetch, over its hops and retries [s]."""
+
+    def __init__(self, seconds: float) -> None:
+        self.total = seconds
+        self.spent = 0.0
+
+    def left(self) -> float:
+        return self.total - self.spent
+
+    def spend(self, seconds: float) -> None:
+        self.spent += seconds
+
+    def exceeded(self, url: str, hop: int) -> NetworkError:
+        hops = f", {hop} redirect hop(s) before this one" if hop else ""
+        return NetworkError(
+            url,
+            f"no complete answer within max_time={self.total} s (connecting, headers and "
+            f"body{hops})",
+        )
+
+
+class _Watch:
+    """The deadline of the attempt under way, enforced from a timer thread.
+
+    Every socket the attempt uses is registered (as a duplicate descriptor, so a
+    later TLS wrap does not hide it); when the deadline passes they are shut down,
+    which makes any read blocked on them return, whatever it was waiting for (a
+    connection, a header line, the rest of a chunk).
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._socks: list[socket.socket] = []
+        self._timer: threading.Timer | None = None
+        self.expired = False
+        self.deadline: float | None = None
+
+    def start(self, seconds: float) -> None:
+        with self._lock:
+            self.expired = False
+            self.deadline = time.monotonic() + seconds
+            self._timer = threading.Timer(max(seconds, 0.0), self._expire)
+            self._timer.daemon = True
+            self._timer.start()
+
+    def remaining(self) -> float | None:
+        return None if self.deadline is None else self.deadline - time.monotonic()
+
+    def add(self, sock: socket.socket | None) -> None:
+        if sock is None or self.deadline is None:
+            return
+        try:
+            dup = sock.dup()
+        except OSError:
+            return
+        with self._lock:
+            self._socks.append(dup)
+            if self.expired:
+                _shut(dup)
+
+    def stop(self) -> bool:
+        """End the attempt; returns whether its deadline had passed."""
+        with self._lock:
+            if self._timer is not None:
+                self._timer.cancel()
+            self._timer = None
+            self.deadline = None
+            for sock in self._socks:
+                sock.close()
+            self._socks.clear()
+            return self.expired
+
+    def _expire(self) -> None:
+        with self._lock:
+            if self.deadline is None:
+                return
+            self.expired = True
+            for sock in self._socks:
+                _shut(sock)
+
+
+def _shut(sock: socket.socket) -> None:
+    try:
+        sock.shutdown(socket.SHUT_RDWR)
+    except OSError:
+        pass
+
+
+class _Guard:
+    """Which addresses one client may connect to, and its deadline watch."""
+
+    def __init__(self, allowed_networks: Iterable[str]) -> None:
+        self.allowed = tuple(ipaddress.ip_network(n) for n in allowed_networks)
+        self.watch = _Watch()
+
+    def allows(self, address: str) -> bool:
+        """Whether an address may be reached: public, or in an allowed network."""
+        ip = ipaddress.ip_address(address.split("%", 1)[0])
+        inner = _embedded_ipv4(ip)
+        if any(a in net for a in (ip, inner) for net in self.allowed):
+            return True
+        return all(a.is_global and not a.is_multicast for a in (ip, inner))
+
+    def check(self, host: str, addresses: list[str]) -> None:
+        """Refuse a host when any of its addresses is refused (raises _AddressRefused)."""
+        for address in addresses:
+            if self.allows(address):
+                continue
+            where = (
+                f"{address} is"
+                if host.strip("[]") == address
+                else f"{host} resolves to {address}, which is"
+            )
+            allowed = ", ".join(str(n) for n in self.allowed) or "none"
+            raise _AddressRefused(
+                f"{where} not a public address (loopback, private, link-local or reserved); "
+                f"non-public networks allowed: {allowed}"
+            )
+
+
+def _connection_classes(guard: _Guard, check_address: bool) -> dict[str, type]:
+    """urllib3 pool classes whose connections obey ``guard``.
+
+    With ``check_address`` (direct connections) each new connection resolves its
+    host, refuses it when any address is refused, and connects to the address it
+    checked (no second lookup, which a rebinding DNS server could answer
+    otherwise). Every connection registers its socket with the deadline watch.
+    """
+
+    class _Connection:
+        def _new_conn(self):
+            if not check_address:
+                sock = super()._new_conn()
+                guard.watch.add(sock)
+                return sock
+            host = getattr(self, "_dns_host", self.host)
+            try:
+                addresses = _resolve(host, self.port)
+            except OSError:
+                return super()._new_conn()  # urllib3 reports the lookup failure.
+            guard.check(host, addresses)
+            original_host, original_timeout = host, self.timeout
+            failure: Exception | None = None
+            try:
+                for address in addresses:
+                    self._dns_host = address
+                    left = guard.watch.remaining()
+                    if left is not None and isinstance(original_timeout, int | float):
+                        self.timeout = max(min(original_timeout, left), 0.001)
+                    try:
+                        sock = super()._new_conn()
+                    except (
+                        urllib3.exceptions.NewConnectionError,
+                        urllib3.exceptions.ConnectTimeoutError,
+                    ) as exc:
+                        failure = exc
+                        continue
+                    guard.watch.add(sock)
+                    return sock
+            finally:
+                self._dns_host, self.timeout = original_host, original_timeout
+            raise failure
+
+        def request(self, *args, **kwargs):
+            guard.watch.add(self.sock)  # A kept-alive connection: its socket is the old one.
+            return super().request(*args, **kwargs)
+
+    class _Http(_Connection, urllib3.connection.HTTPConnection):
+        pass
+
+    class _Https(_Connection, urllib3.connection.HTTPSConnection):
+        pass
+
+    class _HttpPool(urllib3.connectionpool.HTTPConnectionPool):
+        ConnectionCls = _Http
+
+    class _HttpsPool(urllib3.connectionpool.HTTPSConnectionPool):
+        ConnectionCls = _Https
+
+    return {"http": _HttpPool, "https": _HttpsPool}
+
+
+class _GuardedAdapter(requests.adapters.HTTPAdapter):
+    """A requests adapter whose connections obey a :class:`_Guard`."""
+
+    def __init__(self, guard: _Guard) -> None:
+        self._guard = guard
+        super().__init__()
+
+    def init_poolmanager(self, *args, **kwargs) -> None:
+        super().init_poolmanager(*args, **kwargs)
+        self.poolmanager.pool_classes_by_scheme = _connection_classes(self._guard, True)
+
+    def proxy_manager_for(self, proxy, **kwargs):
+        manager = super().proxy_manager_for(proxy, **kwargs)
+        if not proxy.lower().startswith("socks"):
+            # The proxy is the user's own setting: its address is not checked (the
+            # target's name is, in HttpClient._check_proxied_host); the deadline is.
+            manager.pool_classes_by_scheme = _connection_classes(self._guard, False)
+        return manager
+
+
 # -------------------------------------------------------------------------- client
 
 
@@ -431,9 +714,12 @@ class HttpClient:
         max_redirects: Redirects followed before giving up.
         cache_failures: Remember permanent image failures in the cache (see
             :class:`ClientSettings`); :meth:`forget_failures` clears them.
-        max_time: Longest time to receive one body in [s].
+        max_time: Longest time one fetch may spend on the network in [s]
+            (connect, headers, body, over redirects and retries).
         json_max_age: Age in [s] past which a cached API page is refetched, or None
             for never.
+        allowed_networks: Non-public networks the client may reach (none by default;
+            see :class:`ClientSettings`).
 
     Raises:
         ValueError: For out-of-range settings.
@@ -456,6 +742,7 @@ class HttpClient:
         cache_failures: bool = True,
         max_time: float = 120.0,
         json_max_age: float | None = None,
+        allowed_networks: Iterable[str] = (),
     ) -> None:
         settings = ClientSettings(
             cache_dir=None if cache_dir is None else os.fspath(cache_dir),
@@ -471,6 +758,7 @@ class HttpClient:
             cache_failures=cache_failures,
             max_time=max_time,
             json_max_age=json_max_age,
+            allowed_networks=tuple(allowed_networks),
         )
         self._init(settings)
 
@@ -485,7 +773,10 @@ class HttpClient:
         self.settings = settings
         self.stats = ClientStats()
         self._cache = _DiskCache(Path(settings.cache_dir)) if settings.cache_dir else None
+        self._guard = _Guard(settings.allowed_networks)
         self._session = requests.Session()
+        for prefix in ("http://", "https://"):
+            self._session.mount(prefix, _GuardedAdapter(self._guard))
         self._session.headers["User-Agent"] = settings.user_agent
         self._sleep = time.sleep
 
@@ -659,59 +950,49 @@ class HttpClient:
     def _fetch(self, url: str, *, expect: str) -> tuple[bytes, str]:
         """Follow redirects by hand and return (body, final url)."""
         self._check_scheme(url)
+        budget = _Budget(self.settings.max_time)
         current = url
-        for _ in range(self.settings.max_redirects + 1):
-            location, body = self._fetch_hop(current, expect=expect)
+        for hop in range(self.settings.max_redirects + 1):
+            location, body = self._fetch_hop(current, expect=expect, budget=budget, hop=hop)
             if location is None:
                 return body, current
             target = urljoin(current, location)
-            # Checked before anything is sent: a redirect to file:// or ftp:// stops here.
+            # Checked before anything is sent: a redirect to file:// or ftp:// stops here
+            # (and one to a non-public address when the connection is made).
             self._check_scheme(target)
             logger.debug("Redirect %s -> %s", current, target)
             current = target
         raise TooManyRedirectsError(url, f"more than {self.settings.max_redirects} redirects")
 
-    def _fetch_hop(self, url: str, *, expect: str) -> tuple[str | None, bytes]:
+    def _fetch_hop(
+        self, url: str, *, expect: str, budget: _Budget, hop: int = 0
+    ) -> tuple[str | None, bytes]:
         """One URL, with retries. Returns (redirect location, b"") or (None, body)."""
         s = self.settings
-        accept = "application/json" if expect == "json" else "image/*"
         for attempt in range(s.max_retries + 1):
             last = attempt == s.max_retries
-            retry_after: float | None = None
+            if budget.left() <= 0:
+                raise budget.exceeded(url, hop)
+            self._check_proxied_host(url)
             self.stats.requests += 1
+            self._guard.watch.start(budget.left())
+            started = time.monotonic()
             try:
-                resp = self._session.get(
-                    url,
-                    headers={"Accept": accept},
-                    timeout=s.timeout,
-                    allow_redirects=False,
-                    stream=True,
-                )
-            except requests.exceptions.Timeout as exc:
-                failure: HttpError = NetworkError(url, f"timed out after {s.timeout} s ({exc})")
-            except requests.exceptions.RequestException as exc:
-                failure = NetworkError(url, f"connection failed ({_short(exc)})")
-            else:
-                with resp:
-                    status = resp.status_code
-                    if status in _REDIRECT_STATUSES:
-                        location = resp.headers.get("Location")
-                        if not location:
-                            raise TooManyRedirectsError(url, "redirect without Location", status)
-                        return location, b""
-                    if status == _TOO_MANY_REQUESTS or status >= _RETRY_STATUS_MIN:
-                        retry_after = parse_retry_after(resp.headers.get("Retry-After"))
-                        failure = HttpStatusError(url, resp.reason or "server error", status)
-                    elif not 200 <= status < 300:
-                        raise HttpStatusError(url, resp.reason or "request failed", status)
-                    else:
-                        self._check_content_type(url, resp, expect)
-                        try:
-                            return None, self._read_body(url, resp)
-                        except requests.exceptions.RequestException as exc:
-                            # Body cut short (connection closed before Content-Length
-                            # bytes arrived) or a read timeout mid-body: transient.
-                            failure = NetworkError(url, f"incomplete body ({_short(exc)})")
+                outcome = self._attempt(url, expect, deadline=started + budget.left())
+            except _AddressRefused as exc:
+                raise DisallowedAddressError(url, str(exc)) from None
+            except HttpError:
+                if self._guard.watch.expired:
+                    raise budget.exceeded(url, hop) from None
+                raise
+            finally:
+                expired = self._guard.watch.stop()
+                budget.spend(time.monotonic() - started)
+            if expired:  # Whatever came back was cut off by the deadline.
+                raise budget.exceeded(url, hop)
+            failure, retry_after, location, body = outcome
+            if failure is None:
+                return location, body
             if last:
                 raise failure
             wait = min(s.backoff * 2.0**attempt, s.max_wait)
@@ -723,6 +1004,63 @@ class HttpClient:
             self._sleep(wait)
         raise AssertionError("unreachable")  # pragma: no cover
 
+    def _attempt(
+        self, url: str, expect: str, *, deadline: float
+    ) -> tuple[HttpError | None, float | None, str | None, bytes]:
+        """One request: (retryable failure, Retry-After, redirect location, body)."""
+        s = self.settings
+        accept = "application/json" if expect == "json" else "image/*"
+        try:
+            resp = self._session.get(
+                url,
+                headers={"Accept": accept},
+                timeout=s.timeout,
+                allow_redirects=False,
+                stream=True,
+            )
+        except requests.exceptions.Timeout as exc:
+            return NetworkError(url, f"timed out after {s.timeout} s ({exc})"), None, None, b""
+        except requests.exceptions.RequestException as exc:
+            return NetworkError(url, f"connection failed ({_short(exc)})"), None, None, b""
+        with resp:
+            status = resp.status_code
+            if status in _REDIRECT_STATUSES:
+                location = resp.headers.get("Location")
+                if not location:
+                    raise TooManyRedirectsError(url, "redirect without Location", status)
+                return None, None, location, b""
+            if status == _TOO_MANY_REQUESTS or status >= _RETRY_STATUS_MIN:
+                retry_after = parse_retry_after(resp.headers.get("Retry-After"))
+                failure = HttpStatusError(url, resp.reason or "server error", status)
+                return failure, retry_after, None, b""
+            if not 200 <= status < 300:
+                raise HttpStatusError(url, resp.reason or "request failed", status)
+            self._check_content_type(url, resp, expect)
+            try:
+                return None, None, None, self._read_body(url, resp, deadline)
+            except requests.exceptions.RequestException as exc:
+                # Body cut short (connection closed before Content-Length bytes
+                # arrived) or a read timeout mid-body: transient.
+                return NetworkError(url, f"incomplete body ({_short(exc)})"), None, None, b""
+
+    def _check_proxied_host(self, url: str) -> None:
+        """Check the host of a URL a proxy will fetch (the proxy connects, not we).
+
+        Without a proxy the address is checked when the connection is made (and
+        the connection goes to that address); through a proxy only the name can be
+        resolved here, before the proxy resolves it again.
+        """
+        proxies = self._session.merge_environment_settings(url, {}, None, None, None)["proxies"]
+        if not requests.utils.select_proxy(url, proxies):
+            return
+        host = urlsplit(url).hostname or ""
+        try:
+            self._guard.check(host, _resolve(host, urlsplit(url).port or 80))
+        except _AddressRefused as exc:
+            raise DisallowedAddressError(url, str(exc)) from None
+        except OSError:
+            pass  # The proxy may resolve what this machine cannot; it answers for it.
+
     def _check_content_type(self, url: str, resp: requests.Response, expect: str) -> None:
         mime = _mime(resp.headers.get("Content-Type"))
         ok = _is_json(mime) if expect == "json" else _is_image(mime)
@@ -732,7 +1070,7 @@ class HttpClient:
                 url, f"content type {mime or '(none)'!r} is not {wanted}", resp.status_code
             )
 
-    def _read_body(self, url: str, resp: requests.Response) -> bytes:
+    def _read_body(self, url: str, resp: requests.Response, deadline: float) -> bytes:
         cap = self.settings.max_bytes
         declared = resp.headers.get("Content-Length", "")
         if declared.strip().isdigit() and int(declared) > cap:
@@ -743,11 +1081,10 @@ class HttpClient:
             )
         chunks: list[bytes] = []
         received = 0
-        # The read timeout bounds each wait for data, not the whole body: a server
-        # trickling a byte at a time is stopped by this deadline.
-        deadline = time.monotonic() + self.settings.max_time
         # Counted as it arrives (after gzip decoding), so a missing or lying
-        # Content-Length, or a compression bomb, stops at the cap.
+        # Content-Length, or a compression bomb, stops at the cap. The read timeout
+        # bounds each wait for data, the deadline the whole fetch: a piece that never
+        # completes is ended by the watchdog shutting the socket down.
         for chunk in _iter_body(resp):
             received += len(chunk)
             self.stats.bytes_downloaded += len(chunk)
@@ -769,9 +1106,10 @@ class HttpClient:
 def _iter_body(resp: requests.Response) -> Iterator[bytes]:
     """Decoded body pieces as they arrive (not waiting for a full chunk).
 
-    ``iter_content`` blocks until a whole chunk has arrived, so a deadline could
-    only be checked between chunks; ``read1`` returns what the socket has.
-    Chunked transfers go through ``iter_content`` with small chunks.
+    ``iter_content`` blocks until a whole chunk has arrived; ``read1`` returns
+    what the socket has. Chunked transfers go through ``iter_content`` with small
+    chunks (a chunk that never completes is ended by the deadline watch, which
+    shuts the socket down).
     """
     raw = resp.raw
     if getattr(raw, "chunked", False) or not hasattr(raw, "read1"):

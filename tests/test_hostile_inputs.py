@@ -1,0 +1,235 @@
+"""Hostile and odd inputs (issue 15): each test is the attack or the odd input itself.
+
+Web tests run against servers on loopback only (tests/fake_web.py and the raw drip
+servers below); no request ever leaves this machine: the private and link-local
+targets are refused before any connection is made, which the tests check by time.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import pytest
+
+from humanoid_pose.sources.http import (
+    ClientSettings,
+    HttpClient,
+    HttpError,
+    NetworkError,
+    WebImageLoader,
+)
+from tests.fake_web import FakeWeb, Reply, image_reply, json_reply, make_image
+
+PNG = make_image(7)
+ONLY_127_0_0_1 = ("127.0.0.1/32",)  # What a test allows: that one loopback address.
+
+
+def loopback_client(tmp_path, **kw) -> HttpClient:
+    """A client allowed to reach 127.0.0.1 (the tests' servers), nothing else private."""
+    kw.setdefault("timeout", (1.0, 1.0))
+    kw.setdefault("backoff", 0.01)
+    kw.setdefault("max_retries", 1)
+    return HttpClient(tmp_path / "cache", allowed_networks=ONLY_127_0_0_1, **kw)
+
+
+def call_with_deadline(fn, seconds: float):
+    """Run fn() in a thread; fail (instead of hanging) if it is still running after seconds."""
+    result: dict = {}
+
+    def run() -> None:
+        try:
+            result["value"] = fn()
+        except BaseException as exc:  # noqa: BLE001 (handed to the test)
+            result["error"] = exc
+
+    thread = threading.Thread(target=run, daemon=True)
+    start = time.monotonic()
+    thread.start()
+    thread.join(seconds)
+    if thread.is_alive():
+        pytest.fail(f"still waiting after {seconds} s")
+    return result, time.monotonic() - start
+
+
+# ------------------------------------------------------- HTTP: server-side request forgery
+
+
+def test_loopback_first_hop_is_refused_by_default(web, tmp_path):
+    web.routes["/api"] = [json_reply({"secret": 1})]
+    web.routes["/a.png"] = [image_reply(PNG)]
+    c = HttpClient(tmp_path / "cache", timeout=(1.0, 1.0), max_retries=0)
+    with pytest.raises(HttpError, match="not a public address"):
+        c.get_json(web.url("/api"))
+    with pytest.raises(HttpError, match="not a public address"):
+        c.get_image_bytes(web.url("/a.png"))
+    # A loader built from default settings (as the web sources' records carry) too.
+    with pytest.raises(HttpError, match="not a public address"):
+        WebImageLoader(web.url("/a.png"))()
+    assert web.hits["/api"] == 0 and web.hits["/a.png"] == 0
+
+
+def test_loopback_by_name_is_refused_by_default(web, tmp_path):
+    # "localhost" resolves (in /etc/hosts) to a loopback address: refused after resolving.
+    web.routes["/api"] = [json_reply({"secret": 1})]
+    c = HttpClient(None, timeout=(1.0, 1.0), max_retries=0)
+    with pytest.raises(HttpError, match="not a public address"):
+        c.get_json(f"http://localhost:{web.port}/api")
+    assert web.hits["/api"] == 0
+
+
+def test_allowing_loopback_is_explicit(web, tmp_path):
+    web.routes["/api"] = [json_reply({"ok": True})]
+    assert loopback_client(tmp_path).get_json(web.url("/api")) == {"ok": True}
+    settings = ClientSettings(allowed_networks=["127.0.0.1", "::1/128"])
+    assert settings.allowed_networks == ("127.0.0.1/32", "::1/128")
+    for bad in ("127.0.0.1", ("localhost",), ("10.0.0.0/33",)):
+        with pytest.raises(ValueError, match="allowed_networks"):
+            ClientSettings(allowed_networks=bad)
+
+
+def test_redirect_to_another_loopback_host_is_refused(web, tmp_path):
+    # Only 127.0.0.1 is allowed: a redirect to a server on 127.0.0.2 is refused on that
+    # hop, although the first hop was allowed.
+    with FakeWeb("127.0.0.2") as inner:
+        inner.routes["/secret.png"] = [image_reply(PNG)]
+        web.routes["/r.png"] = [Reply(status=302, headers={"Location": inner.url("/secret.png")})]
+        with pytest.raises(HttpError, match="not a public address") as info:
+            loopback_client(tmp_path).get_image_bytes(web.url("/r.png"))
+        assert info.value.url == inner.url("/secret.png")
+        assert web.hits["/r.png"] == 1 and inner.hits["/secret.png"] == 0
+
+
+@pytest.mark.parametrize(
+    "target",
+    [
+        "http://169.254.169.254/x.png",  # The cloud metadata address (link-local).
+        "http://10.1.2.3/x.png",
+        "http://172.16.0.1/x.png",
+        "http://192.168.1.1/x.png",
+        "http://100.64.0.1/x.png",  # Carrier-grade NAT, shared address space.
+        "http://0.0.0.0:{port}/x.png",  # Reaches this host on Linux.
+        "http://127.0.0.2:{port}/x.png",
+        "http://2130706434:{port}/x.png",  # 127.0.0.2 as one decimal number.
+        "http://[::1]:{port}/x.png",
+        "http://[fe80::1]/x.png",
+        "http://[fd00::1]/x.png",
+        "http://[::ffff:10.1.2.3]/x.png",  # IPv4-mapped private address.
+    ],
+)
+def test_redirect_to_a_private_address_is_refused(web, tmp_path, target):
+    target = target.format(port=web.port)
+    web.routes["/r.png"] = [Reply(status=302, headers={"Location": target})]
+    c = loopback_client(tmp_path, timeout=(3.0, 3.0))
+    start = time.monotonic()
+    with pytest.raises(HttpError, match="not a public address") as info:
+        c.get_image_bytes(web.url("/r.png"))
+    # Refused before connecting: no connect timeout was waited for.
+    assert time.monotonic() - start < 1.0
+    assert info.value.url == target and info.value.status is None
+    assert web.hits["/r.png"] == 1  # The refusal is not retried.
+
+
+# ---------------------------------------------------------------- HTTP: a total deadline
+
+
+class DripServer:
+    """A raw server on 127.0.0.1 that answers every connection with ``head``, then drips
+    ``drip`` every ``interval`` seconds for up to ``seconds`` (never finishing)."""
+
+    def __init__(self, head: bytes, drip: bytes, interval: float = 0.1, seconds: float = 20.0):
+        self.head, self.drip, self.interval, self.seconds = head, drip, interval, seconds
+        self.connections = 0
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._sock.bind(("127.0.0.1", 0))
+        self._sock.listen(8)
+        self.port = self._sock.getsockname()[1]
+        self._stop = threading.Event()
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def url(self, path: str) -> str:
+        return f"http://127.0.0.1:{self.port}{path}"
+
+    def _serve(self) -> None:
+        self._sock.settimeout(0.05)
+        while not self._stop.is_set():
+            try:
+                conn, _ = self._sock.accept()
+            except OSError:
+                continue
+            self.connections += 1
+            threading.Thread(target=self._answer, args=(conn,), daemon=True).start()
+
+    def _answer(self, conn: socket.socket) -> None:
+        with conn:
+            try:
+                conn.recv(65536)
+                conn.sendall(self.head)
+                end = time.monotonic() + self.seconds
+                while time.monotonic() < end and not self._stop.is_set():
+                    conn.sendall(self.drip)
+                    time.sleep(self.interval)
+            except OSError:
+                pass  # The client hung up: what the deadline should make it do.
+
+    def close(self) -> None:
+        self._stop.set()
+        self._sock.close()
+
+
+@pytest.fixture
+def drip_headers():
+    # A status line, then one header line every 0.1 s, forever: each read gets data well
+    # within the read timeout, so only a total deadline stops it.
+    server = DripServer(b"HTTP/1.1 200 OK\r\n", b"X-Drip: 1\r\n")
+    yield server
+    server.close()
+
+
+@pytest.fixture
+def drip_one_chunk():
+    # Headers at once, then one chunk that declares 100000 bytes and gets one byte per 50 ms.
+    head = b"HTTP/1.1 200 OK\r\nContent-Type: image/png\r\nTransfer-Encoding: chunked\r\n\r\n"
+    server = DripServer(head + b"186a0\r\n", b"\0", interval=0.05)
+    yield server
+    server.close()
+
+
+@pytest.mark.parametrize("kind", ["json", "image"])
+def test_header_drip_is_stopped_by_max_time(drip_headers, tmp_path, kind):
+    c = loopback_client(tmp_path, timeout=(1.0, 1.0), max_time=1.0, max_retries=2)
+    fetch = c.get_json if kind == "json" else c.get_image_bytes
+    result, elapsed = call_with_deadline(lambda: fetch(drip_headers.url("/drip")), 10.0)
+    assert isinstance(result.get("error"), NetworkError), result
+    assert "max_time" in str(result["error"])
+    assert elapsed < 2.5
+    assert drip_headers.connections == 1  # A deadline is not retried.
+
+
+def test_byte_drip_inside_one_chunk_is_stopped_by_max_time(drip_one_chunk, tmp_path):
+    c = loopback_client(tmp_path, timeout=(1.0, 1.0), max_time=1.0)
+    result, elapsed = call_with_deadline(
+        lambda: c.get_image_bytes(drip_one_chunk.url("/a.png")), 10.0
+    )
+    assert isinstance(result.get("error"), NetworkError), result
+    assert "max_time" in str(result["error"])
+    assert elapsed < 2.5
+
+
+def test_max_time_spans_redirect_hops(tmp_path):
+    # Each hop answers after 0.4 s, well within the read timeout; five hops take 2 s,
+    # twice max_time.
+    with FakeWeb() as web:
+        for i in range(5):
+            web.routes[f"/r{i}"] = [
+                Reply(status=302, headers={"Location": f"/r{i + 1}"}, delay=0.4)
+            ]
+        web.routes["/r5"] = [image_reply(PNG)]
+        c = loopback_client(tmp_path, timeout=(1.0, 1.0), max_time=1.0)
+        start = time.monotonic()
+        with pytest.raises(NetworkError, match="max_time"):
+            c.get_image_bytes(web.url("/r0"))
+        assert time.monotonic() - start < 1.6
+        assert web.hits["/r5"] == 0
