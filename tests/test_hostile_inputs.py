@@ -7,12 +7,22 @@ targets are refused before any connection is made, which the tests check by time
 
 from __future__ import annotations
 
+import logging
+import os
 import socket
 import threading
 import time
+from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
+from humanoid_pose.estimation import PoseDetection
+from humanoid_pose.extraction import extract_poses
+from humanoid_pose.posedb import PoseDatabase
+from humanoid_pose.sources.base import UnreadableImageError
+from humanoid_pose.sources.folder import FileLoader, LocalFolderSource
 from humanoid_pose.sources.http import (
     ClientSettings,
     HttpClient,
@@ -233,3 +243,141 @@ def test_max_time_spans_redirect_hops(tmp_path):
             c.get_image_bytes(web.url("/r0"))
         assert time.monotonic() - start < 1.6
         assert web.hits["/r5"] == 0
+
+
+# ------------------------------------------------------------------------ folder source
+
+
+class MeanEstimator:
+    """A stand-in estimator: one person whose keypoints carry the image's mean grey."""
+
+    name = "mean-test"
+    version = "1"
+
+    def estimate(self, image: np.ndarray) -> list[PoseDetection]:
+        kp = np.tile(np.arange(14.0)[:, None], (1, 2)) + float(image.mean())
+        return [PoseDetection(kp, np.ones(14), (image.shape[1], image.shape[0]))]
+
+    def close(self) -> None:
+        pass
+
+
+def write_bmp(path: Path, grey: int, mtime_ns: int | None = None) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ok, buf = cv2.imencode(".bmp", np.full((48, 64, 3), grey, np.uint8))
+    assert ok
+    path.write_bytes(buf.tobytes())  # BMP: every 64x48 image has the same size.
+    if mtime_ns is not None:
+        os.utime(path, ns=(mtime_ns, mtime_ns))
+
+
+def extract(folder: Path, db: PoseDatabase, query: str = ""):
+    records = list(LocalFolderSource(folder).search(query, 100))
+    summary = extract_poses(records, MeanEstimator, db, workers=0, progress=False, tag=query)
+    poses = db.query(source="folder", record_ids=[r.id for r in records], estimator="mean-test")
+    return summary, poses
+
+
+def test_two_folders_with_equal_names_sizes_and_mtimes_share_no_poses(tmp_path):
+    # Unpacked from two archives: same file names, sizes and mtimes, other pictures.
+    stamp = 1_600_000_000_000_000_000
+    for name in ("x.bmp", "y.bmp"):
+        write_bmp(tmp_path / "a" / name, 40, stamp)
+        write_bmp(tmp_path / "b" / name, 200, stamp)
+    with PoseDatabase(tmp_path / "poses.sqlite") as db:
+        first, poses_a = extract(tmp_path / "a", db)
+        second, poses_b = extract(tmp_path / "b", db)
+        assert (first.estimated, second.estimated, second.cached) == (2, 2, 0)
+        np.testing.assert_allclose(poses_a.keypoints[:, 0, 0], 40.0)
+        np.testing.assert_allclose(poses_b.keypoints[:, 0, 0], 200.0)
+        # Back to the first folder: nothing is estimated twice, and its own poses return.
+        again, poses_a2 = extract(tmp_path / "a", db)
+        assert (again.estimated, again.cached) == (0, 2)
+        np.testing.assert_allclose(poses_a2.keypoints[:, 0, 0], 40.0)
+        # And a plain rerun of one folder is answered from the records alone.
+        rerun, _ = extract(tmp_path / "a", db)
+        assert (rerun.estimated, rerun.cached) == (0, 2)
+
+
+def test_a_file_rewritten_in_place_with_its_old_mtime_is_estimated_again(tmp_path):
+    stamp = 1_600_000_000_000_000_000
+    write_bmp(tmp_path / "x.bmp", 40, stamp)
+    with PoseDatabase(tmp_path / "poses.sqlite") as db:
+        extract(tmp_path, db)
+        time.sleep(0.01)  # The rewrite's change time differs from the first write's.
+        write_bmp(tmp_path / "x.bmp", 200, stamp)  # Same inode, size and mtime.
+        summary, poses = extract(tmp_path, db)
+    assert summary.estimated == 1
+    np.testing.assert_allclose(poses.keypoints[:, 0, 0], 200.0)
+
+
+def test_a_query_matching_no_subfolder_says_so(tmp_path, caplog):
+    write_bmp(tmp_path / "tree_pose" / "a.bmp", 10)
+    write_bmp(tmp_path / "squat" / "b.bmp", 20)
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.sources.folder"):
+        ids = [r.id for r in LocalFolderSource(tmp_path).search("warrior pose", 10)]
+    assert ids == ["squat/b.bmp", "tree_pose/a.bmp"]  # Still every image, as documented...
+    [message] = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    # ... but not silently: the warning names the query and the subfolders there are.
+    assert "no subfolder matching 'warrior pose'" in message
+    assert "squat, tree_pose" in message and "every image" in message
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.sources.folder"):
+        list(LocalFolderSource(tmp_path).search("Tree-Pose", 10))
+        list(LocalFolderSource(tmp_path / "squat").search("anything", 10))  # No subfolders.
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+
+
+@pytest.fixture
+def odd_folder(tmp_path) -> Path:
+    """A folder with one good image, a non-UTF-8 name, a FIFO, a device link and more."""
+    folder = tmp_path / "odd"
+    write_bmp(folder / "good.bmp", 90)
+    raw = os.fsencode(folder)
+    with open(raw + b"/caf\xe9-\xff.bmp", "wb") as fh:  # Latin-1 bytes: not UTF-8.
+        fh.write((folder / "good.bmp").read_bytes())
+    with open(raw + b"/empty-\xfe.bmp", "wb"):  # Unreadable too: its skip is stored.
+        pass
+    os.mkfifo(folder / "pipe.png")
+    os.symlink("/dev/zero", folder / "zero.jpg")
+    os.symlink(folder / "good.bmp", folder / "link.bmp")  # A link to a regular file: fine.
+    os.symlink(folder / "nowhere.png", folder / "dangling.png")
+    return folder
+
+
+def test_odd_files_in_a_folder_neither_crash_nor_hang_a_run(odd_folder, tmp_path, caplog):
+    def run():
+        with PoseDatabase(tmp_path / "poses.sqlite") as db:
+            return extract(odd_folder, db)
+
+    with caplog.at_level(logging.WARNING):
+        result, elapsed = call_with_deadline(run, 60.0)
+    assert "error" not in result, result.get("error")
+    summary, poses = result["value"]
+    ids = sorted(r.id for r in LocalFolderSource(odd_folder).search("", 100))
+    # The FIFO and the device are not images: left out of the search, with a warning.
+    assert ids == ["caf\\xe9-\\xff.bmp", "dangling.png", "empty-\\xfe.bmp", "good.bmp", "link.bmp"]
+    for rid in ids:
+        rid.encode("utf-8")  # Bytes-safe keys: every id is valid UTF-8.
+    warned = " ".join(r.getMessage() for r in caplog.records)
+    assert "pipe.png" in warned and "zero.jpg" in warned and "not a regular file" in warned
+    # Three readable copies of one picture, two skips (dangling link, empty file).
+    assert (summary.total, summary.with_person, summary.skipped) == (5, 3, 2)
+    np.testing.assert_allclose(poses.keypoints[:, 0, 0], 90.0)
+
+
+@pytest.mark.parametrize("name", ["pipe.png", "zero.jpg"])
+def test_loader_refuses_a_fifo_or_device_without_reading(odd_folder, name):
+    # Straight to the loader (as if the file was swapped in after the search).
+    result, elapsed = call_with_deadline(FileLoader(str(odd_folder / name)), 10.0)
+    assert isinstance(result.get("error"), UnreadableImageError), result
+    assert "not a regular file" in str(result["error"])
+    assert elapsed < 2.0
+
+
+def test_loader_error_of_a_non_utf8_name_is_storable(odd_folder):
+    [path] = [p for p in os.listdir(os.fsencode(odd_folder)) if p.startswith(b"empty-")]
+    with pytest.raises(UnreadableImageError) as info:
+        FileLoader(os.fsdecode(os.fsencode(odd_folder) + b"/" + path))()
+    str(info.value).encode("utf-8")  # What the pose database stores as the skip reason.
+    assert "empty-\\xfe.bmp" in str(info.value)
