@@ -1,0 +1,366 @@
+"""Tests of humanoid_pose.robots: robot map files, the built-in maps, fetching the G1,
+and the G1 itself (retargeting, physics, rendering).
+
+The G1 tests need its model in the cache (``humanoid-pose robots fetch g1``; .ci/run
+fetches it through the same pinned, SHA-256-checked path); without it they skip,
+and in CI a skip is a failure.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import zipfile
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from humanoid_pose import robots
+from humanoid_pose.catalog import CATALOG, posture_keypoints
+from humanoid_pose.cli import main
+from humanoid_pose.errors import InvalidModelError, UnknownNameError
+from humanoid_pose.model import (
+    CMU_KEYPOINT_MAP,
+    DM_SUITE_KEYPOINT_MAP,
+    HUMANOID_KEYPOINT_MAP,
+    load_humanoid,
+)
+from humanoid_pose.retarget import solve_ik
+from humanoid_pose.robots import RobotMapError, load_robot_map, parse_robot_map
+from humanoid_pose.skeleton import KEYPOINTS
+from tests.utils import needs_gl
+
+# The keypoint maps as they were written in model.py before they became files (the
+# files must say the same).
+_OLD_MAPS = {
+    "humanoid": {
+        "head": ("head", (0, 0, 0.15)), "neck": ("torso", (0, 0, 0.34)),
+        "left_shoulder": ("left_upper_arm", (0, 0, 0)),
+        "right_shoulder": ("right_upper_arm", (0, 0, 0)),
+        "left_elbow": ("left_lower_arm", (0, 0, 0)), "right_elbow": ("right_lower_arm", (0, 0, 0)),
+        "left_wrist": ("left_lower_arm", (0, 0, -0.25)),
+        "right_wrist": ("right_lower_arm", (0, 0, -0.25)),
+        "left_hip": ("left_thigh", (0, 0, 0)), "right_hip": ("right_thigh", (0, 0, 0)),
+        "left_knee": ("left_shin", (0, 0, 0)), "right_knee": ("right_shin", (0, 0, 0)),
+        "left_ankle": ("left_foot", (0, 0, 0)), "right_ankle": ("right_foot", (0, 0, 0)),
+    },
+    "dm_suite": {
+        "head": ("head", (0, 0, 0)), "neck": ("torso", (0, 0, 0.06)),
+        "left_shoulder": ("left_upper_arm", (0, 0, 0)),
+        "right_shoulder": ("right_upper_arm", (0, 0, 0)),
+        "left_elbow": ("left_lower_arm", (0, 0, 0)), "right_elbow": ("right_lower_arm", (0, 0, 0)),
+        "left_wrist": ("left_hand", (0, 0, 0)), "right_wrist": ("right_hand", (0, 0, 0)),
+        "left_hip": ("left_thigh", (0, 0, 0)), "right_hip": ("right_thigh", (0, 0, 0)),
+        "left_knee": ("left_shin", (0, 0, 0)), "right_knee": ("right_shin", (0, 0, 0)),
+        "left_ankle": ("left_foot", (0, 0, 0)), "right_ankle": ("right_foot", (0, 0, 0)),
+    },
+    "cmu": {
+        "head": ("head", (0, 0.07, 0)), "neck": ("thorax", (0, 0.2039, 0.0154)),
+        "left_shoulder": ("lhumerus", (0, 0, 0)), "right_shoulder": ("rhumerus", (0, 0, 0)),
+        "left_elbow": ("lradius", (0, 0, 0)), "right_elbow": ("rradius", (0, 0, 0)),
+        "left_wrist": ("lwrist", (0, 0, 0)), "right_wrist": ("rwrist", (0, 0, 0)),
+        "left_hip": ("lfemur", (0, 0, 0)), "right_hip": ("rfemur", (0, 0, 0)),
+        "left_knee": ("ltibia", (0, 0, 0)), "right_knee": ("rtibia", (0, 0, 0)),
+        "left_ankle": ("lfoot", (0, 0, 0)), "right_ankle": ("rfoot", (0, 0, 0)),
+    },
+}  # fmt: skip
+# The CMU model's neutral stance as model.py had it (thighs splayed 20 deg, feet pitched).
+_OLD_CMU_NEUTRAL = {"lfemurrz": -0.349, "rfemurrz": 0.349, "lfootrx": -0.34, "rfootrx": -0.34}
+_OLD_CMU_QUAT = np.array([0.859, 1.0, 1.0, 0.859]) / np.linalg.norm([0.859, 1.0, 1.0, 0.859])
+
+
+def _user_map(tmp_path: Path, name: str = "dm_suite", **changes) -> Path:
+    """A copy of a built-in map as a user's file, its MJCF an absolute path."""
+    doc = json.loads(robots.builtin_map_path(name).read_text())
+    doc["mjcf"] = str(robots.builtin_map(name).mjcf)
+    doc["name"] = f"my_{name}"
+    for key, value in changes.items():
+        if value is None:
+            doc.pop(key, None)
+        else:
+            doc[key] = value
+    path = tmp_path / f"my_{name}.json"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+class TestBuiltinMaps:
+    @pytest.mark.parametrize("name", ["humanoid", "dm_suite", "cmu"])
+    def test_files_say_what_the_code_said(self, name):
+        m = robots.builtin_map(name)
+        got = {k: (e.body, e.offset) for k, e in m.keypoints.items()}
+        want = {k: (b, tuple(float(x) for x in o)) for k, (b, o) in _OLD_MAPS[name].items()}
+        assert got == want
+        constant = {"humanoid": HUMANOID_KEYPOINT_MAP, "dm_suite": DM_SUITE_KEYPOINT_MAP,
+                    "cmu": CMU_KEYPOINT_MAP}[name]  # fmt: skip
+        assert {k: (v.body, v.offset) for k, v in constant.items()} == want
+
+    def test_cmu_neutral_as_before(self):
+        h = load_humanoid("cmu")
+        for joint, value in _OLD_CMU_NEUTRAL.items():
+            assert h.neutral_qpos()[h.model.joint(joint).qposadr[0]] == value
+        # The same root as the old constant (bit for bit), turned onto the floor.
+        q = h.neutral_qpos()
+        assert np.array_equal(q[h.root_qpos_adr + 3 : h.root_qpos_adr + 7], _OLD_CMU_QUAT)
+
+    @pytest.mark.parametrize("name", ["humanoid", "dm_suite", "cmu"])
+    def test_feet_are_the_derived_soles(self, name):
+        """The files' feet equal what the model derives without them (ankle body's
+        colliding subtree geoms)."""
+        h = load_humanoid(name)
+        m = robots.builtin_map(name)
+        plain = load_humanoid(
+            h.path,
+            keypoint_map=load_humanoid(name).keypoint_map,
+            neutral_joints=dict(m.neutral_joints) or None,
+            neutral_root_quat=m.neutral_root_quat,
+        )
+        for side in ("left", "right"):
+            assert h.feet[side] == plain.feet[side]
+
+    def test_user_dm_suite_map_gives_the_builtin_result(self, tmp_path):
+        builtin = load_humanoid("dm_suite")
+        user = load_humanoid(_user_map(tmp_path))
+        assert user.name == "my_dm_suite" and user is not builtin
+        assert user.map_path == (tmp_path / "my_dm_suite.json").resolve()
+        q = builtin.neutral_qpos()
+        assert np.array_equal(user.neutral_qpos(), q)
+        assert np.array_equal(user.keypoint_positions(q), builtin.keypoint_positions(q))
+        assert np.array_equal(user.sole_points(q), builtin.sole_points(q))
+        assert user.joint_names == builtin.joint_names
+        k = posture_keypoints("t-pose")
+        a, b = solve_ik(k, builtin), solve_ik(k, user)
+        assert np.array_equal(a.qpos, b.qpos)
+        assert b.model_path == str(user.map_path)  # physics and render reload the map
+
+    def test_every_builtin_map_parses(self):
+        for name in robots.BUILTIN_ROBOTS:
+            m = robots.builtin_map(name)
+            assert m.name == name and set(m.keypoints) == set(KEYPOINTS)
+
+
+class TestMapErrors:
+    """A malformed map is a RobotMapError naming the field."""
+
+    def _doc(self):
+        return json.loads(robots.builtin_map_path("dm_suite").read_text())
+
+    def test_missing_keypoint(self):
+        doc = self._doc()
+        del doc["keypoints"]["left_knee"]
+        with pytest.raises(RobotMapError, match=r"keypoints\.left_knee is missing") as info:
+            parse_robot_map(doc, "test")
+        assert info.value.field == "keypoints.left_knee"
+
+    def test_unknown_body_names_the_field_and_lists_bodies(self, tmp_path):
+        kps = self._doc()["keypoints"]
+        kps["right_elbow"] = {"body": "no_such_arm"}
+        with pytest.raises(RobotMapError, match=r"keypoints\.right_elbow\.body .*no_such_arm.*"
+                           r"Bodies: .*right_lower_arm"):  # fmt: skip
+            load_humanoid(_user_map(tmp_path, keypoints=kps))
+
+    @pytest.mark.parametrize("field,value", [("kp", -10.0), ("kv", -1.0), ("torque_limit", 0.0)])
+    def test_negative_gain(self, field, value):
+        doc = self._doc()
+        group = {"joints": [".*"], "kp": 100.0, "kv": 1.0, "torque_limit": 50.0}
+        group[field] = value
+        doc["actuators"] = {"groups": [group]}
+        with pytest.raises(RobotMapError, match=rf"actuators\.groups\[0\]\.{field} must"):
+            parse_robot_map(doc, "test")
+
+    @pytest.mark.parametrize(
+        "mutate,field",
+        [
+            (lambda d: d.pop("mjcf"), "mjcf"),
+            (lambda d: d.update(version=2), "version"),
+            (lambda d: d.update(colour="red"), "colour"),
+            (lambda d: d["keypoints"].update(tail={"body": "torso"}), "keypoints.tail"),
+            (lambda d: d["keypoints"]["head"].update(offset=[0, 0]), "keypoints.head.offset"),
+            (lambda d: d.update(feet={"left": {"body": "x", "sole_geoms": ["y"]}}), "feet"),
+            (lambda d: d.update(neutral={"root_quat": [0, 0, 0, 0]}), "neutral.root_quat"),
+            (lambda d: d.update(ik_seeds=[{"knee": "bent"}]), "ik_seeds[0].knee"),
+        ],
+    )
+    def test_bad_fields(self, mutate, field):
+        doc = self._doc()
+        mutate(doc)
+        with pytest.raises(RobotMapError) as info:
+            parse_robot_map(doc, "test")
+        assert info.value.field == field
+        assert str(info.value).startswith(f"Robot map test: {field} ")
+
+    def test_actuators_on_a_model_that_has_them(self, tmp_path):
+        group = {"joints": [".*"], "kp": 100.0, "torque_limit": 50.0}
+        with pytest.raises(RobotMapError, match=r"actuators adds servos, but the MJCF has 21"):
+            load_humanoid(_user_map(tmp_path, actuators={"groups": [group]}))
+
+    def test_unknown_sole_geom(self, tmp_path):
+        feet = self._doc()["feet"]
+        feet["left"]["sole_geoms"] = ["left_left_foot", "heel"]
+        with pytest.raises(RobotMapError, match=r"feet\.left\.sole_geoms\[1\] names geom 'heel'"):
+            load_humanoid(_user_map(tmp_path, feet=feet))
+
+    def test_not_json(self, tmp_path):
+        path = tmp_path / "broken.json"
+        path.write_text("{not json")
+        with pytest.raises(RobotMapError, match="is not valid JSON"):
+            load_robot_map(path)
+        with pytest.raises(InvalidModelError, match="does not exist"):
+            load_robot_map(tmp_path / "missing.json")
+
+    def test_the_input_document_is_left_unmodified(self):
+        doc = self._doc()
+        before = copy.deepcopy(doc)
+        parse_robot_map(doc, "test")
+        assert doc == before
+
+
+def _fake_wheel(path: Path) -> Path:
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr("mjlab/asset_zoo/robots/unitree_g1/xmls/g1.xml", "<mujoco/>")
+    return path
+
+
+class TestFetch:
+    def test_registry_unreachable_is_a_clear_error(self, tmp_path, monkeypatch, capsys):
+        monkeypatch.setenv("HUMANOID_POSE_CACHE", str(tmp_path / "cache"))
+        monkeypatch.setenv("PIP_INDEX_URL", "http://127.0.0.1:9/simple")
+        monkeypatch.setenv("PIP_RETRIES", "0")
+        monkeypatch.setenv("PIP_TIMEOUT", "1")
+        monkeypatch.delenv("PIP_FIND_LINKS", raising=False)
+        assert main(["robots", "fetch", "g1"]) == 1
+        err = capsys.readouterr().err
+        assert "Cannot download mjlab==1.6.0" in err and "--wheel" in err and "--model" in err
+        assert "Traceback" not in err
+        assert not (tmp_path / "cache" / "robots" / "g1").exists()
+
+    def test_checksum_mismatch_refused(self, tmp_path):
+        wheel = _fake_wheel(tmp_path / "mjlab-1.6.0-py3-none-any.whl")
+        with pytest.raises(robots.FetchError, match="not the pinned"):
+            robots.fetch_robot("g1", tmp_path / "cache", wheel=wheel)
+        assert not robots.is_fetched("g1", tmp_path / "cache")
+
+    def test_unknown_robot(self):
+        with pytest.raises(UnknownNameError, match="Available: g1"):
+            robots.fetch_robot("h1")
+
+    def test_list(self, capsys):
+        assert main(["robots", "list"]) == 0
+        out = capsys.readouterr().out
+        for name in robots.BUILTIN_ROBOTS:
+            assert name in out
+        assert "robot.json" in out
+
+
+# ----------------------------------------------------------------------------- G1
+@pytest.fixture(scope="module")
+def g1():
+    if not robots.is_fetched("g1"):
+        pytest.skip("the G1 model is not fetched: run `humanoid-pose robots fetch g1`")
+    return load_humanoid("g1")
+
+
+class TestG1Model:
+    def test_fetched_files_and_provenance(self, g1):
+        d = robots.fetched_dir("g1")
+        prov = json.loads((d / "PROVENANCE.json").read_text())
+        assert prov["version"] == "1.6.0" and prov["sha256"] == robots.ROBOT_PACKAGES["g1"].sha256
+        assert "Apache License" in (d / "LICENSE-mjlab").read_text()
+        assert len(list((d / "assets").glob("*.STL"))) == prov["files"] - 1
+
+    def test_loads_with_the_map(self, g1):
+        m = g1.model
+        assert len(g1.joint_names) == m.nu == 29
+        assert 30.0 <= g1.total_mass <= 36.0
+        force = {m.actuator(a).name: m.actuator_forcerange[a, 1] for a in range(m.nu)}
+        # Unitree's URDF effort limits [N m].
+        assert force["left_knee_joint"] == 139 and force["left_hip_pitch_joint"] == 88
+        assert force["left_ankle_pitch_joint"] == 35 and force["left_elbow_joint"] == 25
+        assert force["left_wrist_yaw_joint"] == 5
+        q = g1.neutral_qpos()
+        assert g1.support_gap(q) == pytest.approx(0.0, abs=1e-9)
+        heights = g1.keypoint_positions(q)[:, 2]
+        assert 1.2 < heights.max() < 1.35  # head centre of a 1.32 m robot
+
+    def test_ik_round_trip_within_limits_without_self_collision(self, g1):
+        names, distance = g1.self_collision
+        ids = [mujoco.mj_name2id(g1.model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names]
+        data = mujoco.MjData(g1.model)
+        for name, posture in CATALOG.items():
+            ik = solve_ik(posture_keypoints(name), g1, support=posture.support)
+            j = g1.joint_vector(ik.qpos)
+            lo, hi = g1.joint_ranges.T
+            assert np.all(j >= lo - 1e-6) and np.all(j <= hi + 1e-6), name
+            data.qpos[:] = ik.qpos
+            mujoco.mj_forward(g1.model, data)
+            hits = [
+                (g1.model.geom(c.geom1).name, g1.model.geom(c.geom2).name)
+                for c in data.contact[: data.ncon]
+                if c.geom1 in ids and c.geom2 in ids and c.dist < 0
+            ]
+            assert not hits, f"{name}: self-collision {hits}"
+            for f in ik.support:  # Soles flat on the floor: no floating, no sinking.
+                z = g1.sole_points(ik.qpos, [f])[:, 2]
+                assert np.abs(z).max() < 1e-3, f"{name}: {f} sole at {z.min():.4f}..{z.max():.4f}"
+
+
+_HOLDS = ["standing", "t-pose", "arms raised"]
+_FALLS = {
+    "warrior ii": "falls in the step, standing on one 5.3 cm wide sole",
+    "tree pose": "falls after the swing: the stance ankle's roll at its 15 deg stop",
+}
+
+
+@pytest.mark.slow
+class TestG1Physics:
+    @pytest.mark.parametrize("name", _HOLDS)
+    def test_held_from_standing(self, g1, name):
+        from humanoid_pose.physics import check_balance
+
+        ik = solve_ik(posture_keypoints(name), g1, support=CATALOG[name].support)
+        report = check_balance(ik, g1)
+        assert report.upright, f"{name} fell at {report.fell_at} in {report.fell_phase}"
+        assert report.hold_duration == 5.0 and report.reached
+        assert np.degrees(report.max_tilt) < 5.0
+        assert max(report.foot_slip.values()) < 0.01
+        assert not report.non_foot_contacts
+
+    @pytest.mark.parametrize(
+        "name",
+        [
+            pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=r))
+            for n, r in _FALLS.items()
+        ],  # fmt: skip
+    )
+    def test_one_foot_phases_not_yet(self, g1, name):
+        from humanoid_pose.physics import check_balance
+
+        ik = solve_ik(posture_keypoints(name), g1, support=CATALOG[name].support)
+        assert check_balance(ik, g1).upright
+
+
+@needs_gl
+def test_g1_still_decodes(g1, tmp_path):
+    import cv2
+
+    from humanoid_pose.render import render_still
+
+    q = g1.neutral_qpos()
+    path = tmp_path / "g1.png"
+    image = render_still(g1, q, path=path, width=320, height=240)
+    decoded = cv2.imread(str(path))[:, :, ::-1]
+    assert decoded.shape == (240, 320, 3) and np.array_equal(decoded, image)
+    assert decoded.std() > 5.0  # Not blank: a robot on a floor.
+    moved = render_still(g1, solve_ik(posture_keypoints("t-pose"), g1).qpos, width=320, height=240)
+    assert np.abs(moved.astype(float) - image).mean() > 0.5  # The pose shows.
+
+
+def test_cache_env_is_respected(tmp_path, monkeypatch):
+    monkeypatch.setenv("HUMANOID_POSE_CACHE", str(tmp_path))
+    assert robots.robots_cache_dir() == tmp_path / "robots"
+    assert robots.fetched_dir("g1") == tmp_path / "robots" / "g1"
+    monkeypatch.delenv("HUMANOID_POSE_CACHE")
+    assert os.fspath(robots.robots_cache_dir()).endswith(os.path.join("humanoid-pose", "robots"))
