@@ -1,0 +1,63 @@
+"""Per robot (ours, G1, dm_suite, cmu): IK time per solve, the physics check's
+real-time factor, and which catalog postures hold from standing.
+
+Run: ``python benchmarks/bench_robots.py [--postures standing,t-pose] [--models g1]``.
+Prints one table; saves nothing. The G1 needs ``humanoid-pose robots fetch g1``.
+IK time is the mean over the catalog postures of one ``solve_ik``; the real-time
+factor is simulated seconds over wall seconds of ``check_balance`` (with its balance
+repair, as the pipeline runs it), summed over the postures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+from humanoid_pose.catalog import CATALOG, posture_keypoints  # noqa: E402
+from humanoid_pose.model import load_humanoid  # noqa: E402
+from humanoid_pose.physics import check_balance  # noqa: E402
+from humanoid_pose.retarget import solve_ik  # noqa: E402
+
+_MODELS = ("humanoid", "g1", "dm_suite", "cmu")
+
+
+def bench(model: str, postures: list[str]) -> dict:
+    h = load_humanoid(model)
+    ik_times, sim, wall, held = [], 0.0, 0.0, {}
+    for name in postures:
+        keypoints = posture_keypoints(name)
+        t0 = time.perf_counter()
+        ik = solve_ik(keypoints, h, support=CATALOG[name].support)
+        ik_times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        report = check_balance(ik, h)
+        wall += time.perf_counter() - t0
+        sim += report.duration
+        held[name] = (
+            "held" + (" (repaired)" if report.repaired else "")
+            if report.upright
+            else f"fell {report.fell_at:.1f}s {report.fell_phase}"
+        )
+    return {"ik_ms": 1000 * float(np.mean(ik_times)), "rtf": sim / wall, "held": held}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--models", default=",".join(_MODELS))
+    parser.add_argument("--postures", default=",".join(CATALOG))
+    args = parser.parse_args()
+    postures = args.postures.split(",")
+    print(f"{'model':9s} {'IK [ms]':>8s} {'RTF':>5s}  postures")
+    for model in args.models.split(","):
+        r = bench(model, postures)
+        held = "; ".join(f"{k}: {v}" for k, v in r["held"].items())
+        print(f"{model:9s} {r['ik_ms']:8.0f} {r['rtf']:5.2f}  {held}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
