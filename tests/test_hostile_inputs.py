@@ -7,7 +7,9 @@ targets are refused before any connection is made, which the tests check by time
 
 from __future__ import annotations
 
+import json
 import logging
+import math
 import os
 import socket
 import threading
@@ -17,11 +19,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
+from humanoid_pose.errors import SourceError
 from humanoid_pose.estimation import PoseDetection
 from humanoid_pose.extraction import extract_poses
 from humanoid_pose.posedb import PoseDatabase
 from humanoid_pose.sources.base import UnreadableImageError
+from humanoid_pose.sources.coco import COCO_KEYPOINTS, CocoKeypointSource
 from humanoid_pose.sources.folder import FileLoader, LocalFolderSource
 from humanoid_pose.sources.http import (
     ClientSettings,
@@ -381,3 +387,236 @@ def test_loader_error_of_a_non_utf8_name_is_storable(odd_folder):
         FileLoader(os.fsdecode(os.fsencode(odd_folder) + b"/" + path))()
     str(info.value).encode("utf-8")  # What the pose database stores as the skip reason.
     assert "empty-\\xfe.bmp" in str(info.value)
+
+
+# --------------------------------------------------------------------------- COCO reader
+
+_PERSON = [float(v) for i in range(17) for v in (10.0 + 3 * i, 20.0 + 5 * i, 2)]
+
+
+def coco_dataset(n_images: int = 3) -> dict:
+    """A valid COCO keypoint file: image i (640x480) with one full person, annotation 100+i."""
+    return {
+        "licenses": [{"id": 1, "name": "CC BY 2.0", "url": "https://creativecommons.org/"}],
+        "categories": [{"id": 1, "name": "person", "keypoints": list(COCO_KEYPOINTS)}],
+        "images": [
+            {"id": i, "file_name": f"{i}.jpg", "width": 640, "height": 480, "license": 1}
+            for i in range(n_images)
+        ],
+        "annotations": [
+            {"id": 100 + i, "image_id": i, "category_id": 1, "keypoints": list(_PERSON)}
+            for i in range(n_images)
+        ],
+    }
+
+
+def coco_records(path: Path, data) -> list:
+    path.write_text(json.dumps(data))  # Python's json writes NaN and Infinity as JSON does.
+    return list(CocoKeypointSource(path).search("", 100))
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("keypoints", ["10", "20", "2"] * 17),  # Strings instead of numbers.
+        ("keypoints", "10,20,2"),
+        ("keypoints", {"nose": [1, 2, 2]}),
+        ("keypoints", None),
+        ("keypoints", [[1, 2, 2]] * 17),
+        ("keypoints", _PERSON[:-1] + [float("nan")]),
+        ("score", "high"),
+        ("score", float("nan")),
+        ("score", [0.5]),
+        ("score", -1e309),
+        ("image_id", [1, 2]),  # Unhashable.
+        ("image_id", {"id": 1}),
+    ],
+)
+def test_a_malformed_annotation_is_skipped_with_a_warning(tmp_path, caplog, field, value):
+    data = coco_dataset()
+    data["annotations"][1][field] = value
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.sources.coco"):
+        records = coco_records(tmp_path / "k.json", data)
+    people = {r.id: len(r.metadata["detections"]) for r in records}
+    # The others keep their person; the bad one is gone, and a warning names it.
+    assert people["k/0"] == 1 and people["k/2"] == 1 and people.get("k/1", 0) == 0
+    assert "annotation 101" in caplog.text
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("width", 10**30),
+        ("width", float("inf")),
+        ("width", float("nan")),
+        ("width", -640),
+        ("width", 640.5),
+        ("width", True),
+        ("width", "wide"),
+        ("width", [640]),
+        ("height", None),
+        ("id", [1]),  # Unhashable id.
+    ],
+)
+def test_an_image_with_a_malformed_entry_is_skipped_with_a_warning(tmp_path, caplog, field, value):
+    data = coco_dataset()
+    data["images"][1][field] = value
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.sources.coco"):
+        records = coco_records(tmp_path / "k.json", data)
+    assert [r.id for r in records] == ["k/0", "k/2"]
+    assert "skipped image" in caplog.text
+
+
+def test_entries_that_are_not_objects_are_skipped(tmp_path, caplog):
+    data = coco_dataset()
+    data["images"].insert(1, "1.jpg")
+    data["annotations"][1:1] = [None, 7, ["x"]]
+    data["licenses"].append("CC0")
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.sources.coco"):
+        records = coco_records(tmp_path / "k.json", data)
+    assert [r.id for r in records] == ["k/0", "k/1", "k/2"]
+    assert all(len(r.metadata["detections"]) == 1 for r in records)
+    assert "not an object" in caplog.text
+
+
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("images", {"0": {"id": 0}}),
+        ("images", "0.jpg"),
+        ("images", None),
+        ("annotations", {"id": 1}),
+        ("annotations", 3),
+        ("categories", {"keypoints": []}),
+        ("categories", ["person"]),
+        ("categories", [{"name": "person", "keypoints": 17}]),
+        ("licenses", 4),
+        ("licenses", {"id": 1}),
+    ],
+)
+def test_wrong_top_level_shapes_are_a_source_error(tmp_path, key, value):
+    data = coco_dataset()
+    data[key] = value
+    with pytest.raises(SourceError, match=key):
+        coco_records(tmp_path / "k.json", data)
+
+
+@pytest.mark.parametrize(
+    "where, url",
+    [
+        ("coco_url", "javascript:alert(document.cookie)"),
+        ("flickr_url", " JavaScript:alert(1)"),
+        ("coco_url", "data:text/html,<script>alert(1)</script>"),
+        ("licence", "javascript:alert(1)"),
+        ("coco_url", "file:///etc/passwd"),
+    ],
+)
+def test_only_http_urls_reach_a_record(tmp_path, where, url):
+    # A record's url becomes a link in the report: javascript: and friends never get there.
+    data = coco_dataset(1)
+    if where == "licence":
+        data["licenses"][0]["url"] = url
+    else:
+        data["images"][0][where] = url
+    [record] = coco_records(tmp_path / "k.json", data)
+    assert record.url is None or record.url.split(":", 1)[0] in ("http", "https")
+    assert record.url != url and url.strip() not in record.attribution
+
+
+def test_http_urls_still_reach_a_record(tmp_path):
+    data = coco_dataset(1)
+    data["images"][0]["coco_url"] = "javascript:alert(1)"
+    data["images"][0]["flickr_url"] = "http://farm1.example.org/a.jpg"
+    [record] = coco_records(tmp_path / "k.json", data)
+    assert record.url == "http://farm1.example.org/a.jpg"
+
+
+def test_malformed_annotations_reach_the_pose_database_as_skips_not_a_crash(tmp_path):
+    data = coco_dataset()
+    data["annotations"][0]["score"] = "0.9"
+    data["images"][2]["width"] = float("inf")
+    records = coco_records(tmp_path / "k.json", data)
+    with PoseDatabase(tmp_path / "p.sqlite") as db:
+        summary = extract_poses(records, MeanEstimator, db, workers=0, progress=False)
+    assert (summary.total, summary.with_person, summary.no_person) == (2, 1, 1)
+
+
+# Property tests: any JSON value anywhere gives records or a SourceError, nothing else.
+
+_JSON = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(min_value=-(10**40), max_value=10**40)
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=8),
+    lambda inner: (
+        st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4)
+    ),
+    max_leaves=12,
+)
+_ANNOTATION_FIELDS = ["keypoints", "score", "image_id", "iscrowd", "num_keypoints", "id"]
+_IMAGE_FIELDS = ["id", "width", "height", "file_name", "license", "coco_url", "flickr_url"]
+_TOP_LEVEL = ["images", "annotations", "categories", "licenses"]
+# Derandomized (the same examples every run, as the suite's seeded tests) and without an
+# example database (nothing written into the tree).
+_FUZZ = settings(
+    max_examples=150,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
+
+
+def check_records(records) -> None:
+    for r in records:
+        width, height = r.metadata["image_size"]
+        assert isinstance(width, int) and isinstance(height, int) and width > 0 and height > 0
+        for det in r.metadata["detections"]:
+            assert isinstance(det, PoseDetection) and det.image_size == (width, height)
+            assert math.isfinite(det.score) and 0.0 <= det.score <= 1.0
+        assert r.url is None or r.url.split(":", 1)[0] in ("http", "https")
+        json.dumps(r.provenance())  # What pose.json writes.
+
+
+@_FUZZ
+@given(field=st.sampled_from(_ANNOTATION_FIELDS), value=_JSON)
+def test_any_annotation_field_value_is_read_or_skipped(tmp_path, field, value):
+    data = coco_dataset()
+    data["annotations"][1][field] = value
+    records = coco_records(tmp_path / "k.json", data)
+    check_records(records)
+    people = {r.id: len(r.metadata["detections"]) for r in records}
+    assert people["k/0"] == 1 and people["k/2"] == 1  # The good ones are never lost.
+
+
+@_FUZZ
+@given(field=st.sampled_from(_IMAGE_FIELDS), value=_JSON)
+def test_any_image_field_value_is_read_or_skipped(tmp_path, field, value):
+    data = coco_dataset()
+    data["images"][1][field] = value
+    records = coco_records(tmp_path / "k.json", data)
+    check_records(records)
+    assert {"k/0", "k/2"} <= {r.id for r in records}
+
+
+@_FUZZ
+@given(key=st.sampled_from(_TOP_LEVEL), value=_JSON)
+def test_any_top_level_value_gives_records_or_a_source_error(tmp_path, key, value):
+    data = coco_dataset()
+    data[key] = value
+    try:
+        records = coco_records(tmp_path / "k.json", data)
+    except SourceError:
+        return
+    check_records(records)
+
+
+@_FUZZ
+@given(entry=_JSON, at=st.integers(0, 3), where=st.sampled_from(["images", "annotations"]))
+def test_any_list_entry_is_read_or_skipped(tmp_path, entry, at, where):
+    data = coco_dataset()
+    data[where].insert(at, entry)
+    records = coco_records(tmp_path / "k.json", data)
+    check_records(records)
+    assert {"k/0", "k/1", "k/2"} <= {r.id for r in records}

@@ -20,6 +20,16 @@ The query: when ``path`` is a folder, ``search(query)`` reads ``<path>/<query>.j
 (case, spaces, underscores, hyphens do not matter). Within a file, images whose
 ``file_name`` lies in a folder named like the query are chosen when there are
 any, else every image of the file.
+
+Validation: a file whose top level is not a COCO dataset (``images`` and
+``annotations`` lists, ``categories`` and ``licenses`` lists of objects when
+present) is a :class:`~humanoid_pose.errors.SourceError`. Below that, each entry
+is checked on its own and a bad one is skipped with a warning, the rest read: an
+image needs an integer or string ``id`` and integer ``width`` and ``height`` in
+[1, 10**6] px; an annotation needs an integer or string ``image_id``, 51 numbers
+as ``keypoints`` and, when it has one, a finite number as ``score``. Only
+``http``/``https`` URLs (``coco_url``, ``flickr_url``, a licence's ``url``)
+become a record's url.
 """
 
 from __future__ import annotations
@@ -27,11 +37,14 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
+import numbers
 import os
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import Any
+from urllib.parse import urlsplit
 
 import numpy as np
 
@@ -58,6 +71,8 @@ _COCO = {name: i for i, name in enumerate(COCO_KEYPOINTS)}
 _DIRECT = [name for name in KEYPOINT_INDEX if name not in ("head", "neck")]
 _VERSION = "coco17;map=1"  # Bump when the mapping changes: it keys the pose database.
 _CONFIDENCE = {0: 0.0, 1: 0.5, 2: 1.0}
+_MAX_SIDE = 1_000_000  # Largest image width or height believed [px] (COCO's are < 1000).
+_URL_SCHEMES = ("http", "https")  # The only URLs a record (and so a report link) carries.
 
 
 def coco_to_keypoints(keypoints: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -73,7 +88,18 @@ def coco_to_keypoints(keypoints: Any) -> tuple[np.ndarray, np.ndarray]:
     Raises:
         InvalidKeypointsError: Not 51 finite numbers, or a visibility not in {0, 1, 2}.
     """
-    arr = np.asarray(keypoints, dtype=float)
+    if isinstance(keypoints, np.ndarray):
+        values = keypoints.ravel().tolist() if keypoints.ndim == 1 else None
+    elif isinstance(keypoints, list | tuple):
+        values = list(keypoints)
+    else:
+        values = None
+    if values is None or not all(_is_number(v) for v in values):
+        raise InvalidKeypointsError(
+            "COCO keypoints must be a list of 51 numbers (17 x [x, y, v]). "
+            f"Got {_describe(keypoints)}."
+        )
+    arr = np.asarray(values, dtype=float)
     if arr.shape != (51,) or not np.isfinite(arr).all():
         raise InvalidKeypointsError(
             f"COCO keypoints must be 51 finite numbers (17 x [x, y, v]). Got shape {arr.shape}."
@@ -99,6 +125,42 @@ def coco_to_keypoints(keypoints: Any) -> tuple[np.ndarray, np.ndarray]:
         xy[KEYPOINT_INDEX["head"]] = xy17[head].mean(axis=0)
         conf[KEYPOINT_INDEX["head"]] = conf17[head].max()
     return xy, conf
+
+
+def _is_number(value: Any) -> bool:
+    """A JSON number (not a bool, not a string of digits)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _is_key(value: Any) -> bool:
+    """An id COCO can use: an integer or a string."""
+    return isinstance(value, int | str) and not isinstance(value, bool)
+
+
+def _describe(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _side(value: Any) -> int:
+    """An image width or height: an integer (or integral number) in [1, _MAX_SIDE]."""
+    if _is_number(value) and math.isfinite(value) and float(value).is_integer():
+        side = int(value)
+        if 1 <= side <= _MAX_SIDE:
+            return side
+    raise ValueError(value)
+
+
+def _http_url(value: Any) -> str | None:
+    """The value when it is an http(s) URL with a host, else None."""
+    if not isinstance(value, str):
+        return None
+    url = value.strip()
+    try:
+        parts = urlsplit(url)
+    except ValueError:
+        return None
+    return url if parts.scheme.lower() in _URL_SCHEMES and parts.netloc else None
 
 
 @dataclass(frozen=True)
@@ -177,12 +239,24 @@ class CocoKeypointSource:
                 f"{file} is not a COCO keypoint dataset file: it needs 'images' and "
                 "'annotations' (a results list without images cannot give image sizes)."
             )
-        for cat in data.get("categories", []):
-            names = cat.get("keypoints")
-            if names is not None and tuple(names) != COCO_KEYPOINTS:
+        for key in ("images", "annotations", "categories", "licenses"):
+            if key in data and not isinstance(data[key], list):
                 raise SourceError(
-                    f"{file}: category {cat.get('name')!r} has keypoints {names}; "
-                    f"expected COCO-17: {', '.join(COCO_KEYPOINTS)}."
+                    f"{file}: '{key}' must be a list. Got {type(data[key]).__name__}: "
+                    f"{_describe(data[key])}."
+                )
+        for cat in data.get("categories", []):
+            if not isinstance(cat, dict):
+                raise SourceError(
+                    f"{file}: every entry of 'categories' must be an object. Got {_describe(cat)}."
+                )
+            names = cat.get("keypoints")
+            if names is not None and (
+                not isinstance(names, list) or tuple(names) != COCO_KEYPOINTS
+            ):
+                raise SourceError(
+                    f"{file}: category {cat.get('name')!r} in 'categories' has keypoints "
+                    f"{_describe(names)}; expected COCO-17: {', '.join(COCO_KEYPOINTS)}."
                 )
         return data
 
@@ -191,7 +265,7 @@ class CocoKeypointSource:
             return self.images_dir / file_name
         direct = file.parent / file_name
         nested = file.parent / "images" / file_name
-        return nested if not direct.exists() and nested.exists() else direct
+        return nested if not _exists(direct) and _exists(nested) else direct
 
     def search(self, query: str, limit: int) -> Iterator[ImageRecord]:
         """Yield at most ``limit`` annotated images for ``query``, in file order.
@@ -210,28 +284,66 @@ class CocoKeypointSource:
             raise ValueError(f"limit must be >= 0. Got {limit}.")
         file = self._file_for(query)
         data = self._load(file)
-        licences = {lic.get("id"): lic for lic in data.get("licenses", []) if isinstance(lic, dict)}
+        licences: dict[Any, Mapping[str, Any]] = {}
+        for lic in data.get("licenses", []):
+            if isinstance(lic, dict) and _is_key(lic.get("id")):
+                licences[lic["id"]] = lic
+            else:
+                logger.warning(
+                    "%s: skipped licence %s: not an object with an id.", file, _describe(lic)
+                )
         by_image: dict[Any, list[Mapping[str, Any]]] = {}
-        for ann in data["annotations"]:
-            by_image.setdefault(ann.get("image_id"), []).append(ann)
-        images = data["images"]
+        for n, ann in enumerate(data["annotations"]):
+            if not isinstance(ann, dict):
+                logger.warning(
+                    "%s: skipped annotation entry %d: not an object (%s).", file, n, _describe(ann)
+                )
+            elif not _is_key(ann.get("image_id")):
+                logger.warning(
+                    "%s: skipped annotation %s: image_id %s is not an integer or string.",
+                    file,
+                    _describe(ann.get("id")),
+                    _describe(ann.get("image_id")),
+                )
+            else:
+                by_image.setdefault(ann["image_id"], []).append(ann)
+        images = []
+        for n, im in enumerate(data["images"]):
+            if not isinstance(im, dict):
+                logger.warning(
+                    "%s: skipped image entry %d: not an object (%s).", file, n, _describe(im)
+                )
+            elif not _is_key(im.get("id")):
+                logger.warning(
+                    "%s: skipped image %s: its id is not an integer or string.",
+                    file,
+                    _describe(im.get("id")),
+                )
+            else:
+                images.append(im)
         wanted = normalize_query(query)
         in_folder = [
             im
             for im in images
-            if any(
-                normalize_query(p) == wanted
-                for p in PurePosixPath(str(im.get("file_name", ""))).parent.parts
+            if isinstance(im.get("file_name"), str)
+            and any(
+                normalize_query(p) == wanted for p in PurePosixPath(im["file_name"]).parent.parts
             )
         ]
         count = 0
+        dropped_urls = 0
         for image in in_folder or images:
             if count >= limit:
-                return
-            record = self._record(file, image, by_image.get(image.get("id"), []), licences)
+                break
+            record, dropped = self._record(file, image, by_image.get(image["id"], []), licences)
+            dropped_urls += dropped
             if record is not None:
                 yield record
                 count += 1
+        if dropped_urls:
+            logger.warning(
+                "%s: left out %d URLs that are not http(s) (e.g. javascript:).", file, dropped_urls
+            )
 
     def _record(
         self,
@@ -239,45 +351,62 @@ class CocoKeypointSource:
         image: Mapping[str, Any],
         anns: list[Mapping[str, Any]],
         licences: Mapping[Any, Mapping[str, Any]],
-    ) -> ImageRecord | None:
-        image_id = image.get("id")
+    ) -> tuple[ImageRecord | None, int]:
+        """The image's record (None when it cannot be used), and how many URLs were dropped."""
+        image_id = image["id"]
         try:
-            size = (int(image["width"]), int(image["height"]))
-            if min(size) <= 0:
-                raise ValueError(size)
-        except (KeyError, TypeError, ValueError):
-            logger.warning("%s: skipped image %r: no valid width and height.", file, image_id)
-            return None
+            size = (_side(image["width"]), _side(image["height"]))
+        except (KeyError, ValueError):
+            logger.warning(
+                "%s: skipped image %r: no valid width and height (integers in [1, %d] px).",
+                file,
+                image_id,
+                _MAX_SIDE,
+            )
+            return None, 0
         people = []
         for ann in anns:
             if ann.get("iscrowd") and not self.include_crowd:
                 continue
             try:
                 xy, conf = coco_to_keypoints(ann.get("keypoints", ()))
+                score = ann.get("score", 1.0)
+                if not _is_number(score) or not math.isfinite(score):
+                    raise InvalidKeypointsError(
+                        f"score must be a finite number. Got {_describe(score)}."
+                    )
+                labelled = int(np.isfinite(xy[:, 0]).sum())
+                if labelled < max(self.min_keypoints, 1):
+                    continue
+                detection = PoseDetection(
+                    xy, conf, size, None, float(np.clip(score, 0.0, 1.0)), "annotation"
+                )
             except InvalidKeypointsError as exc:
-                logger.warning("%s: skipped annotation %r: %s", file, ann.get("id"), exc)
+                logger.warning("%s: skipped annotation %s: %s", file, _describe(ann.get("id")), exc)
                 continue
-            labelled = int(np.isfinite(xy[:, 0]).sum())
-            if labelled < max(self.min_keypoints, 1):
-                continue
-            score = float(np.clip(ann.get("score", 1.0), 0.0, 1.0))
-            people.append((labelled, PoseDetection(xy, conf, size, None, score, "annotation")))
+            people.append((labelled, detection))
         people.sort(key=lambda p: -p[0])
-        file_name = str(image.get("file_name", f"{image_id}"))
+        file_name = image.get("file_name")
+        file_name = file_name if isinstance(file_name, str) and file_name else f"{image_id}"
         digest = hashlib.sha256(
-            json.dumps([image, anns], sort_keys=True, default=str).encode()
+            json.dumps([image, anns], sort_keys=True, default=str).encode("utf-8", "surrogatepass")
         ).hexdigest()
-        lic = licences.get(image.get("license"), {})
-        url = image.get("coco_url") or image.get("flickr_url") or lic.get("url")
+        license_id = image.get("license")
+        lic = licences.get(license_id, {}) if _is_key(license_id) else {}
+        candidates = [image.get("coco_url"), image.get("flickr_url"), lic.get("url")]
+        urls = [_http_url(u) for u in candidates]
+        url = next((u for u in urls if u is not None), None)
+        dropped = sum(1 for c, u in zip(candidates, urls) if c not in (None, "") and u is None)
         img_path = self._image_path(file, file_name)
         loader = (
-            FileLoader(str(img_path)) if img_path.exists() else MissingImageLoader(str(img_path))
+            FileLoader(str(img_path)) if _exists(img_path) else MissingImageLoader(str(img_path))
         )
-        return ImageRecord(
+        name = lic.get("name")
+        record = ImageRecord(
             id=f"{file.stem}/{image_id}",
             source=self.name,
             loader=loader,
-            licence=str(lic.get("name", "unknown")),
+            licence=name if isinstance(name, str) and name else "unknown",
             attribution=f"annotations {file.name}; image {url or file_name}",
             url=url,
             metadata={
@@ -288,3 +417,12 @@ class CocoKeypointSource:
                 "file_name": file_name,
             },
         )
+        return record, dropped
+
+
+def _exists(path: Path) -> bool:
+    """Whether a file is there; False for names no file can have (NUL bytes, too long)."""
+    try:
+        return path.exists()
+    except (OSError, ValueError):
+        return False
