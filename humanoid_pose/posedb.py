@@ -10,6 +10,15 @@ produced them, so the pipeline can ask for "the poses of query q".
 Only one process writes (the extraction's main process); it commits in batches,
 so a crash or Ctrl-C loses at most the uncommitted batch. The database runs in WAL
 mode, so workers may read it concurrently (:func:`open_read_only`).
+
+Two runs sharing one database take turns writing: a write waits up to ``timeout``
+for the other's batch, and tries again ``retries`` times; then it fails with a
+:class:`PoseDatabaseLockedError` that says what this process had stored (often
+nothing). A damaged file fails with a :class:`PoseDatabaseError` saying to delete
+it: the database is a cache, every estimate in it can be made again. Text that is
+not valid UTF-8 (lone surrogates from undecodable file names or JSON escapes) is
+stored with those characters written as ``\\uXXXX``, the same on every write and
+lookup.
 """
 
 from __future__ import annotations
@@ -36,6 +45,7 @@ __all__ = [
     "STATUS_NO_PERSON",
     "STATUS_SKIPPED",
     "PoseDatabaseError",
+    "PoseDatabaseLockedError",
     "unloadable_hash",
     "open_read_only",
 ]
@@ -46,6 +56,8 @@ STATUS_SKIPPED = "skipped"
 """Prefix of the status of an image that could not be loaded or estimated."""
 
 _SCHEMA_VERSION = 2  # 2 added records.fingerprint; version 1 files are migrated.
+_LOCK_RETRIES = 3  # Tries after the first busy timeout, when another process writes.
+_RETRY_PAUSE = 0.05  # First pause between tries [s]; doubles, at most 1 s.
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS results (
@@ -93,7 +105,37 @@ CREATE TABLE IF NOT EXISTS record_tags (
 
 
 class PoseDatabaseError(HumanoidPoseError):
-    """A pose database that cannot be opened or has an unknown schema."""
+    """A pose database that cannot be opened or read, is damaged, or has an unknown schema."""
+
+
+class PoseDatabaseLockedError(PoseDatabaseError):
+    """Another process held the pose database's write lock through every try."""
+
+
+def _text(value: Any) -> Any:
+    """A str as valid UTF-8 text (lone surrogates as ``\\uXXXX``); other values as they are."""
+    if isinstance(value, str) and not value.isascii():
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError:
+            return value.encode("utf-8", "backslashreplace").decode("utf-8")
+    return value
+
+
+def _is_busy(exc: sqlite3.Error) -> bool:
+    name = getattr(exc, "sqlite_errorname", "") or ""
+    text = str(exc).lower()
+    return name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED")) or "database is locked" in text
+
+
+def _is_corrupt(exc: sqlite3.Error) -> bool:
+    name = getattr(exc, "sqlite_errorname", "") or ""
+    text = str(exc).lower()
+    return (
+        name.startswith(("SQLITE_CORRUPT", "SQLITE_NOTADB"))
+        or "malformed" in text
+        or "not a database" in text
+    )
 
 
 def unloadable_hash(source: str, record_id: str) -> str:
@@ -197,32 +239,88 @@ class PoseDatabase:
         PoseDatabaseError: When the file is not a pose database of this schema.
     """
 
-    def __init__(self, path: str | Path, *, timeout: float = 30.0) -> None:
+    def __init__(
+        self, path: str | Path, *, timeout: float = 30.0, retries: int = _LOCK_RETRIES
+    ) -> None:
+        if not timeout >= 0 or not isinstance(retries, int) or retries < 0:
+            raise ValueError(
+                f"timeout must be >= 0 [s] and retries an integer >= 0. Got {timeout}, {retries}."
+            )
         self.path = Path(path)
+        self.timeout = float(timeout)
+        self.retries = retries
+        self._conn = None
+        self._stored = 0  # Results this process committed.
+        self._pending = 0  # Results added since the last commit.
         self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
             self._conn = sqlite3.connect(self.path, timeout=timeout)
-            self._conn.execute("PRAGMA journal_mode=WAL")
-            # NORMAL is durable across process crashes in WAL mode (only an OS crash
-            # can lose the last commits), and much faster than FULL.
-            self._conn.execute("PRAGMA synchronous=NORMAL")
-            self._conn.executescript(_SCHEMA)
-            row = self._conn.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
-            if row is None:
-                self._conn.execute("INSERT INTO meta VALUES ('schema', ?)", (str(_SCHEMA_VERSION),))
-                self._conn.commit()
-            elif row[0] == "1":
-                self._conn.execute("ALTER TABLE records ADD COLUMN fingerprint TEXT")
-                self._conn.execute(
-                    "UPDATE meta SET value=? WHERE key='schema'", (str(_SCHEMA_VERSION),)
+            self._retrying(self._open, what="Cannot open pose database")
+        except BaseException:
+            if self._conn is not None:
+                self._conn.close()
+                self._conn = None
+            raise
+
+    def _open(self) -> None:
+        self._conn.execute("PRAGMA journal_mode=WAL")
+        # NORMAL is durable across process crashes in WAL mode (only an OS crash
+        # can lose the last commits), and much faster than FULL.
+        self._conn.execute("PRAGMA synchronous=NORMAL")
+        self._conn.executescript(_SCHEMA)
+        row = self._conn.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
+        if row is None:
+            self._conn.execute("INSERT INTO meta VALUES ('schema', ?)", (str(_SCHEMA_VERSION),))
+            self._conn.commit()
+        elif row[0] == "1":
+            self._conn.execute("ALTER TABLE records ADD COLUMN fingerprint TEXT")
+            self._conn.execute(
+                "UPDATE meta SET value=? WHERE key='schema'", (str(_SCHEMA_VERSION),)
+            )
+            self._conn.commit()
+        elif row[0] != str(_SCHEMA_VERSION):
+            raise PoseDatabaseError(
+                f"{self.path} has schema version {row[0]}; this code reads {_SCHEMA_VERSION}."
+            )
+
+    def _retrying(self, fn, *args, what: str = "Pose database"):
+        """Run fn, trying again while another process holds the write lock.
+
+        sqlite3 errors come out as :class:`PoseDatabaseError` (locked, damaged, or
+        another failure), with the path and what to do.
+        """
+        for attempt in range(self.retries + 1):
+            try:
+                return fn(*args)
+            except sqlite3.Error as exc:
+                if _is_busy(exc) and attempt < self.retries:
+                    time.sleep(min(_RETRY_PAUSE * 2.0**attempt, 1.0))
+                    continue
+                raise self._error(exc, attempt + 1, what) from exc
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def _error(self, exc: sqlite3.Error, tries: int, what: str) -> PoseDatabaseError:
+        if _is_busy(exc):
+            if self._stored:
+                kept = f"the {self._stored} results this process stored before are kept" + (
+                    f", its {self._pending} uncommitted ones are not" if self._pending else ""
                 )
-                self._conn.commit()
-            elif row[0] != str(_SCHEMA_VERSION):
-                raise PoseDatabaseError(
-                    f"{self.path} has schema version {row[0]}; this code reads {_SCHEMA_VERSION}."
-                )
-        except sqlite3.DatabaseError as exc:
-            raise PoseDatabaseError(f"Cannot open pose database {self.path}: {exc}") from exc
+            else:
+                kept = "this process has stored nothing in it"
+            return PoseDatabaseLockedError(
+                f"{what} {self.path}: it is locked by another process (another run "
+                f"estimating into the same cache?); gave up after {tries} tries of "
+                f"{self.timeout:g} s. {kept[0].upper()}{kept[1:]}. Run again when the other "
+                "process is done, or give this one its own --cache-dir."
+            )
+        if _is_corrupt(exc):
+            return PoseDatabaseError(
+                f"{what} {self.path}: it is damaged ({exc}). It is only a cache of "
+                f"estimates and can be rebuilt: delete it (and {self.path.name}-wal and "
+                f"{self.path.name}-shm beside it, if there) and run again; every image is "
+                "then estimated again."
+            )
+        return PoseDatabaseError(f"{what} {self.path}: {exc}")
 
     def __repr__(self) -> str:
         return f"PoseDatabase({str(self.path)!r})"
@@ -236,13 +334,17 @@ class PoseDatabase:
     def close(self) -> None:
         """Commit and close."""
         if self._conn is not None:
-            self._conn.commit()
-            self._conn.close()
-            self._conn = None
+            try:
+                self.commit()
+            finally:
+                self._conn.close()
+                self._conn = None
 
     def commit(self) -> None:
         """Make everything added so far durable."""
-        self._conn.commit()
+        self._retrying(self._conn.commit)
+        self._stored += self._pending
+        self._pending = 0
 
     # -- writing -------------------------------------------------------------------
 
@@ -263,10 +365,11 @@ class PoseDatabase:
             fingerprint: What the source says identifies this version of the record
                 (e.g. a file's size and modification time), if anything.
         """
-        source, record_id = provenance["source"], provenance["id"]
+        source, record_id = _text(provenance["source"]), _text(provenance["id"])
         # An upsert, not INSERT OR REPLACE: the row keeps its rowid, which orders
         # "the first record seen" for provenance.
-        self._conn.execute(
+        self._retrying(
+            self._conn.execute,
             "INSERT INTO records (source, record_id, content_hash, url, licence, attribution, "
             "fingerprint) VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (source, record_id) DO UPDATE "
             "SET content_hash=excluded.content_hash, url=excluded.url, "
@@ -275,52 +378,48 @@ class PoseDatabase:
             (
                 source,
                 record_id,
-                content_hash,
-                provenance.get("url"),
-                provenance.get("licence"),
-                provenance.get("attribution"),
-                fingerprint,
+                _text(content_hash),
+                _text(provenance.get("url")),
+                _text(provenance.get("licence")),
+                _text(provenance.get("attribution")),
+                _text(fingerprint),
             ),
         )
         if tag is not None:
-            self._conn.execute(
-                "INSERT OR IGNORE INTO record_tags VALUES (?, ?, ?)", (source, record_id, tag)
+            self._retrying(
+                self._conn.execute,
+                "INSERT OR IGNORE INTO record_tags VALUES (?, ?, ?)",
+                (source, record_id, _text(tag)),
             )
 
     def add_result(self, result: StoredResult) -> None:
         """Store (or replace) the result of one image for one estimator."""
-        key = (result.content_hash, result.estimator, result.version)
+        key = (_text(result.content_hash), _text(result.estimator), _text(result.version))
         width, height = result.image_size if result.image_size is not None else (None, None)
+        rows = [
+            (
+                *key,
+                rank,
+                det.score,
+                _text(det.stage),
+                _blob(det.keypoints),
+                _blob(det.confidence),
+                _blob(det.world_keypoints),
+            )
+            for rank, det in enumerate(result.detections)
+        ]
+        self._retrying(self._write_result, key, _text(result.status), width, height, result, rows)
+        self._pending += 1
+
+    def _write_result(self, key, status, width, height, result, rows) -> None:
         self._conn.execute(
             "DELETE FROM detections WHERE content_hash=? AND estimator=? AND version=?", key
         )
         self._conn.execute(
             "INSERT OR REPLACE INTO results VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            (
-                *key,
-                result.status,
-                width,
-                height,
-                len(result.detections),
-                result.seconds,
-                time.time(),
-            ),
+            (*key, status, width, height, len(result.detections), result.seconds, time.time()),
         )
-        self._conn.executemany(
-            "INSERT INTO detections VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            [
-                (
-                    *key,
-                    rank,
-                    det.score,
-                    det.stage,
-                    _blob(det.keypoints),
-                    _blob(det.confidence),
-                    _blob(det.world_keypoints),
-                )
-                for rank, det in enumerate(result.detections)
-            ],
-        )
+        self._conn.executemany("INSERT INTO detections VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
 
     # -- reading -------------------------------------------------------------------
 
@@ -346,32 +445,32 @@ class PoseDatabase:
         if fingerprint is not None:
             sql += " AND r.fingerprint=?"
             args += (fingerprint,)
-        row = self._conn.execute(sql, args).fetchone()
+        row = self._one(sql, args)
         return None if row is None else (row[0], row[1])
 
     def status(self, content_hash: str, estimator: str, version: str) -> str | None:
         """Status of an image for this estimator, or None when never processed."""
-        row = self._conn.execute(
+        row = self._one(
             "SELECT status FROM results WHERE content_hash=? AND estimator=? AND version=?",
             (content_hash, estimator, version),
-        ).fetchone()
+        )
         return None if row is None else row[0]
 
     def get(self, content_hash: str, estimator: str, version: str) -> StoredResult | None:
         """The stored result of an image for this estimator, or None."""
-        key = (content_hash, estimator, version)
-        row = self._conn.execute(
+        key = tuple(_text(k) for k in (content_hash, estimator, version))
+        row = self._one(
             "SELECT status, width, height, seconds FROM results "
             "WHERE content_hash=? AND estimator=? AND version=?",
             key,
-        ).fetchone()
+        )
         if row is None:
             return None
-        rows = self._conn.execute(
+        rows = self._all(
             "SELECT score, stage, keypoints, confidence, world_keypoints FROM detections "
             "WHERE content_hash=? AND estimator=? AND version=? ORDER BY rank",
             key,
-        ).fetchall()
+        )
         size = None if row[1] is None else (row[1], row[2])
         detections = tuple(
             PoseDetection(
@@ -391,19 +490,25 @@ class PoseDatabase:
     def counts(self, estimator: str | None = None, version: str | None = None) -> dict[str, int]:
         """Number of images per status (``"ok"``, ``"no_person"``, each skip status)."""
         where, args = _where(estimator=estimator, version=version, prefix="")
-        rows = self._conn.execute(
-            f"SELECT status, COUNT(*) FROM results {where} GROUP BY status", args
-        ).fetchall()
+        rows = self._all(f"SELECT status, COUNT(*) FROM results {where} GROUP BY status", args)
         return dict(rows)
 
     def __len__(self) -> int:
-        return self._conn.execute("SELECT COUNT(*) FROM results").fetchone()[0]
+        return self._one("SELECT COUNT(*) FROM results")[0]
 
     def estimators(self) -> list[tuple[str, str]]:
         """The ``(name, version)`` pairs that have results."""
-        return self._conn.execute(
+        return self._all(
             "SELECT DISTINCT estimator, version FROM results ORDER BY estimator, version"
-        ).fetchall()
+        )
+
+    def _one(self, sql: str, args: Sequence[Any] = ()) -> tuple | None:
+        args = tuple(_text(a) for a in args)
+        return self._retrying(lambda: self._conn.execute(sql, args).fetchone())
+
+    def _all(self, sql: str, args: Sequence[Any] = ()) -> list[tuple]:
+        args = tuple(_text(a) for a in args)
+        return self._retrying(lambda: self._conn.execute(sql, args).fetchall())
 
     def query(
         self,
@@ -444,14 +549,8 @@ class PoseDatabase:
                 sub_args.append(source)
             if record_ids is not None:
                 # A temporary table, not "IN (?, ?, ...)": SQLite caps bound variables.
-                self._conn.execute(
-                    "CREATE TEMP TABLE IF NOT EXISTS query_ids (record_id TEXT PRIMARY KEY)"
-                )
-                self._conn.execute("DELETE FROM temp.query_ids")
-                self._conn.executemany(
-                    "INSERT OR IGNORE INTO temp.query_ids VALUES (?)",
-                    ((str(i),) for i in record_ids),
-                )
+                ids = [(_text(str(i)),) for i in record_ids]
+                self._retrying(self._fill_query_ids, ids)
                 sub.append("r.record_id IN (SELECT record_id FROM temp.query_ids)")
             if tag is not None:
                 sub.append(
@@ -472,7 +571,7 @@ class PoseDatabase:
             f"WHERE {' AND '.join(clauses)} "
             "ORDER BY d.content_hash, d.estimator, d.version, d.rank"
         )
-        rows = self._conn.execute(sql, args).fetchall()
+        rows = self._all(sql, args)
         n = len(rows)
         kp = np.full((n, NUM_KEYPOINTS, 2), np.nan)
         conf = np.zeros((n, NUM_KEYPOINTS))
@@ -501,6 +600,11 @@ class PoseDatabase:
             licences=column(13),
             attributions=column(14),
         )
+
+    def _fill_query_ids(self, ids: list[tuple[str]]) -> None:
+        self._conn.execute("CREATE TEMP TABLE IF NOT EXISTS query_ids (record_id TEXT PRIMARY KEY)")
+        self._conn.execute("DELETE FROM temp.query_ids")
+        self._conn.executemany("INSERT OR IGNORE INTO temp.query_ids VALUES (?)", ids)
 
     def export_npz(self, path: str | Path, **query: Any) -> Path:
         """Save :meth:`query`'s arrays to a compressed ``.npz`` file.

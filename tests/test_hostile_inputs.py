@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 from humanoid_pose.errors import SourceError
 from humanoid_pose.estimation import PoseDetection
 from humanoid_pose.extraction import extract_poses
-from humanoid_pose.posedb import PoseDatabase
+from humanoid_pose.posedb import PoseDatabase, PoseDatabaseError, StoredResult
 from humanoid_pose.sources.base import UnreadableImageError
 from humanoid_pose.sources.coco import COCO_KEYPOINTS, CocoKeypointSource
 from humanoid_pose.sources.folder import FileLoader, LocalFolderSource
@@ -620,3 +620,124 @@ def test_any_list_entry_is_read_or_skipped(tmp_path, entry, at, where):
     records = coco_records(tmp_path / "k.json", data)
     check_records(records)
     assert {"k/0", "k/1", "k/2"} <= {r.id for r in records}
+
+
+# ------------------------------------------------------------------------ pose database
+
+
+def result(i: int, status: str = "ok") -> StoredResult:
+    det = PoseDetection(np.tile(np.arange(14.0)[:, None], (1, 2)) + i, np.ones(14), (64, 48))
+    return StoredResult(f"hash{i}", "mean-test", "1", status, (64, 48), (det,) * (status == "ok"))
+
+
+def test_a_locked_database_fails_honestly_when_this_process_wrote_nothing(tmp_path):
+    path = tmp_path / "poses.sqlite"
+    holder = PoseDatabase(path)
+    holder.add_result(result(0))  # Another run mid-batch: its write transaction is open.
+    db = PoseDatabase(path, timeout=0.1, retries=2)
+    start = time.monotonic()
+    with pytest.raises(PoseDatabaseError, match="locked") as info:
+        db.add_result(result(1))
+    message = str(info.value)
+    assert str(path) in message and "3 tries" in message
+    assert "stored nothing" in message and "kept" not in message
+    assert time.monotonic() - start >= 0.3  # It did wait, three times.
+    holder.close()
+    db.close()
+
+
+def test_a_locked_database_says_what_this_process_stored_before(tmp_path):
+    path = tmp_path / "poses.sqlite"
+    db = PoseDatabase(path, timeout=0.1, retries=1)
+    for i in range(3):
+        db.add_result(result(i))
+    db.commit()
+    holder = PoseDatabase(path)
+    holder.add_result(result(9))
+    with pytest.raises(PoseDatabaseError, match="locked") as info:
+        db.add_result(result(3))
+    assert "The 3 results this process stored before are kept" in str(info.value)
+    holder.close()
+    db.close()
+
+
+def test_a_lock_released_while_retrying_is_waited_for(tmp_path):
+    path = tmp_path / "poses.sqlite"
+    PoseDatabase(path).close()
+    locked = threading.Event()
+
+    def other_run() -> None:  # Holds the lock for 0.4 s, then commits its batch.
+        with PoseDatabase(path) as holder:
+            holder.add_result(result(0))
+            locked.set()
+            time.sleep(0.4)
+
+    thread = threading.Thread(target=other_run)
+    thread.start()
+    locked.wait(5)
+    db = PoseDatabase(path, timeout=0.15, retries=6)
+    db.add_result(result(1))  # One busy timeout (0.15 s) alone would have failed.
+    db.commit()
+    thread.join()
+    assert len(db) == 2
+    db.close()
+
+
+def test_an_extraction_into_a_locked_database_is_a_pose_database_error(tmp_path):
+    write_bmp(tmp_path / "imgs" / "a.bmp", 10)
+    path = tmp_path / "poses.sqlite"
+    holder = PoseDatabase(path)
+    holder.add_result(result(0))
+    with PoseDatabase(path, timeout=0.1, retries=1) as db, pytest.raises(PoseDatabaseError):
+        extract_poses(
+            LocalFolderSource(tmp_path / "imgs").search("", 5),
+            MeanEstimator,
+            db,
+            workers=0,
+            progress=False,
+        )
+    holder.close()
+
+
+def corrupt(path: Path) -> None:
+    """Overwrite every page but the first (the schema) with noise."""
+    data = bytearray(path.read_bytes())
+    page = int.from_bytes(data[16:18], "big") or 65536
+    noise = np.random.default_rng(0).integers(0, 256, len(data) - page, dtype=np.uint8)
+    data[page:] = noise.tobytes()
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("damage", ["pages", "header"])
+def test_a_corrupt_database_says_to_delete_it(tmp_path, damage):
+    path = tmp_path / "poses.sqlite"
+    with PoseDatabase(path) as db:
+        for i in range(300):
+            db.add_result(result(i))
+    if damage == "pages":
+        corrupt(path)
+    else:
+        path.write_bytes(b"not a database at all" * 100)
+    with pytest.raises(PoseDatabaseError) as info:
+        with PoseDatabase(path) as db:
+            db.query(estimator="mean-test")
+            db.get("hash5", "mean-test", "1")
+    message = str(info.value)
+    assert str(path) in message and "delete" in message and "rebuil" in message
+
+
+def test_text_that_is_not_utf8_is_stored_and_found_again(tmp_path):
+    # A JSON file can carry lone surrogates ("\udcff"): ids and statuses must still store.
+    odd = "k/\udcff\ud800"
+    with PoseDatabase(tmp_path / "poses.sqlite") as db:
+        db.add_result(result(1, status=f"skipped: unreadable image: {odd}: empty file."))
+        db.add_result(result(2))
+        for i in (1, 2):
+            prov = {"id": f"{odd}{i}", "source": "coco", "url": None, "licence": odd}
+            db.add_record(prov, f"hash{i}", tag=odd, fingerprint=odd)
+        db.commit()
+        assert db.record_status("coco", f"{odd}2", "mean-test", "1", odd) == ("hash2", "ok")
+        assert db.record_status("coco", f"{odd}1", "mean-test", "1")[1].startswith("skipped")
+        poses = db.query(source="coco", record_ids=[f"{odd}2"], tag=odd)
+        assert list(poses.content_hashes) == ["hash2"]
+        assert poses.record_ids[0].encode("utf-8")  # Stored as valid UTF-8 text.
