@@ -741,3 +741,32 @@ def test_text_that_is_not_utf8_is_stored_and_found_again(tmp_path):
         poses = db.query(source="coco", record_ids=[f"{odd}2"], tag=odd)
         assert list(poses.content_hashes) == ["hash2"]
         assert poses.record_ids[0].encode("utf-8")  # Stored as valid UTF-8 text.
+
+
+# ------------------------------------------------------------------ lifting corpus cache
+
+
+def test_corpus_cache_follows_the_runs_cache_dir(tmp_path, monkeypatch):
+    from humanoid_pose.lifting import corpus
+
+    monkeypatch.setenv("HUMANOID_POSE_CACHE", str(tmp_path / "env"))
+    with corpus.use_cache_dir(tmp_path / "run") as where:
+        assert where == tmp_path / "run" and corpus.cache_dir() == where
+        corpus.sample_configurations(n=3, seed=1234)
+    assert len(list((tmp_path / "run").glob("corpus_*.npz"))) == 1
+    assert not (tmp_path / "env").exists()
+    assert corpus.cache_dir() == tmp_path / "env"  # Restored after the run.
+    monkeypatch.delenv("HUMANOID_POSE_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert corpus.cache_dir() == tmp_path / "xdg" / "humanoid-pose"  # The pose database's rule.
+
+
+def test_an_unwritable_corpus_cache_is_a_warning_not_a_failure(tmp_path, monkeypatch, caplog):
+    from humanoid_pose.lifting import corpus
+
+    (tmp_path / "home").write_text("a file where the cache folder should be")
+    monkeypatch.setenv("HUMANOID_POSE_CACHE", str(tmp_path / "home" / "cache"))
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.lifting.corpus"):
+        qpos, poses = corpus.sample_configurations(n=3, seed=4321)
+    assert poses.shape == (3, 14, 3) and len(qpos) == 3
+    assert "Cannot write the corpus cache" in caplog.text

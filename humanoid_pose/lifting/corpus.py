@@ -8,15 +8,20 @@ deliberately *not* built from the posture catalog, which is the evaluation's
 ground truth.
 
 A built corpus is cached as an ``.npz`` (key ``"poses"``, shape (M, 14, 3), [m])
-under ``$HUMANOID_POSE_CACHE`` or ``~/.cache/humanoid-pose``, keyed by the model
-file's contents and the sampling arguments.
+under :func:`cache_dir` (the run's cache directory within :func:`use_cache_dir`,
+else ``$HUMANOID_POSE_CACHE``, else ``$XDG_CACHE_HOME/humanoid-pose`` or
+``~/.cache/humanoid-pose``), keyed by the model file's contents and the sampling
+arguments. A cache that cannot be written (a read-only home) is warned about, not
+fatal: the corpus is then built again by the next run.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -38,6 +43,7 @@ __all__ = [
     "save_corpus",
     "default_corpus",
     "cache_dir",
+    "use_cache_dir",
 ]
 
 logger = logging.getLogger(__name__)
@@ -52,10 +58,44 @@ _PENETRATION = 0.04  # Deeper self-contacts [m] reject a sample (the neutral sta
 _MAX_DRAWS = 4  # Draw at most this many times n candidates.
 
 
+_CACHE_ROOT: Path | None = None  # Set by use_cache_dir (a run's --cache-dir).
+
+
 def cache_dir() -> Path:
-    """Where built corpora are cached: ``$HUMANOID_POSE_CACHE`` or ~/.cache/humanoid-pose."""
+    """Where built corpora are cached.
+
+    The directory given to :func:`use_cache_dir` while it is in effect, else
+    ``$HUMANOID_POSE_CACHE``, else ``$XDG_CACHE_HOME/humanoid-pose``, else
+    ``~/.cache/humanoid-pose``: the pose database's rule, so one run has one cache.
+    """
+    if _CACHE_ROOT is not None:
+        return _CACHE_ROOT
     root = os.environ.get("HUMANOID_POSE_CACHE")
-    return Path(root) if root else Path.home() / ".cache" / "humanoid-pose"
+    if root:
+        return Path(root)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "humanoid-pose"
+
+
+@contextlib.contextmanager
+def use_cache_dir(path: str | os.PathLike | None) -> Iterator[Path]:
+    """Cache corpora (and the lifting's start tables) under ``path`` for a while.
+
+    Args:
+        path: The run's cache directory (e.g. ``--cache-dir``); None keeps the
+            default.
+
+    Yields:
+        The directory in effect.
+    """
+    global _CACHE_ROOT
+    previous = _CACHE_ROOT
+    if path is not None:
+        _CACHE_ROOT = Path(path).expanduser()
+    try:
+        yield cache_dir()
+    finally:
+        _CACHE_ROOT = previous
 
 
 def _self_collision_model(model: mujoco.MjModel) -> mujoco.MjModel:
@@ -201,11 +241,26 @@ def sample_configurations(
     poses -= 0.5 * (poses[:, 8:9] + poses[:, 9:10])  # Mid-hip at the origin.
     qpos = np.asarray(kept_q)
     if cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npz")
-        np.savez_compressed(tmp, poses=poses, qpos=qpos)
-        os.replace(tmp, path)
+        _write_cache(path, poses=poses, qpos=qpos)
     return qpos, poses
+
+
+def _write_cache(path: Path, **arrays: np.ndarray) -> None:
+    """Write a cache file atomically; a cache that cannot be written is only a warning."""
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npz")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(tmp, **arrays)
+        os.replace(tmp, path)
+    except OSError as exc:
+        logger.warning(
+            "Cannot write the corpus cache %s (%s); the corpus is built again next run. "
+            "Set --cache-dir or HUMANOID_POSE_CACHE to a writable folder to keep it.",
+            path,
+            exc,
+        )
+        with contextlib.suppress(OSError):
+            tmp.unlink()
 
 
 def build_corpus(
