@@ -1,0 +1,130 @@
+"""The package as a user installs it: a wheel that carries its models.
+
+``models/`` (MJCF) sits at the top of the repository and ships inside the wheel
+as ``humanoid_pose/models``; nothing in the package may find files through the
+repository root. ``.ci/run`` goes further: it installs the wheel into a fresh
+virtual environment and runs ``humanoid-pose learn`` from outside the checkout.
+"""
+
+from __future__ import annotations
+
+import ast
+import os
+import subprocess
+import sys
+import tomllib
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = ROOT / "humanoid_pose"
+
+
+def _pyproject() -> dict:
+    with open(ROOT / "pyproject.toml", "rb") as f:
+        return tomllib.load(f)
+
+
+def test_every_package_is_listed():
+    listed = set(_pyproject()["tool"]["setuptools"]["packages"])
+    on_disk = {".".join(p.parent.relative_to(ROOT).parts) for p in PACKAGE.rglob("__init__.py")}
+    assert listed == on_disk | {"humanoid_pose.models"}
+
+
+def test_no_module_finds_files_through_the_repository_root():
+    # A path built from the package's own location upwards (Path(__file__).parent.parent,
+    # .parents[1]) is the repository root in a checkout and site-packages in a wheel.
+    offenders = []
+    for path in PACKAGE.rglob("*.py"):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and node.attr == "parent":
+                inner = node.value
+                if isinstance(inner, ast.Attribute) and inner.attr == "parent":
+                    offenders.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+            if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Attribute):
+                if node.value.attr == "parents":
+                    offenders.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+            if isinstance(node, ast.Name) and node.id == "REPO_DIR":
+                offenders.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert not offenders, offenders
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("wheel")
+    # The installed setuptools builds it (no download): the tests run offline.
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(out),
+            str(ROOT),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (whl,) = out.glob("humanoid_pose-*.whl")
+    return whl
+
+
+def test_the_wheel_carries_the_models_and_data(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for model in (ROOT / "models").glob("*.xml"):
+        assert f"humanoid_pose/models/{model.name}" in names
+    assert "humanoid_pose/data/postures.json" in names
+    for robot in (PACKAGE / "data" / "robots").glob("*.json"):
+        assert f"humanoid_pose/data/robots/{robot.name}" in names
+    sources = {str(p.relative_to(ROOT)) for p in PACKAGE.rglob("*.py")}
+    assert sources <= names
+
+
+def test_the_installed_wheel_loads_its_humanoid_outside_the_checkout(wheel, tmp_path):
+    target = tmp_path / "site"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "-q",
+            "--no-deps",
+            "--target",
+            str(target),
+            str(wheel),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    code = (
+        "import humanoid_pose, humanoid_pose._paths as p\n"
+        "from humanoid_pose.model import load_humanoid\n"
+        "from humanoid_pose.catalog import CATALOG\n"
+        "h = load_humanoid()\n"
+        "print(humanoid_pose.__file__, p.MODELS_DIR, len(h.joint_names), len(CATALOG))\n"
+    )
+    env = dict(os.environ, PYTHONPATH=str(target))  # Before the editable install's finder.
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    module, models, joints, postures = proc.stdout.split()
+    assert Path(module).is_relative_to(target) and Path(models) == target / "humanoid_pose/models"
+    assert int(joints) > 20 and int(postures) == 9
