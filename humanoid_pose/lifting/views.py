@@ -21,7 +21,11 @@ member so that every member is explained:
    adjustment of every member's 2D keypoints through its own camera; anatomy
    (knees and elbows do not bend backwards) and the priors rank the fits, and
    fits the views cannot tell apart go to the one nearer the single-view lift.
-   Starts are screened on up to 40 members; the winner is refined on all.
+   Given the members' lenses, this fit sees them as the pinhole photos they are
+   (each focal length under a prior, the distance free): photos from 2-4 m are
+   not scaled orthographic views, and fitted as such a T-pose's nearer, larger
+   arm is explained by twisting the body. Starts are screened on up to 40
+   members; the winner is refined on all.
 
 Inputs are the members' 2D keypoints (N, 14, 2), image y down, in normalized box
 units (as the clustering gives them) or pixels, NaN where missing, already
