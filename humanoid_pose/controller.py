@@ -20,6 +20,13 @@ mink IK step (solver daqp) for the joint servo targets:
 The servos track the commanded angles, with a gravity and ground-reaction
 feed-forward (:func:`humanoid_pose.physics.static_torques` on the commanded
 configuration) so that a loaded joint does not first sag into its servo error.
+
+A robot whose map asks for it (``balance.ankle_feedback``, e.g. the G1 on its 5 cm
+wide soles) also gets an ankle strategy on top: a moment ``gain m g z x (e + lead v)``
+from the CoM's horizontal error ``e`` to its target and its velocity ``v``, split over
+the planted feet and projected onto each foot's ankle joints (the hinges between the
+foot and the knee), added to the feed-forward torques. It moves the centre of
+pressure at once, where the joint targets alone move it only through the servos.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ import numpy as np
 from humanoid_pose.model import Humanoid
 from humanoid_pose.motion import MotionPlan, Phase, slerp, smoothstep
 from humanoid_pose.retarget import signed_margin
+from humanoid_pose.skeleton import KEYPOINTS
 
 __all__ = ["BalanceController", "CONTROL_HZ"]
 
@@ -52,6 +60,7 @@ _LANDING_RADIUS = 0.04  # A swing foot touching down this near its spot has land
 _DAMPING = 1e-3  # Levenberg-Marquardt damping of the IK QP.
 _COM_VELOCITY_GAIN = 0.15  # CoM target moved against the measured CoM velocity by this [s].
 _COM_MARGIN = 0.03  # With feet planted, the CoM target stays this far inside their polygon [m].
+_VELOCITY_FILTER = 0.5  # Share of the new finite difference in the ankle feedback's CoM velocity.
 
 
 class BalanceController:
@@ -132,6 +141,10 @@ class BalanceController:
         self.tau = np.zeros(len(h.joint_names))
         self._root_body = m.body(h.root_body).id
         self._com_prev: np.ndarray | None = None
+        self._ankle_feedback = getattr(h, "ankle_feedback", None)
+        self._ankle_joints = {f: _ankle_joints(h, f) for f in self.foot_tasks}
+        self._ankle_velocity = np.zeros(2)
+        self._ankle_com_last: np.ndarray | None = None
 
     # ------------------------------------------------------------ helpers
     def _flat_pose(self, data: mujoco.MjData, foot: str) -> mink.SE3:
@@ -250,6 +263,8 @@ class BalanceController:
         self._com_prev = None
         self._com_target = None
         self._polygon = None
+        self._ankle_velocity = np.zeros(2)
+        self._ankle_com_last = None
         self._phase_com0 = data.subtree_com[self._root_body].copy()
         self._enter_phase(0, data)
 
@@ -336,4 +351,39 @@ class BalanceController:
             if feet
             else np.zeros(len(h.joint_names))
         )
+        if self._ankle_feedback is not None and feet and self._com_target is not None:
+            self.tau = self.tau + self._ankle_moment(data, com, feet)
         return self.q_cmd.copy(), self.tau
+
+    def _ankle_moment(self, data: mujoco.MjData, com: np.ndarray, feet: tuple) -> np.ndarray:
+        """(J,) the ankle strategy's joint torques [N m] (see the module docstring)."""
+        gain, lead = self._ankle_feedback
+        if self._ankle_com_last is not None:
+            diff = (com[:2] - self._ankle_com_last) / self.dt
+            a = _VELOCITY_FILTER
+            self._ankle_velocity = (1.0 - a) * self._ankle_velocity + a * diff
+        self._ankle_com_last = com[:2].copy()
+        s = com[:2] - self._com_target[:2] + lead * self._ankle_velocity
+        weight = self.h.total_mass * float(np.linalg.norm(self.h.model.opt.gravity))
+        moment = gain * weight * np.array([-s[1], s[0], 0.0])  # z x s
+        out = np.zeros(len(self.h.joint_names))
+        for f in feet:
+            for k, j in self._ankle_joints[f]:
+                out[k] += float(data.xaxis[j] @ moment) / len(feet)
+        return out
+
+
+def _ankle_joints(h: Humanoid, foot: str) -> list[tuple[int, int]]:
+    """(index in joint_names, joint id) of the hinges from the foot body up to, not
+    including, the knee keypoint's body."""
+    m = h.model
+    knee_body = int(m.site_bodyid[h.keypoint_site_ids[KEYPOINTS.index(f"{foot}_knee")]])
+    body = m.body(h.feet[foot].body).id
+    out = []
+    while body > 0 and body != knee_body:
+        for j in range(m.body_jntadr[body], m.body_jntadr[body] + m.body_jntnum[body]):
+            name = m.joint(j).name
+            if name in h.joint_names:
+                out.append((h.joint_index(name), j))
+        body = int(m.body_parentid[body])
+    return out

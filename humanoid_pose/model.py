@@ -308,6 +308,9 @@ class Humanoid:
         map_path: The robot map file it was loaded through, or None.
         self_collision: (geom names, minimum distance [m]) the IK keeps apart, or None.
         ik_seeds: Further IK starting poses (joint -> angle [rad]) from the robot map.
+        ankle_feedback: (gain, lead [s]) of the balance controller's ankle moment from
+            the robot map (see :mod:`humanoid_pose.robots.mapfile`), or None.
+        phase_durations: Motion phase name -> duration [s] from the robot map.
     """
 
     def __init__(
@@ -323,11 +326,15 @@ class Humanoid:
         self_collision: tuple[tuple[str, ...], float] | None = None,
         map_path: Path | None = None,
         ik_seeds: Sequence[Mapping[str, float]] = (),
+        ankle_feedback: tuple[float, float] | None = None,
+        phase_durations: Mapping[str, float] | None = None,
     ) -> None:
         self.model = model
         self.map_path = Path(map_path) if map_path is not None else None
         self.self_collision = self_collision
         self.ik_seeds = tuple(dict(seed) for seed in ik_seeds)
+        self.ankle_feedback = ankle_feedback
+        self.phase_durations = dict(phase_durations or {})
         self.name = name
         self.path = Path(path)
         self.keypoint_map = dict(keypoint_map)
@@ -823,6 +830,7 @@ def _load_cached(
     collision: tuple | None = None,
     map_source: str | None = None,
     seed_items: tuple = (),
+    balance_items: tuple = (None, ()),
 ) -> Humanoid:
     path = Path(path_str)
     keypoint_map = {k: KeypointSite(b, o) for k, b, o in map_items}
@@ -884,6 +892,8 @@ def _load_cached(
         self_collision=self_collision,
         map_path=Path(map_source) if map_source is not None else None,
         ik_seeds=tuple(dict(seed) for seed in seed_items),
+        ankle_feedback=balance_items[0],
+        phase_durations=dict(balance_items[1]),
     )
 
 
@@ -957,6 +967,7 @@ def load_humanoid(
     actuator_items: tuple = ()
     collision = None
     seed_items: tuple = ()
+    balance_items: tuple = (None, ())
     if robot_map is not None:
         path = robot_map.mjcf_for(scene)
         name = robot_map.name
@@ -978,6 +989,7 @@ def load_humanoid(
             for g in robot_map.actuators
         )
         seed_items = tuple(tuple(sorted(seed.items())) for seed in robot_map.ik_seeds)
+        balance_items = (robot_map.ankle_feedback, tuple(sorted(robot_map.phase_durations.items())))
         if robot_map.self_collision is not None:
             sc = robot_map.self_collision
             collision = (tuple(sc.geoms), float(sc.min_distance))
@@ -1017,4 +1029,5 @@ def load_humanoid(
         collision,
         map_source,
         seed_items,
+        balance_items,
     )

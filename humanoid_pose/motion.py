@@ -306,6 +306,7 @@ def plan_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> MotionPlan:
 
     def add(name: str, duration: float, key: np.ndarray, planted, swing=None, **kw) -> None:
         nonlocal t
+        duration = getattr(h, "phase_durations", {}).get(name, duration)  # A robot map's.
         com = kw.pop("com", None)
         phases.append(
             Phase(

@@ -39,6 +39,12 @@ Fields (see the README's "Robot map files" for the full description):
 * ``ik_seeds`` (optional): joint angles [rad] of further IK starting poses, tried
   in turn after the neutral one when it does not solve well (e.g. arms overhead
   through the shoulder's pitch, for a robot whose shoulder cannot abduct that far).
+* ``balance`` (optional): ``ankle_feedback`` ``{"gain", "lead"}``: the balance
+  controller adds an ankle moment ``gain x m g x z x (e + lead v)`` (``e`` the CoM's
+  horizontal error [m], ``v`` its velocity [m/s], ``lead`` [s]) on the planted feet's
+  ankle joints, shifting the centre of pressure under a narrow foot faster than the
+  joint targets alone; ``phase_durations``: phase name -> duration [s] of the motion
+  plan (e.g. a shorter ``land``).
 * ``self_collision`` (optional): geoms (names or regular expressions) whose pairs
   the IK keeps ``min_distance`` [m] apart (mink's collision-avoidance limit).
 
@@ -76,8 +82,14 @@ MAP_FORMAT = "humanoid-pose/robot-map"
 MAP_VERSION = 1
 _TOP_FIELDS = {
     "format", "version", "name", "description", "mjcf", "bare_mjcf", "keypoints",
-    "existing_sites", "feet", "neutral", "actuators", "self_collision", "ik_seeds", "sources",
+    "existing_sites", "feet", "neutral", "actuators", "self_collision", "ik_seeds", "balance",
+    "sources",
 }  # fmt: skip
+
+
+# Phases of humanoid_pose.motion whose duration a map may set (not imported from
+# there: motion imports model, which reads the built-in maps at import time).
+_PHASES = ("settle", "crouch", "sit down", "weight shift", "swing", "step", "land", "into pose")
 
 
 class RobotMapError(InvalidModelError):
@@ -151,6 +163,8 @@ class RobotMap:
         actuators: Servo groups to add, or empty.
         self_collision: Pairs kept apart in the IK, or None.
         ik_seeds: Further IK starts, joint -> angle [rad] each.
+        ankle_feedback: (gain, lead [s]) of the controller's ankle moment, or None.
+        phase_durations: Motion phase name -> duration [s].
         description: Free text.
         sources: Citations of the figures.
         path: The map file, or None for a map built in memory.
@@ -168,6 +182,8 @@ class RobotMap:
     actuators: tuple[ActuatorGroup, ...] = ()
     self_collision: SelfCollision | None = None
     ik_seeds: tuple[Mapping[str, float], ...] = ()
+    ankle_feedback: tuple[float, float] | None = None
+    phase_durations: Mapping[str, float] = field(default_factory=dict)
     description: str = ""
     sources: tuple[str, ...] = ()
     path: Path | None = None
@@ -403,6 +419,35 @@ def parse_robot_map(doc: Mapping[str, Any], source: str, base: Path | None = Non
                         src, f"ik_seeds[{i}].{j}", f"must be a finite angle [rad]. Got {v!r}."
                     )
             seeds.append({str(j): float(v) for j, v in seed.items()})
+    ankle, durations = None, {}
+    if "balance" in doc:
+        b_doc = _object(src, "balance", doc["balance"])
+        bad = sorted(set(b_doc) - {"ankle_feedback", "phase_durations"})
+        if bad:
+            raise RobotMapError(
+                src, f"balance.{bad[0]}", "is not a field (ankle_feedback, phase_durations)."
+            )
+        if "ankle_feedback" in b_doc:
+            a_doc = _object(src, "balance.ankle_feedback", b_doc["ankle_feedback"])
+            for req in ("gain", "lead"):
+                if req not in a_doc:
+                    raise RobotMapError(src, f"balance.ankle_feedback.{req}", "is missing.")
+            ankle = (
+                _number(src, "balance.ankle_feedback.gain", a_doc["gain"]),
+                _number(src, "balance.ankle_feedback.lead", a_doc["lead"]),
+            )
+        for phase, value in _object(
+            src, "balance.phase_durations", b_doc.get("phase_durations", {})
+        ).items():
+            if phase not in _PHASES:
+                raise RobotMapError(
+                    src,
+                    f"balance.phase_durations.{phase}",
+                    f"is not a phase. Phases: {', '.join(_PHASES)}.",
+                )
+            durations[phase] = _number(
+                src, f"balance.phase_durations.{phase}", value, positive=True
+            )
     sources = ()
     if "sources" in doc:
         sources = _strings(src, "sources", doc["sources"])
@@ -422,6 +467,8 @@ def parse_robot_map(doc: Mapping[str, Any], source: str, base: Path | None = Non
         actuators=tuple(groups),
         self_collision=collision,
         ik_seeds=tuple(seeds),
+        ankle_feedback=ankle,
+        phase_durations=durations,
         description=description,
         sources=sources,
         path=None,
