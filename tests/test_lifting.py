@@ -664,3 +664,27 @@ def test_lifting_package_has_no_import_loop_and_no_private_names_across_modules(
 
     for name in graph:
         visit(name, ())
+
+
+def test_an_unwritable_start_table_cache_is_a_warning_not_a_failure(tmp_path):
+    # The cache folder's place is taken by a file (a read-only or broken home): the
+    # lift still runs, its start table built in memory and the failure logged. In a
+    # fresh process, since a process keeps the table it has built.
+    import os
+    import subprocess
+    import sys
+
+    (tmp_path / "file").write_text("not a folder")
+    code = (
+        "from humanoid_pose.lifting import lift\n"
+        "from humanoid_pose.catalog import posture_keypoints\n"
+        "pose = posture_keypoints('t-pose')\n"
+        "print(lift(pose[:, 1:] * [1.0, -1.0]).method)\n"
+    )
+    env = dict(os.environ, HUMANOID_POSE_CACHE=str(tmp_path / "file" / "cache"))
+    proc = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split()[-1] == "kinematic"
+    assert "Cannot cache the start table" in proc.stderr

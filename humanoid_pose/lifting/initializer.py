@@ -17,12 +17,14 @@ contents and :data:`_VERSION`.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -188,15 +190,24 @@ def start_table(
         if table is None:
             table = _build(humanoid, scale, n_segments)
             if cache:
-                out = cache_dir() / os.path.basename(path)
-                out.parent.mkdir(parents=True, exist_ok=True)
-                tmp = out.with_name(out.name + f".{os.getpid()}.tmp.npz")
-                np.savez_compressed(
-                    tmp, **{f: getattr(table, f) for f in StartTable.__dataclass_fields__}
-                )
-                os.replace(tmp, out)
+                _write(table, cache_dir() / os.path.basename(path))
         _TABLES[key] = table
         return table
+
+
+def _write(table: StartTable, out: Path) -> None:
+    """Cache the table atomically; a cache that cannot be written costs a rebuild, no more."""
+    tmp = out.with_name(out.name + f".{os.getpid()}.tmp.npz")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(tmp, **{f: getattr(table, f) for f in StartTable.__dataclass_fields__})
+        os.replace(tmp, out)
+    except OSError as err:
+        logger.warning(
+            "Cannot cache the start table in %s (%s); it is rebuilt next time.", out, err
+        )
+        with contextlib.suppress(OSError):
+            tmp.unlink()
 
 
 def _normalized(points: np.ndarray) -> np.ndarray:
