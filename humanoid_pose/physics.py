@@ -294,6 +294,9 @@ class BalanceReport:
         out["joint_targets"] = {k: float(v) for k, v in self.ik.joint_targets.items()}
         out["model_name"] = self.ik.model_name
         out["model_path"] = self.ik.model_path
+        out["sole_height_error"] = {
+            k: float(v) for k, v in (self.ik.info or {}).get("sole_height_error", {}).items()
+        }
         out["com_margin_series"] = {
             "time": self.trajectory.time.tolist(),
             "margin": [_finite_or_none(v) for v in self.trajectory.com_margin],

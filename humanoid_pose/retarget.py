@@ -135,6 +135,9 @@ class IKResult:
             input facing -> +x).
         scale: Robot size over input size (robot metres per input unit).
         com_margin_target: The margin the CoM task aimed for [m].
+        info: Solver details: ``starts_tried``, ``total_iterations``, and
+            ``sole_height_error`` (support foot -> largest distance of its sole points
+            from the floor [m]: 0 when flat on it, no floating, no sinking).
     """
 
     qpos: np.ndarray
@@ -519,7 +522,15 @@ def solve_ik(
         com_margin=float(margin),
         iterations=iterations,
         converged=converged,
-        info={"starts_tried": tried, "total_iterations": total_iterations},
+        info={
+            "starts_tried": tried,
+            "total_iterations": total_iterations,
+            # Per support foot, the farthest of its sole points from the floor (a flat
+            # sole on the floor: 0; floating or sinking otherwise) [m].
+            "sole_height_error": {
+                f: float(np.abs(h.sole_points(qpos, [f])[:, 2]).max()) for f in feet
+            },
+        },
         model_name=h.name,
         model_path=str(h.source_path),
         target_keypoints=world_targets,

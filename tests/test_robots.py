@@ -317,6 +317,8 @@ class TestG1Model:
             for f in ik.support:  # Soles flat on the floor: no floating, no sinking.
                 z = g1.sole_points(ik.qpos, [f])[:, 2]
                 assert np.abs(z).max() < 1e-3, f"{name}: {f} sole at {z.min():.4f}..{z.max():.4f}"
+                assert ik.info["sole_height_error"][f] == pytest.approx(np.abs(z).max())
+            assert set(ik.info["sole_height_error"]) == set(ik.support)
 
 
 _HOLDS = ["standing", "t-pose", "arms raised", "warrior ii", "tree pose"]
@@ -337,6 +339,7 @@ class TestG1Physics:
         assert max(report.foot_slip.values()) < 0.01
         assert report.stance_foot_down in (None, True)
         assert not report.non_foot_contacts
+        assert set(report.to_dict()["sole_height_error"]) == set(ik.support)
 
     def test_without_the_ankle_feedback_tree_pose_falls(self, g1):
         """The map's ankle strategy is what holds the one-foot phases on 5 cm soles."""
