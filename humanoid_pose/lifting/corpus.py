@@ -9,10 +9,9 @@ ground truth.
 
 A built corpus is cached as an ``.npz`` (key ``"poses"``, shape (M, 14, 3), [m])
 under :func:`cache_dir` (the run's cache directory within :func:`use_cache_dir`,
-else ``$HUMANOID_POSE_CACHE``, else ``$XDG_CACHE_HOME/humanoid-pose`` or
-``~/.cache/humanoid-pose``), keyed by the model file's contents and the sampling
-arguments. A cache that cannot be written (a read-only home) is warned about, not
-fatal: the corpus is then built again by the next run.
+else :func:`~humanoid_pose.cache.cache_root`), keyed by the model file's contents
+and the sampling arguments. A cache that cannot be written (a read-only home) is
+warned about, not fatal: the corpus is then built again by the next run.
 """
 
 from __future__ import annotations
@@ -30,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
+from humanoid_pose.cache import CACHE_ENV, cache_root
 from humanoid_pose.errors import InvalidKeypointsError
 from humanoid_pose.skeleton import NUM_KEYPOINTS, is_plausible
 
@@ -65,16 +65,11 @@ def cache_dir() -> Path:
     """Where built corpora are cached.
 
     The directory given to :func:`use_cache_dir` while it is in effect, else
-    ``$HUMANOID_POSE_CACHE``, else ``$XDG_CACHE_HOME/humanoid-pose``, else
-    ``~/.cache/humanoid-pose``: the pose database's rule, so one run has one cache.
+    :func:`~humanoid_pose.cache.cache_root` (``$HUMANOID_POSE_CACHE``, else
+    ``$XDG_CACHE_HOME/humanoid-pose``, else ``~/.cache/humanoid-pose``): the pose
+    database's rule, so one run has one cache.
     """
-    if _CACHE_ROOT is not None:
-        return _CACHE_ROOT
-    root = os.environ.get("HUMANOID_POSE_CACHE")
-    if root:
-        return Path(root)
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return (Path(xdg) if xdg else Path.home() / ".cache") / "humanoid-pose"
+    return cache_root(_CACHE_ROOT)
 
 
 @contextlib.contextmanager
@@ -255,9 +250,10 @@ def _write_cache(path: Path, **arrays: np.ndarray) -> None:
     except OSError as exc:
         logger.warning(
             "Cannot write the corpus cache %s (%s); the corpus is built again next run. "
-            "Set --cache-dir or HUMANOID_POSE_CACHE to a writable folder to keep it.",
+            "Set --cache-dir or %s to a writable folder to keep it.",
             path,
             exc,
+            CACHE_ENV,
         )
         with contextlib.suppress(OSError):
             tmp.unlink()

@@ -68,6 +68,7 @@ import urllib3.connection
 import urllib3.connectionpool
 
 from humanoid_pose import __version__
+from humanoid_pose.cache import cache_root
 from humanoid_pose.errors import HumanoidPoseError, SourceError, UnknownNameError
 from humanoid_pose.sources.base import (
     DEFAULT_MAX_BYTES,
@@ -334,14 +335,10 @@ class ClientStats:
 def default_cache_dir() -> Path:
     """The web cache used when none is given.
 
-    ``$HUMANOID_POSE_CACHE/web`` when that variable is set, else
-    ``$XDG_CACHE_HOME/humanoid-pose/web`` (``~/.cache/humanoid-pose/web``).
+    ``web/`` under :func:`~humanoid_pose.cache.cache_root` (``$HUMANOID_POSE_CACHE``,
+    else ``$XDG_CACHE_HOME/humanoid-pose``, else ``~/.cache/humanoid-pose``).
     """
-    root = os.environ.get("HUMANOID_POSE_CACHE")
-    if root:
-        return Path(root).expanduser() / "web"
-    xdg = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(xdg).expanduser() / "humanoid-pose" / "web"
+    return cache_root() / "web"
 
 
 def parse_retry_after(value: str | None, now: datetime | None = None) -> float | None:
