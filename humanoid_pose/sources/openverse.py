@@ -27,10 +27,8 @@ from humanoid_pose.sources.http import (
     HttpStatusError,
     InvalidResponseError,
     WebImageLoader,
-    check_query,
-    default_cache_dir,
-    unique_records,
 )
+from humanoid_pose.sources.web import WebSource
 
 __all__ = ["OpenverseSource", "LICENSE_TYPES", "CATEGORIES", "format_licence"]
 
@@ -72,8 +70,14 @@ def format_licence(code: str | None, version: str | None = None) -> str:
     return f"{name} {version}" if version else name
 
 
-class OpenverseSource:
+class OpenverseSource(WebSource):
     """Images from Openverse (https://openverse.org), licence and creator kept.
+
+    :meth:`search` yields records in the API's order with source ``"openverse"``,
+    the image URL, licence (``"CC BY 2.0"`` form), attribution, and metadata
+    ``title``, ``creator``, ``creator_url``, ``landing_page``, ``license_url``,
+    ``provider``, ``width``, ``height``, ``filetype``, ``query``, ``rank`` (and
+    ``bytes_sha256`` with ``dedupe_content``).
 
     Args:
         client: HTTP client to use; by default one is built on ``cache_dir``.
@@ -100,6 +104,7 @@ class OpenverseSource:
     """
 
     name = "openverse"
+    _endpoint_attr = "base_url"
 
     def __init__(
         self,
@@ -115,10 +120,12 @@ class OpenverseSource:
         download_workers: int = 4,
         use_thumbnail: bool = False,
     ) -> None:
-        if client is not None and cache_dir is not None:
-            raise ValueError("Give either client or cache_dir, not both.")
-        if not isinstance(download_workers, int) or download_workers < 1:
-            raise ValueError(f"download_workers must be an integer >= 1. Got {download_workers!r}.")
+        super().__init__(
+            client,
+            cache_dir=cache_dir,
+            dedupe_content=dedupe_content,
+            download_workers=download_workers,
+        )
         if license_type is not None and license_type not in LICENSE_TYPES:
             raise UnknownNameError("Openverse license_type", license_type, LICENSE_TYPES)
         if category is not None and category not in CATEGORIES:
@@ -127,46 +134,12 @@ class OpenverseSource:
             raise ValueError(
                 f"page_size must be an integer in [1, {_MAX_PAGE_SIZE}]. Got {page_size!r}."
             )
-        self.client = client or HttpClient(cache_dir or default_cache_dir())
         self.base_url = base_url if base_url.endswith("/") else base_url + "/"
         self.license_type = license_type
         self.licenses = licenses
         self.category = category
         self.page_size = page_size
-        self.dedupe_content = dedupe_content
-        self.download_workers = download_workers
         self.use_thumbnail = use_thumbnail
-
-    def __repr__(self) -> str:
-        return f"OpenverseSource(base_url={self.base_url!r}, client={self.client!r})"
-
-    def search(self, query: str, limit: int) -> Iterator[ImageRecord]:
-        """Yield up to ``limit`` unique images for ``query``, in the API's order.
-
-        Args:
-            query: Search words (e.g. ``"tree pose yoga"``).
-            limit: Most records yielded.
-
-        Yields:
-            Records with source ``"openverse"``, the image URL, licence (``"CC BY
-            2.0"`` form), attribution, and metadata ``title``, ``creator``,
-            ``creator_url``, ``landing_page``, ``license_url``, ``provider``,
-            ``width``, ``height``, ``filetype``, ``query``, ``rank`` (and
-            ``bytes_sha256`` with ``dedupe_content``).
-
-        Raises:
-            InvalidQueryError: Empty query or bad limit.
-            HttpError: When the first page cannot be fetched (a SourceError).
-            InvalidResponseError: When a page is not shaped like the API's.
-        """
-        query = check_query(query, limit)
-        return unique_records(
-            self._candidates(query),
-            self.client,
-            limit,
-            dedupe_content=self.dedupe_content,
-            workers=self.download_workers,
-        )
 
     def _page_params(self, query: str, page: int) -> dict[str, Any]:
         return {

@@ -32,14 +32,8 @@ from typing import Any
 
 from humanoid_pose.errors import SourceError
 from humanoid_pose.sources.base import ImageRecord
-from humanoid_pose.sources.http import (
-    HttpClient,
-    InvalidResponseError,
-    WebImageLoader,
-    check_query,
-    default_cache_dir,
-    unique_records,
-)
+from humanoid_pose.sources.http import HttpClient, InvalidResponseError, WebImageLoader
+from humanoid_pose.sources.web import WebSource
 
 __all__ = ["WikimediaSource", "WikimediaApiError", "strip_html"]
 
@@ -107,8 +101,17 @@ def _meta(extmetadata: dict[str, Any], key: str) -> str:
     return strip_html(value if isinstance(value, str) else None)
 
 
-class WikimediaSource:
+class WikimediaSource(WebSource):
     """Images from Wikimedia Commons' File namespace, licence and author kept.
+
+    :meth:`search` yields records in search-rank order with source
+    ``"wikimedia"``, id the file title (``"File:....jpg"``), the URL loaded
+    (thumbnail or original), licence from ``LicenseShortName`` (``"unknown"``
+    without one), attribution, and metadata ``title``, ``description_url``,
+    ``original_url``, ``mime``, ``width``, ``height``, ``artist``, ``credit``,
+    ``license_url``, ``description``, ``query``, ``rank`` (and ``bytes_sha256``
+    with ``dedupe_content``); it raises :class:`WikimediaApiError` when the API
+    answers with an error.
 
     Args:
         client: HTTP client to use; by default one is built on ``cache_dir``.
@@ -134,6 +137,7 @@ class WikimediaSource:
     """
 
     name = "wikimedia"
+    _endpoint_attr = "api_url"
 
     def __init__(
         self,
@@ -147,10 +151,12 @@ class WikimediaSource:
         dedupe_content: bool = True,
         download_workers: int = 1,
     ) -> None:
-        if client is not None and cache_dir is not None:
-            raise ValueError("Give either client or cache_dir, not both.")
-        if not isinstance(download_workers, int) or download_workers < 1:
-            raise ValueError(f"download_workers must be an integer >= 1. Got {download_workers!r}.")
+        super().__init__(
+            client,
+            cache_dir=cache_dir,
+            dedupe_content=dedupe_content,
+            download_workers=download_workers,
+        )
         if thumb_width is not None and (not isinstance(thumb_width, int) or thumb_width <= 0):
             raise ValueError(
                 f"thumb_width must be a positive integer in [px] or None. Got {thumb_width!r}."
@@ -159,47 +165,10 @@ class WikimediaSource:
             raise ValueError(
                 f"batch_size must be an integer in [1, {_MAX_BATCH}]. Got {batch_size!r}."
             )
-        self.client = client or HttpClient(cache_dir or default_cache_dir())
         self.api_url = api_url
         self.thumb_width = thumb_width
         self.batch_size = batch_size
         self.search_filter = search_filter.strip() if search_filter else None
-        self.dedupe_content = dedupe_content
-        self.download_workers = download_workers
-
-    def __repr__(self) -> str:
-        return f"WikimediaSource(api_url={self.api_url!r}, client={self.client!r})"
-
-    def search(self, query: str, limit: int) -> Iterator[ImageRecord]:
-        """Yield up to ``limit`` unique images for ``query``, in search-rank order.
-
-        Args:
-            query: Search words (e.g. ``"tree pose yoga"``).
-            limit: Most records yielded.
-
-        Yields:
-            Records with source ``"wikimedia"``, id the file title
-            (``"File:....jpg"``), the URL loaded (thumbnail or original), licence
-            from ``LicenseShortName`` (``"unknown"`` without one), attribution, and
-            metadata ``title``, ``description_url``, ``original_url``, ``mime``,
-            ``width``, ``height``, ``artist``, ``credit``, ``license_url``,
-            ``description``, ``query``, ``rank`` (and ``bytes_sha256`` with
-            ``dedupe_content``).
-
-        Raises:
-            InvalidQueryError: Empty query or bad limit.
-            HttpError: When a batch cannot be fetched (a SourceError).
-            WikimediaApiError: When the API answers with an error.
-            InvalidResponseError: When a batch is not shaped like the API's.
-        """
-        query = check_query(query, limit)
-        return unique_records(
-            self._candidates(query),
-            self.client,
-            limit,
-            dedupe_content=self.dedupe_content,
-            workers=self.download_workers,
-        )
 
     def _params(self, query: str) -> dict[str, Any]:
         params: dict[str, Any] = {
