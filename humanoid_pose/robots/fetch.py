@@ -96,15 +96,12 @@ _PIP_TIMEOUT = 300.0  # Longest a pip download may take [s].
 
 
 def robots_cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
-    """``<cache>/robots``: ``cache_dir``, else ``$HUMANOID_POSE_CACHE``, else
-    ``$XDG_CACHE_HOME/humanoid-pose``, else ``~/.cache/humanoid-pose``."""
-    if cache_dir is not None:
-        return Path(cache_dir) / "robots"
-    env = os.environ.get("HUMANOID_POSE_CACHE")
-    if env:
-        return Path(env) / "robots"
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "humanoid-pose" / "robots"
+    """``<cache root>/robots`` (:func:`humanoid_pose.cache.cache_root`: ``cache_dir``,
+    else ``$HUMANOID_POSE_CACHE``, else ``$XDG_CACHE_HOME/humanoid-pose``, else
+    ``~/.cache/humanoid-pose``)."""
+    from humanoid_pose.cache import cache_root
+
+    return cache_root(cache_dir) / "robots"
 
 
 def _package(name: str) -> RobotPackage:
