@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from humanoid_pose._files import replace_atomically
+
 
 def finite_or_none(value: float) -> float | None:
     """``float(value)``, or None for NaN and infinities (strict JSON has neither)."""
@@ -42,7 +44,7 @@ def write_json_atomic(path: str | Path, doc: Any) -> Path:
     """Write ``jsonable(doc)`` as strict JSON, through a temporary file and a rename,
     so a reader never sees a half-written file."""
     path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(jsonable(doc), indent=2, allow_nan=False), encoding="utf-8")
-    tmp.replace(path)
+    text = json.dumps(jsonable(doc), indent=2, allow_nan=False)
+    with replace_atomically(path) as tmp:  # A link at path is replaced, not followed.
+        tmp.write_text(text, encoding="utf-8")
     return path

@@ -113,12 +113,20 @@ def _cmd_catalog(args: argparse.Namespace) -> int:
 
 
 def _cmd_learn(args: argparse.Namespace) -> int:
+    from humanoid_pose.errors import RunFolderError
     from humanoid_pose.pipeline import learn_pose
+    from humanoid_pose.run_folder import check_output_folder
 
+    if not args.query.strip():
+        raise _UsageError("the query is empty; give posture keywords, e.g. 'tree pose'.")
     if args.images < 1:
         raise _UsageError(f"--images must be at least 1. Got {args.images}.")
     if not 0.0 < args.threshold <= 1.0:
         raise _UsageError(f"--threshold must be in (0, 1]. Got {args.threshold}.")
+    try:  # Before the search, not after estimation, lifting and physics.
+        check_output_folder(args.out)
+    except RunFolderError as exc:
+        raise _UsageError(f"--out {exc}") from None
     result = learn_pose(
         args.query,
         source=args.source,
@@ -212,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
         UnknownNameError,
     )
 
+    # Only learn estimates poses (kept in the pose database as they are made).
+    cache_note = "estimated poses are kept in the cache" if args.command == "learn" else ""
     try:
         return _COMMANDS[args.command](args)
     except _UsageError as exc:
@@ -227,14 +237,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"humanoid-pose: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print("humanoid-pose: interrupted; estimated poses are kept in the cache.", file=sys.stderr)
+        print(
+            f"humanoid-pose: interrupted{'; ' if cache_note else ''}{cache_note}.", file=sys.stderr
+        )
         return 130
     except Exception as exc:  # A bug or a crashed worker: one sentence, the trace on -v.
         if args.verbose:
             traceback.print_exc()
         print(
-            f"humanoid-pose: failed: {type(exc).__name__}: {exc} (estimated poses are kept in "
-            "the cache; run with -v for the traceback)",
+            f"humanoid-pose: failed: {type(exc).__name__}: {exc} ({cache_note}"
+            f"{'; ' if cache_note else ''}run with -v for the traceback)",
             file=sys.stderr,
         )
         return EXIT_FAILURE

@@ -56,3 +56,8 @@ class RenderError(HumanoidPoseError):
 
 class InvalidFeaturesError(HumanoidPoseError, ValueError):
     """Pose feature arrays of the wrong shape, with NaNs, or too few rows."""
+
+
+class RunFolderError(HumanoidPoseError, ValueError):
+    """A run folder that cannot be written, or read back: a damaged or edited
+    ``pose.json`` (the message names the field), an unreadable ``pose.npz``."""

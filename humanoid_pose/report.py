@@ -4,19 +4,26 @@ Every figure function is pure: arrays in, a PNG file out (matplotlib's Agg
 backend, no display). :func:`write_report` assembles them into one
 self-contained ``report.html`` (figures embedded as base64 PNG) and also leaves
 each PNG beside it.
+
+Every file is written to a temporary file beside it and renamed over its name, so a
+symlink planted there is replaced, never written through; only a regular PNG file
+(no link) is embedded, and only ``http``/``https`` URLs become links.
 """
 
 from __future__ import annotations
 
 import base64
 import html
+import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import numpy as np
 import numpy.typing as npt
 
+from humanoid_pose._files import read_regular_file, replace_atomically
 from humanoid_pose.skeleton import KEYPOINT_INDEX, PARTS, as_keypoints
 
 __all__ = [
@@ -45,6 +52,10 @@ BONES: tuple[tuple[str, str], ...] = tuple((p.proximal, p.distal) for p in PARTS
     ("neck", "right_shoulder"),
 )
 
+logger = logging.getLogger(__name__)
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_MAX_FIGURE_BYTES = 64 * 2**20  # Largest PNG embedded in a report [bytes].
 _LEFT_COLOUR = (0.15, 0.45, 0.95)
 _RIGHT_COLOUR = (0.95, 0.35, 0.15)
 _CENTRE_COLOUR = (0.2, 0.7, 0.3)
@@ -512,22 +523,32 @@ def save_image(image_rgb: np.ndarray, path: str | Path) -> Path:
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), np.ascontiguousarray(image_rgb[:, :, ::-1])):
-        raise OSError(f"Could not write {path}.")
+    with replace_atomically(path) as tmp:
+        if not cv2.imwrite(str(tmp), np.ascontiguousarray(image_rgb[:, :, ::-1])):
+            raise OSError(f"Could not write {path}.")
     return path
 
 
 def _save(fig, path: str | Path) -> Path:
+    """Write a figure as PNG through a temporary file (a link at ``path`` is replaced)."""
     plt = _pyplot()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    try:
+        with replace_atomically(path) as tmp:
+            fig.savefig(tmp, dpi=100, format="png")
+    finally:
+        plt.close(fig)
     return path
 
 
-def _img_tag(figure: Figure) -> str:
-    data = base64.b64encode(Path(figure.path).read_bytes()).decode("ascii")
+def _img_tag(figure: Figure) -> str | None:
+    """The figure embedded as base64 PNG; None unless its file is a regular PNG file."""
+    png = read_regular_file(figure.path, max_bytes=_MAX_FIGURE_BYTES, signature=_PNG_SIGNATURE)
+    if png is None:
+        logger.warning("report: %s is not a regular PNG file; left out", figure.path)
+        return None
+    data = base64.b64encode(png).decode("ascii")
     alt = html.escape(figure.title)
     cap = html.escape(figure.caption)
     return (
@@ -582,13 +603,12 @@ def write_report(content: ReportContent, path: str | Path) -> Path:
         parts.append("<h2>Summary</h2>" + _table(content.summary))
     if content.figures:
         parts.append("<h2>Figures</h2>")
-        parts.extend(_img_tag(f) for f in content.figures)
+        parts.extend(tag for f in content.figures if (tag := _img_tag(f)) is not None)
     parts.append("<h2>Images and attribution</h2>")
     if content.attributions:
         items = []
         for a in content.attributions:
-            url = a.get("url")
-            link = f" <a href='{html.escape(str(url))}'>{html.escape(str(url))}</a>" if url else ""
+            link = _link(a.get("url"))
             items.append(
                 f"<li>{html.escape(str(a.get('id', '')))}: {html.escape(str(a.get('licence', '')))}"
                 f", {html.escape(str(a.get('attribution', '')))}{link}</li>"
@@ -598,7 +618,21 @@ def write_report(content: ReportContent, path: str | Path) -> Path:
         parts.append("<p>No images were used.</p>")
     parts.append("</body></html>")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".html.tmp")
-    tmp.write_text("\n".join(parts), encoding="utf-8")
-    tmp.replace(path)
+    with replace_atomically(path) as tmp:
+        tmp.write_text("\n".join(parts), encoding="utf-8")
     return path
+
+
+def _link(url: object) -> str:
+    """`` <a href=URL>URL</a>`` for an http(s) URL; any other scheme (``javascript:``,
+    ``data:``, none) is shown as text only, never as a live link."""
+    if not url:
+        return ""
+    text = html.escape(str(url))
+    try:
+        parts = urlsplit(str(url).strip())
+    except ValueError:  # An unbalanced IPv6 bracket, say.
+        parts = None
+    if parts is None or parts.scheme.lower() not in ("http", "https") or not parts.netloc:
+        return f" {text}"
+    return f" <a href='{text}' rel='noopener noreferrer'>{text}</a>"

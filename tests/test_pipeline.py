@@ -25,6 +25,13 @@ from humanoid_pose.errors import UnknownNameError
 from humanoid_pose.lifting import mirror_3d, pa_mpjpe
 from humanoid_pose.model import load_humanoid
 from humanoid_pose.pipeline import LearnedPose, NoPoseFoundError, learn_pose
+from humanoid_pose.run_folder import (
+    RUN_FIGURES,
+    SavedBalance,
+    SavedClustering,
+    SavedIK,
+    SavedPose3D,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -52,6 +59,11 @@ def learned(cache_dir) -> dict[str, LearnedPose]:
         q: learn_pose(q, n_images=N_IMAGES, cache_dir=cache_dir, workers=2, progress=False)
         for q in ("tree pose", "warrior pose")
     }
+
+
+@pytest.fixture(scope="module")
+def sitting(cache_dir) -> LearnedPose:
+    return learn_pose("sitting", n_images=N_IMAGES, cache_dir=cache_dir, workers=2, progress=False)
 
 
 def _read_png(path: Path) -> np.ndarray:
@@ -185,6 +197,11 @@ def test_run_folder_round_trip(learned, tmp_path):
     assert [p["name"] for p in phases][0] == "settle" and phases[-1]["name"] == "hold"
     assert doc["balance"]["fell_at"] is None and doc["balance"]["fell_phase"] is None
     loaded = LearnedPose.load(tmp_path / "tree")
+    # Typed records of the saved results, not untyped stand-ins.
+    assert isinstance(loaded.clustering, SavedClustering)
+    assert isinstance(loaded.pose_3d, SavedPose3D) and isinstance(loaded.ik, SavedIK)
+    assert isinstance(loaded.balance, SavedBalance)
+    assert loaded.to_dict()["clustering"] == doc["clustering"]
     # The round trip keeps the phases and the very arrays the video was drawn from.
     assert [dict(p) for p in loaded.balance.phases] == phases
     assert loaded.balance.trajectory.phase_names == traj.phase_names
@@ -273,14 +290,12 @@ def test_report_renders_its_images_in_chromium(learned, tmp_path):
     assert match.group(1) == match.group(2) == str(n_images)
 
 
-def test_sitting_is_reported_honestly(cache_dir):
+def test_sitting_is_reported_honestly(sitting):
     """The paper's failure case, and ours at 120 images: BlazePose's sitting skeletons
     vary too much for any split to reach silhouette 0.8, so the hierarchy splits down
     to fewer than 5 poses and stops unconverged (measured: 5 levels, 6 poses left,
     none of them the sitting posture)."""
-    result = learn_pose(
-        "sitting", n_images=N_IMAGES, cache_dir=cache_dir, workers=2, progress=False
-    )
+    result = sitting
     assert not result.converged and not result.clustering.converged
     assert re.match(
         r"cluster would fall below min_cluster_size=5 at level \d+ \(kept \d of \d+ poses",
@@ -294,6 +309,34 @@ def test_sitting_is_reported_honestly(cache_dir):
     doc = json.loads(json.dumps(result.to_dict()))
     assert doc["upright"] is None and doc["converged"] is False
     assert doc["clustering"]["reason"] == result.reason
+
+
+def test_a_reused_out_shows_only_the_new_run(learned, sitting, tmp_path):
+    """Issue 15, point 2: a converged run, then a non-converged one into the same
+    folder. Nothing of the first run is left to show beside the second's pose.json
+    (no still, video, 3D or balance figures, nor the report's picture of the humanoid
+    holding the pose); a file of the user's in the folder stays."""
+    out = tmp_path / "run"
+    first = learned["tree pose"].save(out, video=True)
+    assert {"still.png", "video.mp4"} <= set(first)
+    old_sheet = (out / "figures" / "final_cluster_sheet.png").read_bytes()
+    (out / "notes.txt").write_text("mine")
+    (out / "figures" / "mine.png").write_bytes(b"mine")
+    paths = sitting.save(out, video=True)
+    assert json.loads((out / "pose.json").read_text())["converged"] is False
+    for gone in ("still.png", "video.mp4"):
+        assert gone not in paths and not (out / gone).exists(), gone
+    figures = {p.name for p in (out / "figures").iterdir()}
+    assert not figures & {"balance.png", "skeleton_3d.png", "member_views.png"}, figures
+    assert figures - {"mine.png"} <= set(RUN_FIGURES), figures
+    assert (out / "figures" / "final_cluster_sheet.png").read_bytes() != old_sheet
+    html = (out / "report.html").read_text()
+    assert "The humanoid holding the pose" not in html and "Balance in physics" not in html
+    assert "sitting" in html and (out / "notes.txt").read_text() == "mine"
+    assert (out / "figures" / "mine.png").read_bytes() == b"mine"
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["figures", "notes.txt", "pose.json", "pose.npz", "report.html"]
+    )
 
 
 def test_bad_arguments():
@@ -559,14 +602,28 @@ def test_coco_annotations_skip_estimation(tmp_path, cache_dir):
     )
 
 
-def test_cli_unexpected_failure_is_one_sentence(tmp_path):
-    # A run folder whose pose.json is not JSON: an unexpected error, reported in one
-    # sentence with exit code 1 (the traceback only with -v).
+def test_cli_damaged_run_folder_is_one_clear_sentence(tmp_path):
+    # A run folder whose pose.json is not JSON: exit code 1, one sentence saying so.
     run = tmp_path / "run"
     run.mkdir()
     (run / "pose.json").write_text("{ not json")
     proc = _cli("report", str(run), cache_dir=tmp_path)
     assert proc.returncode == 1
-    assert "Traceback" not in proc.stderr and "failed" in proc.stderr
-    proc = _cli("-v", "report", str(run), cache_dir=tmp_path)
-    assert proc.returncode == 1 and "Traceback" in proc.stderr
+    assert "Traceback" not in proc.stderr and "is not JSON" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+def test_cli_unexpected_failure_is_one_sentence(tmp_path, capsys, monkeypatch):
+    # A bug (here a RuntimeError from the loader): one sentence with exit code 1, the
+    # traceback only with -v.
+    from humanoid_pose import cli
+
+    def bug(cls, run_dir):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(LearnedPose, "load", classmethod(bug))
+    assert cli.main(["report", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "failed: RuntimeError: a bug" in err
+    assert cli.main(["-v", "report", str(tmp_path)]) == 1
+    assert "Traceback" in capsys.readouterr().err

@@ -214,3 +214,59 @@ def test_report_is_self_contained(tmp_path):
 def test_bad_keypoints_rejected():
     with pytest.raises(ValueError):
         report.draw_skeleton(np.zeros((10, 10, 3), np.uint8), np.zeros((13, 2)))
+
+
+@pytest.mark.parametrize(
+    "url",
+    [
+        "javascript:alert(document.cookie)",
+        " JaVaScRiPt:alert(1)",
+        "java\tscript:alert(1)",
+        "data:text/html;base64,PHNjcmlwdD5hbGVydCgxKTwvc2NyaXB0Pg==",
+        "vbscript:msgbox(1)",
+        "//evil.example/x.png",
+        "file:///etc/passwd",
+        "http:no-host",
+    ],
+)
+def test_only_http_urls_become_links(tmp_path, url):
+    """Issue 15, point 8: a source's URL (COCO's coco_url, a licence URL) that is not
+    http(s) is shown as text, never as a live link; an http(s) one is a link."""
+    content = report.ReportContent(
+        title="t",
+        attributions=[
+            {"id": "bad", "licence": "CC0", "attribution": "x", "url": url},
+            {"id": "good", "licence": "CC0", "attribution": "y", "url": "https://example.org/a"},
+        ],
+    )
+    html = report.write_report(content, tmp_path / "report.html").read_text()
+    hrefs = re.findall(r"href=['\"]([^'\"]*)['\"]", html)
+    assert hrefs == ["https://example.org/a"], hrefs
+    assert "<a " not in html.split("bad:")[1].split("</li>")[0]
+
+
+def test_figures_and_report_replace_planted_links(tmp_path):
+    """Issue 15, point 1: a symlink at a figure's or the report's name is replaced by
+    the new file; the file it pointed at keeps its bytes."""
+    victim = tmp_path / "victim.txt"
+    victim.write_bytes(b"precious")
+    for name in ("p.png", "sheet.png", "report.html"):
+        (tmp_path / name).symlink_to(victim)
+    fig = report.Figure("PCA", report.plot_pca(np.eye(5, 28), np.ones(5, bool), tmp_path / "p.png"))
+    report.contact_sheet([np.zeros((20, 20, 3), np.uint8)], [None], tmp_path / "sheet.png")
+    report.write_report(report.ReportContent(title="t", figures=[fig]), tmp_path / "report.html")
+    assert victim.read_bytes() == b"precious"
+    for name in ("p.png", "sheet.png", "report.html"):
+        assert not (tmp_path / name).is_symlink(), name
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["p.png", "sheet.png", "report.html", "victim.txt"]
+    )  # No temporary file left behind.
+
+
+def test_a_linked_figure_is_not_embedded(tmp_path):
+    secret = tmp_path / "secret.png"
+    report.plot_pca(np.eye(5, 28), np.ones(5, bool), secret)
+    (tmp_path / "fig.png").symlink_to(secret)
+    content = report.ReportContent(title="t", figures=[report.Figure("F", tmp_path / "fig.png")])
+    html = report.write_report(content, tmp_path / "report.html").read_text()
+    assert "base64" not in html

@@ -1,0 +1,119 @@
+"""Files of a run folder written and read without following planted symlinks.
+
+A run folder may hold links someone else put there (a ``figures/pca.png`` pointing
+at a file to overwrite, a ``still.png`` pointing at a file to leak into the report).
+Every file is written to a fresh temporary file in its own folder and renamed over
+its name with :func:`os.replace`, which replaces a link instead of writing through
+it; a file embedded in a report is opened with ``O_NOFOLLOW`` and must be a regular
+file.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import stat
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+__all__ = [
+    "permissions",
+    "real_directory",
+    "read_regular_file",
+    "remove_entry",
+    "replace_atomically",
+]
+
+
+def permissions(mode: int) -> int:
+    """``mode`` less the process's umask: what ``open`` or ``mkdir`` would have given."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mode & ~mask
+
+
+@contextmanager
+def replace_atomically(path: str | Path) -> Iterator[Path]:
+    """A temporary path beside ``path`` to write; renamed over ``path`` on success.
+
+    The temporary file is created exclusively (``mkstemp``: a random name, never an
+    existing file or link) in ``path``'s folder, so the rename is atomic and a
+    symlink at ``path`` is replaced, its target untouched. On an error the
+    temporary file is removed and ``path`` is left as it was.
+
+    Args:
+        path: The file to write.
+
+    Yields:
+        The temporary file's path (same suffix as ``path``, for writers that go
+        by the extension).
+    """
+    path = Path(path)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        os.chmod(tmp, permissions(0o666))  # mkstemp's 0600 otherwise.
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def read_regular_file(path: str | Path, *, max_bytes: int, signature: bytes = b"") -> bytes | None:
+    """The bytes of ``path`` if it is a regular file (not a link), else None.
+
+    Args:
+        path: The file to read.
+        max_bytes: Largest size accepted [bytes]; a larger file gives None.
+        signature: Bytes the file must start with (e.g. PNG's eight).
+
+    Returns:
+        The content, or None for a symlink, a device, a FIFO, a folder, a missing
+        file, one over ``max_bytes`` or one without ``signature``.
+    """
+    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError:  # A link (ELOOP), missing, unreadable.
+        return None
+    with os.fdopen(fd, "rb") as fh:
+        info = os.fstat(fh.fileno())
+        if not stat.S_ISREG(info.st_mode) or info.st_size > max_bytes:
+            return None
+        data = fh.read(max_bytes + 1)
+    if len(data) > max_bytes or not data.startswith(signature):
+        return None
+    return data
+
+
+def remove_entry(path: str | Path) -> None:
+    """Remove a file, a link (never its target) or a folder tree; nothing if absent."""
+    path = Path(path)
+    try:
+        info = path.lstat()
+    except FileNotFoundError:
+        return
+    if stat.S_ISDIR(info.st_mode):
+        shutil.rmtree(path)
+    else:
+        path.unlink()
+
+
+def real_directory(path: str | Path) -> Path:
+    """``path`` as a real folder: a link or a file there is removed, then it is created.
+
+    Args:
+        path: The folder.
+
+    Returns:
+        ``path``, a folder that is not a symlink.
+    """
+    path = Path(path)
+    if path.is_symlink() or (path.exists() and not path.is_dir()):
+        path.unlink()
+    path.mkdir(parents=True, exist_ok=True)
+    return path
