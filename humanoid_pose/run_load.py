@@ -92,8 +92,12 @@ class _Fields:
         v = self.raw(key, default)
         if v is default or (optional and v is None):
             return v
-        if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v):
-            return float(v)
+        if isinstance(v, int | float) and not isinstance(v, bool):
+            try:
+                if math.isfinite(v):
+                    return float(v)
+            except OverflowError:  # An integer past any float.
+                pass
         self.fail(self.path(key), "a finite number" + (" or null" if optional else ""), v)
 
     def object(self, key: str, *, optional: bool = True) -> _Fields | None:

@@ -226,7 +226,9 @@ def _report_summary(result: LearnedPose) -> dict[str, object]:
     verdict = "no balance check"
     b = result.balance
     if b is not None:
-        verdict = "upright" if b.upright else f"fell at {b.fell_at:.2f} s ({b.fell_phase})"
+        verdict = "upright" if b.upright else "not upright"
+        if not b.upright and b.fell_at is not None:
+            verdict = f"fell at {b.fell_at:.2f} s ({b.fell_phase})"
     consensus = consensus_document(result)
     summary: dict[str, object] = {
         "query": result.query,

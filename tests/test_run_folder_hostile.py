@@ -297,6 +297,8 @@ _TAMPERED = [
     (("joint_targets", "left_hip_x"), "bent", "joint_targets.left_hip_x"),
     (("provenance",), {"id": 1}, "provenance"),
     (("schema_version",), "4", "version"),
+    (("threshold",), 10**400, "threshold"),  # Past any float.
+    (("timings", "search"), -(10**400), "timings.search"),
 ]
 
 
@@ -323,7 +325,12 @@ def _paths(doc, prefix=()):
 
 _ALL_PATHS = [p for p in _paths(_document()) if p]
 _JSON = st.recursive(
-    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=5),
+    st.none()
+    | st.booleans()
+    | st.integers()
+    | st.sampled_from([10**400, -(10**400), 2**63])
+    | st.floats(allow_nan=False)
+    | st.text(max_size=5),
     lambda inner: (
         st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3)
     ),
@@ -361,3 +368,14 @@ def test_older_schemas_still_load_and_report(tmp_path, capsys, version):
     assert "consensus" not in loaded.summary_table()
     code, _, err = _cli(["report", str(tmp_path / "run")], capsys)
     assert code == 0, err
+
+
+def test_a_verdict_without_a_fall_time_still_reports(tmp_path, capsys):
+    """upright false with fell_at null (an edited pose.json): a report, not a TypeError."""
+    doc = _document()
+    doc["balance"]["upright"] = False
+    run = _write_run(tmp_path / "run", doc)
+    code, _, err = _cli(["report", str(run)], capsys)
+    assert code == 0, err
+    assert "not upright" in (run / "report.html").read_text()
+    assert "FELL" in LearnedPose.load(run).summary_table()
