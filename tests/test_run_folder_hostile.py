@@ -255,6 +255,7 @@ def test_the_cache_reassurance_is_printed_only_where_true(tmp_path, capsys, monk
         capsys,
     )
     assert code == 1 and "disk on fire" in err and "kept in the cache" in err, err
+    assert not (tmp_path / "new").exists()  # The --out check leaves nothing behind.
 
 
 # ------------------------------------------------------------ point 10: smaller things
@@ -379,3 +380,26 @@ def test_a_verdict_without_a_fall_time_still_reports(tmp_path, capsys):
     assert code == 0, err
     assert "not upright" in (run / "report.html").read_text()
     assert "FELL" in LearnedPose.load(run).summary_table()
+
+
+def test_save_removes_what_a_killed_run_left_and_keeps_the_users_files(tmp_path):
+    """A run killed mid-save leaves its temporary folder; the next save removes it (and
+    the earlier run's files), and leaves the user's own files, in figures/ too."""
+    out = _write_run(tmp_path / "out", _document(converged=False))
+    (out / ".humanoid-pose-run-killed").mkdir()
+    (out / ".humanoid-pose-run-killed" / "pose.json").write_text("{}")
+    (out / "still.png").write_bytes(SECRET_PNG)  # What an earlier, converged run drew.
+    (out / "figures").mkdir()
+    (out / "figures" / "balance.png").write_bytes(SECRET_PNG)
+    (out / "figures" / "mine.txt").write_text("mine")
+    (out / "notes.txt").write_text("mine")
+    LearnedPose.load(out).save(out, video=False)
+    assert sorted(p.name for p in out.iterdir()) == [
+        "figures",
+        "notes.txt",
+        "pose.json",
+        "pose.npz",
+        "report.html",
+    ]
+    figures = sorted(p.name for p in (out / "figures").iterdir())
+    assert figures == ["levels.png", "mine.txt", "pca.png", "silhouettes.png"], figures
