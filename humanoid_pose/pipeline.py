@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import functools
 import logging
-import os
 import time
 from collections.abc import Mapping, Sequence
 from contextlib import contextmanager
@@ -21,6 +20,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
+from humanoid_pose.cache import cache_root
 from humanoid_pose.errors import HumanoidPoseError, InvalidKeypointsError, UnknownNameError
 from humanoid_pose.learned import LearnedPose
 from humanoid_pose.run_folder import SCHEMA, SCHEMA_VERSION
@@ -65,12 +65,8 @@ class NoPoseFoundError(HumanoidPoseError):
 
 
 def default_cache_dir() -> Path:
-    """``$HUMANOID_POSE_CACHE``, else ``$XDG_CACHE_HOME/humanoid-pose``, else ``~/.cache/...``."""
-    env = os.environ.get("HUMANOID_POSE_CACHE")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "humanoid-pose"
+    """The run's cache when none is given: :func:`humanoid_pose.cache.cache_root`."""
+    return cache_root()
 
 
 def _ground_truth_target(
@@ -366,7 +362,8 @@ def learn_pose(
     if not clustering.converged:
         return result
 
-    with _timed(timings, "lifting"):
+    # The lifting's corpus and start table live in the run's cache too (--cache-dir).
+    with _timed(timings, "lifting"), lifting.corpus.use_cache_dir(cache):
         world = detections.world_keypoints[plausible][clustering.indices]
         world = world if np.isfinite(world).all(axis=(1, 2)).any() else None
         single = "default" if lift_method in ("views", "approximate") else lift_method

@@ -17,11 +17,9 @@ from humanoid_pose.sources.http import default_cache_dir as web_cache_dir
 PACKAGE = Path(humanoid_pose.__file__).parent
 ENV_NAMES = ("XDG_CACHE_HOME", "HUMANOID_POSE_CACHE")
 
-# Modules that still compute a cache root of their own, each to call cache_root():
-# pipeline.py is being refactored by another change (default_cache_dir is to
-# `return cache_root()`), robots/fetch.py belongs to the robots work (robots_cache_dir
-# is to `return cache_root(cache_dir) / "robots"`). Both agree already (tested below).
-NOT_YET = {"pipeline.py", "robots/fetch.py"}
+# Modules that still compute a cache root of their own (none left; pipeline.py and
+# robots/fetch.py call cache_root() now).
+NOT_YET: set[str] = set()
 
 
 def _settings(tmp_path: Path) -> dict[str, dict[str, str | None]]:

@@ -405,6 +405,11 @@ def test_cli_learn_success(learned, cache_dir, tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "upright" in proc.stdout and "final silhouette" in proc.stdout
+    # --cache-dir holds the lifting's corpus and start table too, not only the poses.
+    assert list(cache_dir.glob("corpus_humanoid_*.npz")), sorted(
+        p.name for p in cache_dir.iterdir()
+    )
+    assert list(cache_dir.glob("starts_humanoid_*.npz"))
     assert re.search(r"motion +settle 0\.0 s, .*hold \d+\.\d s", proc.stdout), proc.stdout
     assert re.search(r"purity / recall +final \d\.\d{3} / \d\.\d{3}", proc.stdout), proc.stdout
     doc = json.loads((out / "pose.json").read_text())
