@@ -243,6 +243,8 @@ class TestFetch:
         monkeypatch.setenv("PIP_RETRIES", "0")
         monkeypatch.setenv("PIP_TIMEOUT", "1")
         monkeypatch.delenv("PIP_FIND_LINKS", raising=False)
+        monkeypatch.delenv("PIP_EXTRA_INDEX_URL", raising=False)
+        monkeypatch.setenv("PIP_CONFIG_FILE", os.devnull)  # No pip.conf mirrors or links.
         assert main(["robots", "fetch", "g1"]) == 1
         err = capsys.readouterr().err
         assert "Cannot download mjlab==1.6.0" in err and "--wheel" in err and "--model" in err
