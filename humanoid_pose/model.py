@@ -362,6 +362,14 @@ class Humanoid:
                 self.actuator_joint[model.actuator(a).name or f"actuator{a}"] = model.joint(j).name
                 actuated.add(j)
         ids = [j for j in range(model.njnt) if hinge[j] and (j in actuated or not actuated)]
+        if not ids:
+            # A body with no hinge cannot take a posture; say so here, not with an
+            # IndexError in the IK or the physics later.
+            what = "actuated hinge joint" if actuated else "hinge joint"
+            raise InvalidModelError(
+                f"Model {name!r} has no {what}: a humanoid needs hinge joints to take a "
+                f"posture ({model.njnt} joints, {int(hinge.sum())} hinges, {model.nu} actuators)."
+            )
         self.joint_ids = np.array(ids, dtype=int)
         self.joint_names: tuple[str, ...] = tuple(model.joint(j).name for j in ids)
         ranges = model.jnt_range[self.joint_ids].copy()

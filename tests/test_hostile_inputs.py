@@ -770,3 +770,48 @@ def test_an_unwritable_corpus_cache_is_a_warning_not_a_failure(tmp_path, monkeyp
         qpos, poses = corpus.sample_configurations(n=3, seed=4321)
     assert poses.shape == (3, 14, 3) and len(qpos) == 3
     assert "Cannot write the corpus cache" in caplog.text
+
+
+# --------------------------------------------------------------------------- models
+_SITES = "".join(
+    f'<site name="{n}" pos="0 {0.01 * i} {0.1 * i}"/>'
+    for i, n in enumerate(
+        ["head", "neck", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
+         "left_wrist", "right_wrist", "left_hip", "right_hip", "left_knee", "right_knee",
+         "left_ankle", "right_ankle"]
+    )
+)  # fmt: skip
+
+
+def test_an_mjcf_without_hinge_joints_is_refused_at_load(tmp_path):
+    # Every keypoint site present, a free root, but nothing to pose: before, it loaded
+    # (0 joints) and failed later inside the IK or the physics.
+    from humanoid_pose.errors import InvalidModelError
+    from humanoid_pose.model import load_humanoid
+
+    path = tmp_path / "brick.xml"
+    path.write_text(
+        '<mujoco><worldbody><body name="torso" pos="0 0 1"><freejoint/>'
+        f'<geom type="box" size="0.1 0.1 0.3"/>{_SITES}</body></worldbody></mujoco>'
+    )
+    with pytest.raises(InvalidModelError, match="no hinge joint"):
+        load_humanoid(path)
+
+
+def test_a_file_named_like_a_built_in_model_is_loaded_as_that_file(tmp_path):
+    # models/humanoid.xml's name on another file: the file is read (and here refused
+    # for its missing sites), never swapped for the built-in humanoid.
+    from humanoid_pose.errors import InvalidModelError
+    from humanoid_pose.model import load_humanoid
+
+    for stem in ("humanoid", "cmu", "dm_suite", "g1"):
+        path = tmp_path / stem / f"{stem}.xml"
+        path.parent.mkdir()
+        path.write_text(
+            '<mujoco><worldbody><body name="lone" pos="0 0 1"><freejoint/>'
+            '<geom type="sphere" size="0.1"/></body></worldbody></mujoco>'
+        )
+        with pytest.raises(InvalidModelError, match="has no sites"):
+            load_humanoid(path)
+        with pytest.raises(InvalidModelError, match="has no sites"):
+            load_humanoid(str(path))
