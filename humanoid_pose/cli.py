@@ -114,13 +114,16 @@ def _cmd_catalog(args: argparse.Namespace) -> int:
 
 def _cmd_learn(args: argparse.Namespace) -> int:
     from humanoid_pose.errors import RunFolderError
-    from humanoid_pose.pipeline import learn_pose
+    from humanoid_pose.pipeline import MAX_IMAGES, learn_pose
     from humanoid_pose.run_folder import check_output_folder
 
     if not args.query.strip():
         raise _UsageError("the query is empty; give posture keywords, e.g. 'tree pose'.")
-    if args.images < 1:
-        raise _UsageError(f"--images must be at least 1. Got {args.images}.")
+    if not 1 <= args.images <= MAX_IMAGES:
+        raise _UsageError(
+            f"--images must be between 1 and {MAX_IMAGES} (a run holds its image records "
+            f"in memory; split a larger job into several runs). Got {args.images}."
+        )
     if not 0.0 < args.threshold <= 1.0:
         raise _UsageError(f"--threshold must be in (0, 1]. Got {args.threshold}.")
     try:  # Before the search, not after estimation, lifting and physics.

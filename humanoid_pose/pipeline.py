@@ -40,10 +40,14 @@ __all__ = [
     "retrieve_detections",
     "default_cache_dir",
     "render_saved_pose",
+    "MAX_IMAGES",
 ]
 
 logger = logging.getLogger(__name__)
 
+MAX_IMAGES = 100_000
+"""Most images one run retrieves: its image records (about 8 KiB each, with their
+provenance) and detections are held in memory until the run is saved."""
 _MIN_KEYPOINT_CONFIDENCE = 0.1  # BlazePose visibility below which a keypoint is missing.
 # Silhouette distance of learn_pose: squared Euclidean reproduces the paper's
 # convergence at 0.8 (see humanoid_pose.clustering's module docstring).
@@ -271,8 +275,11 @@ def learn_pose(
 
     if not isinstance(query, str) or not query.strip():
         raise ValueError(f"query must be a non-empty string. Got {query!r}.")
-    if n_images < 1:
-        raise ValueError(f"n_images must be at least 1. Got {n_images}.")
+    if not 1 <= n_images <= MAX_IMAGES:
+        raise ValueError(
+            f"n_images must be between 1 and {MAX_IMAGES} (a run holds its image records "
+            f"in memory). Got {n_images}."
+        )
     if lift_method not in LIFT_METHODS:
         raise UnknownNameError("lifting method", lift_method, LIFT_METHODS)
     sigma = DEFAULT_SIGMA if sigma is None else sigma

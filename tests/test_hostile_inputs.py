@@ -815,3 +815,26 @@ def test_a_file_named_like_a_built_in_model_is_loaded_as_that_file(tmp_path):
             load_humanoid(path)
         with pytest.raises(InvalidModelError, match="has no sites"):
             load_humanoid(str(path))
+
+
+# --------------------------------------------------------------------------- huge runs
+def test_a_million_images_is_refused_before_any_record_is_built(tmp_path):
+    # Before: --images 1000000 built every record (about 8 KiB each) before the first
+    # estimate. Now a usage error (exit 2) in well under a second, nothing searched.
+    import subprocess
+    import sys
+
+    from humanoid_pose.pipeline import MAX_IMAGES, learn_pose
+
+    start = time.perf_counter()
+    with pytest.raises(ValueError, match=f"between 1 and {MAX_IMAGES}"):
+        learn_pose("tree pose", n_images=1_000_000, cache_dir=tmp_path / "cache")
+    assert time.perf_counter() - start < 5.0
+    assert not (tmp_path / "cache").exists()
+    proc = subprocess.run(
+        [sys.executable, "-m", "humanoid_pose.cli", "learn", "tree pose", "--out",
+         str(tmp_path / "run"), "--images", "1000000", "--cache-dir", str(tmp_path / "cache")],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "--images must be between 1 and" in proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "cache").exists()
