@@ -616,11 +616,28 @@ class Humanoid:
             raise ValueError("support names no foot; use 'seated' for a pose without foot support.")
         return feet
 
-    def _points(self, data: mujoco.MjData, geoms: np.ndarray, sole: bool = False) -> np.ndarray:
+    def geom_points(self, data: mujoco.MjData, geoms: np.ndarray, sole: bool = False) -> np.ndarray:
+        """Sample points [m] (P, 3) on the surfaces of ``geoms`` in ``data``'s state.
+
+        ``sole``: the bottom points a geom stands on (box corners, capsule bottoms).
+        """
         pts = [_sample_geom_points(self.model, data, int(g), sole) for g in geoms]
         return np.concatenate(pts) if pts else np.empty((0, 3))
 
-    def _body_geoms(self) -> np.ndarray:
+    @property
+    def root_body_id(self) -> int:
+        """MuJoCo id of the root body (the one the free joint moves)."""
+        return self._root_body_id
+
+    def sole_geom_ids(self, side: str) -> np.ndarray:
+        """Ids (G,) of the sole geoms of the ``"left"`` or ``"right"`` foot."""
+        try:
+            return self._sole_ids[side].copy()
+        except KeyError:
+            raise UnknownNameError("foot", side, tuple(self._sole_ids)) from None
+
+    def body_geom_ids(self) -> np.ndarray:
+        """Ids of the body's colliding geoms (not the world's, not planes)."""
         model = self.model
         return np.array(
             [
@@ -643,7 +660,9 @@ class Humanoid:
         arr = self._check_qpos(qpos)
         with self._lock:
             data = self._kinematics(arr)
-            return self._points(data, np.concatenate([self._sole_ids[f] for f in feet]), sole=True)
+            return self.geom_points(
+                data, np.concatenate([self._sole_ids[f] for f in feet]), sole=True
+            )
 
     def place_on_floor(
         self, qpos: npt.ArrayLike, support: Support | Sequence[str] = "both"
@@ -670,7 +689,7 @@ class Humanoid:
         out = arr.copy()
         with self._lock:
             data = self._kinematics(arr)
-            lowest = self._points(data, self._body_geoms())[:, 2].min()
+            lowest = self.geom_points(data, self.body_geom_ids())[:, 2].min()
         out[self.root_qpos_adr + 2] -= lowest
         return out
 
@@ -685,9 +704,10 @@ class Humanoid:
             return 0.0
         with self._lock:
             data = self._kinematics(arr)
-            lowest = self._points(data, self._body_geoms())[:, 2].min()
+            lowest = self.geom_points(data, self.body_geom_ids())[:, 2].min()
             gaps = [
-                self._points(data, self._sole_ids[f], sole=True)[:, 2].min() - lowest for f in feet
+                self.geom_points(data, self._sole_ids[f], sole=True)[:, 2].min() - lowest
+                for f in feet
             ]
         return float(max(gaps))
 
@@ -718,8 +738,8 @@ class Humanoid:
             if sides:
                 ids = np.concatenate([self._sole_ids[f] for f in sides])
             else:
-                ids = self._body_geoms()
-            pts = self._points(data, ids, sole=bool(sides))
+                ids = self.body_geom_ids()
+            pts = self.geom_points(data, ids, sole=bool(sides))
         low = pts[pts[:, 2] <= pts[:, 2].min() + contact_tol, :2]
         return _convex_hull(low)
 

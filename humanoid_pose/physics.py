@@ -471,7 +471,7 @@ def static_torques(
     data.qvel[:] = 0.0
     mujoco.mj_forward(m, data)
     bias = data.qfrc_bias.copy()
-    com = data.subtree_com[h._root_body_id][:2]
+    com = data.subtree_com[h.root_body_id][:2]
     weight = h.total_mass * float(np.linalg.norm(m.opt.gravity))
     points, bodies = [], []
     for f in feet:
@@ -530,14 +530,14 @@ class _Probe:
         self.neck = h.keypoint_site_ids[KEYPOINT_INDEX["neck"]]
         self.lhip = h.keypoint_site_ids[KEYPOINT_INDEX["left_hip"]]
         self.rhip = h.keypoint_site_ids[KEYPOINT_INDEX["right_hip"]]
-        self.root = h._root_body_id
+        self.root = h.root_body_id
         sole = set()
         for f in h.feet:
-            sole.update(int(g) for g in h._sole_ids[f])
+            sole.update(int(g) for g in h.sole_geom_ids(f))
         self.sole = sole
         self.floor = h.floor_geom
         self.sole_ids = np.array(sorted(sole), dtype=int)
-        self.other_ids = np.array([g for g in h._body_geoms() if g not in sole], dtype=int)
+        self.other_ids = np.array([g for g in h.body_geom_ids() if g not in sole], dtype=int)
 
     def torso(self, data: mujoco.MjData) -> tuple[float, np.ndarray]:
         neck = data.site_xpos[self.neck]
@@ -557,7 +557,7 @@ class _Probe:
         """CoM margin to the hull of the geometry touching the floor (within 5 mm)."""
         h = self.h
         pts = np.concatenate(
-            [h._points(data, self.sole_ids, sole=True), h._points(data, self.other_ids)]
+            [h.geom_points(data, self.sole_ids, sole=True), h.geom_points(data, self.other_ids)]
         )
         low = pts[pts[:, 2] < _CONTACT_HEIGHT, :2]
         if len(low) == 0:
@@ -857,7 +857,7 @@ def _run_balance(
         (k for k, p in enumerate(plan.phases) if len(p.planted) == 1), len(plan.phases)
     )
     swing_sole = (
-        set(int(g) for g in h._sole_ids[_other_foot(plan.stance)]) if plan.stance else set()
+        set(int(g) for g in h.sole_geom_ids(_other_foot(plan.stance))) if plan.stance else set()
     )
 
     def observe(data: mujoco.MjData, step: int) -> None:

@@ -739,7 +739,7 @@ def _com_target(
     inside the support polygon, else towards the polygon's centroid until it is."""
     data = configuration.data
     mujoco.mj_comPos(h.model, data)
-    com = data.subtree_com[h._root_body_id].copy()
+    com = data.subtree_com[h.root_body_id].copy()
     poly = h.support_polygon(configuration.q, feet)
     d = signed_margin(com[:2], poly)
     if d >= margin or len(poly) == 0:

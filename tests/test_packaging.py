@@ -128,3 +128,59 @@ def test_the_installed_wheel_loads_its_humanoid_outside_the_checkout(wheel, tmp_
     module, models, joints, postures = proc.stdout.split()
     assert Path(module).is_relative_to(target) and Path(models) == target / "humanoid_pose/models"
     assert int(joints) > 20 and int(postures) == 9
+
+
+# Names with a leading underscore that are public API of the standard library.
+_PUBLIC_UNDERSCORE = {"_exit", "_asdict", "_replace", "_fields", "_make"}
+
+
+def _private_uses(path: Path) -> list[str]:
+    """Private names of other modules that ``path`` uses: ``x._name`` where the module
+    defines no ``_name`` itself, and ``from humanoid_pose... import _name`` of a name
+    that is not a module of the package (``_json``, ``_gl``: modules kept internal)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    own: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            own.add(node.name)
+        elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store):
+            own.add(node.attr)
+        elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+            own.add(node.id)
+        elif isinstance(node, ast.keyword) and node.arg:
+            own.add(node.arg)  # dataclasses.replace(x, _field=...) and the like
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and node.attr.startswith("_"):
+            name = node.attr
+            if name.startswith("__") or name in own or name in _PUBLIC_UNDERSCORE:
+                continue
+            if isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"):
+                continue
+            found.append(f"{node.lineno}: {ast.unparse(node)}")
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("humanoid_pose"):
+            base = ROOT.joinpath(*node.module.split("."))
+            for alias in node.names:
+                is_module = (base / f"{alias.name}.py").is_file() or (base / alias.name).is_dir()
+                dunder = alias.name.startswith("__")
+                if alias.name.startswith("_") and not dunder and not is_module:
+                    found.append(f"{node.lineno}: from {node.module} import {alias.name}")
+    return found
+
+
+def test_no_module_uses_another_modules_private_names():
+    offenders = {
+        str(p.relative_to(ROOT)): uses for p in PACKAGE.rglob("*.py") if (uses := _private_uses(p))
+    }
+    assert offenders == {}, offenders
+
+
+def test_the_private_name_check_catches_a_planted_use(tmp_path):
+    probe = tmp_path / "probe.py"
+    probe.write_text(
+        "from humanoid_pose.model import _robot_map_for\ndef f(h):\n    return h._root_body_id\n"
+    )
+    assert [u.split(": ")[1] for u in _private_uses(probe)] == [
+        "from humanoid_pose.model import _robot_map_for",
+        "h._root_body_id",
+    ]
