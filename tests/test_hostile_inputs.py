@@ -838,3 +838,26 @@ def test_a_million_images_is_refused_before_any_record_is_built(tmp_path):
     )  # fmt: skip
     assert proc.returncode == 2 and "--images must be between 1 and" in proc.stderr
     assert "Traceback" not in proc.stderr and not (tmp_path / "cache").exists()
+
+
+def test_a_coco_file_name_cannot_lead_out_of_its_folder(tmp_path, caplog):
+    # An annotation file that names "../secret.png", an absolute path or a link out of
+    # its folder: before, the loader read the file wherever it was.
+    secret = tmp_path / "secret.png"
+    cv2.imwrite(str(secret), np.full((48, 32, 3), 200, np.uint8))
+    folder = tmp_path / "set"
+    folder.mkdir()
+    (folder / "link.png").symlink_to(secret)
+    cv2.imwrite(str(folder / "inside.png"), np.full((48, 32, 3), 100, np.uint8))
+    data = coco_dataset(4)
+    names = ["../secret.png", str(secret), "link.png", "inside.png"]
+    for image, name in zip(data["images"], names):
+        image["file_name"] = name
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.sources.coco"):
+        records = coco_records(folder / "ann.json", data)
+    assert len(records) == 4
+    for record in records[:3]:
+        with pytest.raises(UnreadableImageError):
+            record.loader()
+    assert caplog.text.count("leads out of the images folder") == 3
+    assert records[3].loader().shape[:2] == (48, 32)  # A file inside is read as before.

@@ -260,12 +260,26 @@ class CocoKeypointSource:
                 )
         return data
 
-    def _image_path(self, file: Path, file_name: str) -> Path:
+    def _image_path(self, file: Path, file_name: str) -> Path | None:
+        """The image's path, or None when ``file_name`` leads out of its folder."""
         if self.images_dir is not None:
-            return self.images_dir / file_name
-        direct = file.parent / file_name
-        nested = file.parent / "images" / file_name
-        return nested if not _exists(direct) and _exists(nested) else direct
+            bases = [self.images_dir]
+        else:
+            direct, nested = file.parent, file.parent / "images"
+            bases = (
+                [nested]
+                if not _exists(direct / file_name) and _exists(nested / file_name)
+                else [direct]
+            )
+        base = bases[0]
+        path = base / file_name
+        # An annotation file names images beside it: "../x", an absolute path or a link
+        # out of the folder would let it read any file on the machine.
+        try:
+            inside = path.resolve().is_relative_to(base.resolve())
+        except (OSError, ValueError):
+            inside = False
+        return path if inside else None
 
     def search(self, query: str, limit: int) -> Iterator[ImageRecord]:
         """Yield at most ``limit`` annotated images for ``query``, in file order.
@@ -398,9 +412,16 @@ class CocoKeypointSource:
         url = next((u for u in urls if u is not None), None)
         dropped = sum(1 for c, u in zip(candidates, urls) if c not in (None, "") and u is None)
         img_path = self._image_path(file, file_name)
-        loader = (
-            FileLoader(str(img_path)) if _exists(img_path) else MissingImageLoader(str(img_path))
-        )
+        if img_path is None:
+            logger.warning(
+                "%s: image %s: file_name %r leads out of the images folder; not read.",
+                file, _describe(image_id), file_name,
+            )  # fmt: skip
+            loader = MissingImageLoader(file_name)
+        elif _exists(img_path):
+            loader = FileLoader(str(img_path))
+        else:
+            loader = MissingImageLoader(str(img_path))
         name = lic.get("name")
         record = ImageRecord(
             id=f"{file.stem}/{image_id}",
