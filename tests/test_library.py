@@ -479,23 +479,10 @@ class TestOtherBodies:
             assert total >= 10 and on == total, (rec.id, on, total)  # Measured: all, 10-14.
 
     @pytest.mark.slow
-    def test_dm_suite(self):
+    @pytest.mark.parametrize("body_model", ["dm_suite", "cmu"])
+    def test_other_body(self, body_model):
         lib = RenderedLibrary(
-            body_model="dm_suite",
-            strong=1.0,
-            weak=0.0,
-            outlier=0.0,
-            joint_noise_deg=0.0,
-            n_variants=1,
-            width=160,
-            height=120,
-        )
-        self._check(lib, "t-pose")
-
-    @pytest.mark.slow
-    def test_cmu(self):
-        lib = RenderedLibrary(
-            body_model="cmu",
+            body_model=body_model,
             strong=1.0,
             weak=0.0,
             outlier=0.0,

@@ -263,15 +263,11 @@ class CocoKeypointSource:
     def _image_path(self, file: Path, file_name: str) -> Path | None:
         """The image's path, or None when ``file_name`` leads out of its folder."""
         if self.images_dir is not None:
-            bases = [self.images_dir]
-        else:
-            direct, nested = file.parent, file.parent / "images"
-            bases = (
-                [nested]
-                if not _exists(direct / file_name) and _exists(nested / file_name)
-                else [direct]
-            )
-        base = bases[0]
+            base = self.images_dir
+        else:  # Beside the annotations, or in an images/ folder there.
+            base, nested = file.parent, file.parent / "images"
+            if not _exists(base / file_name) and _exists(nested / file_name):
+                base = nested
         path = base / file_name
         # An annotation file names images beside it: "../x", an absolute path or a link
         # out of the folder would let it read any file on the machine.
