@@ -22,6 +22,7 @@ import hashlib
 import logging
 import os
 import threading
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -148,12 +149,22 @@ def _build(humanoid: Humanoid, scale: ScaleFunction, n_segments: int) -> StartTa
     )
 
 
+# The key of each humanoid's table, by object: finding it reads the model file and
+# the corpus (about 20 ms), once per humanoid and cache folder instead of per lift.
+_KEYS: weakref.WeakKeyDictionary[Humanoid, dict[tuple[int, str], str]] = weakref.WeakKeyDictionary()
+
+
 def _table_path(humanoid: Humanoid, n_segments: int) -> tuple[str, os.PathLike]:
-    qpos, _ = sample_configurations(humanoid)
-    digest = hashlib.sha256(f"{_VERSION}|{n_segments}|{humanoid.joint_names}".encode())
-    digest.update(np.ascontiguousarray(qpos).tobytes())
-    key = digest.hexdigest()[:16]
-    return key, cache_dir() / f"starts_{humanoid.name}_{key}.npz"
+    folder = cache_dir()
+    known = _KEYS.setdefault(humanoid, {})
+    key = known.get((n_segments, str(folder)))
+    if key is None:
+        qpos, _ = sample_configurations(humanoid)
+        digest = hashlib.sha256(f"{_VERSION}|{n_segments}|{humanoid.joint_names}".encode())
+        digest.update(np.ascontiguousarray(qpos).tobytes())
+        key = digest.hexdigest()[:16]
+        known[(n_segments, str(folder))] = key
+    return key, folder / f"starts_{humanoid.name}_{key}.npz"
 
 
 _TABLES: dict[str, StartTable] = {}
@@ -175,8 +186,8 @@ def start_table(
     Returns:
         The :class:`StartTable` (also kept in memory for the process).
     """
-    key, path = _table_path(humanoid, n_segments)
     with _LOCK:
+        key, path = _table_path(humanoid, n_segments)
         if key in _TABLES:
             return _TABLES[key]
         table = None

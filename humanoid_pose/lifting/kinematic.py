@@ -252,7 +252,11 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product over the last axis, broadcast (numpy's costs more on tiny arrays)."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
 
 
 def _rotvec_matrix(rotvec: np.ndarray) -> np.ndarray:
@@ -314,15 +318,18 @@ def _bounded_lm(
     for _ in range(max_iter):
         g = j.T @ r
         held = ((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0))
-        free = np.flatnonzero(~held)
-        if free.size == 0:  # Every parameter pinned at a bound: a minimum.
+        if held.all():  # Every parameter pinned at a bound: a minimum.
             break
-        jf = j[:, free]
+        # Most steps hold nothing: no gather of the free columns then.
+        free = slice(None) if not held.any() else np.flatnonzero(~held)
+        jf = j if not held.any() else j[:, free]
         h = jf.T @ jf
-        d = np.maximum(np.diag(h), 1e-300)
+        d = np.maximum(np.diagonal(h), 1e-300)
         d = np.sqrt(d * d.max())
+        damped = h.copy()
+        damped.flat[:: len(d) + 1] += damping * d
         try:
-            step = -np.linalg.solve(h + damping * np.diag(d), g[free])
+            step = -np.linalg.solve(damped, g[free])
         except np.linalg.LinAlgError:
             damping *= growth
             growth *= 2.0
@@ -363,6 +370,8 @@ class _State:
         "rot",
         "trans",
         "pc",
+        "support_w",
+        "support",
     )
 
 
@@ -457,6 +466,11 @@ class KinematicFit:
         self._prior_template[lean_scale, lean_scale] = np.concatenate(
             [np.full(2, _LEAN_PRIOR / np.radians(45.0)), self._scale_weight]
         )
+        # The whole Jacobian's template: reprojection rows first, then the priors
+        # weighed by their gain (constant per fit).
+        self._jacobian_template = np.vstack(
+            [np.zeros((rows, self.size)), self.prior_gain * self._prior_template]
+        )
         self._cache_key: bytes | None = None
         self._cache = _State()
 
@@ -500,6 +514,7 @@ class KinematicFit:
         st.rot = _rotvec_matrix(c[:3])
         st.trans = np.array([c[3], c[4], np.exp(c[5])])
         st.pc = st.kps @ st.rot.T + st.trans
+        st.support_w, st.support = self._support(st.kps)
         self._cache_key = key
         return st
 
@@ -527,8 +542,7 @@ class KinematicFit:
         prior_q = _JOINT_PRIOR * np.sign(z) * np.sqrt(np.log1p(z**2))
         lean = _LEAN_PRIOR * params[self.s_lean] / np.radians(45.0)
         scale = self._scale_weight * params[self.s_scale]
-        _, support = self._support(st.kps)
-        balance = _BALANCE_PRIOR * (st.com[:2] - support) / self.height
+        balance = _BALANCE_PRIOR * (st.com[:2] - st.support) / self.height
         q = params[self.s_q]
         excess = np.maximum(q - self.lim_hi, 0.0) + np.minimum(q - self.lim_lo, 0.0)
         limits = _LIMIT_PRIOR * excess / np.radians(10.0)
@@ -541,8 +555,11 @@ class KinematicFit:
             parts.append(self.view_plane_weight * bones[:, 2] / length)
         return np.concatenate([reproj.ravel(), self.prior_gain * np.concatenate(parts)])
 
-    def _point_jacobians(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Derivatives of the scaled sites, (14, 3, n_body) body frame, (14, 3, size) camera."""
+    def _point_jacobians(
+        self, params: np.ndarray, camera_frame: bool = True
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Derivatives of the scaled sites, (14, 3, n_body) body frame, and with
+        ``camera_frame`` of the camera-frame points, (14, 3, size)."""
         st = self._state(params)
         nj, ns, size = self.nj, len(SEGMENTS), self.size
         n_body = nj + 2 + ns  # Columns that move the body (not the camera).
@@ -558,6 +575,8 @@ class KinematicFit:
         d_kps = np.empty((_N, 3, n_body))
         d_kps[:, :, : nj + 2] = (st.scale_map @ d_kp.reshape(_N, -1)).reshape(_N, 3, nj + 2)
         d_kps[:, :, nj + 2 :] = (st.factors[:, None, None] * (_CHAIN14 @ st.kp)).transpose(1, 2, 0)
+        if not camera_frame:
+            return d_kps, None
         # Camera-frame points, (14, 3, size).
         d_pc = np.zeros((_N, 3, size))
         d_pc[:, :, :n_body] = st.rot @ d_kps
@@ -573,27 +592,46 @@ class KinematicFit:
         st = self._state(params)
         nj, ns, size = self.nj, len(SEGMENTS), self.size
         n_body = nj + 2 + ns
-        d_kps, d_pc = self._point_jacobians(params)
-        pc, dv = st.pc[self.vis], d_pc[self.vis]
+        plane = self.view_plane_weight > 0
+        d_kps, d_pc = self._point_jacobians(params, camera_frame=plane)
+        pc = st.pc[self.vis]
+        # Per visible point, the 2x3 derivative of its image position [input
+        # units / extent] by its camera-frame position; the chain rule then runs
+        # through (2, 3) products instead of the (3, size) camera-frame derivatives.
+        n_vis = len(pc)
+        proj = np.zeros((n_vis, 2, 3))
         if self.model == "perspective":
-            z = np.maximum(pc[:, 2], 1e-3)[:, None, None]
-            d_u = (self.focal / z) * (dv[:, :2] - (pc[:, :2, None] / z) * dv[:, 2:3])
+            z = np.maximum(pc[:, 2], 1e-3)
+            gain = self.focal / (z * self.extent)
+            proj[:, 0, 0] = proj[:, 1, 1] = gain
+            proj[:, :, 2] = -(gain / z)[:, None] * pc[:, :2]
         else:
-            d_u = (self.focal / st.trans[2]) * dv[:, :2]
-            d_u[:, :, n_body + 5] = -self.focal * pc[:, :2] / st.trans[2]
-        reproj = d_u.reshape(-1, size) / self.extent
+            proj[:, 0, 0] = proj[:, 1, 1] = self.focal / (st.trans[2] * self.extent)
+        out = self._jacobian_template.copy()
+        reproj = out[: 2 * n_vis].reshape(n_vis, 2, size)  # A view: filled in place.
+        reproj[:, :, :n_body] = (proj @ st.rot) @ d_kps[self.vis]
+        c = params[self.s_cam]
+        d_rot = -skew(pc - st.trans) @ left_jacobian(c[:3])  # (n_vis, 3, 3)
+        reproj[:, :, n_body : n_body + 3] = proj @ d_rot
+        reproj[:, :, n_body + 3] = proj[:, :, 0]
+        reproj[:, :, n_body + 4] = proj[:, :, 1]
+        if self.model == "perspective":
+            reproj[:, :, n_body + 5] = proj[:, :, 2] * st.trans[2]
+        else:  # The depth only scales the image.
+            reproj[:, :, n_body + 5] = -self.focal * pc[:, :2] / (st.trans[2] * self.extent)
 
-        prior = self._prior_template.copy()
+        gain = self.prior_gain
+        prior = out[2 * n_vis :]  # Its constant entries are in the template already.
         z = (params[self.s_q] - self.q0) / _JOINT_SIGMA
         az = np.abs(z)
         with np.errstate(invalid="ignore", divide="ignore"):
             slope = np.where(az < 1e-6, 1.0, az / ((1.0 + z**2) * np.sqrt(np.log1p(z**2))))
         diag = np.arange(nj)
-        prior[diag, diag] = _JOINT_PRIOR * slope / _JOINT_SIGMA
-        w, support = self._support(st.kps)
+        prior[diag, diag] = (gain * _JOINT_PRIOR / _JOINT_SIGMA) * slope
+        w, support = st.support_w, st.support
         d_ankles = d_kps[_ANKLES]  # (2, 3, n_body)
-        d_support = np.einsum("i,icp->cp", w, d_ankles[:, :2]) - np.einsum(
-            "i,ip,ic->cp", w / _SOFTMIN_HEIGHT, d_ankles[:, 2], st.kps[_ANKLES, :2] - support
+        d_support = np.tensordot(w, d_ankles[:, :2], axes=1) - (
+            ((w / _SOFTMIN_HEIGHT)[:, None] * (st.kps[_ANKLES, :2] - support)).T @ d_ankles[:, 2]
         )
         d_com = np.empty((n_body, 3))
         d_com[:nj] = self._mass_share * cross3(st.axis, st.sub_com - st.anchor)
@@ -602,23 +640,23 @@ class KinematicFit:
         d_com[nj : nj + 2] = cross3(lean_axes, st.com[None])
         d_com[nj + 2 :] = 0.0
         row = nj + 2 + ns
-        prior[row : row + 2, :n_body] = (_BALANCE_PRIOR / self.height) * (
+        prior[row : row + 2, :n_body] = (gain * _BALANCE_PRIOR / self.height) * (
             d_com[:, :2].T - d_support
         )
         row += 2
         q = params[self.s_q]
         outside = (q > self.lim_hi) | (q < self.lim_lo)
-        prior[row + diag, diag] = outside * (_LIMIT_PRIOR / np.radians(10.0))
+        prior[row + diag, diag] = outside * (gain * _LIMIT_PRIOR / np.radians(10.0))
         row += nj
         if self.view_plane_weight > 0:
             bones = self._plane @ st.pc
             length = np.maximum(np.linalg.norm(bones, axis=1), 1e-6)[:, None]
             d_bones = (self._plane @ d_pc.reshape(_N, -1)).reshape(len(bones), 3, size)
             d_length = np.einsum("lc,lcp->lp", bones, d_bones) / length
-            prior[row:] = self.view_plane_weight * (
+            prior[row:] = (gain * self.view_plane_weight) * (
                 d_bones[:, 2] / length - bones[:, 2:3] * d_length / length**2
             )
-        return np.vstack([reproj, self.prior_gain * prior])
+        return out
 
     def split(self, params: np.ndarray) -> tuple[float, float]:
         """(reprojection RMS [input units], prior RMS) of a solution."""
