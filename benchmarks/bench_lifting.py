@@ -25,8 +25,10 @@ the worst pose's excess over flat and how many poses are worse than flat by
 more than 10 mm, the oracle PA-MPJPE of the best listed candidate, how often a
 limb's depth direction is wrong (over parts not level in the truth), the share
 of lifts that fell back to the flat pose, and the time per lift (CPU seconds of
-this process, pinned to one core). ``kinematic+noise`` is the kinematic fit told
-the noise level (``lift(..., noise=...)``), the others are not. The targets of
+this process, pinned to one core). ``kinematic`` is the default lift, which
+assumes ``lifting.DEFAULT_NOISE`` (1 % of the body's height); ``kinematic+noise``
+is the kinematic fit told the true noise level (``lift(..., noise=...)``; at 0 %:
+told the 2D is exact, the default before 2026-12). The targets of
 the single-view fit on other bodies (exact 2D, azimuth 0-30 deg) are printed
 with PASS / FAIL.
 
@@ -169,8 +171,6 @@ def single_view(args: argparse.Namespace) -> dict[tuple, list]:
                     continue
                 flat_pa = lifting.pa_mpjpe(lifting.flat_lift(u), truth) * 1000
                 for method in methods:
-                    if method == "kinematic+noise" and noise == 0.0:
-                        continue  # The same as "kinematic".
                     t_cpu, t_wall = time.process_time(), time.perf_counter()
                     try:
                         pred, pose = run_method(method, u, noise)

@@ -326,7 +326,8 @@ def test_kinematic_round_trip_perspective(humanoid):
     truth = _model_pose(humanoid, {"left_shoulder_x": 1.5, "right_shoulder_x": 1.5})  # T-pose
     cam = _camera(20.0, 10.0, "perspective", 800.0)
     u = cam.project(truth)
-    pose = lift(u, "kinematic", focal_length=800.0, principal_point=(320.0, 240.0))
+    # Our humanoid's own projection: exact 2D, and the fit is told so.
+    pose = lift(u, "kinematic", focal_length=800.0, principal_point=(320.0, 240.0), noise=0.0)
     assert pose.method == "kinematic" and pose.camera.model == "perspective"
     # The best minimum is the truth; the pose returned is the minima's posterior
     # mean, which hedges where the priors tell two depth flips apart by little.
@@ -342,7 +343,7 @@ def test_kinematic_depth_flip_list_contains_the_truth(humanoid):
     # short arm that could as well reach backwards.
     truth = _model_pose(humanoid, {"left_shoulder_y": 0.7})
     u = _camera(0.0, 5.0).project(truth)
-    pose = lift(u, "kinematic")
+    pose = lift(u, "kinematic", noise=0.0)
     errors = [pa_mpjpe(c.keypoints, truth) for c in pose.candidates]
     assert min(errors) < 0.03, errors
     arm = [c.flip_signature[1] for c in pose.candidates]  # left_upper_arm
@@ -369,7 +370,7 @@ def test_kinematic_noise_keeps_limbs_near_the_image_plane(humanoid, rng):
         return np.abs(depth[limbs] - depth[kp("neck")]).mean()
 
     told = lift(noisy, "kinematic", noise=0.05)
-    blind = lift(noisy, "kinematic")
+    blind = lift(noisy, "kinematic", noise=0.0)  # Told the 2D is exact.
     assert limb_depth(told) < limb_depth(blind)
     assert pa_mpjpe(told.keypoints, truth) < pa_mpjpe(blind.keypoints, truth)
     with pytest.raises(ValueError, match="noise"):
@@ -386,7 +387,7 @@ def test_kinematic_exact_2d_outweighs_the_prior(humanoid):
     cam = _camera(15.0, 10.0, "perspective", 800.0)
     u = cam.project(truth)
     kwargs = {"focal_length": 800.0, "principal_point": (320.0, 240.0)}
-    exact = lift(u, "kinematic", **kwargs)
+    exact = lift(u, "kinematic", noise=0.0, **kwargs)
     noisy = lift(u, "kinematic", noise=0.05, **kwargs)
     assert exact.reprojection_error < 1.0  # [px]
     assert exact.reprojection_error < noisy.reprojection_error
@@ -518,6 +519,38 @@ def test_kinematic_takes_other_proportions(other_bodies, name, azimuth, toleranc
     assert pose.reprojection_error < 1.0  # [px]: the skeleton takes the shape.
     assert error < tolerance, f"{error * 1000:.0f} mm"
     assert error < flat + 0.01, f"{error * 1000:.0f} mm, flat {flat * 1000:.0f} mm"
+
+
+def test_the_default_lift_assumes_another_body(other_bodies):
+    """Every fifth pose of the shipped other bodies (DeepMimic motion capture, the
+    CMU humanoid, hand-made), exact 2D through a phone camera 0-30 deg off the
+    front: the default lift, which assumes 1 % 2D noise (``DEFAULT_NOISE``), beats
+    the fit told the 2D is exact (the default before), which turns the other
+    body's difference from ours into depth, and no pose is worse than the flat
+    guess by more than 10 mm. Measured [mm] mean: default 73.6, told exact 93.1,
+    flat 146.8; poses over flat + 10 mm: 0 and 3."""
+    assert lifting.DEFAULT_NOISE == 0.01
+    rng = np.random.default_rng(0)
+    names = list(other_bodies)[::5]
+    default, exact, flat = [], [], []
+    for name in names:
+        truth = canonicalize(other_bodies[name])[0]
+        az, el = rng.uniform(0.0, 30.0) * rng.choice([-1.0, 1.0]), rng.uniform(-10.0, 30.0)
+        cam = ProjectionCamera(
+            _view(az, -el),
+            np.array([0.05, -0.1, 4.0]),
+            1536.0,
+            np.array([960.0, 540.0]),
+            "perspective",
+        )
+        u = cam.project(truth)
+        default.append(pa_mpjpe(lift(u, image_size=(1920, 1080)).keypoints, truth))
+        exact.append(pa_mpjpe(lift(u, image_size=(1920, 1080), noise=0.0).keypoints, truth))
+        flat.append(pa_mpjpe(lifting.flat_lift(u), truth))
+    default, exact, flat = (1000 * np.array(v) for v in (default, exact, flat))
+    assert default.mean() < exact.mean() - 10.0, (default.mean(), exact.mean())
+    assert default.mean() < flat.mean() - 50.0, (default.mean(), flat.mean())
+    assert np.max(default - flat) <= 10.0, dict(zip(names, np.round(default - flat)))
 
 
 def test_bad_reprojection_falls_back_to_flat(caplog):

@@ -32,7 +32,13 @@ from humanoid_pose.lifting.frames import (
     flip_signature,
     mirror_3d,
 )
-from humanoid_pose.lifting.lifter import DEFAULT_METHOD, TYPICAL_FOCAL_RATIO, flat_lift, lift
+from humanoid_pose.lifting.lifter import (
+    DEFAULT_METHOD,
+    DEFAULT_NOISE,
+    TYPICAL_FOCAL_RATIO,
+    flat_lift,
+    lift,
+)
 from humanoid_pose.lifting.metrics import pa_mpjpe, procrustes_align, scale_translation_mpjpe
 from humanoid_pose.lifting.pmp import PoseDictionary, build_dictionary
 from humanoid_pose.lifting.results import METHODS, LiftCandidate, MemberViews, Pose3D
@@ -42,6 +48,7 @@ __all__ = [
     "BONES",
     "CAMERA_MODELS",
     "DEFAULT_METHOD",
+    "DEFAULT_NOISE",
     "METHODS",
     "TYPICAL_FOCAL_RATIO",
     "LiftCandidate",

@@ -30,10 +30,28 @@ from humanoid_pose.skeleton import KEYPOINTS, NUM_KEYPOINTS, as_keypoints
 if TYPE_CHECKING:
     from humanoid_pose.model import Humanoid
 
-__all__ = ["DEFAULT_METHOD", "TYPICAL_FOCAL_RATIO", "flat_lift", "lift", "validate_2d"]
+__all__ = [
+    "DEFAULT_METHOD",
+    "DEFAULT_NOISE",
+    "TYPICAL_FOCAL_RATIO",
+    "flat_lift",
+    "lift",
+    "validate_2d",
+]
 
 DEFAULT_METHOD = "kinematic"
 """The method ``lift(method="default")`` runs; see :func:`lift` for why."""
+
+DEFAULT_NOISE = 0.01
+"""The 2D noise :func:`lift` assumes when told none, as a fraction of the body's 2D
+height. Keypoints are never exactly a projection of our humanoid: another
+person's proportions, another estimator's keypoint conventions and the
+detector's error all differ from it by about this much, and a fit told the 2D
+is exact turns that difference into depth. In ``benchmarks/bench_lifting.py``
+(other bodies, exact 2D, azimuth 0-30 deg, 60 poses) assuming 0 gave 90.6 mm
+mean PA-MPJPE with 17 poses worse than the flat guess by over 10 mm; 0.005: 75.5
+mm, 9; 0.01: 66.4 mm, 6; 0.02: 73.4 mm, 5 (flat 104.4 mm). Pass 0 for exact
+projections of the humanoid itself."""
 
 TYPICAL_FOCAL_RATIO = 0.8
 """Focal length of a typical phone main camera (about 26 mm equivalent) as a
@@ -83,7 +101,7 @@ def lift(
     world_keypoints: npt.ArrayLike | None = None,
     world_up: npt.ArrayLike = (0.0, 0.0, 1.0),
     humanoid: Humanoid | None = None,
-    noise: float = 0.0,
+    noise: float = DEFAULT_NOISE,
 ) -> Pose3D:
     """Lift one 2D pose to a 3D skeleton.
 
@@ -120,8 +138,10 @@ def lift(
         noise: Expected 2D noise of ``pose_2d`` (std per coordinate) as a fraction
             of the body's 2D height, e.g. the spread of a cluster's members. The
             kinematic fit weighs its priors in proportion and keeps limbs near the
-            image plane, so that noise does not turn into depth. 0 (default):
-            exact 2D, which the fit then follows closely.
+            image plane, so that noise does not turn into depth. Default
+            :data:`DEFAULT_NOISE` (1 %): what another body or estimator differs
+            from our humanoid by; 0: exact 2D, which the fit then follows closely
+            (projections of the humanoid itself).
 
     Returns:
         The :class:`Pose3D`, with the competing depth-flip solutions; ``method``
