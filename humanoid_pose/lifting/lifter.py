@@ -47,11 +47,9 @@ DEFAULT_NOISE = 0.01
 height. Keypoints are never exactly a projection of our humanoid: another
 person's proportions, another estimator's keypoint conventions and the
 detector's error all differ from it by about this much, and a fit told the 2D
-is exact turns that difference into depth. In ``benchmarks/bench_lifting.py``
-(other bodies, exact 2D, azimuth 0-30 deg, 60 poses) assuming 0 gave 90.6 mm
-mean PA-MPJPE with 17 poses worse than the flat guess by over 10 mm; 0.005: 75.5
-mm, 9; 0.01: 66.4 mm, 6; 0.02: 73.4 mm, 5 (flat 104.4 mm). Pass 0 for exact
-projections of the humanoid itself."""
+is exact turns that difference into depth. ``docs/lifting.md`` has the
+benchmark's figures for 0, 0.5, 0.75 and 1 %. Pass 0 for exact projections of
+the humanoid itself."""
 
 TYPICAL_FOCAL_RATIO = 0.8
 """Focal length of a typical phone main camera (about 26 mm equivalent) as a
