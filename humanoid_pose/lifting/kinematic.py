@@ -321,8 +321,9 @@ def _bounded_lm(
         if held.all():  # Every parameter pinned at a bound: a minimum.
             break
         # Most steps hold nothing: no gather of the free columns then.
-        free = slice(None) if not held.any() else np.flatnonzero(~held)
-        jf = j if not held.any() else j[:, free]
+        any_held = bool(held.any())
+        free = np.flatnonzero(~held) if any_held else slice(None)
+        jf = j[:, free] if any_held else j
         h = jf.T @ jf
         d = np.maximum(np.diagonal(h), 1e-300)
         d = np.sqrt(d * d.max())
@@ -602,9 +603,9 @@ class KinematicFit:
         proj = np.zeros((n_vis, 2, 3))
         if self.model == "perspective":
             z = np.maximum(pc[:, 2], 1e-3)
-            gain = self.focal / (z * self.extent)
-            proj[:, 0, 0] = proj[:, 1, 1] = gain
-            proj[:, :, 2] = -(gain / z)[:, None] * pc[:, :2]
+            per_metre = self.focal / (z * self.extent)  # Image units per lateral metre.
+            proj[:, 0, 0] = proj[:, 1, 1] = per_metre
+            proj[:, :, 2] = -(per_metre / z)[:, None] * pc[:, :2]
         else:
             proj[:, 0, 0] = proj[:, 1, 1] = self.focal / (st.trans[2] * self.extent)
         out = self._jacobian_template.copy()
