@@ -541,19 +541,17 @@ def _consensus_set(
             d2 = np.where(swapped, d_sw, d_as)
         else:
             d2 = d_as
+        features = np.where(swapped[:, None], f_swapped, f_as_detected)
         new_inside = d2 <= radius**2
         if rival is not None:
-            chosen = np.where(swapped[:, None], f_swapped, f_as_detected)
-            d_rival = ((chosen - rival) ** 2).sum(axis=1)
+            d_rival = ((features - rival) ** 2).sum(axis=1)
             new_inside &= ~(discarded_first & (rival_ratio * d_rival <= d2))
         if new_inside.sum() < 2:  # The radius holds no set: keep the hierarchy's.
             break
         if np.array_equal(new_inside, inside):
             break
         inside = new_inside
-        features = np.where(swapped[:, None], f_swapped, f_as_detected)
         median = np.median(features[inside], axis=0)
-    features = np.where(swapped[:, None], f_swapped, f_as_detected)
     # The poses as detected (up to mirroring), with the labels finally chosen.
     relabel = swapped != was_swapped
     poses = poses.copy()

@@ -100,7 +100,7 @@ def use_cache_dir(path: str | os.PathLike | None) -> Iterator[Path]:
 
 def _self_collision_model(model: mujoco.MjModel) -> mujoco.MjModel:
     """A copy in which every body geom collides with every other (not the floor)."""
-    copy = _copy_model(model)
+    copy = deepcopy(model)
     solid = (copy.geom_contype != 0) | (copy.geom_conaffinity != 0)
     world = copy.geom_bodyid == 0
     copy.geom_contype[:] = np.where(solid & ~world, 1, 0)
@@ -113,10 +113,6 @@ def _self_collision_model(model: mujoco.MjModel) -> mujoco.MjModel:
             flags[:] = 0
             np.bitwise_or.at(flags, copy.geom_bodyid[solid & ~world], 1)
     return copy
-
-
-def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
-    return deepcopy(model)
 
 
 def _sample_joints(
