@@ -100,7 +100,8 @@ def run(label: str, truths: dict[str, list[np.ndarray]], others: np.ndarray, con
     rng = np.random.default_rng(seed)
     errs = {"views": [], "approximate": [], "flat": []}
     times = []
-    worst = ("", 0.0)
+    worst = ("", 0.0, "")
+    over: list[str] = []  # Poses over the target, with how near their rival came.
     for name, poses in truths.items():
         gt = poses[0] if len(poses) == 1 else np.mean(poses, axis=0)
         u, lenses = members(
@@ -126,16 +127,38 @@ def run(label: str, truths: dict[str, list[np.ndarray]], others: np.ndarray, con
         errs["views"].append(e)
         errs["approximate"].append(1000.0 * lifting.pa_mpjpe(single.keypoints, gt))
         errs["flat"].append(1000.0 * lifting.pa_mpjpe(lifting.flat_lift(approx), gt))
+        if e > TARGET_MM:
+            over.append(f"{name} {e:.0f} mm{rival_gap(views)}")
         if e > worst[1]:
-            worst = (name, e)
+            worst = (name, e, rival_gap(views))
     row = (
         f"{label:34s} views {np.mean(errs['views']):6.1f} / {np.max(errs['views']):6.1f}"
         f"  approx {np.mean(errs['approximate']):6.1f} / {np.max(errs['approximate']):6.1f}"
         f"  flat {np.mean(errs['flat']):6.1f} / {np.max(errs['flat']):6.1f}"
-        f"  {np.mean(times):5.2f} s  worst {worst[0]}"
+        f"  {np.mean(times):5.2f} s  worst {worst[0]}{worst[2]}"
     )
     print(row, flush=True)
+    if len(over) > 1:  # The worst is on the row already.
+        print(f"{'':34s} over {TARGET_MM:g} mm: " + "; ".join(over), flush=True)
     return errs, times
+
+
+def rival_gap(pose: lifting.Pose3D) -> str:
+    """How near the best fit that is another pose came: its cost over the chosen's.
+
+    ``lift_views`` scores are RMS residuals over the same terms, so the squared
+    ratio is the ratio of the costs. Scaled orthographic views cannot tell a shape
+    from its reflection (the metric upgrade of an affine factorization is unique
+    only up to one): the reflected shape, with every camera reflected too, explains
+    every member exactly, and only anatomy and the priors choose. A pose over the
+    target whose rival is within a few per cent was such a near tie.
+    """
+    if len(pose.candidates) < 2:
+        return " (no rival)"
+    chosen, rival = pose.candidates[:2]
+    gap = 100.0 * ((rival.score / chosen.score) ** 2 - 1.0)
+    dist = 1000.0 * lifting.pa_mpjpe(rival.keypoints, chosen.keypoints)
+    return f" (rival {dist:.0f} mm away, cost {gap:+.1f} %)"
 
 
 def catalog_truths() -> dict[str, list[np.ndarray]]:
