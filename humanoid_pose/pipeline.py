@@ -70,6 +70,17 @@ _SILHOUETTE_METRIC = "sqeuclidean"
 # PA-MPJPE warrior 84 -> 33 mm, standing 96 -> 24 mm, tree 159 -> 135 mm (measured
 # with the Gaussian joint prior that preceded the Cauchy one).
 _LIFT_NOISE = 0.02
+# Expected 2D error of each member photo's keypoints, told to lift_views. BlazePose
+# full on the rendered library's posture images (200 per posture, seed 0, against
+# the ground-truth 2D; per-coordinate RMS over the 2D height, median per posture):
+# 0.8-1.2 % for standing, tree pose, warrior II, t-pose, arms raised, lunge and star;
+# 3.9 % squat, 5.0 % sitting. A member is one photo, not a blend of views, so it is
+# less noisy than the approximate pose; told 2 % (the approximate pose's figure) the
+# priors and the pull towards the approximate pose's lift outweighed the views:
+# learned 3D poses (PA-MPJPE, 200 / 300 images) tree pose 28 / 28 -> 19 / 19 mm,
+# lunge 34 / 43 -> 29 / 36, warrior II 37 / 33 -> 31 / 30; standing, t-pose, arms
+# raised, squat and star 0-3 mm worse.
+_MEMBER_NOISE = 0.01
 LIFT_METHODS: tuple[str, ...] = ("views", "approximate", "default", "kinematic", "pmp", "blazepose")
 """What ``learn_pose(lift_method=...)`` accepts: the views' lift, or a single-view one."""
 
@@ -220,6 +231,7 @@ def learn_pose(
     silhouette_metric: str = _SILHOUETTE_METRIC,
     mirror_invariant: bool = True,
     lift_noise: float = _LIFT_NOISE,
+    member_noise: float = _MEMBER_NOISE,
 ) -> LearnedPose:
     """Learn the pose a keyword names, end to end.
 
@@ -253,8 +265,12 @@ def learn_pose(
             method of :func:`humanoid_pose.lifting.lift` (``"kinematic"``,
             ``"pmp"``, ``"blazepose"``) for that lift. The approximate pose's lift is
             computed either way, for the report.
-        lift_noise: Expected 2D error of the approximate pose (and of each member)
-            as a fraction of the body height, passed to the lifts as ``noise``.
+        lift_noise: Expected 2D error of the approximate pose as a fraction of the
+            body height, passed to its single-view lift as ``noise``.
+        member_noise: Expected 2D error of each member photo's keypoints (std per
+            coordinate) as a fraction of the body height, passed to
+            :func:`~humanoid_pose.lifting.lift_views` as ``noise`` (default 1 %:
+            what BlazePose shows on the rendered library's standing postures).
         balance_duration: How long the physics check holds the pose after moving
             into it from standing [s].
         silhouette_metric: ``"sqeuclidean"`` (default) or ``"euclidean"`` (equation 3
@@ -269,6 +285,7 @@ def learn_pose(
         and there is no 3D pose, IK or balance report.
 
     Raises:
+        ValueError: On a bad query, image count or noise level.
         UnknownNameError: For an unknown source, keyword (rendered library) or model.
         NoPoseFoundError: No images, nobody detected, or fewer than 2 plausible poses.
         SourceError: When the source fails (network, unreadable folder).
@@ -289,6 +306,16 @@ def learn_pose(
         )
     if lift_method not in LIFT_METHODS:
         raise UnknownNameError("lifting method", lift_method, LIFT_METHODS)
+    for name, value in (("lift_noise", lift_noise), ("member_noise", member_noise)):
+        # Checked before any image is fetched: the lifts would refuse it after the estimation.
+        try:
+            ok = bool(0.0 <= float(value) < 1.0)  # NaN compares False.
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ValueError(
+                f"{name} must be a fraction of the body height in [0, 1). Got {value!r}."
+            )
     sigma = DEFAULT_SIGMA if sigma is None else sigma
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     cache.mkdir(parents=True, exist_ok=True)
@@ -406,7 +433,7 @@ def learn_pose(
             try:
                 pose_3d = lifting.lift_views(
                     clustering.member_keypoints,
-                    noise=lift_noise,
+                    noise=member_noise,
                     humanoid=humanoid,
                     initial=approximate_3d.keypoints,
                     **lens,

@@ -9,9 +9,9 @@ lifts all its member photos. The learned 3D pose is compared with the catalog's
 pipeline never reads.
 
 Measured at 200 images, seed 0 (PA-MPJPE [mm]; beside it the single-view lift of
-the approximate pose and the flat guess of the same run): standing 25 (23, 25),
-tree pose 28 (84, 93), warrior II 37 (39, 37), t-pose 19 (19, 20), arms raised 32
-(28, 32), squat 29 (98, 131), lunge 38 (113, 113). Sitting is the paper's
+the approximate pose and the flat guess of the same run): standing 27 (23, 25),
+tree pose 19 (84, 93), warrior II 31 (39, 37), t-pose 20 (19, 20), arms raised 31
+(28, 32), squat 31 (96, 131), lunge 29 (113, 113). Sitting is the paper's
 failure (tests/test_pipeline.py); star does not converge at 200 images.
 """
 

@@ -344,6 +344,11 @@ def test_bad_arguments():
         learn_pose("  ")
     with pytest.raises(ValueError, match="n_images"):
         learn_pose("tree pose", n_images=0)
+    for bad in (float("nan"), -0.01, 1.0, "2 %"):
+        with pytest.raises(ValueError, match="member_noise"):
+            learn_pose("tree pose", member_noise=bad)
+        with pytest.raises(ValueError, match="lift_noise"):
+            learn_pose("tree pose", lift_noise=bad)
     # Before any image is searched or estimated: the message lists the choices.
     with pytest.raises(UnknownNameError, match="approximate"):
         learn_pose("tree pose", lift_method="triangulate")
