@@ -70,16 +70,12 @@ _SILHOUETTE_METRIC = "sqeuclidean"
 # PA-MPJPE warrior 84 -> 33 mm, standing 96 -> 24 mm, tree 159 -> 135 mm (measured
 # with the Gaussian joint prior that preceded the Cauchy one).
 _LIFT_NOISE = 0.02
-# Expected 2D error of each member photo's keypoints, told to lift_views. BlazePose
-# full on the rendered library's posture images (200 per posture, seed 0, against
-# the ground-truth 2D; per-coordinate RMS over the 2D height, median per posture):
-# 0.8-1.2 % for standing, tree pose, warrior II, t-pose, arms raised, lunge and star;
-# 3.9 % squat, 5.0 % sitting. A member is one photo, not a blend of views, so it is
-# less noisy than the approximate pose; told 2 % (the approximate pose's figure) the
-# priors and the pull towards the approximate pose's lift outweighed the views:
-# learned 3D poses (PA-MPJPE, 200 / 300 images) tree pose 28 / 28 -> 19 / 19 mm,
-# lunge 34 / 43 -> 29 / 36, warrior II 37 / 33 -> 31 / 30; standing, t-pose, arms
-# raised, squat and star 0-3 mm worse.
+# Expected 2D error of each member photo's keypoints, told to lift_views: what
+# BlazePose full errs on the rendered library's standing postures (median 0.8-1.2 %
+# of the 2D height per coordinate; squat and sitting, whose legs hide, 4-5 %). A
+# member is one photo, not a blend of views, so it is less noisy than the approximate
+# pose; told the approximate pose's 2 %, the priors and the pull towards its lift
+# outweighed the views (docs/lifting_views.md, "Member noise 1 %").
 _MEMBER_NOISE = 0.01
 LIFT_METHODS: tuple[str, ...] = ("views", "approximate", "default", "kinematic", "pmp", "blazepose")
 """What ``learn_pose(lift_method=...)`` accepts: the views' lift, or a single-view one."""
