@@ -331,6 +331,7 @@ def _pose_3d(lift: _Fields, keypoints: np.ndarray, members: SavedMembers | None)
             "reprojection_error_normalized", None, optional=True
         ),
         members=members,
+        noise=lift.number("noise", None, optional=True),
     )
 
 

@@ -87,6 +87,8 @@ class SavedPose3D:
     members: SavedMembers | None = None
     candidates: tuple[()] = ()
     """Not saved; empty, as the live result's field is read by ``len``."""
+    noise: float | None = None
+    """The 2D noise the lift assumed (None: not recorded, or a method without one)."""
 
 
 @dataclass(frozen=True)

@@ -226,6 +226,7 @@ def _lifting_document(result: LearnedPose) -> dict[str, Any] | None:
             "reprojection_error": jsonable(pose.reprojection_error),
             "reprojection_error_normalized": jsonable(pose.reprojection_error_normalized),
             "candidates": len(pose.candidates or ()),
+            "noise": jsonable(pose.noise),
         }
         members = pose.members
         if members is not None:

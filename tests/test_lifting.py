@@ -284,6 +284,7 @@ def test_pmp_round_trip_on_an_exemplar(dictionary):
     u = _camera(25.0, 10.0).project(truth)
     pose = lift(u, "pmp", corpus=dictionary)
     assert pose.method == "pmp"
+    assert pose.noise is None  # PMP takes no noise level.
     assert pa_mpjpe(pose.keypoints, truth) < 0.02
     assert pose.reprojection_error_normalized < 0.02  # 2 % of the box
 
@@ -544,7 +545,9 @@ def test_the_default_lift_assumes_another_body(other_bodies):
             "perspective",
         )
         u = cam.project(truth)
-        default.append(pa_mpjpe(lift(u, image_size=(1920, 1080)).keypoints, truth))
+        pose = lift(u, image_size=(1920, 1080))
+        assert pose.noise == lifting.DEFAULT_NOISE  # The noise it assumed, recorded.
+        default.append(pa_mpjpe(pose.keypoints, truth))
         exact.append(pa_mpjpe(lift(u, image_size=(1920, 1080), noise=0.0).keypoints, truth))
         flat.append(pa_mpjpe(lifting.flat_lift(u), truth))
     default, exact, flat = (1000 * np.array(v) for v in (default, exact, flat))

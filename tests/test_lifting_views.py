@@ -58,6 +58,7 @@ def test_exact_views_recover_the_pose(posture, exact_tree):
         gt = canonicalize(posture_keypoints(posture))[0]
         res = lift_views(_views(gt, 12, np.random.default_rng(1))[0], noise=0.0)
     assert isinstance(res, Pose3D) and res.method == "views"
+    assert res.noise == 0.0  # What the fit was told, recorded with it.
     assert pa_mpjpe(res.keypoints, gt) < 0.005
     # The depth reflection is the rival candidate, and it is far worse.
     assert len(res.candidates) == 2 and res.candidates[0].score < res.candidates[1].score

@@ -184,6 +184,9 @@ def test_run_folder_round_trip(learned, tmp_path):
     lifting_doc = doc["lifting"]
     assert lifting_doc["used"] == "views" and lifting_doc["method"] == "views"
     assert lifting_doc["approximate"]["method"] == "kinematic"
+    # And the 2D noise each lift assumed: the members' and the approximate pose's.
+    assert lifting_doc["views"]["noise"] == result.pose_3d.noise == 0.01
+    assert lifting_doc["approximate"]["noise"] == result.pose_3d_approximate.noise == 0.02
     members = result.pose_3d.members
     assert lifting_doc["views"]["members"]["count"] == len(result.clustering.indices)
     assert lifting_doc["views"]["members"]["inliers"] == int(members.inlier.sum())
@@ -214,6 +217,7 @@ def test_run_folder_round_trip(learned, tmp_path):
         loaded.pose_3d_approximate.keypoints, result.pose_3d_approximate.keypoints, atol=1e-6
     )
     np.testing.assert_array_equal(loaded.pose_3d.members.inlier, members.inlier)
+    assert (loaded.pose_3d.noise, loaded.pose_3d_approximate.noise) == (0.01, 0.02)
     np.testing.assert_allclose(loaded.pose_3d.members.azimuth, members.azimuth)
     assert len(loaded.clustering.levels) == len(result.clustering.levels)
     np.testing.assert_allclose(loaded.scores["purity"], result.scores["purity"])

@@ -200,6 +200,7 @@ def lift(
         )
     best = cands[0]
     fallback = None
+    assumed = float(noise) if name == "kinematic" else None  # The others take no noise.
     if name == "kinematic":
         limit = max(_FALLBACK_FLOOR, _FALLBACK_PER_NOISE * float(noise))
         error = best.reprojection_error / extent
@@ -225,6 +226,7 @@ def lift(
         visible=visible,
         score=best.score,
         fallback=fallback,
+        noise=assumed,
     )
 
 

@@ -130,6 +130,9 @@ class Pose3D:
         fallback: Why this is the flat pose (``method == "flat"``) rather than the
             method's solution, which reprojected too badly to be trusted; the
             solutions follow the flat pose in ``candidates``. None otherwise.
+        noise: The 2D noise the fit assumed (std per coordinate over the body's 2D
+            height, the lift's ``noise``); None for methods that take none
+            (``"pmp"``, ``"blazepose"``).
     """
 
     keypoints: np.ndarray
@@ -143,6 +146,7 @@ class Pose3D:
     score: float = 0.0
     members: MemberViews | None = None
     fallback: str | None = None
+    noise: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(

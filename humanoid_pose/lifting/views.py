@@ -549,4 +549,5 @@ def lift_views(
         visible=mask[inlier].any(axis=0) if inlier.any() else mask.any(axis=0),
         score=candidates[0].score,
         members=members,
+        noise=float(noise),
     )
