@@ -312,6 +312,7 @@ def learn_pose(
             raise ValueError(
                 f"{name} must be a fraction of the body height in [0, 1). Got {value!r}."
             )
+    lift_noise, member_noise = float(lift_noise), float(member_noise)
     sigma = DEFAULT_SIGMA if sigma is None else sigma
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     cache.mkdir(parents=True, exist_ok=True)
