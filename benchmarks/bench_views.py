@@ -127,10 +127,11 @@ def run(label: str, truths: dict[str, list[np.ndarray]], others: np.ndarray, con
         errs["views"].append(e)
         errs["approximate"].append(1000.0 * lifting.pa_mpjpe(single.keypoints, gt))
         errs["flat"].append(1000.0 * lifting.pa_mpjpe(lifting.flat_lift(approx), gt))
+        gap = rival_gap(views)
         if e > TARGET_MM:
-            over.append(f"{name} {e:.0f} mm{rival_gap(views)}")
+            over.append(f"{name} {e:.0f} mm{gap}")
         if e > worst[1]:
-            worst = (name, e, rival_gap(views))
+            worst = (name, e, gap)
     row = (
         f"{label:34s} views {np.mean(errs['views']):6.1f} / {np.max(errs['views']):6.1f}"
         f"  approx {np.mean(errs['approximate']):6.1f} / {np.max(errs['approximate']):6.1f}"

@@ -302,17 +302,9 @@ def learn_pose(
         )
     if lift_method not in LIFT_METHODS:
         raise UnknownNameError("lifting method", lift_method, LIFT_METHODS)
-    for name, value in (("lift_noise", lift_noise), ("member_noise", member_noise)):
-        # Checked before any image is fetched: the lifts would refuse it after the estimation.
-        try:
-            ok = bool(0.0 <= float(value) < 1.0)  # NaN compares False.
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
-            raise ValueError(
-                f"{name} must be a fraction of the body height in [0, 1). Got {value!r}."
-            )
-    lift_noise, member_noise = float(lift_noise), float(member_noise)
+    # Checked before any image is fetched: the lifts would refuse them after the estimation.
+    lift_noise = lifting.lifter.validate_noise(lift_noise, "lift_noise")
+    member_noise = lifting.lifter.validate_noise(member_noise, "member_noise")
     sigma = DEFAULT_SIGMA if sigma is None else sigma
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     cache.mkdir(parents=True, exist_ok=True)

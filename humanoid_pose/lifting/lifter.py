@@ -37,6 +37,7 @@ __all__ = [
     "flat_lift",
     "lift",
     "validate_2d",
+    "validate_noise",
 ]
 
 DEFAULT_METHOD = "kinematic"
@@ -61,6 +62,21 @@ MIN_VISIBLE = 8  # Fewest visible keypoints PMP and the kinematic fit accept.
 _COLLAPSE_RATIO = 1e-3  # Below this ratio of the 2D singular values the pose is a line.
 _FALLBACK_FLOOR = 0.01  # Reprojection RMS (x 2D extent) above which exact 2D falls back to flat.
 _FALLBACK_PER_NOISE = 3.0  # The same limit per unit of told 2D noise (the RMS grows with it).
+
+
+def validate_noise(noise: object, name: str = "noise") -> float:
+    """``noise`` as a float fraction of the body height in [0, 1), or a clear error.
+
+    Raises:
+        ValueError: On a value outside [0, 1), NaN, or one that is not a number.
+    """
+    try:
+        value = float(noise)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not 0.0 <= value < 1.0:  # NaN compares False.
+        raise ValueError(f"{name} must be a fraction of the body height in [0, 1). Got {noise!r}.")
+    return value
 
 
 def validate_2d(pose_2d: npt.ArrayLike, min_visible: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -150,8 +166,7 @@ def lift(
             keypoints than the method needs, a collapsed pose.
         UnknownNameError: An unknown method or camera model.
     """
-    if not (np.isfinite(noise) and 0.0 <= noise < 1.0):
-        raise ValueError(f"noise must be a fraction of the body height in [0, 1). Got {noise!r}.")
+    noise = validate_noise(noise)
     name = DEFAULT_METHOD if method == "default" else method
     if name not in METHODS:
         raise UnknownNameError("lifting method", method, METHODS + ("default",))
@@ -200,7 +215,7 @@ def lift(
         )
     best = cands[0]
     fallback = None
-    assumed = float(noise) if name == "kinematic" else None  # The others take no noise.
+    assumed = noise if name == "kinematic" else None  # The others take no noise.
     if name == "kinematic":
         limit = max(_FALLBACK_FLOOR, _FALLBACK_PER_NOISE * float(noise))
         error = best.reprojection_error / extent

@@ -67,7 +67,7 @@ from humanoid_pose.lifting.camera import (
     view_angles,
 )
 from humanoid_pose.lifting.frames import canonicalize, flip_signature
-from humanoid_pose.lifting.lifter import TYPICAL_FOCAL_RATIO, lift
+from humanoid_pose.lifting.lifter import TYPICAL_FOCAL_RATIO, lift, validate_noise
 from humanoid_pose.lifting.metrics import pa_mpjpe
 from humanoid_pose.lifting.results import LiftCandidate, MemberViews, Pose3D
 from humanoid_pose.lifting.skeleton_fit import (
@@ -351,8 +351,7 @@ def lift_views(
         InvalidKeypointsError: Wrong shape, infinite values, fewer than 2 usable members.
         UnknownNameError: An unknown camera model.
     """
-    if not (np.isfinite(noise) and 0.0 <= noise < 1.0):
-        raise ValueError(f"noise must be a fraction of the body height in [0, 1). Got {noise!r}.")
+    noise = validate_noise(noise)
     u, mask, usable, prior, extent, centre = _validate(poses_2d, weights)
     focal, principal = None, np.zeros((len(u), 2))
     if image_size is not None:
@@ -549,5 +548,5 @@ def lift_views(
         visible=mask[inlier].any(axis=0) if inlier.any() else mask.any(axis=0),
         score=candidates[0].score,
         members=members,
-        noise=float(noise),
+        noise=noise,
     )
