@@ -13,7 +13,9 @@ the posture a little otherwise).
 Printed per condition, in one run: PA-MPJPE [mm] of ``lift_views``, of the
 paper's route (the single-view lift of the approximate pose, the per-part
 circular median of the members) and of the flat guess (the approximate pose at
-depth 0), mean and worst over the poses; time per call [s]. The row marked
+depth 0), mean and worst over the poses; time per call [s]; how many poses
+``lift_views`` called undecided (``Pose3D.ambiguity``: another pose explains the
+members within 3 % of the cost) and the error of the rest. The row marked
 "target" is the issue's: 30 members, +-45 deg, 2 % noise, 10 % outliers, every
 catalog posture and random pose <= 25 mm. Other rows vary one factor.
 
@@ -102,6 +104,7 @@ def run(label: str, truths: dict[str, list[np.ndarray]], others: np.ndarray, con
     times = []
     worst = ("", 0.0, "")
     over: list[str] = []  # Poses over the target, with how near their rival came.
+    undecided: list[bool] = []  # Pose3D.ambiguity set: a rival within 3 % of the cost.
     for name, poses in truths.items():
         gt = poses[0] if len(poses) == 1 else np.mean(poses, axis=0)
         u, lenses = members(
@@ -128,6 +131,7 @@ def run(label: str, truths: dict[str, list[np.ndarray]], others: np.ndarray, con
         errs["approximate"].append(1000.0 * lifting.pa_mpjpe(single.keypoints, gt))
         errs["flat"].append(1000.0 * lifting.pa_mpjpe(lifting.flat_lift(approx), gt))
         gap = rival_gap(views)
+        undecided.append(views.ambiguity is not None)
         if e > TARGET_MM:
             over.append(f"{name} {e:.0f} mm{gap}")
         if e > worst[1]:
@@ -141,6 +145,16 @@ def run(label: str, truths: dict[str, list[np.ndarray]], others: np.ndarray, con
     print(row, flush=True)
     if len(over) > 1:  # The worst is on the row already.
         print(f"{'':34s} over {TARGET_MM:g} mm: " + "; ".join(over), flush=True)
+    if any(undecided):
+        flagged = np.array(undecided)
+        e_views = np.array(errs["views"])
+        rest = e_views[~flagged]
+        print(
+            f"{'':34s} undecided (Pose3D.ambiguity): {int(flagged.sum())} of {len(flagged)}, "
+            f"{e_views[flagged].mean():.1f} mm mean; the rest "
+            + (f"{rest.mean():.1f} / {rest.max():.1f}" if len(rest) else "none"),
+            flush=True,
+        )
     return errs, times
 
 

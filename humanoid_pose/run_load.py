@@ -332,6 +332,7 @@ def _pose_3d(lift: _Fields, keypoints: np.ndarray, members: SavedMembers | None)
         ),
         members=members,
         noise=lift.number("noise", None, optional=True),
+        ambiguity=lift.text("ambiguity", None, optional=True),
     )
 
 

@@ -89,6 +89,8 @@ class SavedPose3D:
     """Not saved; empty, as the live result's field is read by ``len``."""
     noise: float | None = None
     """The 2D noise the lift assumed (None: not recorded, or a method without one)."""
+    ambiguity: str | None = None
+    """Why the views hardly decided the pose (``Pose3D.ambiguity``); None if they did."""
 
 
 @dataclass(frozen=True)

@@ -282,10 +282,12 @@ def lifted_row(result: LearnedPose) -> str:
     pose_3d = result.pose_3d
     members = None if pose_3d is None else pose_3d.members
     if pose_3d is not None and pose_3d.method == "views" and members is not None:
-        return (
+        row = (
             f"from {len(members.inlier)} views ({int(np.sum(members.inlier))} inliers, "
             f"{int(np.sum(members.swapped))} labels swapped back)"
         )
+        ambiguity = pose_3d.ambiguity
+        return row if ambiguity is None else f"{row}; {ambiguity}"
     return f"from the approximate pose ({None if pose_3d is None else pose_3d.method})"
 
 

@@ -227,6 +227,7 @@ def _lifting_document(result: LearnedPose) -> dict[str, Any] | None:
             "reprojection_error_normalized": jsonable(pose.reprojection_error_normalized),
             "candidates": len(pose.candidates or ()),
             "noise": jsonable(pose.noise),
+            "ambiguity": pose.ambiguity,
         }
         members = pose.members
         if members is not None:

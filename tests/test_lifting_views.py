@@ -8,11 +8,14 @@ phone cameras 2.5-4 m away (640 x 480 px, f = 512 px).
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pytest
 
 from humanoid_pose.catalog import posture_keypoints
 from humanoid_pose.errors import InvalidKeypointsError
+from humanoid_pose.learned import LearnedPose
 from humanoid_pose.lifting import (
     Pose3D,
     box_lenses,
@@ -22,6 +25,8 @@ from humanoid_pose.lifting import (
     pa_mpjpe,
 )
 from humanoid_pose.lifting.camera import upright_rotation, view_angles
+from humanoid_pose.model import load_humanoid
+from humanoid_pose.run_report import lifted_row
 from humanoid_pose.skeleton import MIRROR_PERMUTATION, mirror, normalize
 from tests.utils import kp
 
@@ -63,6 +68,36 @@ def test_exact_views_recover_the_pose(posture, exact_tree):
     # The depth reflection is the rival candidate, and it is far worse.
     assert len(res.candidates) == 2 and res.candidates[0].score < res.candidates[1].score
     assert pa_mpjpe(res.candidates[1].keypoints, gt) > 0.05
+    assert res.ambiguity is None  # Anatomy rules the reflection out: the views decide.
+
+
+def test_a_reflection_that_anatomy_allows_is_reported_undecided(caplog):
+    # A stride with straight knees and elbows: its front/back reflection (the other leg
+    # and arm forward) is as feasible, and scaled orthographic views of the two are
+    # identical, so no fit can choose. Measured: chosen 213 mm from the truth, 0.1 mm
+    # from the reflection, rival cost +0.0 %.
+    h = load_humanoid()
+    q = h.qpos_from_joints(
+        {"right_hip_y": 0.35, "left_hip_y": -0.35, "left_shoulder_y": 0.7, "right_shoulder_y": -0.5}
+    )
+    gt = canonicalize(h.keypoint_positions(q))[0]
+    reflection = gt * [-1.0, 1.0, 1.0]
+    assert pa_mpjpe(gt, reflection) > 0.15  # The two are far apart.
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.lifting.views"):
+        res = lift_views(_views(gt, 12, np.random.default_rng(0))[0], noise=0.0)
+    assert res.ambiguity is not None and "depth reflection" in res.ambiguity
+    assert res.ambiguity in caplog.text  # Not only in the result: the log says it.
+    # The pose and its rival are the truth and its reflection, in some order.
+    pose, rival = res.keypoints, res.candidates[1].keypoints
+    pair = min(
+        max(pa_mpjpe(pose, gt), pa_mpjpe(rival, reflection)),
+        max(pa_mpjpe(pose, reflection), pa_mpjpe(rival, gt)),
+    )
+    assert pair < 0.005
+    # The run's summary says so too, and pose.json keeps the words.
+    run = LearnedPose("stride", "test", 0, 0.8, "humanoid", True, "test", pose_3d=res)
+    assert res.ambiguity in lifted_row(run)
+    assert run.to_dict()["lifting"]["views"]["ambiguity"] == res.ambiguity
 
 
 def test_planar_posture_is_recovered_within_its_ambiguity():
@@ -281,7 +316,6 @@ def test_keypoint_jacobian_is_the_derivative_of_the_keypoints():
     vector, segment factors) against central differences of its own keypoints,
     at random configurations within the bounds; tolerance 1e-6 m per unit."""
     from humanoid_pose.lifting.skeleton_fit import HumanoidViewsFit
-    from humanoid_pose.model import load_humanoid
 
     fit = HumanoidViewsFit(load_humanoid(), 0.02)
     rng = np.random.default_rng(3)

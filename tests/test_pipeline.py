@@ -187,6 +187,9 @@ def test_run_folder_round_trip(learned, tmp_path):
     # And the 2D noise each lift assumed: the members' and the approximate pose's.
     assert lifting_doc["views"]["noise"] == result.pose_3d.noise == 0.01
     assert lifting_doc["approximate"]["noise"] == result.pose_3d_approximate.noise == 0.02
+    # Whether the views left the pose undecided (None for the single view).
+    assert lifting_doc["views"]["ambiguity"] == result.pose_3d.ambiguity
+    assert lifting_doc["approximate"]["ambiguity"] is None
     members = result.pose_3d.members
     assert lifting_doc["views"]["members"]["count"] == len(result.clustering.indices)
     assert lifting_doc["views"]["members"]["inliers"] == int(members.inlier.sum())
@@ -218,6 +221,7 @@ def test_run_folder_round_trip(learned, tmp_path):
     )
     np.testing.assert_array_equal(loaded.pose_3d.members.inlier, members.inlier)
     assert (loaded.pose_3d.noise, loaded.pose_3d_approximate.noise) == (0.01, 0.02)
+    assert loaded.pose_3d.ambiguity == result.pose_3d.ambiguity
     np.testing.assert_allclose(loaded.pose_3d.members.azimuth, members.azimuth)
     assert len(loaded.clustering.levels) == len(result.clustering.levels)
     np.testing.assert_allclose(loaded.scores["purity"], result.scores["purity"])

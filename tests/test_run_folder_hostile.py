@@ -300,6 +300,7 @@ _TAMPERED = [
     (("schema_version",), "4", "version"),
     (("threshold",), 10**400, "threshold"),  # Past any float.
     (("timings", "search"), -(10**400), "timings.search"),
+    (("lifting", "ambiguity"), 3, "lifting.ambiguity"),
 ]
 
 

@@ -133,6 +133,10 @@ class Pose3D:
         noise: The 2D noise the fit assumed (std per coordinate over the body's 2D
             height, the lift's ``noise``); None for methods that take none
             (``"pmp"``, ``"blazepose"``).
+        ambiguity: For a lift of many views, why the views hardly decide the pose:
+            another pose (``candidates[1]``, most often the depth reflection that
+            scaled orthographic views cannot rule out) explains the members almost
+            as well. None when they decide, and for one view.
     """
 
     keypoints: np.ndarray
@@ -147,6 +151,7 @@ class Pose3D:
     members: MemberViews | None = None
     fallback: str | None = None
     noise: float | None = None
+    ambiguity: str | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(

@@ -95,6 +95,12 @@ _START_TILT = 6.0  # Elevation [deg] added to the cameras the skeleton's fit sta
 _TIE = 5.0  # Fits whose costs differ by less than this (in noise units squared)...
 _TIE_SHARE = 0.002  # ...or this share of the best cost are a tie.
 _RIVAL_DISTANCE = 0.03  # A fit this far [m, mean keypoint] from the chosen is a rival.
+# A rival costing at most this share more than the pose leaves it undecided. On
+# bench_views' target row (scaled orthographic) both random poses lifted > 100 mm off
+# had theirs within 1.7 %, and 4 of the 5 other bodies lifted > 50 mm off within 3 %;
+# correct poses with a rival that near occur too (a reflection anatomy allows), so
+# this says "undecided", not "wrong".
+_AMBIGUOUS_SHARE = 0.03
 _SAME_SHAPE = 0.01  # Free shapes closer than this share of their size are one.
 _FLAT_DEPTH = 0.05  # A shape shallower than this share of its height has no reflection.
 
@@ -345,7 +351,9 @@ def lift_views(
         inlier member seen most frontally, ``candidates`` the pose and the best fit
         that is another pose (most often its depth reflection; scores from the
         screening), ``members`` the per-member cameras, view angles, residuals,
-        inlier and swapped-label flags.
+        inlier and swapped-label flags; ``ambiguity`` says when that other pose
+        explains the members within 3 % of the cost (the views then hardly
+        decide between them; also logged as a warning).
 
     Raises:
         InvalidKeypointsError: Wrong shape, infinite values, fewer than 2 usable members.
@@ -530,6 +538,9 @@ def lift_views(
                 principal_point=cam.principal_point,
             )
         candidates.append(LiftCandidate(c_kp, cam, score, reproj, flip_signature(c_kp, cam)))
+    ambiguity = _ambiguity(candidates)
+    if ambiguity is not None:
+        logger.warning("lift_views: %s", ambiguity)
     logger.info(
         "lift_views: %d members, %d inliers, %d swapped labels fixed, reprojection %.4f",
         int(usable.sum()),
@@ -549,4 +560,21 @@ def lift_views(
         score=candidates[0].score,
         members=members,
         noise=noise,
+        ambiguity=ambiguity,
+    )
+
+
+def _ambiguity(candidates: list[LiftCandidate]) -> str | None:
+    """Why the views do not decide the pose (a rival nearly as good), or None."""
+    if len(candidates) < 2:
+        return None
+    chosen, rival = candidates[0].score ** 2, candidates[1].score ** 2
+    gap = (rival - chosen) / max(chosen, np.finfo(float).tiny)
+    if gap > _AMBIGUOUS_SHARE:
+        return None
+    distance = 1000.0 * pa_mpjpe(candidates[1].keypoints, candidates[0].keypoints)
+    return (
+        f"the views barely decide the pose: another one {distance:.0f} mm away "
+        f"(candidates[1], PA-MPJPE; most often the depth reflection) explains them about "
+        f"as well (cost {100.0 * gap:+.1f} % against this one's)"
     )
