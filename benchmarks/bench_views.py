@@ -14,9 +14,9 @@ Printed per condition, in one run: PA-MPJPE [mm] of ``lift_views``, of the
 paper's route (the single-view lift of the approximate pose, the per-part
 circular median of the members) and of the flat guess (the approximate pose at
 depth 0), mean and worst over the poses; time per call [s]; how many poses
-``lift_views`` called undecided (``Pose3D.ambiguity``: another pose explains the
-members within 3 % of the cost) and the error of the rest. The row marked
-"target" is the issue's: 30 members, +-45 deg, 2 % noise, 10 % outliers, every
+``lift_views`` called undecided (``Pose3D.ambiguity``: another pose at least
+50 mm away explains the members within 3 % of the cost) and the error of the
+rest. The row marked "target" is the issue's: 30 members, +-45 deg, 2 % noise, 10 % outliers, every
 catalog posture and random pose <= 25 mm. Other rows vary one factor.
 
 Run:  python benchmarks/bench_views.py [--quick] [--seed N]
@@ -27,6 +27,7 @@ are in ``docs/lifting.md`` and ``docs/lifting_views.md``.
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 import time
@@ -104,7 +105,7 @@ def run(label: str, truths: dict[str, list[np.ndarray]], others: np.ndarray, con
     times = []
     worst = ("", 0.0, "")
     over: list[str] = []  # Poses over the target, with how near their rival came.
-    undecided: list[bool] = []  # Pose3D.ambiguity set: a rival within 3 % of the cost.
+    undecided: list[bool] = []  # Pose3D.ambiguity set: a far rival within 3 % of the cost.
     for name, poses in truths.items():
         gt = poses[0] if len(poses) == 1 else np.mean(poses, axis=0)
         u, lenses = members(
@@ -279,6 +280,8 @@ def speed_section(seed: int = 0, members_n: int = 150) -> bool:
 
 
 def main() -> None:
+    # Each undecided pose is counted on its row; the lift's own warning would repeat it.
+    logging.getLogger("humanoid_pose.lifting.views").setLevel(logging.ERROR)
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer poses, no variations")
     parser.add_argument("--seed", type=int, default=0)

@@ -85,7 +85,7 @@ def test_a_reflection_that_anatomy_allows_is_reported_undecided(caplog):
     assert pa_mpjpe(gt, reflection) > 0.15  # The two are far apart.
     with caplog.at_level(logging.WARNING, logger="humanoid_pose.lifting.views"):
         res = lift_views(_views(gt, 12, np.random.default_rng(0))[0], noise=0.0)
-    assert res.ambiguity is not None and "depth reflection" in res.ambiguity
+    assert res.ambiguity is not None and "candidates[1]" in res.ambiguity
     assert res.ambiguity in caplog.text  # Not only in the result: the log says it.
     # The pose and its rival are the truth and its reflection, in some order.
     pose, rival = res.keypoints, res.candidates[1].keypoints

@@ -134,9 +134,10 @@ class Pose3D:
             height, the lift's ``noise``); None for methods that take none
             (``"pmp"``, ``"blazepose"``).
         ambiguity: For a lift of many views, why the views hardly decide the pose:
-            another pose (``candidates[1]``, most often the depth reflection that
-            scaled orthographic views cannot rule out) explains the members almost
-            as well. None when they decide, and for one view.
+            another pose (``candidates[1]``, at least 50 mm away; most often the
+            depth reflection that scaled orthographic views cannot rule out)
+            explains the members within 3 % of the cost. None when they decide,
+            and for one view.
     """
 
     keypoints: np.ndarray

@@ -101,6 +101,10 @@ _RIVAL_DISTANCE = 0.03  # A fit this far [m, mean keypoint] from the chosen is a
 # correct poses with a rival that near occur too (a reflection anatomy allows), so
 # this says "undecided", not "wrong".
 _AMBIGUOUS_SHARE = 0.03
+# ...and at least this far from it [m, PA-MPJPE]: twice the 25 mm the views are meant
+# to reach; a nearer rival is the fit's ordinary uncertainty (joints of people
+# holding a posture a little otherwise), not two different poses.
+_AMBIGUOUS_DISTANCE = 0.05
 _SAME_SHAPE = 0.01  # Free shapes closer than this share of their size are one.
 _FLAT_DEPTH = 0.05  # A shape shallower than this share of its height has no reflection.
 
@@ -351,9 +355,9 @@ def lift_views(
         inlier member seen most frontally, ``candidates`` the pose and the best fit
         that is another pose (most often its depth reflection; scores from the
         screening), ``members`` the per-member cameras, view angles, residuals,
-        inlier and swapped-label flags; ``ambiguity`` says when that other pose
-        explains the members within 3 % of the cost (the views then hardly
-        decide between them; also logged as a warning).
+        inlier and swapped-label flags; ``ambiguity`` says when that other pose,
+        at least 50 mm away, explains the members within 3 % of the cost (the
+        views then hardly decide between them; also logged as a warning).
 
     Raises:
         InvalidKeypointsError: Wrong shape, infinite values, fewer than 2 usable members.
@@ -570,11 +574,11 @@ def _ambiguity(candidates: list[LiftCandidate]) -> str | None:
         return None
     chosen, rival = candidates[0].score ** 2, candidates[1].score ** 2
     gap = (rival - chosen) / max(chosen, np.finfo(float).tiny)
-    if gap > _AMBIGUOUS_SHARE:
+    distance = pa_mpjpe(candidates[1].keypoints, candidates[0].keypoints)
+    if gap > _AMBIGUOUS_SHARE or distance < _AMBIGUOUS_DISTANCE:
         return None
-    distance = 1000.0 * pa_mpjpe(candidates[1].keypoints, candidates[0].keypoints)
     return (
-        f"the views barely decide the pose: another one {distance:.0f} mm away "
-        f"(candidates[1], PA-MPJPE; most often the depth reflection) explains them about "
-        f"as well (cost {100.0 * gap:+.1f} % against this one's)"
+        f"the views barely decide the pose: another pose {1000.0 * distance:.0f} mm away "
+        f"(candidates[1], PA-MPJPE) explains them about as well (cost {100.0 * gap:+.1f} % "
+        f"against this one's)"
     )
