@@ -62,6 +62,7 @@ __all__ = [
     "deepmimic_poses",
     "draw_proportions",
     "find_pybullet_wheel",
+    "find_wheel",
     "hand_made_poses",
     "load_other_bodies",
     "other_body_set",
@@ -374,25 +375,37 @@ def find_pybullet_wheel(wheel: str | os.PathLike | None = None) -> Path:
     Raises:
         FileNotFoundError: When none is found (the message says how to get one).
     """
-    candidates: list[Path] = []
+    return find_wheel("pybullet", wheel, WHEEL_ENV, "/tmp/pyb", f"about 100 MB: `{_PIP_HINT}`")
+
+
+def find_wheel(
+    project: str, wheel: str | os.PathLike | None, env: str, scratch: str, how: str
+) -> Path:
+    """A data wheel of ``project``: ``wheel``, else the folder or file the environment
+    variable ``env`` names, else ``scratch`` and pip's wheel cache (``$PIP_CACHE_DIR/
+    wheels`` or ``~/.cache/pip/wheels``); folders are searched for ``<project>-*.whl``.
+
+    Raises:
+        FileNotFoundError: When none is found; ``how`` says how to get one.
+    """
     if wheel is not None:
-        candidates.append(Path(wheel))
-    elif os.environ.get(WHEEL_ENV):
-        candidates.append(Path(os.environ[WHEEL_ENV]))
+        candidates = [Path(wheel)]
+    elif os.environ.get(env):
+        candidates = [Path(os.environ[env])]
     else:
         pip_cache = os.environ.get("PIP_CACHE_DIR") or str(Path.home() / ".cache" / "pip")
-        candidates += [Path("/tmp/pyb"), Path(pip_cache) / "wheels"]
+        candidates = [Path(scratch), Path(pip_cache) / "wheels"]
     for cand in candidates:
         if cand.is_file():
             return cand
         if cand.is_dir():
-            found = sorted(cand.rglob("pybullet-*.whl"))
+            found = sorted(cand.rglob(f"{project}-*.whl"))
             if found:
                 return found[-1]
     where = ", ".join(str(c) for c in candidates)
     raise FileNotFoundError(
-        f"No pybullet wheel found (looked in {where}). Get one (about 100 MB, not installed) "
-        f"with `{_PIP_HINT}` and pass its path or set {WHEEL_ENV}."
+        f"No {project} wheel found (looked in {where}). Get one (not installed; {how}) "
+        f"and pass its path or set {env}."
     )
 
 

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from bodies import find_wheel
 
 from humanoid_pose.lifting import canonicalize
 from humanoid_pose.skeleton import MIRROR_PERMUTATION, NUM_KEYPOINTS
@@ -97,29 +98,9 @@ class CalibratedCamera:
 
 
 def find_pose2sim_wheel(wheel: str | os.PathLike | None = None) -> Path:
-    """Locate pose2sim's wheel: ``wheel``, :data:`WHEEL_ENV`, ``/tmp/p2s``, pip's cache.
-
-    Raises:
-        FileNotFoundError: When none is found (the message says how to get one).
-    """
-    if wheel is not None:
-        candidates = [Path(wheel)]
-    elif os.environ.get(WHEEL_ENV):
-        candidates = [Path(os.environ[WHEEL_ENV])]
-    else:
-        pip_cache = os.environ.get("PIP_CACHE_DIR") or str(Path.home() / ".cache" / "pip")
-        candidates = [Path("/tmp/p2s"), Path(pip_cache) / "wheels"]
-    for cand in candidates:
-        if cand.is_file():
-            return cand
-        if cand.is_dir():
-            found = sorted(cand.rglob("pose2sim-*.whl"))
-            if found:
-                return found[-1]
-    raise FileNotFoundError(
-        f"No pose2sim wheel found (looked in {', '.join(map(str, candidates))}). Get one "
-        f"(about 50 MB, not installed) with `{_PIP_HINT}` and pass it or set {WHEEL_ENV}."
-    )
+    """Locate pose2sim's wheel: ``wheel``, :data:`WHEEL_ENV`, ``/tmp/p2s``, pip's cache
+    (:func:`bodies.find_wheel`)."""
+    return find_wheel("pose2sim", wheel, WHEEL_ENV, "/tmp/p2s", f"about 50 MB: `{_PIP_HINT}`")
 
 
 def read_calibration(wheel: Path) -> list[CalibratedCamera]:
