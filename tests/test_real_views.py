@@ -51,7 +51,7 @@ def test_the_calibration_triangulates_the_detections(real):
 def test_two_real_photos_lift_better_than_one(real):
     """cam01 and cam02, about 48 deg apart seen from the body (like a cluster's photos),
     against the triangulation of cam03 and cam04. Measured: 51.9 mm mean (median 41,
-    worst 148: frame 13, right leg and hips), each photo's single-view lift 86.5, the
+    worst 148: frame 13, the photos' azimuths mirrored), each photo's single-view lift 86.5, the
     flat guess 94.7; azimuth of each photo within 5 deg (median), the angle between
     the two within 6 deg."""
     data, cams, uv, und = real
