@@ -47,14 +47,18 @@ __all__ = [
     "REAL_VIEWS",
     "WHEEL_ENV",
     "CalibratedCamera",
+    "RealViews",
+    "angle_difference",
     "consistent_labels",
     "detect",
     "find_pose2sim_wheel",
     "load_real_views",
+    "pa_mpjpe_mm",
     "read_calibration",
     "synchronize",
     "triangulate",
     "true_view_angles",
+    "undistort",
     "video_frames",
 ]
 
@@ -294,3 +298,55 @@ def load_real_views(path: str | os.PathLike = REAL_VIEWS) -> dict[str, np.ndarra
     """The shipped frames (``make_real_views.py``); keys as documented there."""
     with np.load(path) as data:
         return {k: data[k] for k in data.files}
+
+
+@dataclass(frozen=True)
+class RealViews:
+    """The shipped frames ready to lift and to measure.
+
+    Attributes:
+        data: The arrays of :func:`load_real_views`.
+        cameras: The four calibrated cameras.
+        keypoints: (C, K, 14, 2) BlazePose 2D [px], left/right as the cameras agree.
+        undistorted: The same without lens distortion [px].
+    """
+
+    data: dict[str, np.ndarray]
+    cameras: list[CalibratedCamera]
+    keypoints: np.ndarray
+    undistorted: np.ndarray
+
+    @classmethod
+    def load(cls, path: str | os.PathLike = REAL_VIEWS) -> RealViews:
+        data = load_real_views(path)
+        cams = [
+            CalibratedCamera(*fields)
+            for fields in zip(
+                CAMERAS, data["matrix"], data["distortion"], data["rotation"], data["centre"]
+            )
+        ]
+        swapped = data["swapped"][..., None, None]
+        uv = np.where(swapped, data["keypoints"][:, :, MIRROR_PERMUTATION], data["keypoints"])
+        und = np.array([[undistort(u, cams[c]) for u in uv[c]] for c in range(len(cams))])
+        return cls(data, cams, uv, und)
+
+    def truth(self, frame: int, cameras: tuple[int, ...]) -> np.ndarray:
+        """(14, 3) world keypoints [m] of ``frame`` triangulated from ``cameras`` (NaN
+        where fewer than two of them saw one)."""
+        return triangulate({c: self.undistorted[c, frame] for c in cameras}, self.cameras)[0]
+
+    def image_size(self, camera: int) -> tuple[int, int]:
+        return tuple(int(s) for s in self.data["image_size"][camera])
+
+
+def pa_mpjpe_mm(pred: np.ndarray, truth: np.ndarray) -> float:
+    """PA-MPJPE [mm] over the keypoints both have."""
+    from humanoid_pose.lifting import pa_mpjpe
+
+    ok = np.isfinite(truth).all(axis=1) & np.isfinite(pred).all(axis=1)
+    return 1000.0 * pa_mpjpe(pred[ok], truth[ok])
+
+
+def angle_difference(a: float, b: float) -> float:
+    """``a - b`` wrapped to [-180, 180) [deg]."""
+    return (a - b + 180.0) % 360.0 - 180.0

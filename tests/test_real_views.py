@@ -19,17 +19,16 @@ import pytest
 from humanoid_pose import lifting
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-import bench_real_views as bench  # noqa: E402
 import real_views as rv  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def real():
-    return bench.real_views_setup()
+    return rv.RealViews.load()
 
 
 def test_the_calibration_triangulates_the_detections(real):
-    data, cams, _, und = real
+    data, cams, und = real.data, real.cameras, real.undistorted
     # Known answer: points projected through the calibrated cameras come back exactly.
     rng = np.random.default_rng(0)
     X = rng.normal([0.0, 0.0, 1.0], 0.4, (14, 3))
@@ -54,20 +53,19 @@ def test_two_real_photos_lift_better_than_one(real):
     worst 148: frame 13, the photos' azimuths mirrored), each photo's single-view lift 86.5, the
     flat guess 94.7; azimuth of each photo within 5 deg (median), the angle between
     the two within 6 deg."""
-    data, cams, uv, und = real
     pair, rest = [0, 1], (2, 3)
-    sizes = data["image_size"][pair]
+    uv, sizes = real.keypoints, real.data["image_size"][pair]
     views, flat, az_err, angle_err = [], [], [], []
     for k in range(uv.shape[1]):
-        gt = bench.truth(und, cams, k, rest)
+        gt = real.truth(k, rest)
         res = lifting.lift_views(uv[pair, k], noise=0.01, image_size=sizes)
-        views.append(bench.pa_mm(res.keypoints, gt))
-        flat.append(np.mean([bench.pa_mm(lifting.flat_lift(uv[c, k]), gt) for c in pair]))
-        full = bench.truth(und, cams, k, (0, 1, 2, 3))
-        true_az = [rv.true_view_angles(full, cams[c])[0] for c in pair]
-        az_err += [abs(bench.wrap(a - t)) for a, t in zip(res.members.azimuth, true_az)]
+        views.append(rv.pa_mpjpe_mm(res.keypoints, gt))
+        flat.append(np.mean([rv.pa_mpjpe_mm(lifting.flat_lift(uv[c, k]), gt) for c in pair]))
+        full = real.truth(k, (0, 1, 2, 3))
+        true_az = [rv.true_view_angles(full, real.cameras[c])[0] for c in pair]
+        az_err += [abs(rv.angle_difference(a, t)) for a, t in zip(res.members.azimuth, true_az)]
         est_angle = res.members.azimuth[1] - res.members.azimuth[0]
-        angle_err.append(abs(bench.wrap(est_angle - (true_az[1] - true_az[0]))))
+        angle_err.append(abs(rv.angle_difference(est_angle, true_az[1] - true_az[0])))
     assert np.mean(views) <= 60.0, np.round(views)
     assert np.mean(views) <= np.mean(flat) - 30.0, (np.mean(views), np.mean(flat))
     assert np.median(az_err) <= 15.0 and np.median(angle_err) <= 15.0, (az_err, angle_err)
@@ -76,10 +74,10 @@ def test_two_real_photos_lift_better_than_one(real):
 def test_blazepose_labels_seen_from_behind_are_swapped_back(real):
     # The cameras' agreement swaps cam02's labels in some frames (as the hand-checked
     # real_people photo pose2sim_cam02_1 shows BlazePose doing), never the anchor's.
-    data = real[0]
+    data = real.data
     assert not data["swapped"][0].any() and data["swapped"].any()
     # With the labels as detected, those frames triangulate worse.
-    cams, keypoints = real[1], data["keypoints"]
+    cams, keypoints = real.cameras, data["keypoints"]
     for k in np.flatnonzero(data["swapped"].any(axis=0)):
         as_detected = {c: rv.undistort(keypoints[c, k], cams[c]) for c in range(len(cams))}
         assert rv.triangulate(as_detected, cams)[1] > data["triangulation_error"][k]

@@ -574,8 +574,10 @@ def _ambiguity(candidates: list[LiftCandidate]) -> str | None:
         return None
     chosen, rival = candidates[0].score ** 2, candidates[1].score ** 2
     gap = (rival - chosen) / max(chosen, np.finfo(float).tiny)
+    if not np.isfinite(gap) or gap > _AMBIGUOUS_SHARE:
+        return None
     distance = pa_mpjpe(candidates[1].keypoints, candidates[0].keypoints)
-    if not np.isfinite(gap) or gap > _AMBIGUOUS_SHARE or distance < _AMBIGUOUS_DISTANCE:
+    if distance < _AMBIGUOUS_DISTANCE:
         return None
     return (
         f"the views barely decide the pose: another pose {1000.0 * distance:.0f} mm away "
