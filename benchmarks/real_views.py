@@ -16,7 +16,9 @@ shown.
 * :func:`synchronize`, :func:`consistent_labels`, :func:`triangulate`: the
   frame offsets between the videos, the left/right labels the cameras agree on,
   and the linear (DLT) triangulation of undistorted keypoints;
-* :func:`true_view_angles`: where each camera stood, seen from the body.
+* :func:`true_view_angles`: where each camera stood, seen from the body;
+* :class:`RealViews`: the shipped frames with the labels the cameras agree on,
+  and their truth for any set of cameras.
 
 ``benchmarks/make_real_views.py`` keeps the detections of the frames the
 cameras agree on in ``tests/data/pose2sim_views.npz`` (with the licence beside
