@@ -36,7 +36,6 @@ import real_views as rv  # noqa: E402
 
 from humanoid_pose import lifting  # noqa: E402
 from humanoid_pose.lifting.camera import view_angles  # noqa: E402
-from humanoid_pose.skeleton import MIRROR_PERMUTATION  # noqa: E402
 
 
 def single_lifts(real: rv.RealViews) -> tuple[dict[tuple[int, int], lifting.Pose3D], float]:
@@ -61,16 +60,13 @@ def single_view(real: rv.RealViews, lifts: dict, cpu: float) -> None:
         lens = lifting.lift(
             u, focal_length=float(cam.matrix[0, 0]), principal_point=cam.matrix[:2, 2]
         )
-        world = real.data["world_keypoints"][c, k]
-        world = world[MIRROR_PERMUTATION] if real.data["swapped"][c, k] else world
-        blaze = lifting.lift(
-            u, "blazepose", image_size=real.image_size(c), world_keypoints=world[None]
-        )
+        world = real.world_keypoints[c, k][None]
+        blaze = lifting.lift(u, "blazepose", image_size=real.image_size(c), world_keypoints=world)
         for name, pose in (("default", default), ("lens", lens), ("blazepose", blaze)):
             rows[name].append(rv.pa_mpjpe_mm(pose.keypoints, gt))
         rows["flat"].append(rv.pa_mpjpe_mm(lifting.flat_lift(u), gt))
-        true_az = rv.true_view_angles(real.truth(k, tuple(range(n_cams))), cam)[0]
-        az_err.append(rv.angle_difference(float(view_angles(default.camera.rotation)[0]), true_az))
+        found = float(view_angles(default.camera.rotation)[0])
+        az_err.append(rv.angle_difference(found, real.azimuth[c, k]))
     flat = np.array(rows["flat"])
     print(f"one view: {len(flat)} photos with every keypoint, the truth from the other 3 cameras")
     head = ("method", "mean", "median", "worst", "worst-flat", ">flat+10")
@@ -96,10 +92,6 @@ def two_views(real: rv.RealViews, lifts: dict) -> None:
         f"  {'cameras':<14} {'between':>7} {'views':>14} {'single':>7} {'flat':>6} "
         f"{'member az err':>13} {'angle err':>9} {'undecided':>9} {'s/call':>6}"
     )
-    full = [real.truth(k, tuple(range(n_cams))) for k in range(n_frames)]
-    true_az = np.array(
-        [[rv.true_view_angles(full[k], cam)[0] for k in range(n_frames)] for cam in real.cameras]
-    )
     total = {"views": [], "single": [], "flat": []}
     for pair in itertools.combinations(range(n_cams), 2):
         rest = tuple(c for c in range(n_cams) if c not in pair)
@@ -118,7 +110,7 @@ def two_views(real: rv.RealViews, lifts: dict) -> None:
             err["flat"].append(
                 np.mean([rv.pa_mpjpe_mm(lifting.flat_lift(real.keypoints[c, k]), gt) for c in pair])
             )
-            truth_az = true_az[list(pair), k]
+            truth_az = real.azimuth[list(pair), k]
             az_err += [
                 abs(rv.angle_difference(a, t)) for a, t in zip(res.members.azimuth, truth_az)
             ]

@@ -16,8 +16,9 @@ circular median of the members) and of the flat guess (the approximate pose at
 depth 0), mean and worst over the poses; time per call [s]; how many poses
 ``lift_views`` called undecided (``Pose3D.ambiguity``: another pose at least
 50 mm away explains the members within 3 % of the cost) and the error of the
-rest. The row marked "target" is the issue's: 30 members, +-45 deg, 2 % noise, 10 % outliers, every
-catalog posture and random pose <= 25 mm. Other rows vary one factor.
+rest. The row marked "target" is the issue's: 30 members, +-45 deg, 2 % noise,
+10 % outliers, every catalog posture and random pose <= 25 mm. Other rows vary
+one factor.
 
 Run:  python benchmarks/bench_views.py [--quick] [--seed N]
 The single-view lift has its own benchmark, ``bench_lifting.py``; figures of both

@@ -241,6 +241,7 @@ def synchronize(
     """
     n = uv.shape[1]
     frames = range(span + 5, n - span - 5, 2)
+    und = [[undistort(u, cam) for u in uv[c]] for c, cam in enumerate(cameras)]
     offsets = np.zeros(len(cameras), dtype=int)
     for c in range(len(cameras)):
         if c == reference:
@@ -248,13 +249,7 @@ def synchronize(
         cost = {}
         for d in range(-span, span + 1):
             errs = [
-                triangulate(
-                    {
-                        reference: undistort(uv[reference, f], cameras[reference]),
-                        c: undistort(uv[c, f + d], cameras[c]),
-                    },
-                    cameras,
-                )[1]
+                triangulate({reference: und[reference][f], c: und[c][f + d]}, cameras)[1]
                 for f in frames
             ]
             cost[d] = np.nanmedian(errs)
@@ -310,13 +305,18 @@ class RealViews:
         data: The arrays of :func:`load_real_views`.
         cameras: The four calibrated cameras.
         keypoints: (C, K, 14, 2) BlazePose 2D [px], left/right as the cameras agree.
-        undistorted: The same without lens distortion [px].
+        world_keypoints: (C, K, 14, 3) BlazePose's own 3D [m], the same labels.
+        undistorted: (C, K, 14, 2) the 2D without lens distortion [px].
+        azimuth: (C, K) where each camera stood seen from the body [deg]
+            (:func:`true_view_angles` of the four-camera triangulation).
     """
 
     data: dict[str, np.ndarray]
     cameras: list[CalibratedCamera]
     keypoints: np.ndarray
+    world_keypoints: np.ndarray
     undistorted: np.ndarray
+    azimuth: np.ndarray
 
     @classmethod
     def load(cls, path: str | os.PathLike = REAL_VIEWS) -> RealViews:
@@ -328,9 +328,18 @@ class RealViews:
             )
         ]
         swapped = data["swapped"][..., None, None]
-        uv = np.where(swapped, data["keypoints"][:, :, MIRROR_PERMUTATION], data["keypoints"])
+
+        def labelled(arr: np.ndarray) -> np.ndarray:
+            return np.where(swapped, arr[:, :, MIRROR_PERMUTATION], arr)
+
+        uv = labelled(data["keypoints"])
         und = np.array([[undistort(u, cams[c]) for u in uv[c]] for c in range(len(cams))])
-        return cls(data, cams, uv, und)
+        every = {c: und[c] for c in range(len(cams))}
+        azimuth = np.empty(uv.shape[:2])
+        for k in range(uv.shape[1]):
+            full = triangulate({c: pts[k] for c, pts in every.items()}, cams)[0]
+            azimuth[:, k] = [true_view_angles(full, cam)[0] for cam in cams]
+        return cls(data, cams, uv, labelled(data["world_keypoints"]), und, azimuth)
 
     def truth(self, frame: int, cameras: tuple[int, ...]) -> np.ndarray:
         """(14, 3) world keypoints [m] of ``frame`` triangulated from ``cameras`` (NaN

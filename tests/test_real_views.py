@@ -61,8 +61,7 @@ def test_two_real_photos_lift_better_than_one(real):
         res = lifting.lift_views(uv[pair, k], noise=0.01, image_size=sizes)
         views.append(rv.pa_mpjpe_mm(res.keypoints, gt))
         flat.append(np.mean([rv.pa_mpjpe_mm(lifting.flat_lift(uv[c, k]), gt) for c in pair]))
-        full = real.truth(k, (0, 1, 2, 3))
-        true_az = [rv.true_view_angles(full, real.cameras[c])[0] for c in pair]
+        true_az = real.azimuth[pair, k]
         az_err += [abs(rv.angle_difference(a, t)) for a, t in zip(res.members.azimuth, true_az)]
         est_angle = res.members.azimuth[1] - res.members.azimuth[0]
         angle_err.append(abs(rv.angle_difference(est_angle, true_az[1] - true_az[0])))
