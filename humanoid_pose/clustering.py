@@ -119,6 +119,7 @@ from humanoid_pose.silhouette import (
     partition_silhouettes,
     silhouette_samples,
 )
+from humanoid_pose.unimodality import MIN_TEST_SIZE, split_p_value
 
 __all__ = [
     "SILHOUETTE_METHODS",
@@ -130,6 +131,7 @@ __all__ = [
     "DEFAULT_SAMPLE_SIZE",
     "DEFAULT_REFERENCE_SIZE",
     "DEFAULT_EXACT_LIMIT",
+    "STOPPING_RULES",
     "ClusterSilhouettes",
     "ClusteringLevel",
     "ClusteringResult",
@@ -166,6 +168,11 @@ SELECTION_RULES = ("silhouette", "total")
 DEFAULT_THRESHOLD = 0.8  # The paper's stopping silhouette (section 5, Figure 10).
 DEFAULT_MIN_CLUSTER_SIZE = 5  # Fewer poses than this make no representative cluster.
 DEFAULT_MAX_LEVELS = 20  # The paper needed at most 9 levels.
+STOPPING_RULES = (
+    "silhouette", "unimodal", "identical",
+    "diffuse", "min_cluster_size", "max_levels", "too_few",
+)  # fmt: skip
+"""What can end :func:`binary_silhouette_clustering` (``ClusteringResult.stopping_rule``)."""
 # k-means restarts when n_init is None: a few on small sets, one above this size
 # (a 2-means split of a million 28-D poses takes ~2 s per restart on 2 cores).
 _N_INIT_SMALL = 4
@@ -201,6 +208,9 @@ class ClusteringLevel:
     """Standard error of ``kept_silhouette`` (0 when exact)."""
     discarded_silhouette_se: float = 0.0
     """Standard error of ``discarded_silhouette`` (0 when exact)."""
+    split_p_value: float = float("nan")
+    """p-value of the G-means test that this split cut one normal cluster
+    (:func:`~humanoid_pose.unimodality.split_p_value`); NaN when not tested."""
 
     def __post_init__(self) -> None:
         for name in ("kept_indices", "discarded_indices"):
@@ -253,8 +263,18 @@ class ClusteringResult:
     """Distance of the silhouette: ``"euclidean"`` or ``"sqeuclidean"``."""
     selection: str = "silhouette"
     """Which cluster each split kept: ``"silhouette"`` (higher average) or ``"total"``."""
+    stopping_rule: str = "silhouette"
+    """Which rule ended the clustering: ``"silhouette"`` (the paper's threshold),
+    ``"unimodal"`` (the set's split was not significant: one posture),
+    ``"identical"``; or, not converged, ``"diffuse"`` (one blob too spread out to
+    be a posture), ``"min_cluster_size"``, ``"max_levels"`` or ``"too_few"``."""
 
     def __post_init__(self) -> None:
+        if self.stopping_rule not in STOPPING_RULES:
+            raise ValueError(
+                f"stopping_rule must be one of {', '.join(map(repr, STOPPING_RULES))}. "
+                f"Got {self.stopping_rule!r}."
+            )
         idx = np.asarray(self.indices)
         if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer):
             raise ValueError(f"indices must be a 1-D integer array. Got {idx.shape} {idx.dtype}.")
@@ -298,6 +318,8 @@ def binary_silhouette_clustering(
     n_init: int | None = None,
     metric: str = "euclidean",
     selection: str = "silhouette",
+    split_alpha: float | None = None,
+    max_unimodal_spread: float | None = None,
 ) -> ClusteringResult:
     """Hierarchical binary clustering with the silhouette criterion (Figure 5).
 
@@ -334,6 +356,20 @@ def binary_silhouette_clustering(
             the higher average silhouette) or ``"total"`` (the higher sum of
             silhouettes, size x average, so a tight minority cannot win; see the
             module docstring).
+        split_alpha: Beyond the paper: significance level of the G-means test
+            (:mod:`humanoid_pose.unimodality`), in (0, 1). Before each split is
+            accepted, the set's projection onto the split's axis is tested for
+            normality; a set whose split is not significant (p > ``split_alpha``,
+            at least :data:`~humanoid_pose.unimodality.MIN_TEST_SIZE` poses) is
+            one posture and ends the clustering, converged (``stopping_rule
+            "unimodal"``), so a set that is all one posture converges. None (the
+            default): the paper's silhouette rule alone.
+        max_unimodal_spread: With ``split_alpha``: a set whose split is not
+            significant is one posture only when its spread (median distance of
+            its poses to their per-feature median, feature units) is at most
+            this; above it the set is one diffuse blob (every limb at random
+            also projects to a bell) and the clustering ends unconverged
+            (``stopping_rule "diffuse"``). None: no bound.
 
     Returns:
         A :class:`ClusteringResult`.
@@ -364,13 +400,21 @@ def binary_silhouette_clustering(
         raise ValueError(f"exact_limit must be an integer >= 0. Got {exact_limit!r}.")
     if n_init is not None and not (isinstance(n_init, int | np.integer) and n_init >= 1):
         raise ValueError(f"n_init must be None or an integer >= 1. Got {n_init!r}.")
+    if split_alpha is not None and not (np.isfinite(split_alpha) and 0.0 < split_alpha < 1.0):
+        raise ValueError(f"split_alpha must be None or in (0, 1). Got {split_alpha!r}.")
+    if max_unimodal_spread is not None and not (
+        np.isfinite(max_unimodal_spread) and max_unimodal_spread > 0
+    ):
+        raise ValueError(f"max_unimodal_spread must be None or > 0. Got {max_unimodal_spread!r}.")
 
     rng = np.random.default_rng(random_state)
     current = np.arange(len(x))
     levels: list[ClusteringLevel] = []
     threshold = float(threshold)
 
-    def result(converged: bool, reason: str, rejected: ClusteringLevel | None = None):
+    def result(
+        converged: bool, reason: str, rule: str, rejected: ClusteringLevel | None = None
+    ) -> ClusteringResult:
         _log.info("Binary clustering of %d poses: %s", len(x), reason)
         return ClusteringResult(
             current,
@@ -382,17 +426,19 @@ def binary_silhouette_clustering(
             rejected,
             metric,
             selection,
+            rule,
         )
 
     for level in range(1, max_levels + 1):
         xc = x if len(current) == len(x) else x[current]  # No copy of a million rows.
         if len(current) < 2:
-            return result(False, f"cannot split fewer than 2 poses at level {level}")
+            return result(False, f"cannot split fewer than 2 poses at level {level}", "too_few")
         if not np.ptp(xc, axis=0).any():
             return result(
                 True,
                 f"the {len(current)} remaining poses are identical at level {level}: "
                 "trivially consistent",
+                "identical",
             )
         seed = int(rng.integers(2**31 - 1))
         inits = (
@@ -409,7 +455,32 @@ def binary_silhouette_clustering(
             codes = kmeans.fit_predict(xc).astype(np.intp)
             counts = np.bincount(codes, minlength=2)
             if counts.min() == 0:  # Only when fewer than 2 distinct points remain.
-                return result(True, f"k-means found one cluster at level {level}: consistent")
+                return result(
+                    True, f"k-means found one cluster at level {level}: consistent", "identical"
+                )
+            p_split = float("nan")
+            if split_alpha is not None and len(current) >= MIN_TEST_SIZE:
+                a2, p_split = split_p_value(xc, codes)
+                if p_split > split_alpha:
+                    spread = float(np.median(np.linalg.norm(xc - np.median(xc, axis=0), axis=1)))
+                    test = (
+                        f"their 2-means split is not significant (Anderson-Darling "
+                        f"A*2 = {a2:.2f}, p = {p_split:.2g} > {split_alpha:g})"
+                    )
+                    if max_unimodal_spread is not None and spread > max_unimodal_spread:
+                        return result(
+                            False,
+                            f"the {len(current)} poses left at level {level - 1} are one "
+                            f"diffuse blob, not a posture: {test}, but their spread "
+                            f"{spread:.3f} exceeds {max_unimodal_spread:g}",
+                            "diffuse",
+                        )
+                    return result(
+                        True,
+                        f"the {len(current)} poses left at level {level - 1} are one "
+                        f"posture: {test}",
+                        "unimodal",
+                    )
             rng_level = np.random.default_rng(seed)
             sil = partition_silhouettes(
                 xc, codes, 2, method, sample_size, reference_size, rng_level, metric
@@ -426,6 +497,7 @@ def binary_silhouette_clustering(
             reference_size=int(sil.n_reference.sum()),
             kept_silhouette_se=float(sil.standard_error[keep]),
             discarded_silhouette_se=float(sil.standard_error[1 - keep]),
+            split_p_value=p_split,
         )
         _log.debug(
             "Level %d (%s): kept %d (silhouette %.3f +- %.3f), discarded %d (%.3f)",
@@ -443,6 +515,7 @@ def binary_silhouette_clustering(
                 f"cluster would fall below min_cluster_size={min_cluster_size} at level "
                 f"{level} (kept {lv.kept_size} of {len(current)} poses, silhouette "
                 f"{lv.kept_silhouette:.3f} vs threshold {threshold})",
+                "min_cluster_size",
                 rejected=lv,
             )
         levels.append(lv)
@@ -452,11 +525,13 @@ def binary_silhouette_clustering(
                 True,
                 f"converged at level {level} (kept silhouette {lv.kept_silhouette:.3f} "
                 f">= threshold {threshold})",
+                "silhouette",
             )
     return result(
         False,
         f"max_levels={max_levels} reached (kept silhouette {levels[-1].kept_silhouette:.3f} "
         f"< threshold {threshold})",
+        "max_levels",
     )
 
 

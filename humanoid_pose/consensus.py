@@ -19,7 +19,12 @@ it:
    :func:`~humanoid_pose.clustering.binary_silhouette_clustering`) with the
    ``selection="total"`` rule: of the two clusters of a split, the one whose
    members' silhouettes sum higher is kept (size x average), so a small, very
-   tight minority cannot win a split on its average alone;
+   tight minority cannot win a split on its average alone; with ``split_alpha``
+   (default) a split is first tested for being a cut through one normal cluster
+   (G-means, :mod:`~humanoid_pose.unimodality`), and a set whose split is not
+   significant is one posture and ends the hierarchy, converged: the paper's
+   rule separates a posture from outliers but splits a set that is all the
+   posture until it falls below the minimum cluster size;
 4. **consensus set** (beyond the paper): the hierarchy stops at the first level
    whose kept cluster reaches the silhouette threshold, and with squared-Euclidean
    silhouettes that is often level 1, where a third of the kept cluster can still
@@ -29,7 +34,8 @@ it:
    consensus set is every pose within ``r`` of ``m``; ``m`` is re-estimated on the
    set (and each pose's labels re-checked against it) until the set no longer
    changes (at most ``max_refinements`` rounds); ``r`` stays fixed, so the set
-   cannot grow without bound. It is applied only when the hierarchy converged.
+   cannot grow without bound. It is applied only when the hierarchy converged
+   (after a unimodal stop at level 0, ``C`` is every pose).
    The first split is the coarsest "the posture or not": a pose it sent to the
    other side is not taken back when it is clearly nearer the mean of that side
    than ``m`` (squared distance to ``m`` at least ``rival_ratio`` times that to
@@ -74,10 +80,12 @@ from humanoid_pose.clustering import (
 )
 from humanoid_pose.errors import InvalidKeypointsError
 from humanoid_pose.skeleton import MIRROR_PERMUTATION, as_keypoints, feature_vector, normalize
+from humanoid_pose.unimodality import DEFAULT_MAX_UNIMODAL_SPREAD, DEFAULT_SPLIT_ALPHA
 
 __all__ = [
     "DEFAULT_RADIUS_FACTOR",
     "DEFAULT_RIVAL_RATIO",
+    "DEFAULT_SPLIT_ALPHA",
     "DEFAULT_SWAP_MARGIN",
     "ConsensusResult",
     "LevelScores",
@@ -291,6 +299,11 @@ class ConsensusResult:
         )
 
     @property
+    def stopping_rule(self) -> str:
+        """Which rule ended the hierarchy (``ClusteringResult.stopping_rule``)."""
+        return self.clustering.stopping_rule
+
+    @property
     def threshold(self) -> float:
         return self.clustering.threshold
 
@@ -374,6 +387,7 @@ def find_consensus(
     radius_factor: float | None = DEFAULT_RADIUS_FACTOR,
     swap_margin: float = DEFAULT_SWAP_MARGIN,
     rival_ratio: float | None = DEFAULT_RIVAL_RATIO,
+    split_alpha: float | None = DEFAULT_SPLIT_ALPHA,
     random_state: int = 0,
     **clustering_kwargs,
 ) -> ConsensusResult:
@@ -399,6 +413,14 @@ def find_consensus(
             consensus set when its squared distance to the set's median is at
             least ``rival_ratio`` times its squared distance to the mean of the
             discarded side (step 4); None: the radius alone decides.
+        split_alpha: Significance level of the hierarchy's unimodality stop
+            (:mod:`~humanoid_pose.unimodality`): a set whose 2-means split is
+            not significant is one posture and ends the hierarchy, converged, so
+            a set that is all the posture converges, provided it is compact
+            (spread at most ``max_unimodal_spread``, default
+            :data:`~humanoid_pose.unimodality.DEFAULT_MAX_UNIMODAL_SPREAD`, which
+            ``clustering_kwargs`` may override). None: the paper's silhouette
+            rule alone.
         random_state: Seed of k-means and of the sampled silhouette.
         **clustering_kwargs: Passed on to
             :func:`~humanoid_pose.clustering.binary_silhouette_clustering`
@@ -445,12 +467,17 @@ def find_consensus(
         random_state=random_state,
         metric=metric,
         selection=selection,
-        **clustering_kwargs,
+        split_alpha=split_alpha,
+        **{"max_unimodal_spread": DEFAULT_MAX_UNIMODAL_SPREAD, **clustering_kwargs},
     )
     members = np.asarray(hierarchy.indices)
     radius, rounds = float("nan"), 0
     if hierarchy.converged and radius_factor is not None and len(members) >= 2:
-        first = hierarchy.levels[0].discarded_indices if rival_ratio is not None else None
+        first = (
+            hierarchy.levels[0].discarded_indices
+            if rival_ratio is not None and hierarchy.levels
+            else None
+        )
         members, poses, features, swapped, radius, rounds = _consensus_set(
             poses,
             features,

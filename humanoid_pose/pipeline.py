@@ -38,6 +38,7 @@ from humanoid_pose.posedb import PoseArrays, PoseDatabase
 from humanoid_pose.run_folder import SCHEMA, SCHEMA_VERSION
 from humanoid_pose.skeleton import DEFAULT_SIGMA, is_plausible
 from humanoid_pose.sources import get_source
+from humanoid_pose.unimodality import DEFAULT_SPLIT_ALPHA
 
 if TYPE_CHECKING:
     from humanoid_pose.sources.base import ImageRecord
@@ -228,6 +229,7 @@ def learn_pose(
     mirror_invariant: bool = True,
     lift_noise: float = _LIFT_NOISE,
     member_noise: float = _MEMBER_NOISE,
+    split_alpha: float | None = DEFAULT_SPLIT_ALPHA,
 ) -> LearnedPose:
     """Learn the pose a keyword names, end to end.
 
@@ -274,6 +276,10 @@ def learn_pose(
         mirror_invariant: Bring every pose to the majority's handedness before
             clustering (:func:`~humanoid_pose.clustering.align_mirror_images`), so
             a tree pose on the left leg and one on the right count as one posture.
+        split_alpha: Significance level of the clustering's unimodality stop
+            (:mod:`humanoid_pose.unimodality`; default 1e-4): a set whose 2-means
+            split is not significant is one posture and converges. None: the
+            paper's silhouette rule alone (``threshold``).
 
     Returns:
         The :class:`LearnedPose`. When the clustering finds no consistent cluster
@@ -339,6 +345,7 @@ def learn_pose(
             threshold=threshold,
             metric=silhouette_metric,
             mirror_invariant=mirror_invariant,
+            split_alpha=split_alpha,
             random_state=seed,
         )
         normalized = clustering.keypoints

@@ -308,6 +308,7 @@ def _clustering(
         indices=_indices(arrays, "final_cluster", file),
         levels=levels,
         consensus=None if consensus is None else dict(consensus.value),
+        stopping_rule=c.text("stopping_rule", "silhouette"),
     )
     scores = None
     if "purity" in c.value:  # Schema 4, a run whose source knew the postures.

@@ -54,6 +54,9 @@ class SavedClustering:
     levels: tuple[SavedLevel, ...]
     consensus: Mapping[str, Any] | None = None
     """pose.json's ``clustering.consensus`` (schema 4; None before)."""
+    stopping_rule: str = "silhouette"
+    """Which rule ended the hierarchy (``ClusteringResult.stopping_rule``; runs
+    saved before it was written: ``"silhouette"``)."""
 
 
 @dataclass(frozen=True)

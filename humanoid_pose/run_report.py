@@ -238,6 +238,11 @@ def _report_summary(result: LearnedPose) -> dict[str, object]:
         "reason": result.reason,
         **{f"images {k}": v for k, v in result.counts.items()},
         "levels": 0 if result.clustering is None else len(result.clustering.levels),
+        **(
+            {"stopping rule": getattr(result.clustering, "stopping_rule", "silhouette")}
+            if result.clustering is not None
+            else {}
+        ),
         **({"consensus": consensus_row(consensus)} if consensus else {}),
         **({"purity / recall": scores_row(result.scores)} if result.scores else {}),
         "lifted": "no 3D pose" if result.pose_3d is None else lifted_row(result),
@@ -252,6 +257,8 @@ def summary_table(result: LearnedPose, paths: Mapping[str, Path] | None = None) 
     rows = [("query", result.query), ("source", result.source)]
     rows += [(f"images {k}", str(v)) for k, v in result.counts.items()]
     c = result.clustering
+    if c is not None:
+        rows.append(("stopping rule", getattr(c, "stopping_rule", "silhouette")))
     if c is not None and c.levels:
         rows.append(("clustering levels", str(len(c.levels))))
         rows.append(("final silhouette", f"{c.levels[-1].kept_silhouette:.3f}"))

@@ -71,6 +71,9 @@ def to_document(result: LearnedPose) -> dict[str, Any]:
             "threshold": float(c.threshold),
             "metric": getattr(c, "metric", "euclidean"),
             "reason": c.reason,
+            # Which rule ended the hierarchy: "silhouette" (the paper's threshold),
+            # "unimodal" (a split that was not significant), or why it did not converge.
+            "stopping_rule": getattr(c, "stopping_rule", "silhouette"),
             "n_input": int(c.n_input),
             "final_size": len(c.indices),
             "levels": [

@@ -192,8 +192,14 @@ def test_no_majority_is_not_converged_and_not_refined():
     keypoints = random_poses(120, np.random.default_rng(7))
     result = find_consensus(keypoints)
     assert not result.converged
+    # Every limb at random projects to one bell too: the spread bound says it is no
+    # posture (measured spread 0.73 box units, the bound 0.55).
+    assert result.stopping_rule == "diffuse" and result.n_levels == 0, result.reason
     assert result.refinements == 0 and np.isnan(result.radius)
     np.testing.assert_array_equal(result.indices, result.clustering.indices)
+    # The paper's rule alone splits it down below the minimum cluster size.
+    paper = find_consensus(keypoints, split_alpha=None)
+    assert not paper.converged and paper.stopping_rule == "min_cluster_size"
 
 
 @pytest.mark.parametrize(
@@ -240,11 +246,16 @@ def library_detections():
 def test_library_postures_meet_the_purity_and_recall_targets(library_detections):
     """Issue 12's targets on the library at 300 images: purity >= 0.9 and recall
     >= 0.8 for every posture the hierarchy converges on. Sitting does not converge
-    (the paper's section 5: it fails); that is asserted, not hidden."""
+    by the paper's rule (section 5: it fails); with the unimodality stop (the
+    default) it converges at level 3, short of the targets (measured purity 0.881,
+    recall 0.787): both asserted, not hidden."""
     for posture, (keypoints, group) in library_detections.items():
         result = find_consensus(keypoints)
         if posture == "sitting":
-            assert not result.converged, posture
+            assert not find_consensus(keypoints, split_alpha=None).converged
+            assert result.converged and result.stopping_rule == "unimodal", result.reason
+            scores = purity_recall(result, group == "strong:sitting")
+            assert scores.final_purity >= 0.85 and scores.final_recall >= 0.75, scores
             continue
         assert result.converged, (posture, result.reason)
         scores = purity_recall(result, group == f"strong:{posture}")

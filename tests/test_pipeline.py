@@ -63,7 +63,15 @@ def learned(cache_dir) -> dict[str, LearnedPose]:
 
 @pytest.fixture(scope="module")
 def sitting(cache_dir) -> LearnedPose:
-    return learn_pose("sitting", n_images=N_IMAGES, cache_dir=cache_dir, workers=2, progress=False)
+    # The paper's rule alone (split_alpha=None): its failure case, reported honestly.
+    return learn_pose(
+        "sitting",
+        n_images=N_IMAGES,
+        cache_dir=cache_dir,
+        workers=2,
+        progress=False,
+        split_alpha=None,
+    )
 
 
 def _read_png(path: Path) -> np.ndarray:
@@ -299,7 +307,7 @@ def test_report_renders_its_images_in_chromium(learned, tmp_path):
 
 
 def test_sitting_is_reported_honestly(sitting):
-    """The paper's failure case, and ours at 120 images: BlazePose's sitting skeletons
+    """The paper's failure case, and its rule's at 120 images: BlazePose's sitting skeletons
     vary too much for any split to reach silhouette 0.8, so the hierarchy splits down
     to fewer than 5 poses and stops unconverged (measured: 5 levels, 6 poses left,
     none of them the sitting posture)."""
