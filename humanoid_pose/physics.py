@@ -46,6 +46,7 @@ from humanoid_pose.controller import CONTROL_HZ, BalanceController
 from humanoid_pose.lifting import pa_mpjpe, procrustes_align
 from humanoid_pose.model import MODEL_NAMES, Humanoid, load_humanoid
 from humanoid_pose.motion import MotionPlan, plan_motion, slerp, smoothstep
+from humanoid_pose.pose_repair import MAX_REPAIR_DISTANCE, repair_steps
 from humanoid_pose.retarget import IKResult, signed_margin, solve_ik
 from humanoid_pose.servos import ServoDriver, actuator_strength, static_torques
 from humanoid_pose.skeleton import KEYPOINT_INDEX, KEYPOINTS, mid_hip
@@ -609,6 +610,56 @@ def _lean_reduced(h: Humanoid, ik: IKResult, keep: float) -> np.ndarray:
     return k
 
 
+def _posture_repair(
+    h: Humanoid,
+    ik_result: IKResult,
+    duration: float,
+    limit_tol: float,
+    sample_hz: float,
+    attempts: list[dict[str, Any]],
+) -> tuple[dict[str, Any], Trajectory, IKResult] | None:
+    """The first posture change (:func:`~humanoid_pose.pose_repair.repair_steps`)
+    within :data:`~humanoid_pose.pose_repair.MAX_REPAIR_DISTANCE` of the lifted
+    pose that holds, run from standing; None when none does. Each try is appended
+    to ``attempts``."""
+    lifted = np.asarray(ik_result.target_keypoints)
+    com_cost, margin_target, _ = _REPAIRS[0]
+    for step in repair_steps():
+        targets = step.apply(lifted)
+        distance = float(pa_mpjpe(targets, lifted))
+        if distance > MAX_REPAIR_DISTANCE:
+            break  # The steps only grow: every later one is farther still.
+        fixed = solve_ik(
+            targets,
+            h,
+            support=ik_result.support_mode,
+            com_cost=com_cost,
+            com_margin_target=margin_target,
+        )
+        res, tr = _run_balance(
+            h, fixed, duration, limit_tol, sample_hz, com_cost=_REPAIR_CONTROL_COM_COST
+        )
+        attempts.append(
+            {
+                "posture_change": step.describe(),
+                "kept": {"stance": step.stance, "knees": step.knees, "lean": step.lean,
+                         "arms": step.arms},
+                "target_pa_mpjpe": distance,
+                "com_cost": com_cost,
+                "com_margin_target": margin_target,
+                "controller_com_cost": list(_REPAIR_CONTROL_COM_COST),
+                "com_margin": float(_static_margin(h, fixed)),
+                "upright": bool(res["upright"]),
+                "fell_at": res["fell_at"],
+                "fell_phase": res["fell_phase"],
+                "max_direction_error": float(fixed.max_direction_error),
+            }
+        )  # fmt: skip
+        if res["upright"]:
+            return res, tr, fixed
+    return None
+
+
 def check_balance(
     ik_result: IKResult,
     humanoid: Humanoid | None = None,
@@ -626,9 +677,12 @@ def check_balance(
         duration: How long the pose is held after the motion into it [s].
         repair: When the humanoid falls (or the pose is not statically stable
             and falls), re-solve the IK with a stronger CoM task (then also a
-            smaller torso lean), re-run the whole motion from standing with a
-            stronger CoM task in the controller, and keep the first version that
-            stays upright; the report says what changed.
+            smaller torso lean), then with the posture changed in order of
+            preference (stance width, knee bend, torso lean, arm placement:
+            :func:`~humanoid_pose.pose_repair.repair_steps`) while it stays
+            within 80 mm PA-MPJPE of the lifted pose, re-run the whole motion
+            from standing with a stronger CoM task in the controller, and keep
+            the first version that stays upright; the report says what changed.
         limit_tol: Joint-limit excursion tolerated before it is reported [rad].
         sample_hz: Recording rate of the trajectory [1/s].
 
@@ -678,6 +732,11 @@ def check_balance(
                 chosen, chosen_traj, chosen_ik = res, tr, fixed
                 chosen_margin = _static_margin(h, fixed)
                 break
+        else:
+            found = _posture_repair(h, ik_result, duration, limit_tol, sample_hz, attempts)
+            if found is not None:
+                chosen, chosen_traj, chosen_ik = found
+                chosen_margin = _static_margin(h, chosen_ik)
     repaired = chosen_ik is not ik_result
     repair_info: dict[str, Any] = {"attempted": needs_repair, "attempts": attempts}
     if needs_repair:
@@ -703,16 +762,25 @@ def check_balance(
                 "com_margin_before": float(margin0),
                 "com_margin_after": float(chosen_margin),
                 "description": (
-                    f"CoM task cost {attempts[-1]['com_cost']}, margin target "
-                    f"{attempts[-1]['com_margin_target']} m, torso lean kept "
-                    f"{attempts[-1]['lean_kept']:.0%}; {len(changes)} joints changed by > 1 deg; "
+                    (
+                        f"posture changed: {attempts[-1]['posture_change']}"
+                        if "posture_change" in attempts[-1]
+                        else f"CoM task cost {attempts[-1]['com_cost']}, margin target "
+                        f"{attempts[-1]['com_margin_target']} m, torso lean kept "
+                        f"{attempts[-1]['lean_kept']:.0%}"
+                    )
+                    + f"; {len(changes)} joints changed by > 1 deg; "
                     f"the repaired pose is {pa * 1000:.0f} mm PA-MPJPE from the lifted one "
                     f"(the unrepaired IK pose {pa_before * 1000:.0f} mm)."
                 ),
             }
         )
     elif needs_repair:
-        repair_info["description"] = "No repair attempt stayed upright; the original is reported."
+        repair_info["description"] = (
+            "No repair attempt stayed upright (no pose within "
+            f"{MAX_REPAIR_DISTANCE * 1000:.0f} mm PA-MPJPE of the lifted one held); "
+            "the original is reported."
+        )
     original = None
     if needs_repair:
         original = {k: _jsonable(v) for k, v in result.items()}

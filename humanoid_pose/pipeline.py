@@ -438,6 +438,18 @@ def learn_pose(
                 logger.warning(
                     "lifting from the views failed (%s); using the approximate pose", err
                 )
+            else:
+                # Photos of people are mostly frontal: where the members' views do
+                # not decide depth, their BlazePose world keypoints (people's depth)
+                # do, in the handedness and labels their 2D poses were lifted in.
+                member_world = None
+                if world is not None:
+                    member_world = lifting.members_world(
+                        world,
+                        mirrored=clustering.mirrored[rows],
+                        swapped=clustering.swapped[rows] ^ pose_3d.members.swapped,
+                    )
+                pose_3d = lifting.depth_from_people(pose_3d, pose_2d.keypoints, member_world)
     result.pose_3d_approximate = approximate_3d
     with _timed(timings, "ik"):
         ik = retarget.solve_ik(pose_3d.keypoints, humanoid)

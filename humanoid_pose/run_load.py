@@ -334,7 +334,26 @@ def _pose_3d(lift: _Fields, keypoints: np.ndarray, members: SavedMembers | None)
         members=members,
         noise=lift.number("noise", None, optional=True),
         ambiguity=lift.text("ambiguity", None, optional=True),
+        depth_source=_depth_source(lift),
     )
+
+
+# humanoid_pose.lifting.DEPTH_SOURCES, spelled out: reading a run folder does not
+# import the lifting (MuJoCo, mink).
+_DEPTH_SOURCES = ("views", "people", "prior")
+
+
+def _depth_source(lift: _Fields) -> tuple[str, ...] | None:
+    value = lift.raw("depth_source", None)
+    if value is None:
+        return None
+    if (
+        not isinstance(value, list)
+        or len(value) != 14
+        or not all(isinstance(v, str) and v in _DEPTH_SOURCES for v in value)
+    ):
+        lift.fail(lift.path("depth_source"), f"null or 14 of {list(_DEPTH_SOURCES)}", value)
+    return tuple(value)
 
 
 def _balance(b: _Fields | None, arrays: dict[str, np.ndarray], model: str) -> SavedBalance | None:

@@ -94,6 +94,8 @@ class SavedPose3D:
     """The 2D noise the lift assumed (None: not recorded, or a method without one)."""
     ambiguity: str | None = None
     """Why the views hardly decided the pose (``Pose3D.ambiguity``); None if they did."""
+    depth_source: tuple[str, ...] | None = None
+    """Per keypoint, what decided its depth (``Pose3D.depth_source``); None if not saved."""
 
 
 @dataclass(frozen=True)

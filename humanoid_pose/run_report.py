@@ -293,6 +293,10 @@ def lifted_row(result: LearnedPose) -> str:
             f"from {len(members.inlier)} views ({int(np.sum(members.inlier))} inliers, "
             f"{int(np.sum(members.swapped))} labels swapped back)"
         )
+        depth = getattr(pose_3d, "depth_source", None)
+        if depth is not None:
+            counts = {k: depth.count(k) for k in ("views", "people", "prior") if k in depth}
+            row += "; depth from " + ", ".join(f"{k} ({n} keypoints)" for k, n in counts.items())
         ambiguity = pose_3d.ambiguity
         return row if ambiguity is None else f"{row}; {ambiguity}"
     return f"from the approximate pose ({None if pose_3d is None else pose_3d.method})"

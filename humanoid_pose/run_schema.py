@@ -231,6 +231,11 @@ def _lifting_document(result: LearnedPose) -> dict[str, Any] | None:
             "candidates": len(pose.candidates or ()),
             "noise": jsonable(pose.noise),
             "ambiguity": pose.ambiguity,
+            # Per keypoint: "views", "people" (the members' BlazePose depth) or
+            # "prior"; null when not assessed (a single-view lift).
+            "depth_source": (
+                None if getattr(pose, "depth_source", None) is None else list(pose.depth_source)
+            ),
         }
         members = pose.members
         if members is not None:

@@ -13,6 +13,8 @@ One concept per module:
 * :mod:`~humanoid_pose.lifting.pmp`: projected matching pursuit (Ramakrishna et
   al. 2012);
 * :mod:`~humanoid_pose.lifting.blazepose`: the BlazePose world-keypoint median;
+* :mod:`~humanoid_pose.lifting.people`: :func:`depth_from_people`, depth from the
+  members' world keypoints where their views do not decide it;
 * :mod:`~humanoid_pose.lifting.camera`: weak-perspective and pinhole cameras;
 * :mod:`~humanoid_pose.lifting.frames`: the body frame, mirrors, depth flips;
 * :mod:`~humanoid_pose.lifting.metrics`: PA-MPJPE and friends;
@@ -40,8 +42,20 @@ from humanoid_pose.lifting.lifter import (
     lift,
 )
 from humanoid_pose.lifting.metrics import pa_mpjpe, procrustes_align, scale_translation_mpjpe
+from humanoid_pose.lifting.people import (
+    MIN_DECIDING_SPREAD,
+    depth_from_people,
+    members_world,
+    view_spread,
+)
 from humanoid_pose.lifting.pmp import PoseDictionary, build_dictionary
-from humanoid_pose.lifting.results import METHODS, LiftCandidate, MemberViews, Pose3D
+from humanoid_pose.lifting.results import (
+    DEPTH_SOURCES,
+    METHODS,
+    LiftCandidate,
+    MemberViews,
+    Pose3D,
+)
 from humanoid_pose.lifting.views import lift_views
 
 __all__ = [
@@ -49,7 +63,9 @@ __all__ = [
     "CAMERA_MODELS",
     "DEFAULT_METHOD",
     "DEFAULT_NOISE",
+    "DEPTH_SOURCES",
     "METHODS",
+    "MIN_DECIDING_SPREAD",
     "TYPICAL_FOCAL_RATIO",
     "LiftCandidate",
     "MemberViews",
@@ -58,6 +74,7 @@ __all__ = [
     "ProjectionCamera",
     "build_dictionary",
     "canonicalize",
+    "depth_from_people",
     "describe_flips",
     "box_lenses",
     "fit_camera",
@@ -65,8 +82,10 @@ __all__ = [
     "flip_signature",
     "lift",
     "lift_views",
+    "members_world",
     "mirror_3d",
     "pa_mpjpe",
     "procrustes_align",
     "scale_translation_mpjpe",
+    "view_spread",
 ]

@@ -13,6 +13,7 @@ from humanoid_pose.lifting.frames import describe_flips, flip_signature
 from humanoid_pose.skeleton import NUM_KEYPOINTS
 
 __all__ = [
+    "DEPTH_SOURCES",
     "METHODS",
     "LiftCandidate",
     "MemberViews",
@@ -23,6 +24,10 @@ __all__ = [
 ]
 
 METHODS: tuple[str, ...] = ("pmp", "kinematic", "blazepose")
+DEPTH_SOURCES: tuple[str, ...] = ("views", "people", "prior")
+"""What decided a keypoint's depth (``Pose3D.depth_source``): the members' views,
+people's depth (their BlazePose world keypoints,
+:func:`~humanoid_pose.lifting.people.depth_from_people`), or the fit's priors."""
 _PRIOR_SCORE_WEIGHT = 0.5  # Weight of implausibility against reprojection in the score.
 _CANDIDATE_MARGIN = 0.05  # Candidates within this score of the best are "nearly as good".
 _MAX_CANDIDATES = 8
@@ -138,6 +143,9 @@ class Pose3D:
             depth reflection that scaled orthographic views cannot rule out)
             explains the members within 3 % of the cost. None when they decide,
             and for one view.
+        depth_source: Per keypoint, what decided its depth: ``"views"``,
+            ``"people"`` or ``"prior"`` (:data:`DEPTH_SOURCES`); None when not
+            assessed (a single-view lift: its priors).
     """
 
     keypoints: np.ndarray
@@ -153,11 +161,19 @@ class Pose3D:
     fallback: str | None = None
     noise: float | None = None
     ambiguity: str | None = None
+    depth_source: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(
             self, "keypoints", frozen_array("keypoints", self.keypoints, (NUM_KEYPOINTS, 3))
         )
+        if self.depth_source is not None:
+            src = tuple(self.depth_source)
+            if len(src) != NUM_KEYPOINTS or not set(src) <= set(DEPTH_SOURCES):
+                raise ValueError(
+                    f"depth_source must be 14 of {DEPTH_SOURCES}. Got {self.depth_source!r}."
+                )
+            object.__setattr__(self, "depth_source", src)
         vis = np.array(self.visible, dtype=bool)
         if vis.shape != (NUM_KEYPOINTS,):
             raise InvalidKeypointsError(f"visible must have shape (14,). Got {vis.shape}.")
