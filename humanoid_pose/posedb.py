@@ -563,18 +563,24 @@ class PoseDatabase:
                 sub_args.append(tag)
             clauses.append(f"EXISTS (SELECT 1 FROM records r WHERE {' AND '.join(sub)})")
             args.extend(sub_args)
+            # The provenance is a record the query asked for: the same image under
+            # another id (a copy, a link, another source) must not stand in for it.
+            provenance = " AND ".join(c.replace("r.", "q.") for c in sub)
+            provenance_args = list(sub_args)
+        else:
+            provenance, provenance_args = "q.content_hash = d.content_hash", []
         sql = (
             "SELECT d.content_hash, d.estimator, d.version, d.rank, d.score, d.keypoints, "
             "d.confidence, d.world_keypoints, s.width, s.height, "
             "p.source, p.record_id, p.url, p.licence, p.attribution "
             "FROM detections d JOIN results s ON s.content_hash = d.content_hash "
             "AND s.estimator = d.estimator AND s.version = d.version "
-            "LEFT JOIN records p ON p.rowid = (SELECT MIN(rowid) FROM records q "
-            "WHERE q.content_hash = d.content_hash) "
+            "LEFT JOIN records p ON p.rowid = (SELECT MIN(q.rowid) FROM records q "
+            f"WHERE {provenance}) "
             f"WHERE {' AND '.join(clauses)} "
             "ORDER BY d.content_hash, d.estimator, d.version, d.rank"
         )
-        rows = self._all(sql, args)
+        rows = self._all(sql, provenance_args + args)
         n = len(rows)
         kp = np.full((n, NUM_KEYPOINTS, 2), np.nan)
         conf = np.zeros((n, NUM_KEYPOINTS))

@@ -119,6 +119,24 @@ def test_query_filters(db):
     np.testing.assert_array_equal(v1.image_sizes, [[640, 480]] * 3)
 
 
+def test_provenance_is_a_record_the_query_asked_for(db):
+    """The same image under another id (a copy, a link, another source) must not
+    stand in for the queried record: the pipeline maps detections to its records
+    by id (seen: a folder of links to photos estimated before under their own
+    names gave every detection the old id, and the run lost its provenance)."""
+    _fill(db)  # h2 is img2.jpg (folder, run) and img3.jpg (library, walk).
+    assert list(db.query(version="1", source="library").record_ids) == ["img3.jpg"]
+    assert list(db.query(version="1", source="library").sources) == ["library"]
+    assert list(db.query(version="1", record_ids=["img3.jpg"]).record_ids) == ["img3.jpg"]
+    assert list(db.query(version="1", tag="walk").record_ids) == [
+        "img0.jpg",
+        "img0.jpg",
+        "img3.jpg",
+    ]
+    # Without a filter, the first record seen with the content.
+    assert list(db.query(version="1").record_ids) == ["img0.jpg", "img0.jpg", "img2.jpg"]
+
+
 def test_query_many_record_ids(db):
     for i in range(40_000):  # More than SQLite's cap on bound variables.
         db.add_record(_prov(i), f"h{i % 3}")
