@@ -46,10 +46,10 @@ from humanoid_pose.controller import CONTROL_HZ, BalanceController
 from humanoid_pose.lifting import pa_mpjpe, procrustes_align
 from humanoid_pose.model import MODEL_NAMES, Humanoid, load_humanoid
 from humanoid_pose.motion import MotionPlan, plan_motion, slerp, smoothstep
-from humanoid_pose.pose_repair import MAX_REPAIR_DISTANCE, repair_steps
+from humanoid_pose.pose_repair import MAX_REPAIR_DISTANCE, less_lean, repair_steps
 from humanoid_pose.retarget import IKResult, signed_margin, solve_ik
 from humanoid_pose.servos import ServoDriver, actuator_strength, static_torques
-from humanoid_pose.skeleton import KEYPOINT_INDEX, KEYPOINTS, mid_hip
+from humanoid_pose.skeleton import KEYPOINT_INDEX
 
 __all__ = [
     "Trajectory",
@@ -589,27 +589,6 @@ def _static_margin(h: Humanoid, ik: IKResult) -> float:
     return signed_margin(h.com(ik.qpos)[:2], h.support_polygon(ik.qpos, ik.support))
 
 
-def _lean_reduced(h: Humanoid, ik: IKResult, keep: float) -> np.ndarray:
-    """Target keypoints with the torso lean (mid-hip -> neck -> head) towards vertical."""
-    k = np.array(ik.target_keypoints, dtype=float)
-    if keep >= 1.0:
-        return k
-    i = KEYPOINT_INDEX
-    mid = mid_hip(k)
-    axis = k[i["neck"]] - mid
-    length = np.linalg.norm(axis)
-    if length < 1e-9:
-        return k
-    up = np.array([0.0, 0.0, 1.0])
-    new_axis = keep * axis / length + (1 - keep) * up
-    new_axis *= length / np.linalg.norm(new_axis)
-    shift = mid + new_axis - k[i["neck"]]
-    # Everything above the hips leans back with the torso: head, neck and arms.
-    upper = [i[n] for n in KEYPOINTS if not n.endswith(("_hip", "_knee", "_ankle"))]
-    k[upper] += shift
-    return k
-
-
 def _posture_repair(
     h: Humanoid,
     ik_result: IKResult,
@@ -704,7 +683,7 @@ def check_balance(
     needs_repair = repair and bool(ik_result.support) and not result["upright"]
     if needs_repair:
         for com_cost, margin_target, keep in _REPAIRS:
-            targets = _lean_reduced(h, ik_result, keep)
+            targets = less_lean(ik_result.target_keypoints, keep)
             fixed = solve_ik(
                 targets,
                 h,

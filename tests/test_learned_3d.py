@@ -12,7 +12,8 @@ Measured at 200 images, seed 0 (PA-MPJPE [mm]; beside it the single-view lift of
 the approximate pose and the flat guess of the same run): standing 27 (23, 25),
 tree pose 19 (84, 93), warrior II 31 (39, 37), t-pose 20 (19, 20), arms raised 31
 (28, 32), squat 31 (96, 131), lunge 29 (113, 113). Sitting is the paper's
-failure (tests/test_pipeline.py); star does not converge at 200 images.
+failure (tests/test_pipeline.py); star converges at 200 images since the
+clustering's unimodality stop (by the paper's rule alone it did not).
 """
 
 from __future__ import annotations
@@ -26,7 +27,11 @@ from humanoid_pose.lifting import flat_lift, mirror_3d, pa_mpjpe
 
 N_IMAGES = 200
 TARGET = 0.040  # [m] the issue's bound for every catalog posture.
-CONVERGING = ["standing", "tree pose", "warrior ii", "t-pose", "arms raised", "squat", "lunge"]
+# Star converges at 200 images since the unimodality stop (its pure level-2 cluster,
+# 97 % star, never reaches silhouette 0.8: by the paper's rule it split on below 5).
+CONVERGING = [
+    "standing", "tree pose", "warrior ii", "t-pose", "arms raised", "squat", "lunge", "star",
+]  # fmt: skip
 
 
 def _error(pred: np.ndarray, name: str) -> float:
@@ -66,17 +71,5 @@ def test_every_catalog_posture_is_learned_in_3d(query, cache_dir):
     assert cams and all(c.model == "perspective" for c in cams)
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="star at 200 images: its pure level-2 cluster (97 % star) never reaches "
-    "silhouette 0.8, so the hierarchy splits on below 5 poses (converges at 300)",
-)
-def test_star_is_learned_in_3d(cache_dir):
-    result = _learn("star", cache_dir)
-    assert result.converged, result.reason
-    assert _error(result.pose_3d.keypoints, "star") <= TARGET
-
-
 def test_the_postures_tested_are_the_catalog():
-    assert set(CONVERGING) | {"star", "sitting"} == set(CATALOG)
+    assert set(CONVERGING) | {"sitting"} == set(CATALOG)
