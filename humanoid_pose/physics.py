@@ -602,38 +602,39 @@ def _posture_repair(
     pose that holds, run from standing; None when none does. Each try is appended
     to ``attempts``."""
     lifted = np.asarray(ik_result.target_keypoints)
-    com_cost, margin_target, _ = _REPAIRS[0]
     for step in repair_steps():
         targets = step.apply(lifted)
         distance = float(pa_mpjpe(targets, lifted))
         if distance > MAX_REPAIR_DISTANCE:
             break  # The steps only grow: every later one is farther still.
-        fixed = solve_ik(
-            targets,
-            h,
-            support=ik_result.support_mode,
-            com_cost=com_cost,
-            com_margin_target=margin_target,
-        )
-        res, tr = _run_balance(
-            h, fixed, duration, limit_tol, sample_hz, com_cost=_REPAIR_CONTROL_COM_COST
-        )
-        attempts.append(
+        # The IK and the controller as for the lifted pose: the posture is what
+        # changes. (On the development set's warrior II the feet 50 % nearer
+        # their hips held so and fell with the CoM-weight repair's stronger CoM
+        # tasks; held, that pose is 87 mm from the lifted one, past the bound.)
+        fixed = solve_ik(targets, h, support=ik_result.support_mode)
+        # What the humanoid would hold, against the lifted pose: the bound is on it.
+        held = float(pa_mpjpe(np.asarray(fixed.keypoints), lifted))
+        attempt: dict[str, Any] = {
+            "posture_change": step.describe(),
+            "kept": {"stance": step.stance, "knees": step.knees, "lean": step.lean,
+                     "arms": step.arms},
+            "target_pa_mpjpe": distance,
+            "pa_mpjpe": held,
+        }  # fmt: skip
+        attempts.append(attempt)
+        if held > MAX_REPAIR_DISTANCE:
+            attempt["skipped"] = "the IK pose is farther than the bound from the lifted one"
+            continue
+        res, tr = _run_balance(h, fixed, duration, limit_tol, sample_hz)
+        attempt.update(
             {
-                "posture_change": step.describe(),
-                "kept": {"stance": step.stance, "knees": step.knees, "lean": step.lean,
-                         "arms": step.arms},
-                "target_pa_mpjpe": distance,
-                "com_cost": com_cost,
-                "com_margin_target": margin_target,
-                "controller_com_cost": list(_REPAIR_CONTROL_COM_COST),
                 "com_margin": float(_static_margin(h, fixed)),
                 "upright": bool(res["upright"]),
                 "fell_at": res["fell_at"],
                 "fell_phase": res["fell_phase"],
                 "max_direction_error": float(fixed.max_direction_error),
             }
-        )  # fmt: skip
+        )
         if res["upright"]:
             return res, tr, fixed
     return None
@@ -656,12 +657,13 @@ def check_balance(
         duration: How long the pose is held after the motion into it [s].
         repair: When the humanoid falls (or the pose is not statically stable
             and falls), re-solve the IK with a stronger CoM task (then also a
-            smaller torso lean), then with the posture changed in order of
+            smaller torso lean), each re-run from standing with a stronger CoM
+            task in the controller; then with the posture changed in order of
             preference (stance width, knee bend, torso lean, arm placement:
-            :func:`~humanoid_pose.pose_repair.repair_steps`) while it stays
-            within 80 mm PA-MPJPE of the lifted pose, re-run the whole motion
-            from standing with a stronger CoM task in the controller, and keep
-            the first version that stays upright; the report says what changed.
+            :func:`~humanoid_pose.pose_repair.repair_steps`) while the change
+            stays within 80 mm PA-MPJPE of the lifted pose, each re-run with
+            the usual IK and controller. The first version that stays upright
+            is kept and the report says what changed; "fell" means none did.
         limit_tol: Joint-limit excursion tolerated before it is reported [rad].
         sample_hz: Recording rate of the trajectory [1/s].
 

@@ -142,7 +142,7 @@ class RepairStep:
         parts = [
             f"{name} {100 * (1 - v):.0f} % less"
             for name, v in (
-                ("stance width", self.stance),
+                ("stance (feet to hips)", self.stance),
                 ("knee bend", self.knees),
                 ("torso lean", self.lean),
                 ("arm reach", self.arms),
@@ -152,10 +152,12 @@ class RepairStep:
         return ", ".join(parts) or "unchanged"
 
 
-# Shares kept. One amount per kind: each physics try is a full run from standing
-# (about 6 s for a wide stance on 2 cores); on the development set's warrior II,
-# 15 % less stance width or knee bend held no better than 30 %.
-_AMOUNTS = (0.7,)
+# Shares kept per kind, the smaller change first. Each physics try is a full run
+# from standing (about 6 s for a wide stance on 2 cores), so few: on the
+# development set's warrior II (feet 1.14 m apart), feet 30 % nearer their hips
+# still fell in the landing of the step out (torso tilt 23 deg for a moment),
+# 50 % nearer held (0.89 m apart, 73 mm PA-MPJPE from the lifted pose).
+_AMOUNTS = {"stance": (0.7, 0.5), "knees": (0.7,), "lean": (0.7,), "arms": (0.7,)}
 
 
 def repair_steps() -> tuple[RepairStep, ...]:
@@ -163,13 +165,14 @@ def repair_steps() -> tuple[RepairStep, ...]:
 
     Each kind is tried in growing amounts on top of the earlier kinds at their
     largest (so the knee bend is reduced only once a narrower stance alone did
-    not hold): 30 % less stance width, then also 30 % less knee bend, then also
-    30 % less torso lean, then also the arms 30 % nearer hanging down.
+    not hold): the feet 30 % then 50 % nearer their hips, then also 30 % less
+    knee bend, then also 30 % less torso lean, then also the arms 30 % nearer
+    hanging down.
     """
     steps: list[RepairStep] = []
     done: dict[str, float] = {}
-    for kind in ("stance", "knees", "lean", "arms"):
-        for keep in _AMOUNTS:
+    for kind, amounts in _AMOUNTS.items():
+        for keep in amounts:
             steps.append(RepairStep(**{**done, kind: keep}))
-        done[kind] = _AMOUNTS[-1]
+        done[kind] = amounts[-1]
     return tuple(steps)

@@ -78,12 +78,13 @@ def test_arms_nearer_lowers_the_arms_and_keeps_their_bones():
 def test_steps_are_in_order_of_preference_and_grow():
     steps = repair_steps()
     assert steps[0] == RepairStep(stance=0.7)
-    assert steps[-1] == RepairStep(stance=0.7, knees=0.7, lean=0.7, arms=0.7)
+    assert steps[1] == RepairStep(stance=0.5)
+    assert steps[-1] == RepairStep(stance=0.5, knees=0.7, lean=0.7, arms=0.7)
     # Each later step changes more of the pose than the one before.
     distances = [pa_mpjpe(s.apply(WARRIOR), WARRIOR) for s in steps]
     assert all(b >= a - 1e-9 for a, b in zip(distances, distances[1:]))
     assert 0 < distances[0] < MAX_REPAIR_DISTANCE
-    assert "stance width 30 % less" in steps[0].describe()
+    assert steps[0].describe() == "stance (feet to hips) 30 % less"
     assert RepairStep().describe() == "unchanged"
 
 

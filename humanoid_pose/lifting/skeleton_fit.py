@@ -279,9 +279,11 @@ class HumanoidViewsFit:
         arms = raw[:, None] - d.xanchor[ids][None]  # (14, J, 3)
         d_q = cross3(d.xaxis[ids][None], arms) * self._moves
         nj = self.s_q.stop
-        jac[:, :, self.s_q] = (scale_map @ d_q.reshape(NUM_KEYPOINTS, -1)).reshape(
-            NUM_KEYPOINTS, nj, 3
-        ).transpose(0, 2, 1)
+        jac[:, :, self.s_q] = (
+            (scale_map @ d_q.reshape(NUM_KEYPOINTS, -1))
+            .reshape(NUM_KEYPOINTS, nj, 3)
+            .transpose(0, 2, 1)
+        )
         d_rot = -skew(raw - params[self.s_pos]) @ left_jacobian(params[self.s_rot])
         jac[:, :, self.s_rot] = (scale_map @ d_rot.reshape(NUM_KEYPOINTS, -1)).reshape(
             NUM_KEYPOINTS, 3, 3
