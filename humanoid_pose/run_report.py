@@ -164,6 +164,16 @@ def _lifting_figures(result: LearnedPose, fig_dir: Path, align: Any) -> list[rep
         if compare is not None
         else f"Lifted from the approximate pose with method {pose_3d.method!r}."
     )
+    depth = getattr(pose_3d, "depth_source", None) or ()
+    people = "people" in depth
+    if compare is not None and people:
+        caption = (
+            f"The final cluster's approximate pose with the depth of people: for "
+            f"{depth.count('people')} of 14 keypoints the median of the members' "
+            "BlazePose world keypoints, as their views, all from about one side, do not "
+            "decide depth (solid); beside it the single-view lift of the approximate "
+            "pose (dashed, aligned by a similarity)."
+        )
     figures = [
         report.Figure(
             "3D skeleton (Fig. 9)",
@@ -171,7 +181,7 @@ def _lifting_figures(result: LearnedPose, fig_dir: Path, align: Any) -> list[rep
                 pose_3d.keypoints,
                 fig_dir / "skeleton_3d.png",
                 compare=compare,
-                labels=("all views", "approximate pose"),
+                labels=("depth from people" if people else "all views", "approximate pose"),
             ),
             caption,
         )

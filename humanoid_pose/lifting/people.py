@@ -177,7 +177,8 @@ def depth_from_people(
         the pose unchanged (``"views"``) when the views decide, or without usable
         world keypoints (``"prior"``); else the approximate pose with people's
         depth (``"people"``; ``"prior"`` for a keypoint no member's landmarks
-        had, which keeps the lift's depth), its camera refitted to ``pose_2d``.
+        had, which keeps the lift's depth), its camera refitted to ``pose_2d``
+        and no ``ambiguity`` (the views' rival was a depth they did not decide).
     """
     spread = np.nan
     if pose.members is not None:
@@ -234,4 +235,7 @@ def depth_from_people(
         reprojection_error=rms,
         reprojection_error_normalized=rms / extent,
         depth_source=tuple("people" if h else "prior" for h in has),
+        # The views' rival concerned the depth they could not decide; people's
+        # depth decided it, and depth_source says so.
+        ambiguity=None,
     )

@@ -1,0 +1,117 @@
+"""Learning postures from real photographs of real people (the development set).
+
+Data: ``../shared/data/real_postures`` (``benchmarks/real_photos.py``; 194 photos
+of many people in four postures, read from there, never copied). CI sets
+``HUMANOID_POSE_REQUIRE_DATA``: a missing set fails there instead of skipping.
+Figures of every posture, pure and contaminated: ``benchmarks/bench_real_photos.py``
+and ``docs/real_photos.md``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from humanoid_pose import learn_pose
+from humanoid_pose.consensus import find_consensus
+from humanoid_pose.pipeline import retrieve_detections
+from humanoid_pose.skeleton import DEFAULT_SIGMA, KEYPOINT_INDEX, is_plausible, mid_hip
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import real_photos as rp  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def dev_set() -> str:
+    if not rp.available():
+        if os.environ.get("HUMANOID_POSE_REQUIRE_DATA"):
+            pytest.fail(f"No development set of real photos under {rp.DEV_SET}.")
+        pytest.skip(f"No development set of real photos under {rp.DEV_SET}.")
+    return f"folder:{rp.DEV_SET}"
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("real-postures-cache")
+
+
+def _consensus(query: str, source: str, cache: Path):
+    r = retrieve_detections(query, source, 300, cache_dir=cache, workers=2, progress=False)
+    keypoints = r.detections.keypoints
+    plausible = is_plausible(keypoints, DEFAULT_SIGMA)
+    ids = [str(i) for i in r.detections.record_ids[plausible]]
+    return find_consensus(keypoints[plausible]), ids, keypoints[plausible]
+
+
+@pytest.mark.parametrize("query", ["downward dog", "warrior pose"])
+def test_a_set_that_is_all_the_posture_converges(dev_set, cache, query):
+    """Seen failing on the paper's rule alone: 7 levels, then below the minimum
+    cluster size. The split of a set of one posture is not significant (G-means)."""
+    result, ids, keypoints = _consensus(query, dev_set, cache)
+    assert result.converged and result.stopping_rule == "unimodal", result.reason
+    assert len(result.indices) >= 0.8 * len(ids)
+    paper = find_consensus(keypoints, split_alpha=None)
+    assert not paper.converged  # The paper's rule: no consensus (measured: level 6).
+
+
+def test_a_contaminated_tree_set_keeps_its_purity(dev_set, cache, tmp_path):
+    """Tree pose 55 %, warrior II, goddess and downward dog 45 % (seed 0): measured
+    purity 0.90, recall 1.0."""
+    root = rp.contaminated_folder("tree pose", tmp_path)
+    result, ids, _ = _consensus("tree pose", f"folder:{root}", cache)
+    assert result.converged, result.reason
+    target = np.array([Path(i).name.startswith("tree_pose__") for i in ids])
+    final = result.indices
+    purity, recall = target[final].mean(), target[final].sum() / target.sum()
+    assert purity >= 0.9 and recall >= 0.8, (purity, recall)
+
+
+@pytest.fixture(scope="module")
+def tree(dev_set, cache):
+    return learn_pose("tree pose", source=dev_set, cache_dir=cache, workers=2, progress=False)
+
+
+def test_tree_pose_from_real_photos(tree):
+    """Frontal photos: depth from people (the members' BlazePose world keypoints).
+    Measured: 72 mm PA-MPJPE from the catalog tree pose (before: 115 mm, the free
+    foot 0.38 m from the standing leg, behind the body), the approximate pose's
+    single-view lift 91, the flat guess 84; the free ankle 0.17 m from the
+    standing leg's skeleton line (the catalog's 0.11 m); upright from standing."""
+    p = tree.pose_3d
+    assert p.depth_source == ("people",) * 14
+    pa = rp.catalog_pa_mpjpe(p.keypoints, "tree pose")
+    flat = rp.catalog_pa_mpjpe(rp.flat_guess(tree.pose_2d.keypoints), "tree pose")
+    assert pa < 0.08 and pa < flat, (pa, flat)
+    assert rp.free_foot_gap(p.keypoints) < 0.25
+    assert tree.balance.upright, tree.balance.fell_phase
+    doc = tree.to_dict()
+    assert doc["lifting"]["depth_source"] == ["people"] * 14
+    assert doc["clustering"]["stopping_rule"] in ("silhouette", "unimodal")
+
+
+@pytest.fixture(scope="module")
+def warrior(dev_set, cache):
+    return learn_pose("warrior pose", source=dev_set, cache_dir=cache, workers=2, progress=False)
+
+
+def test_warrior_ii_stands_upright_over_its_hips(warrior):
+    """Before: the fit's priors put the feet 0.5-0.7 m in front of the hips with the
+    torso leaning back. With people's depth the neck is over the mid-hip point."""
+    k = warrior.pose_3d.keypoints
+    torso = k[KEYPOINT_INDEX["neck"]] - mid_hip(k)
+    assert np.degrees(np.arctan2(np.linalg.norm(torso[:2]), torso[2])) < 10.0
+    feet = k[[KEYPOINT_INDEX["left_ankle"], KEYPOINT_INDEX["right_ankle"]], 0]
+    assert np.abs(feet).max() < 0.3  # [m] in front of or behind the hips.
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 25: the development set's warrior II (a 1.2 m stance, both knees "
+    "bent) falls in the landing of the step out; no posture change within 80 mm holds",
+)
+def test_warrior_ii_holds_from_standing(warrior):
+    assert warrior.balance.upright
