@@ -258,7 +258,11 @@ def learn_pose(
             :data:`~humanoid_pose.skeleton.DEFAULT_SIGMA`).
         lift_method: ``"views"`` (default): one 3D pose fitted to every member of
             the final cluster, each with its own camera
-            (:func:`humanoid_pose.lifting.lift_views`); ``"approximate"``: the
+            (:func:`humanoid_pose.lifting.lift_views`), with depth from the
+            members' BlazePose world keypoints where their views spread less than
+            30 deg and so do not decide it
+            (:func:`humanoid_pose.lifting.depth_from_people`; the pose's
+            ``depth_source`` says per keypoint); ``"approximate"``: the
             paper's single-view lift of the approximate pose; or a single-view
             method of :func:`humanoid_pose.lifting.lift` (``"kinematic"``,
             ``"pmp"``, ``"blazepose"``) for that lift. The approximate pose's lift is
