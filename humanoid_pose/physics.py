@@ -589,6 +589,17 @@ def _static_margin(h: Humanoid, ik: IKResult) -> float:
     return signed_margin(h.com(ik.qpos)[:2], h.support_polygon(ik.qpos, ik.support))
 
 
+def _outcome(h: Humanoid, ik: IKResult, res: Mapping[str, Any]) -> dict[str, Any]:
+    """A repair attempt's result, as the report lists it."""
+    return {
+        "com_margin": float(_static_margin(h, ik)),
+        "upright": bool(res["upright"]),
+        "fell_at": res["fell_at"],
+        "fell_phase": res["fell_phase"],
+        "max_direction_error": float(ik.max_direction_error),
+    }
+
+
 def _posture_repair(
     h: Humanoid,
     ik_result: IKResult,
@@ -626,15 +637,7 @@ def _posture_repair(
             attempt["skipped"] = "the IK pose is farther than the bound from the lifted one"
             continue
         res, tr = _run_balance(h, fixed, duration, limit_tol, sample_hz)
-        attempt.update(
-            {
-                "com_margin": float(_static_margin(h, fixed)),
-                "upright": bool(res["upright"]),
-                "fell_at": res["fell_at"],
-                "fell_phase": res["fell_phase"],
-                "max_direction_error": float(fixed.max_direction_error),
-            }
-        )
+        attempt.update(_outcome(h, fixed, res))
         if res["upright"]:
             return res, tr, fixed
     return None
@@ -702,11 +705,7 @@ def check_balance(
                     "com_margin_target": margin_target,
                     "lean_kept": keep,
                     "controller_com_cost": list(_REPAIR_CONTROL_COM_COST),
-                    "com_margin": float(_static_margin(h, fixed)),
-                    "upright": bool(res["upright"]),
-                    "fell_at": res["fell_at"],
-                    "fell_phase": res["fell_phase"],
-                    "max_direction_error": float(fixed.max_direction_error),
+                    **_outcome(h, fixed, res),
                 }
             )
             if res["upright"]:
