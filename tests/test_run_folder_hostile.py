@@ -62,6 +62,7 @@ def _document(converged: bool = True) -> dict:
             "threshold": 0.8,
             "metric": "sqeuclidean",
             "reason": "test",
+            "stopping_rule": "unimodal",
             "n_input": 12,
             "final_size": 6,
             "levels": [
@@ -95,6 +96,7 @@ def _document(converged: bool = True) -> dict:
             "used": "approximate",
             "method": "kinematic",
             "reprojection_error": 0.01,
+            "depth_source": ["people"] * 13 + ["prior"],
             "approximate": {"method": "kinematic", "reprojection_error": 0.01},
         }
         doc["keypoints"]["lifted_3d_approximate"] = pose_3d.tolist()
@@ -301,6 +303,9 @@ _TAMPERED = [
     (("threshold",), 10**400, "threshold"),  # Past any float.
     (("timings", "search"), -(10**400), "timings.search"),
     (("lifting", "ambiguity"), 3, "lifting.ambiguity"),
+    (("lifting", "depth_source"), ["people"] * 13, "lifting.depth_source"),
+    (("lifting", "depth_source"), ["up"] * 14, "lifting.depth_source"),
+    (("clustering", "stopping_rule"), 7, "clustering.stopping_rule"),
 ]
 
 
@@ -404,3 +409,17 @@ def test_save_removes_what_a_killed_run_left_and_keeps_the_users_files(tmp_path)
     ]
     figures = sorted(p.name for p in (out / "figures").iterdir())
     assert figures == ["levels.png", "mine.txt", "pca.png", "silhouettes.png"], figures
+
+
+def test_the_stopping_rule_and_depth_sources_load_and_report(tmp_path, capsys):
+    run = _write_run(tmp_path / "run", _document())
+    loaded = LearnedPose.load(run)
+    assert loaded.clustering.stopping_rule == "unimodal"
+    assert loaded.pose_3d.depth_source == ("people",) * 13 + ("prior",)
+    table = loaded.summary_table()
+    assert "unimodal" in table
+    # Older runs say nothing of either: the paper's rule, depth not assessed.
+    doc = _document()
+    del doc["clustering"]["stopping_rule"], doc["lifting"]["depth_source"]
+    old = LearnedPose.load(_write_run(tmp_path / "old", doc))
+    assert old.clustering.stopping_rule == "silhouette" and old.pose_3d.depth_source is None
