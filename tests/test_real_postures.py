@@ -115,3 +115,34 @@ def test_warrior_ii_stands_upright_over_its_hips(warrior):
 )
 def test_warrior_ii_holds_from_standing(warrior):
     assert warrior.balance.upright
+
+
+def test_the_mirrored_photos_give_the_same_tree_pose(tree, cache, tmp_path):
+    """Invariance on real photos: every photo flipped left-right (written to a
+    temporary folder, never kept) gives the same posture, the pose or its mirror
+    image (the mirror alignment brings the members to one handedness; here the
+    same one). Measured: 71 mm from the catalog (72 unflipped), 14 mm from the
+    unflipped set's pose, 154 mm from its mirror image."""
+    import cv2
+
+    from humanoid_pose.lifting import mirror_3d, pa_mpjpe
+
+    out = tmp_path / "tree_pose"
+    out.mkdir()
+    for photo in sorted((rp.DEV_SET / "tree_pose").iterdir()):
+        image = cv2.imread(str(photo))
+        if image is not None:
+            cv2.imwrite(str(out / f"{photo.stem}.png"), image[:, ::-1])
+    flipped = learn_pose(
+        "tree pose",
+        source=f"folder:{tmp_path}",
+        cache_dir=cache,
+        workers=2,
+        progress=False,
+        balance_duration=2.0,
+    )
+    k, kf = tree.pose_3d.keypoints, flipped.pose_3d.keypoints
+    pa, pa_f = (rp.catalog_pa_mpjpe(x, "tree pose") for x in (k, kf))
+    assert abs(pa_f - pa) < 0.01, (pa, pa_f)
+    assert min(pa_mpjpe(kf, k), pa_mpjpe(kf, mirror_3d(k))) < 0.03
+    assert flipped.balance.upright
