@@ -312,6 +312,11 @@ def learn_pose(
         )
     if lift_method not in LIFT_METHODS:
         raise UnknownNameError("lifting method", lift_method, LIFT_METHODS)
+    # Checked before the search, not after the estimation where the clustering would.
+    if split_alpha is not None and not (
+        isinstance(split_alpha, float | int) and 0.0 < split_alpha < 1.0
+    ):
+        raise ValueError(f"split_alpha must be None or in (0, 1). Got {split_alpha!r}.")
     # Checked before any image is fetched: the lifts would refuse them after the estimation.
     lift_noise = lifting.lifter.validate_noise(lift_noise, "lift_noise")
     member_noise = lifting.lifter.validate_noise(member_noise, "member_noise")

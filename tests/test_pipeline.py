@@ -365,6 +365,9 @@ def test_bad_arguments():
             learn_pose("tree pose", member_noise=bad)
         with pytest.raises(ValueError, match="lift_noise"):
             learn_pose("tree pose", lift_noise=bad)
+    for bad in (0.0, 1.0, float("nan"), "0.01", True):
+        with pytest.raises(ValueError, match="split_alpha"):
+            learn_pose("tree pose", split_alpha=bad)
     # Before any image is searched or estimated: the message lists the choices.
     with pytest.raises(UnknownNameError, match="approximate"):
         learn_pose("tree pose", lift_method="triangulate")
