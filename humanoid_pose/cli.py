@@ -135,6 +135,8 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         )
     if not 0.0 < args.threshold <= 1.0:
         raise _UsageError(f"--threshold must be in (0, 1]. Got {args.threshold}.")
+    if args.seed < 0:
+        raise _UsageError(f"--seed must be >= 0. Got {args.seed}.")
     try:  # Before the search, not after estimation, lifting and physics.
         check_output_folder(args.out)
     except RunFolderError as exc:

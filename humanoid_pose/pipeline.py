@@ -47,6 +47,7 @@ __all__ = [
     "SCHEMA",
     "SCHEMA_VERSION",
     "NoPoseFoundError",
+    "CacheError",
     "LearnedPose",
     "learn_pose",
     "Retrieved",
@@ -86,6 +87,40 @@ class NoPoseFoundError(HumanoidPoseError):
     """Nothing to cluster: no images, no person found, or fewer than 2 plausible poses."""
 
     exit_code = 3
+
+
+_MAX_HOLD = 600.0  # The longest balance hold simulated [s]: ten minutes, 150x real time.
+
+
+class CacheError(HumanoidPoseError):
+    """The cache folder cannot be made or written (exit 2: the user's setting)."""
+
+    exit_code = 2
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+
+
+def _is_real(value: object) -> bool:
+    return (
+        isinstance(value, int | float | np.integer | np.floating)
+        and not isinstance(value, bool | np.bool_)
+        and bool(np.isfinite(value))
+    )
+
+
+def _cache_folder(cache_dir: str | Path | None) -> Path:
+    """The cache folder, made; a clear error where it cannot be."""
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # A file where the folder should be, no permission, ...
+        raise CacheError(
+            f"The cache folder {str(cache)!r} cannot be made ({exc.strerror or exc}); "
+            "give another with cache_dir (--cache-dir) or HUMANOID_POSE_CACHE."
+        ) from None
+    return cache
 
 
 def default_cache_dir() -> Path:
@@ -181,8 +216,7 @@ def retrieve_detections(
         NoPoseFoundError: When the source returns no images.
     """
     timings = {} if timings is None else timings
-    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    cache.mkdir(parents=True, exist_ok=True)
+    cache = _cache_folder(cache_dir)
     src = _make_source(source, seed, cache)
     with _timed(timings, "search"):
         records = list(islice(src.search(query, n_images), n_images))
@@ -305,14 +339,26 @@ def learn_pose(
 
     if not isinstance(query, str) or not query.strip():
         raise ValueError(f"query must be a non-empty string. Got {query!r}.")
-    if not 1 <= n_images <= MAX_IMAGES:
+    # Every argument is checked here, before the search: after the estimation a bad
+    # one would cost minutes and fail as a raw numpy or islice error.
+    if not _is_int(n_images) or not 1 <= n_images <= MAX_IMAGES:
         raise ValueError(
             f"n_images must be between 1 and {MAX_IMAGES} (a run holds its image records "
             f"in memory). Got {n_images}."
         )
+    if not _is_int(seed) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0. Got {seed!r}.")
+    if not _is_real(threshold) or not 0.0 < threshold <= 1.0:
+        raise ValueError(f"threshold must be a number in (0, 1] (a silhouette). Got {threshold!r}.")
+    if not _is_real(balance_duration) or not 0.0 < balance_duration <= _MAX_HOLD:
+        raise ValueError(
+            f"balance_duration must be a number of seconds in (0, {_MAX_HOLD:g}]. "
+            f"Got {balance_duration!r}."
+        )
+    if isinstance(cache_dir, str) and not cache_dir.strip():
+        raise ValueError("cache_dir must name a folder; an empty string would be the current one.")
     if lift_method not in LIFT_METHODS:
         raise UnknownNameError("lifting method", lift_method, LIFT_METHODS)
-    # Checked before the search, not after the estimation where the clustering would.
     if split_alpha is not None and not (
         isinstance(split_alpha, float | int) and 0.0 < split_alpha < 1.0
     ):
@@ -321,8 +367,7 @@ def learn_pose(
     lift_noise = lifting.lifter.validate_noise(lift_noise, "lift_noise")
     member_noise = lifting.lifter.validate_noise(member_noise, "member_noise")
     sigma = DEFAULT_SIGMA if sigma is None else sigma
-    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    cache.mkdir(parents=True, exist_ok=True)
+    cache = _cache_folder(cache_dir)
     timings: dict[str, float] = {}
 
     humanoid = load_humanoid(model)  # Fail early on a bad model, before any estimation.

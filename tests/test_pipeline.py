@@ -368,9 +368,37 @@ def test_bad_arguments():
     for bad in (0.0, 1.0, float("nan"), "0.01", True):
         with pytest.raises(ValueError, match="split_alpha"):
             learn_pose("tree pose", split_alpha=bad)
+    # Issue 30, finding 8: each failed only after the estimation, as a raw numpy or
+    # islice error (or ran: cache_dir="" filled the current folder).
+    for name, bad in [
+        ("seed", "abc"), ("seed", 1.5), ("seed", -1), ("seed", True),
+        ("threshold", "0.8"), ("threshold", 0.0), ("threshold", float("nan")),
+        ("n_images", 20.7), ("balance_duration", 0.0), ("balance_duration", 1e9),
+        ("balance_duration", "5"), ("cache_dir", ""),
+    ]:  # fmt: skip
+        with pytest.raises(ValueError, match=name):
+            learn_pose("tree pose", **{name: bad})
     # Before any image is searched or estimated: the message lists the choices.
     with pytest.raises(UnknownNameError, match="approximate"):
         learn_pose("tree pose", lift_method="triangulate")
+
+
+def test_a_cache_that_cannot_be_made_is_a_clear_usage_error(tmp_path, monkeypatch, capsys):
+    """Issue 30, finding 8: XDG_CACHE_HOME naming a file gave a NotADirectoryError
+    and the misleading "(estimated poses are kept in the cache)"."""
+    from humanoid_pose.cli import main
+    from humanoid_pose.pipeline import CacheError
+
+    a_file = tmp_path / "not-a-folder"
+    a_file.write_text("x")
+    monkeypatch.delenv("HUMANOID_POSE_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(a_file))
+    with pytest.raises(CacheError, match="cache folder"):
+        learn_pose("tree pose", n_images=2)
+    code = main(["learn", "tree pose", "--images", "2", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert code == 2 and "cache folder" in err and "kept in the cache" not in err, err
+    assert main(["learn", "tree pose", "--seed", "-1", "--out", str(tmp_path / "r")]) == 2
 
 
 def test_approximate_lift_is_the_papers_route(cache_dir):
