@@ -42,6 +42,19 @@ from humanoid_pose.run_schema import (
 __all__ = ["read_run"]
 
 _MAX_DOCUMENT_BYTES = 256 * 2**20  # Largest pose.json read [bytes].
+_MAX_ARRAY_BYTES = 1 * 2**30  # Largest pose.npz member read [bytes] (a 10k-image run: ~10 MB).
+_MAX_QPOS = 500  # Longest qpos a run may hold.
+# Arrays LearnedPose.save writes beside RUN_ARRAYS, balance_* and views_*.
+_OWN_ARRAYS = (
+    "qpos",
+    "approximate_pose_2d",
+    "median_pose_2d",
+    "level_poses_2d",
+    "pose_3d",
+    "pose_3d_approximate",
+    "final_cluster",
+    "hierarchy_cluster",
+)
 _MISSING = object()
 
 
@@ -85,11 +98,13 @@ class _Fields:
             return v
         self.fail(self.path(key), "true or false", v)
 
-    def integer(self, key: str, default: Any = _MISSING) -> Any:
+    def integer(self, key: str, default: Any = _MISSING, *, minimum: int | None = None) -> Any:
         v = self.raw(key, default)
-        if v is default or (isinstance(v, int) and not isinstance(v, bool)):
+        if v is default or (
+            isinstance(v, int) and not isinstance(v, bool) and (minimum is None or v >= minimum)
+        ):
             return v
-        self.fail(self.path(key), "an integer", v)
+        self.fail(self.path(key), "an integer" + ("" if minimum is None else f" >= {minimum}"), v)
 
     def number(self, key: str, default: Any = _MISSING, *, optional: bool = False) -> Any:
         v = self.raw(key, default)
@@ -123,7 +138,17 @@ class _Fields:
             _Fields(x, f"{where}[{i}]", self.file) for i, x in enumerate(self.items(key, default))
         ]
 
-    def array(self, key: str, shape: tuple[int | None, ...], *, optional: bool = False) -> Any:
+    def array(
+        self,
+        key: str,
+        shape: tuple[int | None, ...],
+        *,
+        optional: bool = False,
+        finite: bool = True,
+        length: tuple[int, int] | None = None,
+    ) -> Any:
+        """A numeric array of ``shape`` (None: any size), finite unless told, and a
+        first axis within ``length`` (inclusive) when given."""
         v = self.raw(key, None if optional else _MISSING)
         if v is None and optional:
             return None
@@ -135,9 +160,13 @@ class _Fields:
             a is None
             or a.ndim != len(shape)
             or any(n is not None and n != m for n, m in zip(shape, a.shape))
+            or (finite and not np.isfinite(a).all())
+            or (length is not None and not length[0] <= len(a) <= length[1])
         ):
             dims = " x ".join("n" if n is None else str(n) for n in shape)
-            self.fail(self.path(key), f"an array of shape ({dims}) of numbers", v)
+            bound = "" if length is None else f", n in [{length[0]}, {length[1]}]"
+            what = f"an array of shape ({dims}{bound}) of {'finite ' if finite else ''}numbers"
+            self.fail(self.path(key), what, v)
         return a
 
 
@@ -171,7 +200,7 @@ def read_run(run_dir: str | Path) -> dict[str, Any]:
         schema != SCHEMA
         or not isinstance(version, int)
         or isinstance(version, bool)
-        or version > SCHEMA_VERSION
+        or not 1 <= version <= SCHEMA_VERSION
     ):
         raise RunFolderError(
             f"{file} has schema {schema!r} version {version!r}; this package reads "
@@ -181,14 +210,50 @@ def read_run(run_dir: str | Path) -> dict[str, Any]:
     return _fields(doc, arrays)
 
 
+def _known_array(name: str) -> bool:
+    """Whether pose.npz may hold ``name`` (what LearnedPose.save writes)."""
+    return (
+        name in RUN_ARRAYS
+        or name in _OWN_ARRAYS
+        or name.startswith(("balance_", "views_"))
+        or (name.startswith("level_") and name.endswith("_kept"))
+    )
+
+
 def _read_arrays(path: Path) -> dict[str, np.ndarray]:
-    """The arrays of pose.npz (none without one); pickled objects are refused."""
+    """The known arrays of pose.npz (none without one), each checked by its header
+    before it is read: pickled objects are refused, members whose header claims
+    more than :data:`_MAX_ARRAY_BYTES` are an error, unknown members are skipped
+    unread."""
     if not path.exists():
         return {}
+    arrays: dict[str, np.ndarray] = {}
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        with zipfile.ZipFile(path) as archive:
+            for info in archive.infolist():
+                name = info.filename.removesuffix(".npy")
+                if not _known_array(name):
+                    continue
+                with archive.open(info) as fh:
+                    version = np.lib.format.read_magic(fh)
+                    read_header = {
+                        (1, 0): np.lib.format.read_array_header_1_0,
+                        (2, 0): np.lib.format.read_array_header_2_0,
+                    }.get(version)
+                    if read_header is None:
+                        raise ValueError(f"{name}: npy format version {version}")
+                    shape, _, dtype = read_header(fh)
+                    size = math.prod(shape) * dtype.itemsize
+                    if size > _MAX_ARRAY_BYTES:
+                        raise RunFolderError(
+                            f"{path}: {name} claims {size} bytes (shape {shape}); at most "
+                            f"{_MAX_ARRAY_BYTES} are read."
+                        )
+                with archive.open(info) as fh:
+                    arrays[name] = np.lib.format.read_array(fh, allow_pickle=False)
+    except RunFolderError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, OverflowError) as exc:
         raise RunFolderError(f"{path} is not a readable npz archive ({exc}).") from None
     for name, a in arrays.items():
         if a.dtype.kind not in "biuf":
@@ -225,7 +290,8 @@ def _fields(doc: _Fields, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
     joint_targets = None
     if targets is not None:
         joint_targets = {k: targets.number(k) for k in targets.value}
-    qpos = doc.array("qpos", (None,), optional=True)
+    # A free joint (7) and at most a few hundred joints: no humanoid has more.
+    qpos = doc.array("qpos", (None,), optional=True, length=(7, _MAX_QPOS))
     ik = None
     ik_doc = doc.object("ik")
     if ik_doc is not None:
@@ -238,10 +304,12 @@ def _fields(doc: _Fields, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
             com_margin=ik_doc.number("com_margin"),
             iterations=ik_doc.integer("iterations"),
             converged=ik_doc.flag("converged"),
-            direction_error=np.radians(ik_doc.array("direction_error_deg", (None,))),
+            direction_error=np.radians(
+                ik_doc.array("direction_error_deg", (None,), finite=False, length=(0, 100))
+            ),
         )
     model = doc.text("model")
-    balance = _balance(doc.object("balance"), arrays, model)
+    balance = _balance(doc.object("balance"), arrays, model, None if qpos is None else len(qpos))
     counts = doc.object("counts")
     timings = doc.object("timings")
     return {
@@ -263,7 +331,9 @@ def _fields(doc: _Fields, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
         "balance": balance,
         "scores": scores,
         "images": [dict(o.value) for o in doc.objects("provenance", [])],
-        "counts": {} if counts is None else {k: counts.integer(k) for k in counts.value},
+        "counts": (
+            {} if counts is None else {k: counts.integer(k, minimum=0) for k in counts.value}
+        ),
         "timings": {} if timings is None else {k: timings.number(k) for k in timings.value},
         "arrays": {
             k: v
@@ -280,32 +350,34 @@ def _clustering(
         return None, None
     file = c.file
     levels_doc = c.objects("levels")
+    # Every index into the plausible poses is below their count.
+    n_input = c.integer("n_input", minimum=0)
     levels = tuple(
         SavedLevel(
-            level=(n := lv.integer("level")),
-            kept_size=lv.integer("kept_size"),
-            discarded_size=lv.integer("discarded_size"),
+            level=(n := lv.integer("level", minimum=1)),
+            kept_size=lv.integer("kept_size", minimum=0),
+            discarded_size=lv.integer("discarded_size", minimum=0),
             kept_silhouette=lv.number("kept_silhouette"),
             discarded_silhouette=lv.number("discarded_silhouette"),
             silhouette_method=lv.text("silhouette_method"),
-            kept_indices=_indices(arrays, f"level_{n}_kept", file, optional=True),
+            kept_indices=_indices(arrays, f"level_{n}_kept", file, optional=True, bound=n_input),
         )
         for lv in levels_doc
     )
     consensus = c.object("consensus")
     if consensus is not None:  # The report and the summary table print these.
         for key in ("size", "hierarchy_size", "swapped_labels"):
-            consensus.integer(key)
+            consensus.integer(key, minimum=0)
         if consensus.number("radius", None, optional=True) is not None:
-            consensus.integer("refinements")
+            consensus.integer("refinements", minimum=0)
             consensus.number("silhouette")
     clustering = SavedClustering(
         converged=c.flag("converged"),
         threshold=c.number("threshold"),
         metric=c.text("metric", "euclidean"),
         reason=c.text("reason"),
-        n_input=c.integer("n_input"),
-        indices=_indices(arrays, "final_cluster", file),
+        n_input=n_input,
+        indices=_indices(arrays, "final_cluster", file, bound=n_input),
         levels=levels,
         consensus=None if consensus is None else dict(consensus.value),
         stopping_rule=c.text("stopping_rule", "silhouette"),
@@ -356,7 +428,9 @@ def _depth_source(lift: _Fields) -> tuple[str, ...] | None:
     return tuple(value)
 
 
-def _balance(b: _Fields | None, arrays: dict[str, np.ndarray], model: str) -> SavedBalance | None:
+def _balance(
+    b: _Fields | None, arrays: dict[str, np.ndarray], model: str, nq: int | None = None
+) -> SavedBalance | None:
     if b is None or not b.value:
         return None
     phases = b.objects("phases", [])
@@ -372,6 +446,19 @@ def _balance(b: _Fields | None, arrays: dict[str, np.ndarray], model: str) -> Sa
             )
         if any(a is not None and len(a) != len(got["time"]) for a in got.values()):
             raise RunFolderError(f"{b.file.parent / 'pose.npz'}: balance_* differ in length.")
+        t, q = got["time"], got["qpos"]
+        # What render replays: a finite trajectory in time order, one qpos per sample
+        # as long as the run's own (the model's nq).
+        if not (np.isfinite(t).all() and np.isfinite(q).all()) or np.any(np.diff(t) < 0):
+            raise RunFolderError(
+                f"{b.file.parent / 'pose.npz'}: balance_time and balance_qpos must be "
+                "finite, the times in order."
+            )
+        if nq is not None and q.shape[1] != nq:
+            raise RunFolderError(
+                f"{b.file.parent / 'pose.npz'}: balance_qpos has {q.shape[1]} columns; "
+                f"the run's qpos has {nq}."
+            )
         trajectory = SavedTrajectory(
             **got,
             phase_names=tuple(p.value["name"] for p in phases),
@@ -406,14 +493,24 @@ def _vector(arrays: dict[str, np.ndarray], name: str, file: Path) -> np.ndarray:
 
 
 def _indices(
-    arrays: dict[str, np.ndarray], name: str, file: Path, *, optional: bool = False
+    arrays: dict[str, np.ndarray],
+    name: str,
+    file: Path,
+    *,
+    optional: bool = False,
+    bound: int | None = None,
 ) -> np.ndarray | None:
     a = arrays.get(name)
     if a is None:
         return None if optional else np.zeros(0, dtype=np.int64)
-    if a.ndim != 1 or a.dtype.kind not in "iu" or (a.size and a.min() < 0):
+    if (
+        a.ndim != 1
+        or a.dtype.kind not in "iu"
+        or (a.size and (a.min() < 0 or (bound is not None and a.max() >= bound)))
+    ):
+        below = "" if bound is None else f" below n_input = {bound}"
         raise RunFolderError(
-            f"{file.parent / 'pose.npz'}: {name} must be 1-D non-negative integers."
+            f"{file.parent / 'pose.npz'}: {name} must be 1-D non-negative integers{below}."
         )
     return a
 

@@ -306,6 +306,12 @@ _TAMPERED = [
     (("lifting", "depth_source"), ["people"] * 13, "lifting.depth_source"),
     (("lifting", "depth_source"), ["up"] * 14, "lifting.depth_source"),
     (("clustering", "stopping_rule"), 7, "clustering.stopping_rule"),
+    # Issue 30, finding 7: each loaded silently, or failed later in the report.
+    (("keypoints", "lifted_3d", 0, 0), float("nan"), "keypoints.lifted_3d"),
+    (("qpos",), [0.0] * 3, "qpos"),
+    (("schema_version",), -5, "version"),
+    (("counts", "retrieved"), -1, "counts.retrieved"),
+    (("clustering", "n_input"), -1, "clustering.n_input"),
 ]
 
 
@@ -423,3 +429,58 @@ def test_the_stopping_rule_and_depth_sources_load_and_report(tmp_path, capsys):
     del doc["clustering"]["stopping_rule"], doc["lifting"]["depth_source"]
     old = LearnedPose.load(_write_run(tmp_path / "old", doc))
     assert old.clustering.stopping_rule == "silhouette" and old.pose_3d.depth_source is None
+
+
+def _npy_header(shape: tuple[int, ...]) -> bytes:
+    """An .npy header claiming ``shape`` of float64, with no data behind it."""
+    import io
+
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        buf, {"descr": "<f8", "fortran_order": False, "shape": shape}
+    )
+    return buf.getvalue()  # The magic string, then the header.
+
+
+def test_an_edited_npz_is_refused_or_skipped_before_it_is_read(tmp_path):
+    """Issue 30, finding 7: a member header claiming shape (10**13,) was a
+    MemoryError; an unknown member was read whole (2.4 GB for a 2.4 MB file); an
+    index of 10**9 into the plausible poses was an IndexError in the report."""
+    import zipfile
+
+    run = _write_run(tmp_path / "run")
+    with zipfile.ZipFile(run / "pose.npz", "a") as archive:
+        archive.writestr("not_ours.npy", _npy_header((10**13,)))
+    loaded = LearnedPose.load(run)  # The unknown member is skipped unread.
+    assert "not_ours" not in loaded.arrays
+    with zipfile.ZipFile(run / "pose.npz", "a") as archive:
+        archive.writestr("balance_qpos.npy", _npy_header((10**13,)))
+    with pytest.raises(HumanoidPoseError, match="balance_qpos claims"):
+        LearnedPose.load(run)
+    run2 = _write_run(tmp_path / "run2")
+    np.savez(run2 / "pose.npz", final_cluster=np.array([0, 10**9]))
+    with pytest.raises(HumanoidPoseError, match="final_cluster.*below n_input"):
+        LearnedPose.load(run2)
+
+
+@pytest.mark.parametrize(
+    "edit",
+    ["nan", "columns", "reversed"],
+)
+def test_an_edited_trajectory_is_a_clear_error(tmp_path, edit):
+    """Issue 30, finding 7: render on a NaN, 3-column or time-reversed balance_qpos
+    was a generic ValueError deep in the replay."""
+    run = _write_run(tmp_path / "run")
+    t = np.linspace(0.0, 1.0, 5)
+    q = np.zeros((5, 7))
+    if edit == "nan":
+        q[2, 3] = np.nan
+    elif edit == "columns":
+        q = np.zeros((5, 3))
+    else:
+        t = t[::-1]
+    with np.load(run / "pose.npz") as npz:
+        arrays = dict(npz)
+    np.savez(run / "pose.npz", **arrays, balance_time=t, balance_qpos=q)
+    with pytest.raises(HumanoidPoseError, match="balance_"):
+        LearnedPose.load(run)
