@@ -24,6 +24,7 @@ __all__ = [
     "read_regular_file",
     "remove_entry",
     "replace_atomically",
+    "write_png",
 ]
 
 
@@ -117,3 +118,21 @@ def real_directory(path: str | Path) -> Path:
         path.unlink()
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def write_png(image_rgb, path: str | Path) -> bool:
+    """Write an (H, W, 3) uint8 RGB image as a PNG file; False if it cannot be encoded.
+
+    OpenCV encodes and Python writes: ``cv2.imwrite`` takes the path as a C string
+    and crashed the process (SIGSEGV, after the whole run) on a folder name that
+    is not UTF-8; Python's ``open`` takes any name the file system does.
+    """
+    import cv2  # OpenCV is heavy: imported only where a PNG is written.
+    import numpy as np
+
+    ok, data = cv2.imencode(".png", np.ascontiguousarray(np.asarray(image_rgb)[:, :, ::-1]))
+    if not ok:
+        return False
+    with open(path, "wb") as fh:
+        fh.write(data.tobytes())
+    return True

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from humanoid_pose._files import replace_atomically
+from humanoid_pose._files import replace_atomically, write_png
 from humanoid_pose.skeleton import KEYPOINT_INDEX, PARTS, as_keypoints
 
 __all__ = [
@@ -501,12 +501,10 @@ def plot_balance(
 
 def save_image(image_rgb: np.ndarray, path: str | Path) -> Path:
     """Write an RGB uint8 image as PNG, creating the folder."""
-    import cv2  # OpenCV is heavy (see draw_skeleton).
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with replace_atomically(path) as tmp:
-        if not cv2.imwrite(str(tmp), np.ascontiguousarray(image_rgb[:, :, ::-1])):
+        if not write_png(image_rgb, tmp):
             raise OSError(f"Could not write {path}.")
     return path
 

@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from humanoid_pose._files import write_png
 from humanoid_pose._gl import GL_BACKEND, GL_PROBE_ERRORS, configure_gl
 from humanoid_pose.camera import DEFAULT_HEIGHT, DEFAULT_WIDTH, Camera, Projection
 from humanoid_pose.errors import RenderError
@@ -278,10 +279,8 @@ def render_still(
 
 
 def _write_png(image: np.ndarray, path: Path) -> None:
-    import cv2  # OpenCV is heavy: imported only where a PNG is written or a video read.
-
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), np.ascontiguousarray(image[:, :, ::-1])):
+    if not write_png(image, path):
         raise RenderError(f"Could not write PNG to {path}.")
 
 

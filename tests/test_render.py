@@ -499,3 +499,24 @@ def test_hold_pose_example(tmp_path, capsys):
     assert report["ik"]["support_mode"] == "both"
     assert "Physics: upright=" in capsys.readouterr().out
     assert "keypoints" in json.loads(pose_json.read_text())  # The input is left alone.
+
+
+def test_pngs_go_to_folders_whose_names_are_not_utf8(tmp_path):
+    """Issue 30, finding 4: cv2.imwrite took the path as a C string and crashed the
+    process (SIGSEGV, exit 139) after a whole run whose --out was not UTF-8. The
+    PNG is encoded by OpenCV and written by Python, which takes any name."""
+    import os
+
+    import cv2
+
+    from humanoid_pose.figures import save_image
+
+    folder = tmp_path / os.fsdecode(b"run_\xff\xfe")
+    image = np.zeros((8, 12, 3), dtype=np.uint8)
+    image[2:5, 3:9] = (255, 128, 0)
+    path = save_image(image, folder / "still.png")
+    data = np.frombuffer(path.read_bytes(), dtype=np.uint8)
+    back = cv2.imdecode(data, cv2.IMREAD_COLOR)[:, :, ::-1]
+    np.testing.assert_array_equal(back, image)
+    render._write_png(image, folder / "frame.png")
+    assert (folder / "frame.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
