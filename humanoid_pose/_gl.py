@@ -24,7 +24,13 @@ import sys
 import warnings
 from collections.abc import Callable, MutableMapping
 
-__all__ = ["GL_BACKEND", "GL_PROBE_ERRORS", "MUJOCO_IMPORTED_FIRST", "configure_gl"]
+__all__ = [
+    "GL_BACKEND",
+    "GL_PROBE_ERRORS",
+    "MUJOCO_IMPORTED_FIRST",
+    "configure_gl",
+    "why_no_rendering",
+]
 
 _PROBE_TIMEOUT = 60.0  # Seconds a backend probe may take before it counts as failed.
 _PROBE_SCRIPT = """
@@ -110,3 +116,23 @@ MUJOCO_IMPORTED_FIRST = "mujoco" in sys.modules and not os.environ.get("MUJOCO_G
 
 GL_BACKEND: str | None = configure_gl()
 """The OpenGL backend mujoco renders with, None when no backend works."""
+
+
+def why_no_rendering(
+    environ: MutableMapping[str, str] | None = None,
+    probe: Callable[[str], str | None] = _probe_backend,
+) -> str | None:
+    """Why this process's OpenGL backend cannot render, or None when it can.
+
+    For a command that renders at its end (``learn``): asked before its search, a
+    backend that does not work (``MUJOCO_GL=osmesa`` without OSMesa) is a clear
+    error in a second instead of a run that loses its still after minutes. A
+    subprocess renders one tiny frame (about half a second), as the choice does.
+    """
+    env = os.environ if environ is None else environ
+    backend = env.get("MUJOCO_GL") or "glfw"
+    if backend == "disable":
+        reasons = "; ".join(f"{k}: {v}" for k, v in GL_PROBE_ERRORS.items())
+        return f"no OpenGL backend works ({reasons or 'MUJOCO_GL=disable'})"
+    reason = probe(backend)
+    return None if reason is None else f"MUJOCO_GL={backend} does not render here ({reason})"

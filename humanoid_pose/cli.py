@@ -141,6 +141,14 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         check_output_folder(args.out)
     except RunFolderError as exc:
         raise _UsageError(f"--out {exc}") from None
+    from humanoid_pose._gl import why_no_rendering
+
+    no_gl = why_no_rendering()  # The still (and video) at the end need it.
+    if no_gl is not None:
+        raise _UsageError(
+            f"{no_gl}; the run ends with a rendered still. Unset MUJOCO_GL to let "
+            "humanoid-pose choose (EGL, then OSMesa), or install one of them."
+        )
     result = learn_pose(
         args.query,
         source=args.source,

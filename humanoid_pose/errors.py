@@ -125,6 +125,17 @@ class RenderError(HumanoidPoseError):
     """No OpenGL backend works, or rendering failed."""
 
 
+class PartlySavedError(RenderError):
+    """The run folder is written (pose.json, pose.npz, the report) but its still
+    and video could not be rendered; ``written`` names what is there."""
+
+    exit_code = 4
+
+    def __init__(self, message: str, written: dict | None = None) -> None:
+        super().__init__(message)
+        self.written = dict(written or {})
+
+
 class InvalidFeaturesError(HumanoidPoseError, ValueError):
     """Pose feature arrays of the wrong shape, with NaNs, or too few rows."""
 

@@ -29,7 +29,7 @@ import numpy as np
 from humanoid_pose import run_report
 from humanoid_pose._files import permissions, remove_entry, replace_atomically
 from humanoid_pose._json import write_json_atomic
-from humanoid_pose.errors import RunFolderError
+from humanoid_pose.errors import PartlySavedError, RenderError, RunFolderError
 from humanoid_pose.run_load import read_run
 from humanoid_pose.run_records import (
     SavedBalance,
@@ -133,15 +133,26 @@ def save_run(result: LearnedPose, out_dir: str | Path, *, video: bool = True) ->
 
     Returns:
         Name -> path of every file written.
+
+    Raises:
+        PartlySavedError: After the folder is written, when the still and video
+            could not be rendered (no OpenGL backend): ``pose.json``, ``pose.npz``
+            and the report are there, the error names them (exit code 4).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=_STAGING_PREFIX, dir=out))
+    render_failed = None
     try:
         written: dict[str, Path] = {}
         if result.converged and result.ik is not None:
             t0 = time.perf_counter()
-            written.update(_render_outputs(result, stage, video=video))
+            try:
+                written.update(_render_outputs(result, stage, video=video))
+            except RenderError as exc:  # The pose, the targets and the report still count.
+                render_failed = exc
+                for name in ("still.png", "video.mp4"):
+                    remove_entry(stage / name)
             result.timings["video" if video else "still"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         written.update(run_report.write_contact_sheets(result, stage))
@@ -154,7 +165,14 @@ def save_run(result: LearnedPose, out_dir: str | Path, *, video: bool = True) ->
         _swap_in(stage, out)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
-    return {name: out / path.relative_to(stage) for name, path in written.items()}
+    paths = {name: out / path.relative_to(stage) for name, path in written.items()}
+    if render_failed is not None:
+        raise PartlySavedError(
+            f"the run is saved in {out} ({', '.join(sorted(paths))}) but without "
+            f"still.png{' and video.mp4' if video else ''}: {render_failed}",
+            paths,
+        )
+    return paths
 
 
 def _swap_in(stage: Path, out: Path) -> None:

@@ -684,3 +684,38 @@ def test_cli_unexpected_failure_is_one_sentence(tmp_path, capsys, monkeypatch):
     assert "Traceback" not in err and "failed: RuntimeError: a bug" in err
     assert cli.main(["-v", "report", str(tmp_path)]) == 1
     assert "Traceback" in capsys.readouterr().err
+
+
+def test_a_run_whose_still_cannot_be_rendered_is_still_saved(learned, tmp_path, monkeypatch):
+    """Issue 30, finding 5: with no working OpenGL backend the whole pipeline ran,
+    then exited 1 with an empty run folder: no pose.json, no joint targets."""
+    from humanoid_pose import render
+    from humanoid_pose.errors import PartlySavedError, RenderError
+
+    def no_gl(*args, **kwargs):
+        raise RenderError("no OpenGL backend works (test)")
+
+    monkeypatch.setattr(render, "render_still", no_gl)
+    out = tmp_path / "run"
+    with pytest.raises(PartlySavedError, match="without still.png and video.mp4") as info:
+        learned["tree pose"].save(out)
+    assert info.value.exit_code == 4
+    assert {"pose.json", "pose.npz", "report.html"} <= set(info.value.written)
+    assert not (out / "still.png").exists() and not (out / "video.mp4").exists()
+    loaded = LearnedPose.load(out)
+    assert loaded.joint_targets == pytest.approx(learned["tree pose"].joint_targets)
+
+
+def test_a_backend_that_does_not_render_is_a_usage_error_before_the_search(
+    tmp_path, monkeypatch, capsys
+):
+    """Issue 30, finding 5: MUJOCO_GL naming a backend that cannot render here is
+    found before anything is searched or estimated (exit 2, in about a second)."""
+    from humanoid_pose.cli import main
+
+    monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
+    cache = tmp_path / "cache"
+    code = main(["learn", "tree pose", "--out", str(tmp_path / "run"), "--cache-dir", str(cache)])
+    err = capsys.readouterr().err
+    assert code == 2 and "MUJOCO_GL=no-such-backend does not render" in err, err
+    assert not cache.exists()  # Nothing searched, nothing estimated.
