@@ -40,7 +40,7 @@ def main() -> None:
     args = parser.parse_args()
     arrays = {}
     for posture in CATALOG:
-        records, detections, _ = retrieve_detections(
+        records, detections, *_ = retrieve_detections(
             posture, "library", args.images, seed=0, cache_dir=args.cache_dir, progress=False
         )
         plausible = is_plausible(detections.keypoints, DEFAULT_SIGMA)

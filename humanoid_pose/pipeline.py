@@ -181,6 +181,9 @@ class Retrieved(NamedTuple):
     """:class:`~humanoid_pose.posedb.PoseArrays` of this estimator for those records."""
     summary: ExtractionSummary
     """The :class:`~humanoid_pose.extraction.ExtractionSummary` of the estimation."""
+    duplicates: dict[str, str]
+    """Record id -> the id of the earlier record of this search with the same pixels
+    (a copy under another name): its people are that record's, counted once."""
 
 
 def retrieve_detections(
@@ -233,16 +236,37 @@ def retrieve_detections(
         # Only this estimator's results: the database also keeps other estimators'
         # (and older versions') answers for the same images.
         annotated = all(r.metadata.get(DETECTIONS_KEY) is not None for r in records)
+        one_source = records[0].source if len({r.source for r in records}) == 1 else None
         detections = db.query(
             estimator=ANNOTATION_ESTIMATOR if annotated else summary.estimator,
             version=None if annotated else summary.version,
-            source=records[0].source if len({r.source for r in records}) == 1 else None,
+            source=one_source,
             record_ids=ids,
         )
+        hashes = db.content_hashes(ids, source=one_source)
     finally:
         db.close()
     logger.info("extraction: %s", summary)
-    return Retrieved(records, detections, summary)
+    # Each image content is one record of this search: the one its detections name
+    # (the database's first of them), else the first in the search's order.
+    first = {str(h): str(r) for h, r in zip(detections.content_hashes, detections.record_ids)}
+    duplicates: dict[str, str] = {}
+    for rid in ids:
+        h = hashes.get(rid)
+        if h is None:
+            continue
+        original = first.setdefault(h, rid)
+        if original != rid:
+            duplicates[rid] = original
+    if duplicates:
+        logger.warning(
+            "%d of %d images are copies of others in this search (same pixels), "
+            "counted once: e.g. %s is %s",
+            len(duplicates),
+            len(ids),
+            *next(iter(duplicates.items())),
+        )
+    return Retrieved(records, detections, summary, duplicates)
 
 
 def learn_pose(
@@ -371,7 +395,7 @@ def learn_pose(
     timings: dict[str, float] = {}
 
     humanoid = load_humanoid(model)  # Fail early on a bad model, before any estimation.
-    records, detections, summary = retrieve_detections(
+    records, detections, summary, duplicates = retrieve_detections(
         query, source, n_images, seed=seed, cache_dir=cache, workers=workers,
         progress=progress, timings=timings,
     )  # fmt: skip
@@ -387,6 +411,7 @@ def learn_pose(
         "skipped": int(summary.skipped),
         "detections": int(len(kp_px)),
         "plausible": n_plausible,
+        "duplicates": len(duplicates),
     }
     if n_plausible < 2:
         raise NoPoseFoundError(
@@ -417,7 +442,10 @@ def learn_pose(
     images = []
     for r in records:
         entry = r.provenance()
-        entry["in_final_cluster"] = r.id in in_final
+        # A copy's people are its original's: it is in the final cluster as that one is.
+        entry["in_final_cluster"] = duplicates.get(r.id, r.id) in in_final
+        if r.id in duplicates:
+            entry["duplicate_of"] = duplicates[r.id]
         images.append(entry)
 
     position = {rid: i for i, rid in enumerate(ids)}

@@ -610,6 +610,29 @@ class PoseDatabase:
             attributions=column(14),
         )
 
+    def content_hashes(
+        self, record_ids: Sequence[str], source: str | None = None
+    ) -> dict[str, str]:
+        """The content hash each of these records was last seen with.
+
+        Args:
+            record_ids: Record ids.
+            source: Only records of this source (any when None; then an id two
+                sources share gives the first stored).
+
+        Returns:
+            Record id -> content hash, for the ids the database knows.
+        """
+        self._retrying(self._fill_query_ids, [(_text(str(i)),) for i in record_ids])
+        sql = (
+            "SELECT record_id, content_hash FROM records WHERE record_id IN "
+            "(SELECT record_id FROM temp.query_ids)"
+            + (" AND source = ?" if source is not None else "")
+            + " ORDER BY rowid DESC"
+        )
+        rows = self._all(sql, [source] if source is not None else [])
+        return {str(r): str(h) for r, h in rows}
+
     def _fill_query_ids(self, ids: list[tuple[str]]) -> None:
         self._conn.execute("CREATE TEMP TABLE IF NOT EXISTS query_ids (record_id TEXT PRIMARY KEY)")
         self._conn.execute("DELETE FROM temp.query_ids")

@@ -719,3 +719,46 @@ def test_a_backend_that_does_not_render_is_a_usage_error_before_the_search(
     err = capsys.readouterr().err
     assert code == 2 and "MUJOCO_GL=no-such-backend does not render" in err, err
     assert not cache.exists()  # Nothing searched, nothing estimated.
+
+
+def test_copies_are_reported_and_keep_their_own_provenance(real_people_dir, tmp_path):
+    """Issue 30, finding 1: folder B holding folder A's photos under other names,
+    learned after A with the same cache, got A's record ids for every detection
+    (image_index -1, the contact sheet showing one photo many times); copies within
+    one search were not reported. Real photos, copied into tmp_path only."""
+    import shutil
+
+    from humanoid_pose.pipeline import retrieve_detections
+
+    photos = sorted(real_people_dir.glob("*.jpg"))[:3]
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    for p in photos[:2]:
+        shutil.copy(p, a / p.name)
+        shutil.copy(p, b / f"renamed_{p.name}")
+    shutil.copy(photos[2], b / photos[2].name)
+    shutil.copy(photos[2], b / f"copy_of_{photos[2].name}")  # A copy within B.
+    cache = tmp_path / "cache"
+    kwargs = dict(cache_dir=cache, workers=0, progress=False)
+    first = retrieve_detections("person", f"folder:{a}", 10, **kwargs)
+    assert first.duplicates == {}
+    second = retrieve_detections("person", f"folder:{b}", 10, **kwargs)
+    ids = {r.id for r in second.records}
+    assert len(ids) == 4 and len(second.detections)
+    assert set(second.detections.record_ids) <= ids  # B's own names, not A's.
+    # The folder lists "copy_of_..." first: the later name is the copy of the earlier.
+    assert second.duplicates == {photos[2].name: f"copy_of_{photos[2].name}"}
+    # One content, one detection of it.
+    assert len(set(second.detections.content_hashes)) == len(second.detections.content_hashes)
+
+
+def test_content_hashes_of_records(tmp_path):
+    from humanoid_pose.posedb import PoseDatabase
+
+    with PoseDatabase(tmp_path / "p.sqlite") as db:
+        for i, h in enumerate(["h0", "h1", "h0"]):
+            db.add_record({"id": f"r{i}", "source": "folder"}, h)
+        db.add_record({"id": "r0", "source": "library"}, "h9")
+        db.commit()
+        assert db.content_hashes(["r0", "r2", "nope"], source="folder") == {"r0": "h0", "r2": "h0"}
+        assert db.content_hashes(["r1"]) == {"r1": "h1"}
