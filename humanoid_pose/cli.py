@@ -175,10 +175,16 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    from humanoid_pose import run_report
     from humanoid_pose.pipeline import LearnedPose  # MuJoCo (see the imports).
+    from humanoid_pose.run_folder import locked_run_folder
 
-    result = LearnedPose.load(args.run_dir)
-    path = result.write_report(args.run_dir)
+    if not Path(args.run_dir).is_dir():
+        raise FileNotFoundError(f"{args.run_dir} is not a run folder.")
+    # One snapshot: a learn saving into the folder meanwhile waits, and is not mixed in.
+    with locked_run_folder(args.run_dir):
+        result = LearnedPose.load(args.run_dir)
+        path = run_report.write_run_report(result, args.run_dir)
     print(f"wrote {path}")
     return EXIT_OK
 

@@ -29,6 +29,7 @@ from humanoid_pose.run_folder import (
     SavedIK,
     SavedPose2D,
     SavedPose3D,
+    locked_run_folder,
     read_run,
     save_run,
     to_document,
@@ -129,8 +130,13 @@ class LearnedPose:
         return save_run(self, out_dir, video=video)
 
     def write_report(self, out_dir: str | Path) -> Path:
-        """Write ``report.html`` and its figures into ``out_dir``; returns the HTML path."""
-        return run_report.write_run_report(self, out_dir)
+        """Write ``report.html`` and its figures into ``out_dir``; returns the HTML path.
+
+        Holds the folder as :meth:`save` does: a run being saved there is not
+        mixed into the report."""
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        with locked_run_folder(out_dir):
+            return run_report.write_run_report(self, out_dir)
 
     def summary_table(self, paths: Mapping[str, Path] | None = None) -> str:
         """A plain-text summary: counts, levels, silhouette, balance verdict, outputs."""

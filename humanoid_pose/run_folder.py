@@ -17,10 +17,13 @@ the folder are left alone.
 
 from __future__ import annotations
 
+import fcntl
 import os
 import shutil
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -59,7 +62,9 @@ __all__ = [
     "SavedPose2D",
     "SavedPose3D",
     "SavedTrajectory",
+    "RunFolderBusyError",
     "check_output_folder",
+    "locked_run_folder",
     "npz_arrays",
     "read_run",
     "save_run",
@@ -122,6 +127,48 @@ def check_output_folder(out_dir: str | Path) -> Path:
     return out
 
 
+_LOCK_WAIT = 600.0  # How long a second writer of one run folder waits for the first [s].
+
+
+class RunFolderBusyError(RunFolderError):
+    """Another process is writing the run folder (exit 2: choose another --out)."""
+
+    exit_code = 2
+
+
+@contextmanager
+def locked_run_folder(out_dir: str | Path, *, wait: float = _LOCK_WAIT) -> Iterator[Path]:
+    """Hold the run folder for one writer: an exclusive ``flock`` on the folder itself.
+
+    Two ``learn`` runs into one ``--out`` each deleted the other's staging folder as
+    stale, and a ``report`` during a ``learn`` described the other run. The second
+    writer now waits for the first (polling, at most ``wait`` seconds), then has the
+    folder alone; no lock file is added to the folder. Under the lock any staging
+    folder but one's own is a dead run's.
+
+    Raises:
+        RunFolderBusyError: When the folder is still held after ``wait`` seconds.
+    """
+    out = Path(out_dir)
+    fd = os.open(out, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        deadline = time.monotonic() + wait
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    raise RunFolderBusyError(
+                        f"{out} is being written by another humanoid-pose process "
+                        f"(waited {wait:.0f} s); give another --out or wait for it."
+                    ) from None
+                time.sleep(0.2)
+        yield out
+    finally:
+        os.close(fd)  # Closing the descriptor releases the lock.
+
+
 def save_run(result: LearnedPose, out_dir: str | Path, *, video: bool = True) -> dict[str, Path]:
     """Write the run folder of ``result`` (see the module docstring).
 
@@ -141,6 +188,11 @@ def save_run(result: LearnedPose, out_dir: str | Path, *, video: bool = True) ->
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    with locked_run_folder(out):
+        return _save_locked(result, out, video)
+
+
+def _save_locked(result: LearnedPose, out: Path, video: bool) -> dict[str, Path]:
     stage = Path(tempfile.mkdtemp(prefix=_STAGING_PREFIX, dir=out))
     render_failed = None
     try:
@@ -188,7 +240,9 @@ def _swap_in(stage: Path, out: Path) -> None:
             remove_entry(out / name)
             if os.path.lexists(stage / name):
                 os.replace(stage / name, out / name)
-        for stale in out.glob(_STAGING_PREFIX + "*"):  # Left by a run that was killed.
+        # Under the folder's lock no other run is writing: these were left by one
+        # that was killed.
+        for stale in out.glob(_STAGING_PREFIX + "*"):
             if stale != stage and stale.is_dir() and not stale.is_symlink():
                 shutil.rmtree(stale, ignore_errors=True)
     except OSError as exc:

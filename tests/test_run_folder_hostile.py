@@ -484,3 +484,43 @@ def test_an_edited_trajectory_is_a_clear_error(tmp_path, edit):
     np.savez(run / "pose.npz", **arrays, balance_time=t, balance_qpos=q)
     with pytest.raises(HumanoidPoseError, match="balance_"):
         LearnedPose.load(run)
+
+
+def test_one_writer_at_a_time(tmp_path):
+    """Issue 30, findings 2 and 3: two learns into one --out deleted each other's
+    staging folders (the folder ended with no still and no sheets), and a report
+    during a learn described the other run. A writer now holds the folder (flock on
+    the folder itself): the second waits, or after its wait fails with exit 2."""
+    import subprocess
+    import sys
+    import time
+
+    from humanoid_pose.run_folder import RunFolderBusyError, locked_run_folder
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDONLY); "
+            "fcntl.flock(fd, fcntl.LOCK_EX); print('held', flush=True); time.sleep(2)",
+            str(folder),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(RunFolderBusyError, match="another humanoid-pose process") as info:
+            with locked_run_folder(folder, wait=0.3):
+                pass
+        assert info.value.exit_code == 2
+        t0 = time.monotonic()
+        with locked_run_folder(folder, wait=30.0):  # Waits for the holder to finish.
+            waited = time.monotonic() - t0
+        assert 0.5 < waited < 30.0
+        assert sorted(p.name for p in folder.iterdir()) == []  # No lock file left.
+    finally:
+        holder.kill()
+        holder.wait()
