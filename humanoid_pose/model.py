@@ -963,7 +963,12 @@ def _collision_geoms(model: mujoco.MjModel, collision: tuple, source: str):
     names = [model.geom(g).name for g in range(model.ngeom) if model.geom(g).name]
     chosen: list[str] = []
     for k, pattern in enumerate(patterns):
-        rx = re.compile(pattern)
+        try:  # Checked when the map is read; a map built in code is checked here.
+            rx = re.compile(pattern)
+        except re.error as exc:
+            raise RobotMapError(
+                source, f"self_collision.geoms[{k}]", f"is not a valid pattern: {exc}"
+            ) from None
         hits = [n for n in names if rx.fullmatch(n)]
         if not hits:
             raise RobotMapError(

@@ -204,6 +204,65 @@ class TestMapErrors:
         assert info.value.field == field
         assert str(info.value).startswith(f"Robot map test: {field} ")
 
+    @pytest.mark.parametrize(
+        "mutate,field",
+        # Issue 30, finding 6: each was accepted (render ran for ever, a joint at 1e300
+        # failed later as "qpos contains NaN"), hung for over a minute, or was a bare
+        # OverflowError / re.error.
+        [
+            (
+                lambda d: d.update(balance={"phase_durations": {"settle": 1e9}}),
+                "balance.phase_durations.settle",
+            ),
+            (
+                lambda d: d.update(self_collision={"geoms": ["((.|.)|(.|.))*X"]}),
+                "self_collision.geoms[0]",
+            ),
+            (
+                lambda d: d.update(
+                    actuators={"groups": [{"joints": ["(a+)+b"], "kp": 1.0, "torque_limit": 1.0}]}
+                ),
+                "actuators.groups[0].joints[0]",
+            ),
+            (lambda d: d.update(self_collision={"geoms": ["(l_shin"]}), "self_collision.geoms[0]"),
+            (
+                lambda d: d.update(self_collision={"geoms": ["a"], "min_distance": 10**400}),
+                "self_collision.min_distance",
+            ),
+            (
+                lambda d: d.update(self_collision={"geoms": ["a"], "min_distance": 10**5000}),
+                "self_collision.min_distance",
+            ),
+            (
+                lambda d: d.update(neutral={"root_quat": [1e308, 1e308, 0, 0]}),
+                "neutral.root_quat[0]",
+            ),
+            (lambda d: d.update(neutral={"joints": {"knee": 1e300}}), "neutral.joints.knee"),
+        ],
+    )
+    def test_hostile_fields(self, mutate, field):
+        import time
+
+        doc = self._doc()
+        mutate(doc)
+        t0 = time.monotonic()
+        with pytest.raises(RobotMapError) as info:
+            parse_robot_map(doc, "test")
+        assert info.value.field == field, str(info.value)
+        assert time.monotonic() - t0 < 1.0  # No catastrophic matching.
+
+    def test_hostile_documents(self, tmp_path):
+        deep = tmp_path / "deep.json"
+        deep.write_text("[" * 200_000 + "]" * 200_000)
+        with pytest.raises(RobotMapError, match="nested too deeply"):
+            load_robot_map(deep)
+        digits = tmp_path / "digits.json"
+        digits.write_text('{"version": ' + "9" * 5000 + "}")
+        with pytest.raises(RobotMapError, match="not valid JSON"):
+            load_robot_map(digits)
+        with pytest.raises(InvalidModelError, match="is not a regular file"):
+            load_robot_map("/dev/zero")
+
     def test_actuators_on_a_model_that_has_them(self, tmp_path):
         group = {"joints": [".*"], "kp": 100.0, "torque_limit": 50.0}
         with pytest.raises(RobotMapError, match=r"actuators adds servos, but the MJCF has 21"):
@@ -353,7 +412,6 @@ class TestG1Model:
             k = posture_keypoints("warrior ii", mirrored=mirrored)
             plan = plan_motion(g1, solve_ik(k, g1, support="both"))
             assert [p.swing for p in plan.phases if p.name == "step"] == [foot], mirrored
-
 
     def test_the_landing_plans_no_fall_past_the_pose(self, g1):
         """Warrior II's landing keyframe has its CoM where the lean asks, on either side:

@@ -58,6 +58,7 @@ import importlib.util
 import json
 import math
 import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -67,6 +68,11 @@ from humanoid_pose._paths import MODELS_DIR
 from humanoid_pose.errors import InvalidModelError
 from humanoid_pose.robots.fetch import robots_cache_dir
 from humanoid_pose.skeleton import KEYPOINTS
+
+try:  # The regular-expression parser, to bound a pattern's matching time.
+    import re._parser as _sre_parse  # Python >= 3.11
+except ImportError:  # pragma: no cover
+    import sre_parse as _sre_parse
 
 __all__ = [
     "MAP_FORMAT",
@@ -223,14 +229,93 @@ def resolve_mjcf(spec: str, base: Path | None) -> Path:
     return path
 
 
-def _number(src: str, name: str, value: Any, *, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise RobotMapError(src, name, f"must be a finite number. Got {value!r}.")
+_MAX_MAP_BYTES = 16 * 2**20  # A map is a few kB.
+_MAX_NUMBER = 1e6  # No gain, limit, angle or offset of a humanoid's map is larger.
+_MAX_ANGLE = 100.0  # [rad] A joint angle far past any joint's range.
+_MAX_DURATION = 60.0  # [s] A motion phase longer than a minute is a mistake.
+_MAX_DISTANCE = 1.0  # [m] self_collision.min_distance.
+_MAX_PATTERN = 200  # Characters of a joint or geom name pattern.
+
+
+def _finite(value: Any, bound: float = _MAX_NUMBER) -> bool:
+    """A real number within +-``bound`` (a 10**400 integer or a 5000-digit one is not)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        return math.isfinite(value) and abs(value) <= bound
+    except (OverflowError, ValueError):
+        return False
+
+
+def _show(value: Any) -> str:
+    """``repr`` of a value for a message, shortened (a 5000-digit integer)."""
+    try:
+        text = repr(value)
+    except ValueError:  # Integers past the int -> str conversion limit.
+        return "a number too large to print"
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _number(
+    src: str, name: str, value: Any, *, positive: bool = False, maximum: float = _MAX_NUMBER
+) -> float:
+    if not _finite(value, maximum):
+        raise RobotMapError(
+            src, name, f"must be a finite number of at most {maximum:g}. Got {_show(value)}."
+        )
     if positive and value <= 0:
         raise RobotMapError(src, name, f"must be positive. Got {value!r}.")
     if not positive and value < 0:
         raise RobotMapError(src, name, f"must not be negative. Got {value!r}.")
     return float(value)
+
+
+def _pattern(src: str, name: str, value: Any) -> str:
+    """A name pattern (a regular expression matched whole), compiled and bounded.
+
+    A pattern with a repeat inside a repeat, or a repeat over alternatives
+    (``((.|.)|(.|.))*X``), takes exponential time on a non-matching name: such
+    patterns are refused (list the names instead), so matching stays linear.
+    """
+    text = _string(src, name, value)
+    if len(text) > _MAX_PATTERN:
+        raise RobotMapError(src, name, f"is longer than {_MAX_PATTERN} characters.")
+    try:
+        parsed = _sre_parse.parse(text)
+    except (re.error, RecursionError, OverflowError) as exc:
+        raise RobotMapError(src, name, f"is not a valid pattern: {exc}") from None
+    if _nested_repeat(parsed, inside=False):
+        raise RobotMapError(
+            src,
+            name,
+            f"({text!r}) repeats a group that repeats or has alternatives; that can take "
+            "exponential time to match. List the names, or use one repeat (e.g. 'l_.*').",
+        )
+    return text
+
+
+def _nested_repeat(parsed, inside: bool) -> bool:
+    """Whether a parsed pattern has a repeat (or alternatives) inside a repeat."""
+    for op, arg in parsed:
+        name = str(op)
+        if name in ("MAX_REPEAT", "MIN_REPEAT", "POSSESSIVE_REPEAT"):
+            if inside:
+                return True
+            if _nested_repeat(arg[2], inside=True):
+                return True
+        elif name == "BRANCH":
+            if inside:
+                return True
+            if any(_nested_repeat(branch, inside) for branch in arg[1]):
+                return True
+        elif name in ("SUBPATTERN", "ATOMIC_GROUP"):
+            sub = arg[-1] if name == "SUBPATTERN" else arg
+            if _nested_repeat(sub, inside):
+                return True
+        elif name in ("ASSERT", "ASSERT_NOT"):
+            if _nested_repeat(arg[1], inside):
+                return True
+    return False
 
 
 def _string(src: str, name: str, value: Any) -> str:
@@ -253,13 +338,27 @@ def _object(src: str, name: str, value: Any) -> Mapping[str, Any]:
 
 def _vector(src: str, name: str, value: Any, n: int) -> tuple[float, ...]:
     if isinstance(value, str) or not isinstance(value, Sequence) or len(value) != n:
-        raise RobotMapError(src, name, f"must be a list of {n} numbers. Got {value!r}.")
+        raise RobotMapError(src, name, f"must be a list of {n} numbers. Got {_show(value)}.")
     out = []
     for i, v in enumerate(value):
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise RobotMapError(src, f"{name}[{i}]", f"must be a finite number. Got {v!r}.")
+        if not _finite(v):
+            raise RobotMapError(
+                src,
+                f"{name}[{i}]",
+                f"must be a finite number of at most {_MAX_NUMBER:g}. Got {_show(v)}.",
+            )
         out.append(float(v))
     return tuple(out)
+
+
+def _angle(src: str, name: str, value: Any) -> float:
+    if not _finite(value, _MAX_ANGLE):
+        raise RobotMapError(
+            src,
+            name,
+            f"must be a finite angle [rad] of at most {_MAX_ANGLE:g}. Got {_show(value)}.",
+        )
+    return float(value)
 
 
 def parse_robot_map(doc: Mapping[str, Any], source: str, base: Path | None = None) -> RobotMap:
@@ -350,11 +449,7 @@ def parse_robot_map(doc: Mapping[str, Any], source: str, base: Path | None = Non
             if math.hypot(*quat) < 1e-9:
                 raise RobotMapError(src, "neutral.root_quat", "must not be zero.")
         for j, v in _object(src, "neutral.joints", n_doc.get("joints", {})).items():
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise RobotMapError(
-                    src, f"neutral.joints.{j}", f"must be a finite angle [rad]. Got {v!r}."
-                )
-            joints[str(j)] = float(v)
+            joints[str(j)] = _angle(src, f"neutral.joints.{j}", v)
 
     groups = []
     if "actuators" in doc:
@@ -379,7 +474,10 @@ def parse_robot_map(doc: Mapping[str, Any], source: str, base: Path | None = Non
                     raise RobotMapError(src, f"{fld}.{req}", "is missing.")
             groups.append(
                 ActuatorGroup(
-                    joints=_strings(src, f"{fld}.joints", g["joints"]),
+                    joints=tuple(
+                        _pattern(src, f"{fld}.joints[{k}]", v)
+                        for k, v in enumerate(_strings(src, f"{fld}.joints", g["joints"]))
+                    ),
                     kp=_number(src, f"{fld}.kp", g["kp"], positive=True),
                     kv=_number(src, f"{fld}.kv", g.get("kv", 0.0)),
                     torque_limit=_number(
@@ -399,9 +497,15 @@ def parse_robot_map(doc: Mapping[str, Any], source: str, base: Path | None = Non
         c_doc = _object(src, "self_collision", doc["self_collision"])
         if "geoms" not in c_doc:
             raise RobotMapError(src, "self_collision.geoms", "is missing.")
+        geoms = _strings(src, "self_collision.geoms", c_doc["geoms"])
         collision = SelfCollision(
-            _strings(src, "self_collision.geoms", c_doc["geoms"]),
-            _number(src, "self_collision.min_distance", c_doc.get("min_distance", 0.01)),
+            tuple(_pattern(src, f"self_collision.geoms[{k}]", g) for k, g in enumerate(geoms)),
+            _number(
+                src,
+                "self_collision.min_distance",
+                c_doc.get("min_distance", 0.01),
+                maximum=_MAX_DISTANCE,
+            ),
         )
     seeds = []
     if "ik_seeds" in doc:
@@ -410,12 +514,7 @@ def parse_robot_map(doc: Mapping[str, Any], source: str, base: Path | None = Non
             raise RobotMapError(src, "ik_seeds", "must be a list of {joint: angle} objects.")
         for i, seed in enumerate(s_list):
             seed = _object(src, f"ik_seeds[{i}]", seed)
-            for j, v in seed.items():
-                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                    raise RobotMapError(
-                        src, f"ik_seeds[{i}].{j}", f"must be a finite angle [rad]. Got {v!r}."
-                    )
-            seeds.append({str(j): float(v) for j, v in seed.items()})
+            seeds.append({str(j): _angle(src, f"ik_seeds[{i}].{j}", v) for j, v in seed.items()})
     ankle, durations = None, {}
     if "balance" in doc:
         b_doc = _object(src, "balance", doc["balance"])
@@ -443,7 +542,7 @@ def parse_robot_map(doc: Mapping[str, Any], source: str, base: Path | None = Non
                     f"is not a phase. Phases: {', '.join(_PHASES)}.",
                 )
             durations[phase] = _number(
-                src, f"balance.phase_durations.{phase}", value, positive=True
+                src, f"balance.phase_durations.{phase}", value, positive=True, maximum=_MAX_DURATION
             )
     sources = ()
     if "sources" in doc:
@@ -486,11 +585,21 @@ def load_robot_map(path: str | os.PathLike) -> RobotMap:
         InvalidModelError: For a file that does not exist.
     """
     p = Path(path).expanduser()
-    if not p.is_file():
+    if not p.exists():
         raise InvalidModelError(f"Robot map file {str(p)!r} does not exist.")
+    if not p.is_file():
+        raise InvalidModelError(f"Robot map file {str(p)!r} is not a regular file.")
     try:
-        doc = json.loads(p.read_text())
+        with open(p, "rb") as fh:
+            raw = fh.read(_MAX_MAP_BYTES + 1)
+        if len(raw) > _MAX_MAP_BYTES:
+            raise RobotMapError(str(p), "the document", f"is larger than {_MAX_MAP_BYTES} bytes.")
+        doc = json.loads(raw.decode("utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise RobotMapError(str(p), "the document", f"is not valid JSON: {exc}") from exc
+    except RecursionError:
+        raise RobotMapError(str(p), "the document", "is nested too deeply.") from None
+    except ValueError as exc:  # An integer past the int conversion limit.
+        raise RobotMapError(str(p), "the document", f"is not valid JSON: {exc}") from None
     m = parse_robot_map(doc, str(p), base=p.resolve().parent)
     return RobotMap(**{**m.__dict__, "path": p.resolve()})
