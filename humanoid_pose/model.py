@@ -891,6 +891,8 @@ def _load_cached(
 ) -> Humanoid:
     path = Path(path_str)
     keypoint_map = {k: KeypointSite(b, o) for k, b, o in map_items}
+    if path.exists() and not path.is_file():  # A folder, a device (/dev/zero), a FIFO.
+        raise InvalidModelError(f"MJCF file {str(path)!r} is not a regular file.")
     if not path.is_file():
         hint = ""
         if map_source is not None and name in _FETCHABLE:

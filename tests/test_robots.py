@@ -262,6 +262,12 @@ class TestMapErrors:
             load_robot_map(digits)
         with pytest.raises(InvalidModelError, match="is not a regular file"):
             load_robot_map("/dev/zero")
+        doc = self._doc()
+        doc["mjcf"] = "/dev/zero"  # It exists: "does not exist" was wrong.
+        path = tmp_path / "zero.json"
+        path.write_text(json.dumps(doc))
+        with pytest.raises(InvalidModelError, match="MJCF file '/dev/zero' is not a regular file"):
+            load_humanoid(path)
 
     def test_actuators_on_a_model_that_has_them(self, tmp_path):
         group = {"joints": [".*"], "kp": 100.0, "torque_limit": 50.0}
