@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from humanoid_pose.cache import cache_root
+from humanoid_pose.cache import CACHE_ENV, cache_root
 from humanoid_pose.errors import HumanoidPoseError, InvalidKeypointsError, UnknownNameError
 from humanoid_pose.estimation import BlazePoseEstimator
 from humanoid_pose.extraction import (
@@ -118,7 +118,7 @@ def _cache_folder(cache_dir: str | Path | None) -> Path:
     except OSError as exc:  # A file where the folder should be, no permission, ...
         raise CacheError(
             f"The cache folder {str(cache)!r} cannot be made ({exc.strerror or exc}); "
-            "give another with cache_dir (--cache-dir) or HUMANOID_POSE_CACHE."
+            f"give another with cache_dir (--cache-dir) or {CACHE_ENV}."
         ) from None
     return cache
 
