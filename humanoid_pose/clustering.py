@@ -119,7 +119,7 @@ from humanoid_pose.silhouette import (
     partition_silhouettes,
     silhouette_samples,
 )
-from humanoid_pose.unimodality import MIN_TEST_SIZE, split_p_value
+from humanoid_pose.unimodality import MIN_TEST_SIZE, check_split_alpha, split_p_value
 
 __all__ = [
     "SILHOUETTE_METHODS",
@@ -400,8 +400,7 @@ def binary_silhouette_clustering(
         raise ValueError(f"exact_limit must be an integer >= 0. Got {exact_limit!r}.")
     if n_init is not None and not (isinstance(n_init, int | np.integer) and n_init >= 1):
         raise ValueError(f"n_init must be None or an integer >= 1. Got {n_init!r}.")
-    if split_alpha is not None and not (np.isfinite(split_alpha) and 0.0 < split_alpha < 1.0):
-        raise ValueError(f"split_alpha must be None or in (0, 1). Got {split_alpha!r}.")
+    split_alpha = check_split_alpha(split_alpha)
     if max_unimodal_spread is not None and not (
         np.isfinite(max_unimodal_spread) and max_unimodal_spread > 0
     ):

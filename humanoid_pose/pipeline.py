@@ -38,7 +38,7 @@ from humanoid_pose.posedb import PoseArrays, PoseDatabase
 from humanoid_pose.run_folder import SCHEMA, SCHEMA_VERSION
 from humanoid_pose.skeleton import DEFAULT_SIGMA, is_plausible
 from humanoid_pose.sources import get_source
-from humanoid_pose.unimodality import DEFAULT_SPLIT_ALPHA
+from humanoid_pose.unimodality import DEFAULT_SPLIT_ALPHA, check_split_alpha
 
 if TYPE_CHECKING:
     from humanoid_pose.sources.base import ImageRecord
@@ -383,10 +383,7 @@ def learn_pose(
         raise ValueError("cache_dir must name a folder; an empty string would be the current one.")
     if lift_method not in LIFT_METHODS:
         raise UnknownNameError("lifting method", lift_method, LIFT_METHODS)
-    if split_alpha is not None and not (
-        isinstance(split_alpha, float | int) and 0.0 < split_alpha < 1.0
-    ):
-        raise ValueError(f"split_alpha must be None or in (0, 1). Got {split_alpha!r}.")
+    split_alpha = check_split_alpha(split_alpha)
     # Checked before any image is fetched: the lifts would refuse them after the estimation.
     lift_noise = lifting.lifter.validate_noise(lift_noise, "lift_noise")
     member_noise = lifting.lifter.validate_noise(member_noise, "member_noise")

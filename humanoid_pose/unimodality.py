@@ -29,6 +29,7 @@ __all__ = [
     "DEFAULT_SPLIT_ALPHA",
     "MIN_TEST_SIZE",
     "anderson_darling_normal",
+    "check_split_alpha",
     "anderson_darling_p_value",
     "split_projection",
     "split_p_value",
@@ -50,6 +51,19 @@ DEFAULT_SPLIT_ALPHA = 1e-4
 DEFAULT_MAX_UNIMODAL_SPREAD = 0.55
 MIN_TEST_SIZE = 8
 """Fewest poses the test is run on: below it the statistic says nothing."""
+
+
+def check_split_alpha(split_alpha: object) -> float | None:
+    """``split_alpha`` as a float in (0, 1), or None; a clear ValueError otherwise."""
+    if split_alpha is None:
+        return None
+    if (
+        isinstance(split_alpha, bool)
+        or not isinstance(split_alpha, int | float | np.integer | np.floating)
+        or not 0.0 < split_alpha < 1.0
+    ):
+        raise ValueError(f"split_alpha must be None or in (0, 1). Got {split_alpha!r}.")
+    return float(split_alpha)
 
 
 def anderson_darling_normal(x: npt.ArrayLike) -> tuple[float, float]:

@@ -33,7 +33,6 @@ import numpy as np
 import numpy.typing as npt
 
 from humanoid_pose.errors import InvalidKeypointsError
-from humanoid_pose.lifting.blazepose import umeyama_rotation
 from humanoid_pose.lifting.camera import fit_camera
 from humanoid_pose.lifting.frames import canonicalize, flip_signature
 from humanoid_pose.lifting.results import DEPTH_SOURCES, Pose3D
@@ -46,6 +45,7 @@ __all__ = [
     "world_median",
     "members_world",
     "depth_from_people",
+    "umeyama_rotation",
 ]
 
 MIN_DECIDING_SPREAD = 30.0
@@ -54,6 +54,16 @@ the views decide depth: two views 30 deg apart triangulate a keypoint to about
 twice its 2D error (bench_views)."""
 _ALIGN_ROUNDS = 5  # Rounds of aligning the members to their median and re-taking it.
 _MIN_LANDMARKS = 8  # Fewest keypoints a member's world landmarks must have to align.
+
+
+def umeyama_rotation(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation and translation (no scale) aligning src (K,3) to dst (K,3)."""
+    ms, md = src.mean(axis=0), dst.mean(axis=0)
+    h = (src - ms).T @ (dst - md)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return rot, md - rot @ ms
 
 
 def view_spread(azimuth: npt.ArrayLike) -> float:
@@ -110,11 +120,12 @@ def members_world(
     return w
 
 
-def world_median(world: npt.ArrayLike) -> np.ndarray:
+def world_median(world: npt.ArrayLike, rounds: int = _ALIGN_ROUNDS) -> np.ndarray:
     """Per-keypoint median of the members' world keypoints, each rigidly aligned to it.
 
     Args:
         world: (N, 14, 3) [m] (:func:`members_world`), NaN where missing.
+        rounds: Rounds of aligning every member to the median and re-taking it.
 
     Returns:
         (14, 3) [m] in the frame of the member with the most keypoints; NaN for
@@ -130,7 +141,7 @@ def world_median(world: npt.ArrayLike) -> np.ndarray:
             f"world keypoints: no member has {_MIN_LANDMARKS} or more keypoints."
         )
     reference = w[int(np.argmax(counts))]
-    for _ in range(_ALIGN_ROUNDS):
+    for _ in range(rounds):
         aligned = np.full_like(w, np.nan)
         for i, m in enumerate(w):
             ok = np.isfinite(m).all(axis=1) & np.isfinite(reference).all(axis=1)
