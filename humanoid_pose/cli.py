@@ -33,6 +33,10 @@ EXIT_FAILURE = 1
 EXIT_USAGE = 2
 EXIT_NO_POSE = 3
 
+# humanoid_pose.exports.FORMATS, spelled here so that --help imports no MuJoCo (a test
+# checks the two agree).
+_EXPORT_FORMATS = ("mjcf-keyframe", "joints-json", "joints-csv", "motion-csv", "motion-npz")
+
 logger = logging.getLogger("humanoid_pose")
 
 
@@ -100,8 +104,26 @@ def build_parser() -> argparse.ArgumentParser:
         help="another humanoid to drive: a built-in name, a robot map file (.json) or an MJCF",
     )
 
-    rep = sub.add_parser("report", help="rebuild report.html of a run folder")
-    rep.add_argument("run_dir", type=Path)
+    rep = sub.add_parser(
+        "report", help="rebuild report.html of a run folder, or --index of a folder of runs"
+    )
+    rep.add_argument("run_dir", type=Path, help="a run folder (with --index: a folder of them)")
+    rep.add_argument(
+        "--index",
+        action="store_true",
+        help="write RUN_DIR/index.html listing every run folder under RUN_DIR",
+    )
+
+    exp = sub.add_parser("export", help="write a run's pose or motion for another tool")
+    exp.add_argument("run_dir", type=Path, help="a run folder")
+    exp.add_argument(
+        "--format",
+        required=True,
+        choices=_EXPORT_FORMATS,
+        help="mjcf-keyframe | joints-json | joints-csv | motion-csv | motion-npz",
+    )
+    exp.add_argument("--out", type=Path, default=None, help="the file to write")
+    exp.add_argument("--fps", type=float, default=30.0, help="frame rate of a motion (30)")
 
     robots = sub.add_parser("robots", help="list the robots, fetch a robot model (g1)")
     robots_sub = robots.add_subparsers(dest="robots_command", parser_class=_Parser)
@@ -179,6 +201,14 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from humanoid_pose.pipeline import LearnedPose  # MuJoCo (see the imports).
     from humanoid_pose.run_folder import locked_run_folder
 
+    if args.index:
+        from humanoid_pose.runs_index import write_runs_index
+
+        if not Path(args.run_dir).is_dir():
+            raise FileNotFoundError(f"{args.run_dir} is not a folder.")
+        path, runs = write_runs_index(args.run_dir)
+        print(f"wrote {path} ({len(runs)} runs)")
+        return EXIT_OK
     if not Path(args.run_dir).is_dir():
         raise FileNotFoundError(f"{args.run_dir} is not a run folder.")
     # One snapshot: a learn saving into the folder meanwhile waits, and is not mixed in.
@@ -186,6 +216,27 @@ def _cmd_report(args: argparse.Namespace) -> int:
         result = LearnedPose.load(args.run_dir)
         path = run_report.write_run_report(result, args.run_dir)
     print(f"wrote {path}")
+    return EXIT_OK
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from humanoid_pose import exports
+    from humanoid_pose.pipeline import LearnedPose  # MuJoCo (see the imports).
+    from humanoid_pose.run_folder import locked_run_folder
+
+    if not Path(args.run_dir).is_dir():
+        raise FileNotFoundError(f"{args.run_dir} is not a run folder.")
+    try:
+        out = args.out
+        if out is None:
+            out = Path(args.run_dir) / f"export-{args.format}{exports.suffix(args.format)}"
+        with locked_run_folder(args.run_dir):
+            result = LearnedPose.load(args.run_dir)
+        path = exports.export(result, args.format, out, fps=args.fps)
+    except ValueError as exc:
+        raise _UsageError(str(exc)) from None
+    schema, version = exports.SCHEMAS[args.format]
+    print(f"wrote {path} ({schema} {version})")
     return EXIT_OK
 
 
@@ -221,6 +272,7 @@ _COMMANDS = {
     "catalog": _cmd_catalog,
     "render": _cmd_render,
     "report": _cmd_report,
+    "export": _cmd_export,
     "robots": _cmd_robots,
 }
 

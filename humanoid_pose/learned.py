@@ -61,6 +61,8 @@ class LearnedPose:
             ``pose_3d``, ``ik``, ``joint_targets``, ``qpos`` and ``balance`` are None.
         reason: Why the clustering stopped, in words.
         joint_targets: Actuated joint name -> target angle in [rad].
+        joint_limits: Actuated joint name -> (lower, upper) range [rad] of the
+            humanoid the targets are for (:mod:`humanoid_pose.joint_table`).
         qpos: The humanoid's configuration (nq,) holding the pose.
         pose_2d: The approximate pose of the final cluster (normalized box units).
         level_poses: The approximate pose at every clustering level, (L, 14, 2).
@@ -94,6 +96,7 @@ class LearnedPose:
     converged: bool
     reason: str
     joint_targets: dict[str, float] | None = None
+    joint_limits: dict[str, tuple[float, float]] | None = None
     qpos: np.ndarray | None = None
     pose_2d: ApproximatePose | SavedPose2D | None = None
     level_poses: np.ndarray | None = None

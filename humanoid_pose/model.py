@@ -461,9 +461,17 @@ class Humanoid:
             f"joints={len(self.joint_names)}, mass={self.total_mass:.1f} kg)"
         )
 
+    def spec_copy(self) -> mujoco.MjSpec | None:
+        """A copy of the uncompiled model this humanoid was compiled from (keypoint
+        sites, servos, free root and scene added), for exports that edit it; None
+        for a humanoid built from a compiled model alone or unpickled."""
+        spec = getattr(self, "_spec", None)
+        return None if spec is None else spec.copy()
+
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         del state["_data"], state["_lock"]
+        state.pop("_spec", None)  # An MjSpec does not pickle; workers do not edit it.
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -939,7 +947,7 @@ def _load_cached(
             if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint) < 0:
                 names = [model.joint(j).name for j in range(model.njnt)]
                 raise UnknownNameError("joint", joint, names, hint=f"(in ik_seeds[{i}])")
-    return Humanoid(
+    humanoid = Humanoid(
         model,
         name,
         path,
@@ -954,6 +962,8 @@ def _load_cached(
         ankle_feedback=balance_items[0],
         phase_durations=dict(balance_items[1]),
     )
+    humanoid._spec = spec  # What it was compiled from: Humanoid.spec_copy.
+    return humanoid
 
 
 _FETCHABLE = ("g1",)  # Built-in robots whose MJCF comes from `robots fetch`.

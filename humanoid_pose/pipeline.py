@@ -538,6 +538,11 @@ def learn_pose(
     result.pose_3d = pose_3d
     result.ik = final_ik
     result.joint_targets = dict(final_ik.joint_targets)
+    result.joint_limits = {
+        n: (float(lo), float(hi))
+        for n, (lo, hi) in zip(humanoid.joint_names, humanoid.joint_ranges)
+        if n in result.joint_targets
+    }
     result.qpos = np.asarray(final_ik.qpos)
     result.balance = balance
     result.arrays["humanoid_keypoints_3d"] = np.asarray(final_ik.keypoints)

@@ -15,10 +15,11 @@ from __future__ import annotations
 import base64
 import html
 import logging
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from urllib.parse import urlsplit
+from urllib.parse import quote, urlsplit
 
 from humanoid_pose._files import read_regular_file, replace_atomically
 from humanoid_pose.figures import (
@@ -34,6 +35,7 @@ from humanoid_pose.figures import (
     plot_views_3d,
     save_image,
 )
+from humanoid_pose.joint_table import NEAR_LIMIT, JointRow
 
 __all__ = [
     "BONES",
@@ -82,6 +84,42 @@ def _img_tag(figure: Figure) -> str | None:
     )
 
 
+def _joints_table(rows: list[JointRow]) -> str:
+    """The joint targets: name, target [deg] and [rad], limits [deg], margin [deg]."""
+    near = math.degrees(NEAR_LIMIT)
+    head = (
+        "<tr><th>joint</th><th>target [deg]</th><th>target [rad]</th><th>lower [deg]</th>"
+        f"<th>upper [deg]</th><th>margin [deg]</th><th>within {near:.0f} deg of a limit</th></tr>"
+    )
+
+    def deg(x: float | None) -> str:
+        return "" if x is None else f"{math.degrees(x):.1f}"
+
+    body = "".join(
+        f"<tr{' class=near' if r.near_limit else ''} data-joint='{html.escape(r.name)}'>"
+        f"<td>{html.escape(r.name)}</td><td>{r.target_deg:.1f}</td>"
+        f"<td data-rad='{r.target!r}'>{r.target:.4f}</td><td>{deg(r.lower)}</td>"
+        f"<td>{deg(r.upper)}</td><td>{deg(r.margin)}</td>"
+        f"<td>{'near limit' if r.near_limit else ''}</td></tr>"
+        for r in rows
+    )
+    return f"<table id='joint-targets'>{head}{body}</table>"
+
+
+def _video_tag(video: Path, report: Path) -> str | None:
+    """A ``<video>`` of the MP4 beside the report; None unless it is a regular file there."""
+    if video.parent != report.parent or not video.is_file() or video.is_symlink():
+        logger.warning("report: %s is not a regular file beside the report; left out", video)
+        return None
+    src = html.escape(quote(video.name), quote=True)
+    return (
+        f"<figure><video id='motion' src='{src}' controls muted loop autoplay playsinline>"
+        "</video><figcaption><b>The humanoid moving into the pose from "
+        f"standing and holding it</b> (<a href='{src}'>{html.escape(video.name)}</a>)."
+        "</figcaption></figure>"
+    )
+
+
 def _table(rows: Mapping[str, object]) -> str:
     body = "".join(
         f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>"
@@ -92,9 +130,18 @@ def _table(rows: Mapping[str, object]) -> str:
 
 @dataclass
 class ReportContent:
-    """What :func:`write_report` puts on the page, in order."""
+    """What :func:`write_report` puts on the page, in order.
+
+    The result first: the verdict in one sentence, the video (``video``: an MP4
+    beside the report, played in the page), the still, the joint targets table;
+    then the summary, the figures and the attribution list.
+    """
 
     title: str
+    verdict: str = ""
+    video: Path | None = None
+    still: Path | None = None
+    joints: list[JointRow] = field(default_factory=list)
     summary: dict[str, object] = field(default_factory=dict)
     figures: list[Figure] = field(default_factory=list)
     attributions: list[dict[str, object]] = field(default_factory=list)
@@ -119,9 +166,24 @@ def write_report(content: ReportContent, path: str | Path) -> Path:
         "table{border-collapse:collapse}th,td{border:1px solid #ccc;padding:3px 8px;"
         "text-align:left;font-size:14px}figure{display:inline-block;margin:1em 1em 1em 0;"
         "vertical-align:top}img{max-width:100%}figcaption{font-size:13px;color:#333;"
-        "max-width:640px}</style></head><body>",
+        "max-width:640px}tr.near td{background:#fde8c8}p.verdict{font-size:18px}"
+        "div.lead figure{width:530px;margin:0 1em 1em 0}div.lead img,div.lead video"
+        "{width:100%}"
+        "</style></head><body>",
         f"<h1>{html.escape(content.title)}</h1>",
     ]
+    if content.verdict:
+        parts.append(f"<p class='verdict' id='verdict'>{html.escape(content.verdict)}</p>")
+    lead = []
+    if content.video is not None and (tag := _video_tag(content.video, path)) is not None:
+        lead.append(tag)
+    if content.still is not None:
+        still = _img_tag(Figure("The humanoid holding the pose", content.still))
+        lead.extend([still] if still is not None else [])
+    if lead:
+        parts.append("<div class='lead'>" + "".join(lead) + "</div>")
+    if content.joints:
+        parts.append("<h2>Joint targets</h2>" + _joints_table(content.joints))
     for note in content.notes:
         parts.append(f"<p>{html.escape(note)}</p>")
     if content.summary:

@@ -290,6 +290,15 @@ def _fields(doc: _Fields, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
     joint_targets = None
     if targets is not None:
         joint_targets = {k: targets.number(k) for k in targets.value}
+    limits = doc.object("joint_limits")  # Absent from runs saved before it was added.
+    joint_limits = None
+    if limits is not None:
+        joint_limits = {}
+        for k in limits.value:
+            lo, hi = limits.array(k, (2,))
+            if lo > hi:
+                limits.fail(limits.path(k), "[lower, upper] with lower <= upper", [lo, hi])
+            joint_limits[k] = (float(lo), float(hi))
     # A free joint (7) and at most a few hundred joints: no humanoid has more.
     qpos = doc.array("qpos", (None,), optional=True, length=(7, _MAX_QPOS))
     ik = None
@@ -321,6 +330,7 @@ def _fields(doc: _Fields, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
         "converged": doc.flag("converged"),
         "reason": doc.text("reason"),
         "joint_targets": joint_targets,
+        "joint_limits": joint_limits,
         "qpos": qpos,
         "pose_2d": pose_2d,
         "level_poses": _level_poses(arrays, file),

@@ -13,6 +13,7 @@ the report of one run and its console summary share their rows.
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -22,12 +23,14 @@ import numpy as np
 from humanoid_pose import report
 from humanoid_pose._files import real_directory
 from humanoid_pose.errors import HumanoidPoseError
+from humanoid_pose.joint_table import joint_rows
+from humanoid_pose.pose_repair import MAX_REPAIR_DISTANCE
 from humanoid_pose.run_schema import balance_arrays, consensus_document
 
 if TYPE_CHECKING:
     from humanoid_pose.learned import LearnedPose
 
-__all__ = ["summary_table", "write_contact_sheets", "write_run_report"]
+__all__ = ["summary_table", "verdict_sentence", "write_contact_sheets", "write_run_report"]
 
 logger = logging.getLogger(__name__)
 
@@ -140,12 +143,18 @@ def write_run_report(result: LearnedPose, out_dir: str | Path) -> Path:
     if result.pose_3d is not None:
         figures += _lifting_figures(result, fig_dir, lifting.procrustes_align)
     still = out / "still.png"
-    if result.converged and result.ik is not None and (still.is_symlink() or still.exists()):
-        figures.append(report.Figure("The humanoid holding the pose", still))
+    has_still = result.converged and result.ik is not None and os.path.lexists(still)
+    video = out / "video.mp4"
     if "balance_time" in a:
         figures.append(_balance_figure(result, a, fig_dir))
     content = report.ReportContent(
         title=f"humanoid-pose: {result.query!r}",
+        verdict=verdict_sentence(result),
+        video=video if has_still and os.path.lexists(video) else None,
+        still=still if has_still else None,
+        joints=joint_rows(result.joint_targets, result.joint_limits)
+        if result.joint_targets
+        else [],
         summary=_report_summary(result),
         figures=figures,
         attributions=[img for img in result.images if img.get("in_final_cluster")] or result.images,
@@ -231,6 +240,52 @@ def _balance_figure(
         "support polygon, over the one simulation the video shows; grey lines "
         "start the phases.",
     )
+
+
+_PHASE_WORDS = {  # What the humanoid is doing in each phase of its motion.
+    "settle": "standing still before the motion",
+    "crouch": "crouching",
+    "sit down": "sitting down",
+    "weight shift": "shifting its weight",
+    "swing": "lifting the free foot",
+    "step": "stepping out",
+    "land": "landing the step",
+    "into pose": "moving into the pose",
+    "hold": "holding the pose",
+}
+
+
+def verdict_sentence(result: LearnedPose) -> str:
+    """What happened, in one sentence: held or fell (when, in which phase), and
+    whether a repair was needed (the report's first line)."""
+    if not result.converged:
+        return f"No consistent pose was found in the images: {result.reason}."
+    b = result.balance
+    if b is None:
+        return "A pose was learned; it was not checked in physics."
+    doc = b.to_dict()
+    repair = doc.get("repair") or {}
+    hold = doc.get("hold_duration")
+    held = f" for {float(hold):g} s" if isinstance(hold, int | float) else ""
+    if b.upright:
+        text = f"Moved into the pose from standing and held it{held}"
+        if b.repaired:
+            why = repair.get("reason")
+            what = repair.get("description")
+            text += f", after a repair: the pose as lifted {why or 'fell'}" + (
+                f"; {what.rstrip('.')}" if what else ""
+            )
+        return text + "."
+    if b.fell_at is not None:
+        doing = _PHASE_WORDS.get(str(b.fell_phase), f"in phase {b.fell_phase!r}")
+        text = f"Fell {b.fell_at:.1f} s into the motion from standing, while {doing}"
+        if repair.get("attempted"):
+            text += (
+                " (no posture change within "
+                f"{1000 * MAX_REPAIR_DISTANCE:.0f} mm of the lifted pose held either)"
+            )
+        return text + "."
+    return "Did not stay upright in the motion from standing."
 
 
 def _report_summary(result: LearnedPose) -> dict[str, object]:

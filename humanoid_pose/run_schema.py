@@ -115,6 +115,10 @@ def to_document(result: LearnedPose) -> dict[str, Any]:
         "reason": result.reason,
         "upright": None if result.balance is None else bool(result.balance.upright),
         "joint_targets": result.joint_targets,
+        # Each target's joint range [rad], so the joint table needs no model.
+        "joint_limits": None
+        if result.joint_limits is None
+        else {k: [float(lo), float(hi)] for k, (lo, hi) in result.joint_limits.items()},
         "qpos": _tolist(result.qpos),
         "keypoint_names": list(KEYPOINTS),
         "keypoints": keypoints,

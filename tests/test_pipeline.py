@@ -262,25 +262,13 @@ def test_video_shows_the_humanoid_standing_at_the_end(learned, tmp_path):
     assert height > 0.25 * frames.shape[1]
 
 
-def test_report_renders_its_images_in_chromium(learned, tmp_path):
+def _chromium_dom(page: Path) -> str:
+    """The DOM of ``page`` after 5 s of the page's time in headless Chromium."""
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     if chromium is None:
         if os.environ.get("HUMANOID_POSE_REQUIRE_CHROMIUM"):
             pytest.fail("headless Chromium is required here but not installed")
         pytest.skip("no headless Chromium")
-    html_path = learned["warrior pose"].save(tmp_path / "warrior", video=False)["report.html"]
-    html = html_path.read_text()
-    n_images = len(re.findall(r"<img ", html))
-    assert n_images >= 6
-    # A copy with a probe that counts images the browser actually decoded.
-    probe = html.replace(
-        "</body>",
-        "<script>window.addEventListener('load',()=>{const im=[...document.images];"
-        "document.body.setAttribute('data-loaded',"
-        "im.filter(i=>i.complete&&i.naturalWidth>0).length+'/'+im.length);});</script></body>",
-    )
-    probe_path = tmp_path / "probe.html"
-    probe_path.write_text(probe)
     out = subprocess.run(
         [
             chromium,
@@ -292,18 +280,149 @@ def test_report_renders_its_images_in_chromium(learned, tmp_path):
             "--disable-background-networking",
             "--disable-component-update",
             "--disable-sync",
+            "--autoplay-policy=no-user-gesture-required",
             f"--user-data-dir={tempfile.mkdtemp()}",
             "--virtual-time-budget=5000",
             "--dump-dom",
-            probe_path.as_uri(),
+            page.as_uri(),
         ],
         capture_output=True,
         text=True,
         timeout=120,
     )
-    match = re.search(r'data-loaded="(\d+)/(\d+)"', out.stdout)
-    assert match, out.stderr[-2000:]
+    assert "<body" in out.stdout, out.stderr[-2000:]
+    return out.stdout
+
+
+def _with_probe(html_path: Path, script: str) -> Path:
+    """A copy of the report beside it (so its relative links hold) running ``script``."""
+    probe = html_path.with_name("probe.html")
+    probe.write_text(html_path.read_text().replace("</body>", f"<script>{script}</script></body>"))
+    return probe
+
+
+def test_report_renders_its_images_in_chromium(learned, tmp_path):
+    html_path = learned["warrior pose"].save(tmp_path / "warrior", video=False)["report.html"]
+    html = html_path.read_text()
+    n_images = len(re.findall(r"<img ", html))
+    assert n_images >= 6
+    assert "<video" not in html  # No video was written: none is shown.
+    # A copy with a probe that counts images the browser actually decoded.
+    probe = _with_probe(
+        html_path,
+        "window.addEventListener('load',()=>{const im=[...document.images];"
+        "document.body.setAttribute('data-loaded',"
+        "im.filter(i=>i.complete&&i.naturalWidth>0).length+'/'+im.length);});",
+    )
+    match = re.search(r'data-loaded="(\d+)/(\d+)"', _chromium_dom(probe))
+    assert match
     assert match.group(1) == match.group(2) == str(n_images)
+
+
+def test_report_shows_the_result_first_and_its_video_plays(learned, tmp_path):
+    """The first screen: the verdict in words, the video (playing in the page), the
+    still, the joint targets; the table's values are pose.json's to the last bit."""
+    result = learned["tree pose"]
+    paths = result.save(tmp_path / "tree", video=True)
+    html = paths["report.html"].read_text()
+    order = [
+        html.index(x)
+        for x in (
+            "id='verdict'",
+            "<video",
+            "The humanoid holding",
+            "id='joint-targets'",
+            "<h2>Summary",
+        )
+    ]
+    assert order == sorted(order)
+    verdict = re.search(r"id='verdict'>([^<]*)<", html).group(1)
+    assert verdict == "Moved into the pose from standing and held it for 5 s."
+    probe = _with_probe(
+        paths["report.html"],
+        "window.addEventListener('load',()=>{const v=document.getElementById('motion');"
+        "const t0=v.currentTime;v.play();setTimeout(()=>{document.body.setAttribute("
+        "'data-video',t0+'/'+v.currentTime+'/'+v.readyState+'/'+(v.error?v.error.code:0));"
+        "const rows=[...document.querySelectorAll('#joint-targets tr[data-joint]')];"
+        "document.body.setAttribute('data-joints',rows.map(r=>r.dataset.joint+'='+"
+        "r.children[2].dataset.rad+'='+r.children[6].textContent).join(';'));},2000);});",
+    )
+    dom = _chromium_dom(probe)
+    t0, t1, ready, error = re.search(r'data-video="([^"]*)"', dom).group(1).split("/")
+    assert error == "0" and int(ready) >= 2, dom[-500:]
+    assert float(t1) > float(t0) + 0.5  # It plays: its time advanced.
+    shown = [row.split("=") for row in re.search(r'data-joints="([^"]*)"', dom).group(1).split(";")]
+    doc = json.loads(paths["pose.json"].read_text())
+    assert [name for name, _, _ in shown] == list(doc["joint_targets"])
+    assert {name: float(rad) for name, rad, _ in shown} == doc["joint_targets"]
+    for name, rad, flag in shown:  # Flagged exactly where within 5 deg of a limit.
+        lo, hi = doc["joint_limits"][name]
+        near = min(float(rad) - lo, hi - float(rad)) < np.radians(5.0)
+        assert (flag == "near limit") == near, name
+
+
+def test_exports_of_a_saved_run_load_in_mujoco(learned, cache_dir, tmp_path):
+    """The CLI on a run folder: the keyframe loads in MuJoCo and gives back the saved
+    qpos; the motion CSV (mjlab's reading, see test_exports.py) is the saved
+    trajectory, resampled to 30 fps."""
+    import mujoco
+
+    result = learned["tree pose"]
+    run = tmp_path / "tree"
+    result.save(run, video=False)
+    doc = json.loads((run / "pose.json").read_text())
+    proc = _cli("export", str(run), "--format", "mjcf-keyframe", cache_dir=cache_dir)
+    assert proc.returncode == 0, proc.stderr
+    assert "humanoid-pose.mjcf-keyframe 1" in proc.stdout
+    m = mujoco.MjModel.from_xml_path(str(run / "export-mjcf-keyframe.xml"))
+    data = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, data, mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "tree_pose"))
+    saved_qpos = np.array(doc["qpos"])
+    # MuJoCo's compiler makes a key's quaternions unit (the IK's is within 3e-7 of it).
+    saved_qpos[3:7] /= np.linalg.norm(saved_qpos[3:7])
+    np.testing.assert_allclose(data.qpos, saved_qpos, rtol=0, atol=1e-9)
+    out = tmp_path / "motion.csv"
+    proc = _cli(
+        "export", str(run), "--format", "motion-csv", "--out", str(out), cache_dir=cache_dir
+    )
+    assert proc.returncode == 0, proc.stderr
+    motion = np.loadtxt(out, delimiter=",")
+    saved = LearnedPose.load(run).balance.trajectory
+    times = np.arange(len(motion)) / 30.0
+    assert times[-1] <= saved.time[-1] < times[-1] + 1 / 30  # Standing to the hold's end.
+    # The simulation samples every 34 ms: each 30 fps frame lies between two samples.
+    q = np.column_stack([np.interp(times, saved.time, c) for c in saved.qpos.T])
+    np.testing.assert_allclose(motion[:, :3], q[:, :3], atol=1e-9)
+    np.testing.assert_allclose(motion[:, 7:], q[:, 7:], atol=1e-9)
+    quat = q[:, 3:7] / np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)  # ~ slerp here.
+    np.testing.assert_allclose(motion[:, 3:7][:, [3, 0, 1, 2]], quat, atol=1e-6)
+    proc = _cli("export", str(run), "--format", "bvh", cache_dir=cache_dir)
+    assert proc.returncode == 2 and "invalid choice" in proc.stderr
+
+
+def test_runs_index_lists_every_run_once_and_shows_a_damaged_one(
+    learned, sitting, cache_dir, tmp_path
+):
+    root = tmp_path / "runs"
+    learned["tree pose"].save(root / "tree", video=False)
+    learned["warrior pose"].save(root / "poses" / "warrior", video=False)
+    sitting.save(root / "sitting", video=False)
+    damaged = root / "broken"
+    damaged.mkdir()
+    (damaged / "pose.json").write_text('{"schema": "humanoid-pose.run", "schema_version": 1')
+    (root / ".humanoid-pose-run-stale").mkdir()  # A staging folder: not a run.
+    proc = _cli("report", "--index", str(root), cache_dir=cache_dir)
+    assert proc.returncode == 0, proc.stderr
+    assert "(4 runs)" in proc.stdout
+    html = (root / "index.html").read_text()
+    rows = re.findall(r"<tr( class='damaged')?><td", html)
+    assert len(rows) == 4 and sum(bool(r) for r in rows) == 1
+    for folder in ("tree", "poses/warrior", "sitting"):
+        assert html.count(f"href='{folder}/report.html'") == 1
+    assert "damaged: " in html and "broken" in html
+    assert "fell" not in html.split("sitting/report.html")[0].rsplit("<tr", 1)[-1]
+    assert "no consensus" in html
+    assert html.count("<img src='tree/still.png'") == 1
 
 
 def test_sitting_is_reported_honestly(sitting):

@@ -270,3 +270,52 @@ def test_a_linked_figure_is_not_embedded(tmp_path):
     content = report.ReportContent(title="t", figures=[report.Figure("F", tmp_path / "fig.png")])
     html = report.write_report(content, tmp_path / "report.html").read_text()
     assert "base64" not in html
+
+
+def _run_with_balance(**balance):
+    from humanoid_pose.learned import LearnedPose
+    from humanoid_pose.run_records import SavedBalance
+
+    fields = {"upright": True, "fell_at": None, "fell_phase": None, "phases": (),
+              "repaired": False, "duration": 12.0, "document": {"hold_duration": 5.0}}  # fmt: skip
+    fields.update(balance)
+    return LearnedPose(
+        query="warrior ii", source="t", seed=0, threshold=0.8, model="humanoid",
+        converged=True, reason="converged", balance=SavedBalance(**fields),
+    )  # fmt: skip
+
+
+def test_the_verdict_in_one_sentence():
+    from humanoid_pose.run_report import verdict_sentence
+
+    assert verdict_sentence(_run_with_balance()) == (
+        "Moved into the pose from standing and held it for 5 s."
+    )
+    fell = _run_with_balance(
+        upright=False, fell_at=5.01, fell_phase="land",
+        document={"hold_duration": 5.0, "repair": {"attempted": True}},
+    )  # fmt: skip
+    assert verdict_sentence(fell) == (
+        "Fell 5.0 s into the motion from standing, while landing the step (no posture "
+        "change within 80 mm of the lifted pose held either)."
+    )
+    repaired = _run_with_balance(
+        repaired=True,
+        document={
+            "hold_duration": 3.0,
+            "repair": {
+                "attempted": True,
+                "reason": "fell at 5.01 s in phase 'land'",
+                "description": "posture changed: feet 30 % nearer their hips.",
+            },
+        },
+    )
+    assert verdict_sentence(repaired) == (
+        "Moved into the pose from standing and held it for 3 s, after a repair: the pose "
+        "as lifted fell at 5.01 s in phase 'land'; posture changed: feet 30 % nearer their hips."
+    )
+    nothing = _run_with_balance()
+    nothing.converged, nothing.reason = False, "no cluster reached silhouette 0.8"
+    assert verdict_sentence(nothing) == (
+        "No consistent pose was found in the images: no cluster reached silhouette 0.8."
+    )
