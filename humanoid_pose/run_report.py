@@ -52,6 +52,7 @@ def write_contact_sheets(result: LearnedPose, out: Path) -> dict[str, Path]:
     ranked = pose_2d.ranking() if hasattr(pose_2d, "ranking") else result.clustering.indices
     final = set(np.asarray(result.clustering.indices).tolist())
     discarded = [i for i in range(len(rows)) if i not in final]
+    views = _member_views(result)
     paths = {}
     for name, chosen in zip(_SHEETS, (ranked, discarded)):
         images, skeletons, labels = [], [], []
@@ -64,11 +65,31 @@ def write_contact_sheets(result: LearnedPose, out: Path) -> dict[str, Path]:
                 logger.warning("report: cannot reload %s: %s", rec.id, exc)
                 continue
             skeletons.append(a["keypoints_px"][det])
-            labels.append(rec.id.rsplit("/", 1)[-1])
+            label = rec.id.rsplit("/", 1)[-1]
+            if name == "final_cluster" and i in views:
+                label = f"{label[:10]} {views[i]}"
+            labels.append(label)
         if images:
             path = real_directory(out / "figures") / f"{name}_sheet.png"
             paths[path.name] = report.contact_sheet(images, skeletons, path, labels=labels)
     return paths
+
+
+def _member_views(result: LearnedPose) -> dict[int, str]:
+    """Plausible-pose index -> where the 3D pose says its photo was taken from
+    ("12/-3": azimuth/elevation [deg]; "*" marks a view the fit set aside), short
+    enough for a thumbnail's caption."""
+    pose_3d = result.pose_3d
+    members = None if pose_3d is None else getattr(pose_3d, "members", None)
+    indices = np.asarray(result.clustering.indices, dtype=int)
+    if members is None or len(members.azimuth) != len(indices):
+        return {}
+    out = {}
+    for k, i in enumerate(indices):
+        az, el = float(members.azimuth[k]), float(members.elevation[k])
+        text = f"{az:.0f}/{el:.0f}" if np.isfinite(az) and np.isfinite(el) else "-"
+        out[int(i)] = text if members.inlier[k] else f"{text}*"
+    return out
 
 
 def write_run_report(result: LearnedPose, out_dir: str | Path) -> Path:
@@ -139,7 +160,13 @@ def write_run_report(result: LearnedPose, out_dir: str | Path) -> Path:
         sheet = fig_dir / f"{name}_sheet.png"
         if sheet.is_symlink() or sheet.exists():  # write_report embeds regular files only.
             title = "Images in the final cluster" if name == "final_cluster" else "Discarded images"
-            figures.append(report.Figure(title, sheet, "Detected skeletons drawn on each image."))
+            caption = "Detected skeletons drawn on each image" + (
+                "; beside each name, where the 3D pose puts its camera: azimuth/elevation "
+                "[deg] (* an outlier view the fit set aside)."
+                if name == "final_cluster" and result.pose_3d is not None
+                else "."
+            )
+            figures.append(report.Figure(title, sheet, caption))
     if result.pose_3d is not None:
         figures += _lifting_figures(result, fig_dir, lifting.procrustes_align)
     still = out / "still.png"
