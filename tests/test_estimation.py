@@ -21,7 +21,7 @@ from humanoid_pose.estimation import (
     blazepose_to_keypoints,
     validate_image,
 )
-from humanoid_pose.skeleton import KEYPOINTS
+from humanoid_pose.skeleton import KEYPOINTS, is_plausible
 from tests.utils import kp, skip_or_fail_without_gl
 
 # Real photographs against hand-checked keypoints (tests/data/real_people_keypoints.json,
@@ -32,14 +32,20 @@ _REAL_TOL_PX = 16.0
 _REFINED_TOL_PX = 18.0
 # What the full-frame pass does on each photo (measured; the README's table): "right",
 # or a known miss, asserted as such so that a change either way is seen.
-_REAL_OUTCOME = {
-    "pose2sim_cam01_0.jpg": "right",
-    "pose2sim_cam01_1.jpg": "right",
-    "pose2sim_cam01_2.jpg": "right",
-    "pose2sim_cam02_0.jpg": "arms collapsed",  # Onto the chest, 48-117 px; refine fixes it.
-    "pose2sim_cam02_1.jpg": "sides swapped",  # As if seen from behind; within 5 px swapped.
-    "pose2sim_cam02_2.jpg": "right",
+# The least each photo must give (a better estimator passes too): every keypoint in
+# place ("all"; the photos BlazePose gets right, measured within 16 px), left and right
+# either way round ("all, either side"; cam02_1 is read as if seen from behind, within
+# 5 px swapped), or the legs, hips, head and neck in place with the arms free
+# ("body"; cam02_0's arms collapse onto the chest, 48-117 px off, the rest within 21 px).
+_REAL_MINIMUM = {
+    "pose2sim_cam01_0.jpg": "all",
+    "pose2sim_cam01_1.jpg": "all",
+    "pose2sim_cam01_2.jpg": "all",
+    "pose2sim_cam02_0.jpg": "body",
+    "pose2sim_cam02_1.jpg": "all, either side",
+    "pose2sim_cam02_2.jpg": "all",
 }
+_BODY_TOL_PX = 25.0
 _ARMS = [kp(f"{s}_{j}") for s in ("left", "right") for j in ("shoulder", "elbow", "wrist")]
 # Small people rendered by the library, the truth its exact projected keypoints: a
 # person shrunk to 110 px is missed by the full-frame pass and found by the tiles.
@@ -129,11 +135,11 @@ def test_is_a_pose_estimator(estimator):
 
 
 def test_real_photographs(estimator, real_people_dir, hand_checked):
-    """Known answer on real people: BlazePose's keypoints against hand-checked ones,
-    within the readings' uncertainty where it gets a photo right, and its two known
-    misses asserted as what they are."""
+    """Known answer on real people: a minimum quality per photo against hand-checked
+    keypoints (found, plausible, upright, within the readings' uncertainty where
+    BlazePose gets it right); an estimator that does better on a photo passes."""
     photos = _photos(real_people_dir)
-    assert [p.name for p in photos] == sorted(_REAL_OUTCOME)
+    assert [p.name for p in photos] == sorted(_REAL_MINIMUM)
     for path in photos:
         image = _read_rgb(path)
         before = image.copy()
@@ -144,20 +150,22 @@ def test_real_photographs(estimator, real_people_dir, hand_checked):
         assert det.image_size == (image.shape[1], image.shape[0])
         assert det.present.all(), f"{path.name}: missing {np.flatnonzero(~det.present)}"
         assert np.all((det.confidence >= 0) & (det.confidence <= 1))
+        assert is_plausible(det.keypoints), path.name
+        k = det.keypoints  # Image y down: the head above the hips above the ankles.
+        hips = 0.5 * (k[kp("left_hip"), 1] + k[kp("right_hip"), 1])
+        assert k[kp("head"), 1] < hips < min(k[kp("left_ankle"), 1], k[kp("right_ankle"), 1])
         truth = hand_checked[path.name]
-        err = _distances(det.keypoints, truth)
-        swapped = _distances(_swap_sides(det.keypoints), truth)
-        outcome = _REAL_OUTCOME[path.name]
-        report = f"{path.name} ({outcome}): {np.round(err)} px, sides swapped {np.round(swapped)}"
-        if outcome == "right":
+        err = _distances(k, truth)
+        swapped = _distances(_swap_sides(k), truth)
+        minimum = _REAL_MINIMUM[path.name]
+        report = f"{path.name} ({minimum}): {np.round(err)} px, sides swapped {np.round(swapped)}"
+        if minimum == "all":
             assert np.nanmax(err) <= _REAL_TOL_PX, report
-        elif outcome == "sides swapped":  # Right places, left and right exchanged.
-            assert np.nanmax(swapped) <= _REAL_TOL_PX, report
-            assert np.nanmin(err[_ARMS]) > 3 * _REAL_TOL_PX, report
-        else:  # Arms collapsed: the rest of the body in place, every arm joint far off.
-            rest = np.setdiff1d(np.arange(14), _ARMS)
-            assert np.nanmax(err[rest]) <= 25.0, report  # Measured 21 px.
-            assert np.nanmin(err[_ARMS]) > 40.0, report  # Measured 48 px.
+        elif minimum == "all, either side":
+            assert min(np.nanmax(err), np.nanmax(swapped)) <= _REAL_TOL_PX, report
+        else:
+            body = np.setdiff1d(np.arange(14), _ARMS)
+            assert np.nanmax(err[body]) <= _BODY_TOL_PX, report
         # World keypoints in [m], z up, origin at mid-hip; a person is 1.2-2.2 m.
         world = det.world_keypoints
         assert world.shape == (14, 3)
