@@ -46,6 +46,8 @@ __all__ = [
     "Projection",
     "SceneRenderer",
     "default_camera",
+    "facing_camera",
+    "pose_video_cameras",
     "render_still",
     "render_trajectory",
     "iter_trajectory_frames",
@@ -236,6 +238,83 @@ def default_camera(model: mujoco.MjModel, data: mujoco.MjData, azimuth: float = 
     root = _root_body(model)
     com = np.array(data.subtree_com[root])
     return Camera(azimuth=azimuth, elevation=-10.0, distance=4.0, lookat=(com[0], com[1], 0.9))
+
+
+_FRONT_LEFT = 160.0  # The default view's azimuth [deg]: 20 deg off the front of a body facing +x.
+
+
+def _chest_yaw(humanoid: Any, qpos: np.ndarray) -> float:
+    """Which way the chest of ``humanoid`` in ``qpos`` faces [deg about z from +x]; 0
+    for a bare model (no keypoint sites to read the shoulders from)."""
+    if not hasattr(humanoid, "keypoint_positions"):
+        return 0.0
+    from humanoid_pose.skeleton import KEYPOINT_INDEX as K
+
+    k = humanoid.keypoint_positions(qpos)
+    across = k[K["left_shoulder"]] - k[K["right_shoulder"]]
+    # Left shoulder towards +y for a body facing +x: facing = across rotated -90 deg.
+    return float(np.degrees(np.arctan2(-across[0], across[1])))
+
+
+def facing_camera(humanoid: Any, qpos: npt.ArrayLike) -> Camera:
+    """The default view turned with the body: front-left of where its chest faces.
+
+    A pose that turns the body (warrior II opens the hips and chest to the side of
+    the stance) is then seen from the front, not edge-on; a pose facing +x gets
+    :func:`default_camera` itself.
+
+    Args:
+        humanoid: A Humanoid (its keypoint sites give the shoulders) or a model.
+        qpos: (nq,) the configuration to frame.
+    """
+    model = _as_model(humanoid)
+    q = _as_qpos(qpos, model.nq)
+    data = mujoco.MjData(model)
+    data.qpos[:] = q
+    mujoco.mj_forward(model, data)
+    return default_camera(model, data, azimuth=_FRONT_LEFT + _chest_yaw(humanoid, q))
+
+
+def pose_video_cameras(
+    humanoid: Any,
+    trajectory: Any,
+    fps: float = DEFAULT_FPS,
+    orbit_deg_per_s: float = 15.0,
+    camera: Camera | None = None,
+) -> list[Camera]:
+    """The camera of every frame of :func:`render_pose_video`: tracking the body and
+    orbiting about it, so that by default the middle of the hold is seen from the
+    front-left of the held pose's chest (:func:`facing_camera`); without a hold
+    phase, the last frame is.
+
+    Args:
+        humanoid: A Humanoid or model.
+        trajectory: As :func:`render_pose_video` takes it (``phase`` and
+            ``phase_names`` are read when present).
+        fps: Frame rate [frames/s].
+        orbit_deg_per_s: Orbit speed [deg/s].
+        camera: Start view; None for the one above.
+
+    Returns:
+        One :class:`Camera` per frame.
+    """
+    model = _as_model(humanoid)
+    frames = _trajectory_frames(trajectory, model.nq, fps)
+    if camera is None:
+        shown = len(frames) - 1
+        names = tuple(getattr(trajectory, "phase_names", ()) or ())
+        phase = getattr(trajectory, "phase", None)
+        if "hold" in names and phase is not None and hasattr(trajectory, "time"):
+            in_hold = np.flatnonzero(
+                np.asarray(phase)[frame_indices(trajectory.time, fps)] == names.index("hold")
+            )
+            shown = int(in_hold[len(in_hold) // 2]) if len(in_hold) else shown
+        view = facing_camera(humanoid, frames[shown])
+        data = mujoco.MjData(model)
+        data.qpos[:] = frames[0]
+        mujoco.mj_forward(model, data)
+        camera = default_camera(model, data, azimuth=view.azimuth - orbit_deg_per_s * shown / fps)
+    return _frame_cameras(model, frames, fps, orbit_deg_per_s, camera)
 
 
 def render_still(
@@ -587,7 +666,8 @@ def render_pose_video(
         width: Frame width [px].
         height: Frame height [px].
         shadows: Render shadows (about 3x slower on a CPU renderer).
-        camera: Start view; default frontal-left.
+        camera: Start view; default: the one that shows the middle of the hold from
+            the front-left of the held pose (:func:`pose_video_cameras`).
 
     Returns:
         The MP4 written.
@@ -601,7 +681,7 @@ def render_pose_video(
         humanoid = load_humanoid(name if name in MODEL_NAMES else trajectory.model_path)
     model = _as_model(humanoid)
     frames = _trajectory_frames(trajectory, model.nq, fps)
-    cameras = _frame_cameras(model, frames, fps, orbit_deg_per_s, camera)
+    cameras = pose_video_cameras(humanoid, trajectory, fps, orbit_deg_per_s, camera)
     # Drawn while ffmpeg (a separate process) encodes the frames before them. Mesa's
     # llvmpipe already draws on every core: worker processes made it slower here.
     # Multisampling halves the frame rate of a CPU renderer for slightly softer edges.

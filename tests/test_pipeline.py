@@ -147,7 +147,8 @@ def test_run_folder_round_trip(learned, tmp_path):
     # fresh render of that configuration, and not the humanoid's reference pose.
     still = _read_png(paths["still.png"])
     humanoid = load_humanoid(result.model)
-    fresh = render.render_still(humanoid, result.balance.trajectory.qpos[-1])
+    held = result.balance.trajectory.qpos[-1]
+    fresh = render.render_still(humanoid, held, camera=render.facing_camera(humanoid, held))
     assert np.abs(still.astype(int) - fresh.astype(int)).mean() < 1.0
     neutral = render.render_still(humanoid, None)
     assert np.abs(still.astype(int) - neutral.astype(int)).mean() > 2.0

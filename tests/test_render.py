@@ -329,7 +329,7 @@ def test_pose_video_draws_the_balance_trajectory(tmp_path):
     assert len(video) == len(idx) >= 60
     # The arms rise: the last frame differs from the first.
     assert np.abs(video[-1].astype(int) - video[0].astype(int)).mean() > 2
-    cams = render._frame_cameras(humanoid.model, traj.qpos[idx], 30, 15.0, None)
+    cams = render.pose_video_cameras(humanoid, traj, 30, 15.0)
     for k in (0, len(idx) // 2, len(idx) - 1):
         with render.SceneRenderer(humanoid.model, 128, 96, multisample=False) as r:
             still = r.render(traj.qpos[idx[k]], cams[k])
