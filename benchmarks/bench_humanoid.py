@@ -26,6 +26,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import bench_robots  # noqa: E402  (benchmarks/ is the script's folder, on sys.path)
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -82,7 +83,7 @@ def bench_physics(h, quick: bool) -> dict:
     m = h.model
     print(
         f"{'posture':<16}{'upright':>8}{'repair':>7}{'lowest':>8}{'sim s':>7}{'wall s':>8}"
-        f"{'RTF':>6}  phases (start [s])"
+        f"{'RTF':>6}  phases (start [s], largest torso tilt in it [deg])"
     )
     rows = []
     for name in list(CATALOG)[: 3 if quick else None]:
@@ -94,7 +95,10 @@ def bench_physics(h, quick: bool) -> dict:
             rep = check_balance(ik, h, duration=5.0)
             wall = time.perf_counter() - t0
             label = name + (" (m)" if mirrored else "")
-            phases = " ".join(f"{p['name']}@{p['start']:.1f}" for p in rep.phases)
+            tilts = bench_robots.phase_tilts(rep)
+            phases = " ".join(
+                f"{p['name']}@{p['start']:.1f}({tilts.get(p['name'], 0.0):.1f})" for p in rep.phases
+            )
             print(
                 f"{label:<16}{rep.upright!s:>8}{rep.repaired!s:>7}{rep.min_torso_height:7.2f}m"
                 f"{rep.duration:7.1f}{wall:8.2f}{rep.duration / wall:6.1f}  {phases}"
@@ -189,7 +193,6 @@ def main() -> None:
 
 def bench_robots_table(quick: bool) -> None:
     """Per model (ours, G1, dm_suite, cmu): ``bench_robots.py``'s table."""
-    import bench_robots  # benchmarks/ is the script's folder, on sys.path.
 
     from humanoid_pose.robots.fetch import robots_cache_dir
 

@@ -27,6 +27,17 @@ from humanoid_pose.retarget import solve_ik  # noqa: E402
 _MODELS = ("humanoid", "g1", "dm_suite", "cmu")
 
 
+def phase_tilts(report) -> dict[str, float]:
+    """The largest torso tilt [deg] in each phase of a balance report's trajectory."""
+    traj = report.trajectory
+    out: dict[str, float] = {}
+    for k, name in enumerate(traj.phase_names):
+        seen = traj.tilt[traj.phase == k]
+        if len(seen):
+            out[name] = max(out.get(name, 0.0), float(np.degrees(seen.max())))
+    return out
+
+
 def bench(model: str, postures: list[str]) -> dict:
     h = load_humanoid(model)
     ik_times, sim, wall, cpu, held = [], 0.0, 0.0, 0.0, {}
@@ -40,11 +51,13 @@ def bench(model: str, postures: list[str]) -> dict:
         wall += time.perf_counter() - t0
         cpu += time.process_time() - c0
         sim += report.duration
+        tilts = phase_tilts(report)
+        worst = max(tilts, key=tilts.get)
         held[name] = (
             "held" + (" (repaired)" if report.repaired else "")
             if report.upright
             else f"fell {report.fell_at:.1f}s {report.fell_phase}"
-        )
+        ) + f", tilt {tilts[worst]:.1f} deg ({worst}), hold {tilts.get('hold', 0.0):.1f}"
     return {
         "ik_ms": 1000 * float(np.mean(ik_times)),
         "rtf": sim / wall,

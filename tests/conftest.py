@@ -34,9 +34,27 @@ def _no_skip(report) -> None:
         report.longrepr = f"Skipped, and HUMANOID_POSE_REQUIRE_NO_SKIPS forbids skips: {reason}"
 
 
+SLOW_SECONDS = 10.0  # A test this long (setup, call and teardown) must be marked slow.
+_unmarked_time: dict[str, float] = {}
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
-    _no_skip((yield).get_result())
+    report = (yield).get_result()
+    _no_skip(report)
+    if item.get_closest_marker("slow") is None:
+        _unmarked_time[item.nodeid] = _unmarked_time.get(item.nodeid, 0.0) + report.duration
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Name the tests over :data:`SLOW_SECONDS` that are not marked slow, so that
+    ``-m "not slow"`` keeps its promise (a test's time varies with the machine's load:
+    listed, not failed)."""
+    slow = sorted(((t, n) for n, t in _unmarked_time.items() if t >= SLOW_SECONDS), reverse=True)
+    if slow:
+        terminalreporter.section(f"tests over {SLOW_SECONDS:g} s not marked slow")
+        for t, name in slow:
+            terminalreporter.write_line(f"{t:7.1f} s  {name}")
 
 
 @pytest.hookimpl(hookwrapper=True)

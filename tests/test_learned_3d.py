@@ -13,7 +13,8 @@ the approximate pose and the flat guess of the same run): standing 27 (23, 25),
 tree pose 19 (84, 93), warrior II 31 (39, 37), t-pose 20 (19, 20), arms raised 31
 (28, 32), squat 31 (96, 131), lunge 29 (113, 113). Sitting is the paper's
 failure (tests/test_pipeline.py); star converges at 200 images since the
-clustering's unimodality stop (by the paper's rule alone it did not).
+clustering's unimodality stop (by the paper's rule alone it did not). Each learned
+pose is also simulated from standing with the full 5 s hold and must hold.
 """
 
 from __future__ import annotations
@@ -34,6 +35,19 @@ CONVERGING = [
 ]  # fmt: skip
 
 
+# Measured (seed 0, 200 images, the full 5 s hold): every learned pose held; star only
+# after a repair (its lifted stance falls in the landing). Largest torso tilt [deg] of
+# the motion from standing: standing 2.4, tree pose 1.0, warrior II 11.3, t-pose 1.0,
+# arms raised 1.1, squat 3.4, lunge 4.1, star 15.7 (repaired). Bounds: measured plus
+# 25 % and 1 deg, capped by the fall line of 20 deg.
+REPAIRED = {"star"}
+_MEASURED_TILT_DEG = {
+    "standing": 2.4, "tree pose": 1.0, "warrior ii": 11.3, "t-pose": 1.0,
+    "arms raised": 1.1, "squat": 3.4, "lunge": 4.1, "star": 15.7,
+}  # fmt: skip
+MAX_TILT_DEG = {k: min(1.25 * v + 1.0, 20.0) for k, v in _MEASURED_TILT_DEG.items()}
+
+
 def _error(pred: np.ndarray, name: str) -> float:
     gt = posture_keypoints(get_posture(name))
     return min(float(pa_mpjpe(pred, gt)), float(pa_mpjpe(pred, mirror_3d(gt))))
@@ -51,7 +65,6 @@ def _learn(query: str, cache_dir):
         cache_dir=cache_dir,
         workers=2,
         progress=False,
-        balance_duration=1.0,
     )
 
 
@@ -69,6 +82,12 @@ def test_every_catalog_posture_is_learned_in_3d(query, cache_dir):
     # Measured: every member photo came with its lens (the library's image sizes).
     cams = [c for c in result.pose_3d.members.cameras if c is not None]
     assert cams and all(c.model == "perspective" for c in cams)
+    # The learned pose in physics, as a user gets it: from standing into the pose and
+    # held for the full 5 s, on the same trajectory the video shows.
+    b = result.balance
+    assert b.upright and b.fell_at is None and b.hold_duration == 5.0, b.summary()
+    assert b.repaired == (query in REPAIRED), b.summary()
+    assert b.max_tilt <= np.radians(MAX_TILT_DEG[query]), np.degrees(b.max_tilt)
 
 
 def test_the_postures_tested_are_the_catalog():

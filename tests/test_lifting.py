@@ -522,6 +522,7 @@ def test_kinematic_takes_other_proportions(other_bodies, name, azimuth, toleranc
     assert error < flat + 0.01, f"{error * 1000:.0f} mm, flat {flat * 1000:.0f} mm"
 
 
+@pytest.mark.slow
 def test_the_default_lift_assumes_another_body(other_bodies):
     """Every fifth pose of the shipped other bodies (DeepMimic motion capture, the
     CMU humanoid, hand-made), exact 2D through a phone camera 0-30 deg off the

@@ -335,3 +335,44 @@ def test_keypoint_jacobian_is_the_derivative_of_the_keypoints():
             step[j] = 1e-6
             numeric = (fit.keypoints(params + step) - fit.keypoints(params - step)) / 2e-6
             np.testing.assert_allclose(jac[:, :, j], numeric, atol=1e-6, err_msg=f"column {j}")
+
+
+@pytest.fixture(scope="module")
+def other_bodies():
+    """Ground truth that is not our humanoid (tests/data/other_bodies_README.md): real
+    motion capture (DeepMimic frames, each segment group's length varied +-20 %) and
+    the CMU humanoid, every 7th DeepMimic frame and every 5th CMU sample."""
+    from pathlib import Path
+
+    with np.load(Path(__file__).parent / "data" / "other_bodies.npz") as npz:
+        names, poses = [str(n) for n in npz["names"]], npz["poses"]
+    deepmimic = [i for i, n in enumerate(names) if n.startswith("deepmimic/")][::7]
+    cmu = [i for i, n in enumerate(names) if n.startswith("cmu/")][::5]
+    return {names[i]: canonicalize(poses[i])[0] for i in deepmimic + cmu}
+
+
+@pytest.mark.slow
+def test_other_bodies_are_lifted_from_their_views(other_bodies):
+    """lift_views on bodies the humanoid is not, 12 views within +-45 deg, 1 % noise.
+    Measured on all 40 varied DeepMimic frames: median 10.7 mm, worst 25.9 mm (kick);
+    on the 20 CMU samples (two view draws each): median 13 mm, worst 64 mm (cmu/5,
+    an arm across the body), and 4 of 40 lifts chose the depth reflection (165-216 mm;
+    the rival candidate 10-43 mm), 2 of them flagged as ambiguous. The flat guess of
+    one view: median 131 mm."""
+    errors, flats, rivals = {}, {}, {}
+    for k, (name, truth) in enumerate(sorted(other_bodies.items())):
+        u, _, _ = _views(truth, 12, np.random.default_rng(k), noise=0.01)
+        res = lift_views(u, noise=0.01)
+        errors[name] = float(pa_mpjpe(res.keypoints, truth))
+        rivals[name] = min(float(pa_mpjpe(c.keypoints, truth)) for c in res.candidates[1:])
+        flat = np.column_stack([np.zeros(14), u[0, :, 0], -u[0, :, 1]])
+        flats[name] = float(pa_mpjpe(flat, truth))
+    shown = {n: round(1000 * e) for n, e in errors.items()}
+    deepmimic = [e for n, e in errors.items() if n.startswith("deepmimic/")]
+    cmu = [e for n, e in errors.items() if n.startswith("cmu/")]
+    assert len(deepmimic) == 6 and len(cmu) == 4
+    assert np.median(deepmimic) < 0.015 and max(deepmimic) < 0.035, shown
+    assert np.median(cmu) < 0.025 and max(cmu) < 0.07, shown
+    assert all(errors[n] < 0.5 * flats[n] for n in errors), (shown, flats)
+    # The lift is the better of its candidates wherever one is near the truth.
+    assert all(errors[n] <= rivals[n] for n in errors), (shown, rivals)

@@ -20,6 +20,7 @@ from humanoid_pose.physics import (
     static_torques,
 )
 from humanoid_pose.retarget import solve_ik
+from humanoid_pose.skeleton import MIRROR_PERMUTATION
 from tests.utils import assert_close
 
 CATALOG = [(name, mirrored) for name in posture_names() for mirrored in (False, True)]
@@ -53,6 +54,120 @@ def catalog_report(humanoid):
         return cache[name, mirrored]
 
     return get
+
+
+# Measured per posture (mirror image separate), 5 s hold: the largest torso tilt in
+# each phase [deg], the hold's mean keypoint error [mm] and the lowest torso height
+# over the planned one. Star lands with 19.0 deg and sitting sits down with 18.7 deg
+# (within the 20 deg fall line, a visible lurch; issue 31 asks the motion to improve).
+_MEASURED = {
+    ("standing", False): ({"settle": 0.1, "into pose": 0.1, "hold": 0.1}, 0.6, 1.0),
+    ("standing", True): ({"settle": 0.1, "into pose": 0.1, "hold": 0.1}, 0.6, 1.0),
+    ("tree pose", False): (
+        {"settle": 0.1, "weight shift": 0.5, "swing": 1.0, "into pose": 0.8, "hold": 0.4},
+        0.0,
+        0.999,
+    ),
+    ("tree pose", True): (
+        {"settle": 0.1, "weight shift": 0.6, "swing": 1.0, "into pose": 0.8, "hold": 0.4},
+        0.0,
+        0.999,
+    ),
+    ("warrior ii", False): (
+        {
+            "settle": 0.1,
+            "weight shift": 0.6,
+            "swing": 1.0,
+            "step": 1.8,
+            "land": 12.1,
+            "into pose": 7.5,
+            "hold": 4.0,
+        },
+        20.2,
+        0.975,
+    ),
+    ("warrior ii", True): (
+        {
+            "settle": 0.1,
+            "weight shift": 0.5,
+            "swing": 1.0,
+            "step": 1.8,
+            "land": 11.8,
+            "into pose": 7.4,
+            "hold": 4.4,
+        },
+        22.9,
+        0.981,
+    ),
+    ("t-pose", False): ({"settle": 0.1, "into pose": 0.1, "hold": 0.1}, 0.6, 1.0),
+    ("t-pose", True): ({"settle": 0.1, "into pose": 0.1, "hold": 0.1}, 0.6, 1.0),
+    ("arms raised", False): ({"settle": 0.1, "into pose": 0.1, "hold": 0.1}, 0.5, 1.0),
+    ("arms raised", True): ({"settle": 0.1, "into pose": 0.1, "hold": 0.1}, 0.5, 1.0),
+    ("squat", False): ({"settle": 0.1, "into pose": 1.2, "hold": 0.6}, 0.9, 0.997),
+    ("squat", True): ({"settle": 0.1, "into pose": 1.2, "hold": 0.6}, 0.9, 0.997),
+    ("lunge", False): (
+        {
+            "settle": 0.1,
+            "weight shift": 0.6,
+            "swing": 1.0,
+            "step": 1.3,
+            "land": 4.7,
+            "into pose": 2.8,
+            "hold": 1.6,
+        },
+        2.7,
+        1.0,
+    ),
+    ("lunge", True): (
+        {
+            "settle": 0.1,
+            "weight shift": 0.5,
+            "swing": 1.0,
+            "step": 1.3,
+            "land": 4.7,
+            "into pose": 3.0,
+            "hold": 1.8,
+        },
+        2.5,
+        1.0,
+    ),
+    ("sitting", False): (
+        {"settle": 0.1, "crouch": 2.6, "sit down": 18.7, "into pose": 5.0, "hold": 2.4},
+        5.7,
+        0.887,
+    ),
+    ("sitting", True): (
+        {"settle": 0.1, "crouch": 2.6, "sit down": 18.7, "into pose": 5.0, "hold": 2.4},
+        5.7,
+        0.887,
+    ),
+    ("star", False): (
+        {
+            "settle": 0.1,
+            "weight shift": 0.7,
+            "swing": 1.0,
+            "step": 1.6,
+            "land": 19.0,
+            "into pose": 9.4,
+            "hold": 2.7,
+        },
+        8.3,
+        0.937,
+    ),
+    ("star", True): (
+        {
+            "settle": 0.1,
+            "weight shift": 0.7,
+            "swing": 1.0,
+            "step": 1.6,
+            "land": 19.0,
+            "into pose": 9.4,
+            "hold": 2.7,
+        },
+        8.3,
+        0.937,
+    ),
+}
 
 
 @pytest.mark.slow
@@ -289,3 +404,139 @@ def test_public_names_resolve(module):
     mod = importlib.import_module(f"humanoid_pose.{module}")
     for name in mod.__all__:
         assert hasattr(mod, name), f"humanoid_pose.{module}.__all__ lists missing {name!r}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("name", "mirrored"), list(_MEASURED))
+def test_each_phase_stays_within_its_measured_bounds(catalog_report, name, mirrored):
+    """Per posture and phase, the bound is what was measured plus a stated margin (tilt:
+    25 % and 0.5 deg, never past the 20 deg fall line; pose error: 50 % and 2 mm;
+    height: 0.02 below), so a standing humanoid that starts to sway by 1 deg fails
+    where the verdict's own 20 deg would pass it."""
+    tilts, error_mm, ratio = _MEASURED[name, mirrored]
+    report = catalog_report(name, mirrored)
+    traj = report.trajectory
+    assert traj.phase_names == tuple(tilts), traj.phase_names
+    for k, phase in enumerate(traj.phase_names):
+        seen = float(np.degrees(traj.tilt[traj.phase == k].max()))
+        bound = min(1.25 * tilts[phase] + 0.5, np.degrees(MAX_TILT))
+        assert seen <= bound, f"{name} {phase}: tilt {seen:.1f} deg > {bound:.1f}"
+    assert 1000 * report.pose_error <= 1.5 * error_mm + 2.0, report.summary()
+    assert report.min_height_ratio >= max(ratio - 0.02, UPRIGHT_HEIGHT_RATIO), report.summary()
+
+
+def _estimate(frames):
+    from humanoid_pose.estimation import BlazePoseEstimator
+
+    with BlazePoseEstimator() as estimator:
+        return [estimator.estimate(f) for f in frames]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", posture_names())
+def test_every_phase_of_the_video_is_the_motion(humanoid, catalog_report, name, tmp_path):
+    """The saved video of each catalog posture, decoded: in every phase a frame is the
+    trajectory's sample at that time seen by that frame's camera (a still rendered
+    anew, within the codec's error), and in the hold the estimator finds a person
+    where the humanoid's keypoints project, in the posture's shape."""
+    from humanoid_pose import render
+
+    traj = catalog_report(name, False).trajectory
+    path = render.render_pose_video(traj, tmp_path / "motion.mp4", humanoid=humanoid)
+    video, fps = render.read_video(path)
+    idx = render.frame_indices(traj.time, fps)
+    assert len(video) == len(idx)
+    cams = render.pose_video_cameras(humanoid, traj, fps, 15.0)
+    phase = traj.phase[idx]
+    h, w = video.shape[1:3]
+    with render.SceneRenderer(humanoid.model, w, h, multisample=False) as r:
+        for k in np.unique(phase):
+            frames = np.flatnonzero(phase == k)
+            f = frames[len(frames) // 2]
+            still = r.render(traj.qpos[idx[f]], cams[f])
+            err = np.abs(still.astype(int) - video[f].astype(int)).mean()
+            assert err < 4.0, (traj.phase_names[k], err)  # Codec error only [grey levels].
+    hold = np.flatnonzero(phase == traj.phase_names.index("hold"))
+    # The camera orbits 75 deg in the hold, centred on the held chest's front-left: the
+    # estimator is shown the three hold frames that look at the chest most from the
+    # front, as a photo would (from the side the far arm and leg are hidden). The video
+    # must show the hold from the front: seen failing when the orbit ignored the body's
+    # turn (warrior II's hold seen 74-143 deg off its chest, its arms edge-on).
+    off = {f: _off_front(humanoid, traj.qpos[idx[f]], cams[f]) for f in hold}
+    picks = sorted(hold, key=off.get)[:3]
+    assert min(off.values()) < np.radians(30.0), np.degrees(min(off.values()))
+    shapes = []
+    for f, people in zip(picks, _estimate(video[picks])):
+        assert len(people) == 1, (name, f)
+        found = people[0].keypoints
+        truth = cams[f].projection(w, h).project(humanoid.keypoint_positions(traj.qpos[idx[f]]))
+        size = np.ptp(truth[:, 1])
+        # Left and right either way round (BlazePose reads some side and back views
+        # swapped); NaN where a keypoint was not found (a limb behind the body).
+        err = min(
+            (np.linalg.norm(found[perm] - truth, axis=1) / size for perm in _LABELS),
+            key=lambda e: np.nanmedian(e),
+        )
+        # Where the humanoid is: the head, neck, shoulders and hips found within 10 % of
+        # the body's height in the picture, the median keypoint within 6 % (BlazePose's
+        # joints are not the model's sites, and it misreads some limbs: measured, the
+        # tree pose's knees and ankles 17-31 % off in its most frontal hold frame, the
+        # seated feet up to 67 %; the median 1-4.5 %).
+        assert np.all(err[_TORSO] < 0.10) and np.nanmedian(err) < 0.06, (name, f, np.round(err, 3))
+        shapes.append(_shape_seen(name, found, size))
+    # The posture's shape as the estimator sees it: in 2 of the 3 frames, and no frame
+    # against it (a frame where a keypoint it needs is hidden says nothing).
+    assert False not in shapes and shapes.count(True) >= 2, (name, shapes)
+
+
+def _off_front(humanoid, qpos: np.ndarray, camera) -> float:
+    """Angle [rad] between where the chest faces and where the camera is, horizontally."""
+    from humanoid_pose.skeleton import KEYPOINT_INDEX as K
+
+    k = humanoid.keypoint_positions(qpos)
+    facing = np.cross(k[K["left_shoulder"]] - k[K["right_shoulder"]], [0.0, 0.0, 1.0])[:2]
+    to_camera = (np.asarray(camera.position) - k[K["neck"]])[:2]
+    cos = facing @ to_camera / (np.linalg.norm(facing) * np.linalg.norm(to_camera))
+    return float(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def _swapped(parts: tuple[str, ...]) -> np.ndarray:
+    """The keypoint order with left and right exchanged for ``parts`` only."""
+    from humanoid_pose.skeleton import KEYPOINT_INDEX as K
+
+    perm = np.arange(14)
+    for part in parts:
+        perm[[K[f"left_{part}"], K[f"right_{part}"]]] = K[f"right_{part}"], K[f"left_{part}"]
+    return perm
+
+
+# As labelled; the legs, the arms or both exchanged left for right (BlazePose reads
+# some side views so, one limb pair at a time).
+_LEGS, _ARMS = ("hip", "knee", "ankle"), ("shoulder", "elbow", "wrist")
+_TORSO = [0, 1, 2, 3, 8, 9]  # head, neck, shoulders, hips (KEYPOINTS order)
+_LABELS = (np.arange(14), _swapped(_LEGS), _swapped(_ARMS), MIRROR_PERMUTATION)
+
+
+def _shape_seen(name: str, k: np.ndarray, size: float) -> bool | None:
+    """Whether 2D keypoints (image y down) show the posture's shape; None where a
+    keypoint the check needs was not found (hidden), True for postures without one."""
+    from humanoid_pose.skeleton import KEYPOINT_INDEX as K
+
+    y = k[:, 1]
+    ankles = y[[K["left_ankle"], K["right_ankle"]]]
+    wrists = y[[K["left_wrist"], K["right_wrist"]]]
+    shoulders = np.mean(y[[K["left_shoulder"], K["right_shoulder"]]])
+    checks = {
+        "tree pose": (ankles, lambda: np.ptp(ankles) > 0.15 * size),  # Foot raised high.
+        "warrior ii": (
+            wrists,
+            lambda: np.abs(wrists - shoulders).max() < 0.1 * size,
+        ),  # Arms level.
+        "arms raised": (wrists, lambda: wrists.max() < y[K["head"]]),  # Hands above the head.
+        "standing": (ankles, lambda: np.ptp(ankles) < 0.05 * size),  # Both feet down.
+        "t-pose": (ankles, lambda: np.ptp(ankles) < 0.05 * size),
+    }
+    if name not in checks:
+        return True
+    needed, check = checks[name]
+    return bool(check()) if np.isfinite(needed).all() else None

@@ -24,6 +24,8 @@ from humanoid_pose.skeleton import DEFAULT_SIGMA, KEYPOINT_INDEX, is_plausible, 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import real_photos as rp  # noqa: E402
 
+pytestmark = pytest.mark.slow  # Each learns from tens of real photos.
+
 
 @pytest.fixture(scope="module")
 def dev_set() -> str:

@@ -47,6 +47,7 @@ def test_the_calibration_triangulates_the_detections(real):
         assert err < 15.0
 
 
+@pytest.mark.slow
 def test_two_real_photos_lift_better_than_one(real):
     """cam01 and cam02, about 48 deg apart seen from the body (like a cluster's photos),
     against the triangulation of cam03 and cam04. Measured: 51.9 mm mean (median 41,

@@ -387,6 +387,7 @@ class TestG1Model:
         heights = g1.keypoint_positions(q)[:, 2]
         assert 1.2 < heights.max() < 1.35  # head centre of a 1.32 m robot
 
+    @pytest.mark.slow
     def test_ik_round_trip_within_limits_without_self_collision(self, g1):
         names, distance = g1.self_collision
         ids = [mujoco.mj_name2id(g1.model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names]

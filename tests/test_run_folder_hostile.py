@@ -351,8 +351,14 @@ _JSON = st.recursive(
 )
 
 
+# Derandomized and without an example database, as tests/test_hostile_inputs.py: the
+# same 150 examples every run, nothing written into the tree.
 @settings(
-    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=150,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
 @given(path=st.sampled_from(_ALL_PATHS), value=_JSON | st.just(_DELETE))
 def test_any_field_value_loads_or_is_a_clear_error(tmp_path, path, value):
