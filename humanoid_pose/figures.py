@@ -66,15 +66,17 @@ def _bone_colour(a: str, b: str) -> tuple[float, float, float]:
     return _CENTRE_COLOUR
 
 
-def _pyplot():
-    # Matplotlib is heavy and must get its Agg backend before pyplot: imported here,
-    # by the figures only.
-    import matplotlib
+def _figure(**kwargs):
+    """A matplotlib Figure drawn by the Agg canvas, outside pyplot: the caller's
+    backend (a notebook's inline plots) is left as it is, and nothing is registered
+    with pyplot that would have to be closed. Matplotlib is heavy: imported here, by
+    the figures only."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def draw_skeleton(
@@ -135,7 +137,6 @@ def plot_pca(features: npt.ArrayLike, kept: npt.ArrayLike, path: str | Path) -> 
     Returns:
         The path written.
     """
-    plt = _pyplot()
     x = np.asarray(features, dtype=float)
     kept = np.asarray(kept, dtype=bool)
     xc = x - x.mean(axis=0)
@@ -146,7 +147,7 @@ def plot_pca(features: npt.ArrayLike, kept: npt.ArrayLike, path: str | Path) -> 
     else:
         pcs = np.zeros((len(xc), n_comp))
     pcs = np.pad(pcs, ((0, 0), (0, 3 - n_comp)))
-    fig = plt.figure(figsize=(5.5, 4.5))
+    fig = _figure(figsize=(5.5, 4.5))
     ax = fig.add_subplot(projection="3d")
     ax.scatter(*pcs[~kept].T, s=6, c="0.6", alpha=0.6, label=f"discarded ({(~kept).sum()})")
     ax.scatter(*pcs[kept].T, s=8, c="tab:blue", alpha=0.9, label=f"final cluster ({kept.sum()})")
@@ -172,8 +173,8 @@ def plot_silhouettes(
     Returns:
         The path written.
     """
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    fig = _figure(figsize=(5.5, 3.5))
+    ax = fig.subplots()
     levels = np.arange(1, len(kept) + 1)
     ax.plot(levels, kept, "o-", label="selected cluster")
     ax.plot(levels, discarded, "s--", label="discarded cluster")
@@ -206,8 +207,8 @@ def plot_purity(
     Returns:
         The path written.
     """
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    fig = _figure(figsize=(5.5, 3.5))
+    ax = fig.subplots()
     levels = np.arange(1, len(purity) + 1)
     ax.plot(levels, purity, "o-", label="purity")
     ax.plot(levels, recall, "s--", label="recall")
@@ -240,11 +241,11 @@ def plot_level_poses(
     Returns:
         The path written.
     """
-    plt = _pyplot()
     n = max(len(poses), 1)
     cols = min(n, 5)
     rows = int(np.ceil(n / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(2.0 * cols, 2.6 * rows), squeeze=False)
+    fig = _figure(figsize=(2.0 * cols, 2.6 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
     for ax in axes.ravel():
         ax.axis("off")
     for i, pose in enumerate(poses):
@@ -342,7 +343,6 @@ def plot_views_3d(
     Returns:
         The path written.
     """
-    plt = _pyplot()
     kp, _ = as_keypoints(keypoints_3d, dim=3)
     kp = kp[0]
     other = None
@@ -354,7 +354,8 @@ def plot_views_3d(
         ("side (looking along +y)", lambda p: (p[..., 0], p[..., 2])),
         ("top (looking down)", lambda p: (-p[..., 1], p[..., 0])),
     )
-    fig, axes = plt.subplots(1, 3, figsize=(9, 3.6))
+    fig = _figure(figsize=(9, 3.6))
+    axes = fig.subplots(1, 3)
     both = kp if other is None else np.concatenate([kp, other])
     for ax, (title, proj) in zip(axes, views):
         if other is not None:
@@ -404,12 +405,11 @@ def plot_member_views(
     Returns:
         The path written.
     """
-    plt = _pyplot()
     az = np.radians(np.asarray(azimuth_deg, dtype=float))
     radius = 90.0 - np.asarray(elevation_deg, dtype=float)
     keep = np.asarray(inlier, dtype=bool)
     ok = np.isfinite(az) & np.isfinite(radius)
-    fig = plt.figure(figsize=(4.2, 4.2))
+    fig = _figure(figsize=(4.2, 4.2))
     ax = fig.add_subplot(projection="polar")
     ax.set_theta_zero_location("N")  # The body's front at the top.
     ax.set_theta_direction(1)  # Counter-clockwise: +90 deg (the body's left) to the left.
@@ -465,9 +465,9 @@ def plot_balance(
     Returns:
         The path written.
     """
-    plt = _pyplot()
     t = np.asarray(time, dtype=float)
-    fig, axes = plt.subplots(3, 1, figsize=(5.5, 5.5), sharex=True)
+    fig = _figure(figsize=(5.5, 5.5))
+    axes = fig.subplots(3, 1, sharex=True)
     axes[0].plot(t, np.asarray(torso_height) * 1.0)
     axes[0].set_ylabel("torso height [m]")
     if height_floor is not None:
@@ -511,12 +511,8 @@ def save_image(image_rgb: np.ndarray, path: str | Path) -> Path:
 
 def _save(fig, path: str | Path) -> Path:
     """Write a figure as PNG through a temporary file (a link at ``path`` is replaced)."""
-    plt = _pyplot()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        with replace_atomically(path) as tmp:
-            fig.savefig(tmp, dpi=100, format="png")
-    finally:
-        plt.close(fig)
+    with replace_atomically(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
     return path

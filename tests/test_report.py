@@ -319,3 +319,21 @@ def test_the_verdict_in_one_sentence():
     assert verdict_sentence(nothing) == (
         "No consistent pose was found in the images: no cluster reached silhouette 0.8."
     )
+
+
+def test_figures_leave_the_callers_matplotlib_backend_alone(tmp_path):
+    """A notebook user's backend stays theirs: the figures draw on the Agg canvas
+    without pyplot (seen failing when they called matplotlib.use("Agg"))."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, matplotlib; matplotlib.use('svg');"
+        "from humanoid_pose import report;"
+        f"report.plot_silhouettes([0.5, 0.7], [0.3, 0.2], 0.8, {str(tmp_path / 's.png')!r});"
+        "assert matplotlib.get_backend() == 'svg', matplotlib.get_backend();"
+        "assert 'matplotlib.pyplot' not in sys.modules"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "s.png").stat().st_size > 1000
