@@ -609,7 +609,10 @@ def test_cli_learn_success(learned, cache_dir, tmp_path):
         humanoid = load_humanoid(model)
         if model == "humanoid":  # The run's own balance trajectory, its last frame.
             with np.load(out / "pose.npz") as npz:
-                fresh = render.render_still(humanoid, npz["balance_qpos"][-1])
+                held = npz["balance_qpos"][-1]
+                fresh = render.render_still(
+                    humanoid, held, camera=render.facing_camera(humanoid, held)
+                )
             assert np.abs(image.astype(int) - fresh.astype(int)).mean() < 1.0
         # Not the reference pose: the humanoid moved into the learned one.
         neutral = render.render_still(humanoid, None)
