@@ -184,3 +184,36 @@ def test_the_private_name_check_catches_a_planted_use(tmp_path):
         "from humanoid_pose.model import _robot_map_for",
         "h._root_body_id",
     ]
+
+
+def test_every_third_party_import_is_declared():
+    """Each module the package imports from outside itself and the standard library
+    is one of pyproject.toml's dependencies (by its distribution's name), so a
+    fresh install cannot miss one that happens to come with another package."""
+    import importlib.metadata
+    import re
+
+    project = _pyproject()["project"]
+    # The optional extras count (their imports are guarded: Dask is used only when
+    # installed); the test tools do not.
+    extras = [d for k, v in project["optional-dependencies"].items() if k not in ("test", "dev")
+              for d in v]  # fmt: skip
+    declared = {
+        re.split(r"[<>=\[ ;]", d, maxsplit=1)[0].lower().replace("_", "-")
+        for d in project["dependencies"] + extras
+    }
+    imported = set()
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                imported |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                imported.add(node.module.split(".")[0])
+    third_party = imported - set(sys.stdlib_module_names) - {"humanoid_pose", "__future__"}
+    dists = importlib.metadata.packages_distributions()
+    missing = {}
+    for name in sorted(third_party):
+        owners = {d.lower().replace("_", "-") for d in dists.get(name, [name])}
+        if not owners & declared:
+            missing[name] = sorted(owners)
+    assert not missing, f"imported but not declared in pyproject.toml: {missing}"
