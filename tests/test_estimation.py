@@ -30,8 +30,6 @@ from tests.utils import kp, skip_or_fail_without_gl
 # those plus 5 px, the readings' own uncertainty.
 _REAL_TOL_PX = 16.0
 _REFINED_TOL_PX = 18.0
-# What the full-frame pass does on each photo (measured; the README's table): "right",
-# or a known miss, asserted as such so that a change either way is seen.
 # The least each photo must give (a better estimator passes too): every keypoint in
 # place ("all"; the photos BlazePose gets right, measured within 16 px), left and right
 # either way round ("all, either side"; cam02_1 is read as if seen from behind, within
