@@ -356,24 +356,13 @@ def motion_frames(result: LearnedPose, fps: float, h: Humanoid) -> np.ndarray:
     w = np.clip((times - t[i0]) / span, 0.0, 1.0)[:, None]
     frames = (1 - w) * q[i0] + w * q[i1]
     a = h.root_qpos_adr
-    frames[:, a + 3 : a + 7] = _slerp(q[i0, a + 3 : a + 7], q[i1, a + 3 : a + 7], w[:, 0])
+    # mink's SO3 interpolation (motion.slerp), the shorter way round, frame by frame.
+    from humanoid_pose.motion import slerp
+
+    frames[:, a + 3 : a + 7] = [
+        slerp(q0, q1, s) for q0, q1, s in zip(q[i0, a + 3 : a + 7], q[i1, a + 3 : a + 7], w[:, 0])
+    ]
     return frames
-
-
-def _slerp(q0: np.ndarray, q1: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Row-wise spherical interpolation of unit quaternions, the shorter way round."""
-    q0 = q0 / np.linalg.norm(q0, axis=1, keepdims=True)
-    q1 = q1 / np.linalg.norm(q1, axis=1, keepdims=True)
-    dot = np.sum(q0 * q1, axis=1)
-    q1 = np.where(dot[:, None] < 0, -q1, q1)
-    dot = np.abs(dot).clip(0.0, 1.0)
-    theta = np.arccos(dot)
-    small = theta < 1e-6
-    sin = np.where(small, 1.0, np.sin(theta))
-    a = np.where(small, 1 - s, np.sin((1 - s) * theta) / sin)
-    b = np.where(small, s, np.sin(s * theta) / sin)
-    out = a[:, None] * q0 + b[:, None] * q1
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
 def _joint_columns(h: Humanoid, names: Sequence[str]) -> np.ndarray:

@@ -593,12 +593,7 @@ def render_saved_pose(
     if same_model and saved is not None:
         # The run's own simulation, drawn again: the same arrays as its video.
         if out.suffix.lower() == ".png":
-            render.render_still(
-                humanoid,
-                np.asarray(saved.qpos)[-1],
-                path=out,
-                camera=render.facing_camera(humanoid, np.asarray(saved.qpos)[-1]),
-            )
+            render.render_held_still(humanoid, np.asarray(saved.qpos)[-1], out)
         else:
             render.render_pose_video(saved, out, humanoid=humanoid)
         return out
@@ -614,12 +609,7 @@ def render_saved_pose(
             balance.fell_phase,
         )
     if out.suffix.lower() == ".png":
-        render.render_still(
-            humanoid,
-            balance.trajectory.qpos[-1],
-            path=out,
-            camera=render.facing_camera(humanoid, balance.trajectory.qpos[-1]),
-        )
+        render.render_held_still(humanoid, balance.trajectory.qpos[-1], out)
         return out
     render.render_pose_video(balance.trajectory, out, humanoid=humanoid)
     return out

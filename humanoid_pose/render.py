@@ -47,6 +47,7 @@ __all__ = [
     "SceneRenderer",
     "default_camera",
     "facing_camera",
+    "render_held_still",
     "pose_video_cameras",
     "render_still",
     "render_trajectory",
@@ -299,7 +300,22 @@ def pose_video_cameras(
         One :class:`Camera` per frame.
     """
     model = _as_model(humanoid)
-    frames = _trajectory_frames(trajectory, model.nq, fps)
+    return _pose_video_cameras(
+        humanoid, trajectory, _trajectory_frames(trajectory, model.nq, fps), fps,
+        orbit_deg_per_s, camera,
+    )  # fmt: skip
+
+
+def _pose_video_cameras(
+    humanoid: Any,
+    trajectory: Any,
+    frames: np.ndarray,
+    fps: float,
+    orbit_deg_per_s: float,
+    camera: Camera | None,
+) -> list[Camera]:
+    """:func:`pose_video_cameras` for the trajectory's frames (F, nq), already drawn."""
+    model = _as_model(humanoid)
     if camera is None:
         shown = len(frames) - 1
         names = tuple(getattr(trajectory, "phase_names", ()) or ())
@@ -309,12 +325,19 @@ def pose_video_cameras(
                 np.asarray(phase)[frame_indices(trajectory.time, fps)] == names.index("hold")
             )
             shown = int(in_hold[len(in_hold) // 2]) if len(in_hold) else shown
+        # Turned back by the orbit up to that frame; where it looks is tracked per
+        # frame (the body's centre of mass), so the held pose's view serves as start.
         view = facing_camera(humanoid, frames[shown])
-        data = mujoco.MjData(model)
-        data.qpos[:] = frames[0]
-        mujoco.mj_forward(model, data)
-        camera = default_camera(model, data, azimuth=view.azimuth - orbit_deg_per_s * shown / fps)
+        camera = view.replace(azimuth=view.azimuth - orbit_deg_per_s * shown / fps)
     return _frame_cameras(model, frames, fps, orbit_deg_per_s, camera)
+
+
+def render_held_still(
+    humanoid: Any, qpos: npt.ArrayLike, path: str | os.PathLike | None = None
+) -> np.ndarray:
+    """The still of a held pose: :func:`render_still` seen by :func:`facing_camera`
+    (what ``still.png`` and ``humanoid-pose render --out *.png`` draw)."""
+    return render_still(humanoid, qpos, path, camera=facing_camera(humanoid, qpos))
 
 
 def render_still(
@@ -681,7 +704,7 @@ def render_pose_video(
         humanoid = load_humanoid(name if name in MODEL_NAMES else trajectory.model_path)
     model = _as_model(humanoid)
     frames = _trajectory_frames(trajectory, model.nq, fps)
-    cameras = pose_video_cameras(humanoid, trajectory, fps, orbit_deg_per_s, camera)
+    cameras = _pose_video_cameras(humanoid, trajectory, frames, fps, orbit_deg_per_s, camera)
     # Drawn while ffmpeg (a separate process) encodes the frames before them. Mesa's
     # llvmpipe already draws on every core: worker processes made it slower here.
     # Multisampling halves the frame rate of a CPU renderer for slightly softer edges.

@@ -277,9 +277,7 @@ def _render_outputs(result: LearnedPose, out: Path, *, video: bool) -> dict[str,
     traj = None if result.balance is None else result.balance.trajectory
     held = result.qpos if traj is None else np.asarray(traj.qpos)[-1]
     paths = {"still.png": out / "still.png"}
-    render.render_still(
-        humanoid, held, path=out / "still.png", camera=render.facing_camera(humanoid, held)
-    )
+    render.render_held_still(humanoid, held, out / "still.png")
     if video and traj is not None:
         render.render_pose_video(traj, out / "video.mp4", humanoid=humanoid)
         paths["video.mp4"] = out / "video.mp4"
