@@ -64,6 +64,7 @@ _STEP = 1.8  # Carrying the free foot out and setting it down [s].
 _INTO_POSE = 1.6  # Moving into the pose [s].
 _SIT = 2.0  # Crouch and sit-down phases of a seated pose, each [s].
 _REACH = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3)  # Shares of a step tried, longest first.
+_REACH_OUTWARDS = tuple(round(0.1 * k, 1) for k in range(1, 11))  # longest_step's, in order.
 _HOVER = 0.01  # A step that falls short of its spot hovers this high above the floor [m].
 _LAND = 1.6  # The controlled fall from the hover onto the landing foot [s].
 # The landing keyframe's CoM: the first of these shares of the way from the stance
@@ -305,13 +306,28 @@ def _knee_bend(keypoints: np.ndarray, side: str) -> float:
 
 
 # -------------------------------------------------------------------- plan
-def plan_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> MotionPlan:
+def plan_motion(
+    h: Humanoid,
+    ik: IKResult,
+    *,
+    hold: float = 5.0,
+    lead: str | None = None,
+    longest_step: bool = False,
+) -> MotionPlan:
     """The phases from the neutral stance into ``ik``'s pose, then a hold.
 
     Args:
         h: The humanoid ``ik`` was solved for.
         ik: The pose to move into.
         hold: Length of the final hold [s].
+        lead: For a wide stance, the foot that steps out ("left" or "right"); default
+            the one whose knee the pose bends more. Ignored by other stances.
+        longest_step: For a wide stance, search the step's keyframe outwards in small
+            shares of the way, each from the last one reached: the foot goes as far as
+            the leg reaches with the CoM over the stance foot (the development set's
+            warrior II: 0.32 m of its 1.07 m step, where the default search, each
+            share solved from the lifted foot, falls into a local minimum short of it
+            and plans no step at all), so the landing that follows falls less far.
 
     Returns:
         The :class:`MotionPlan`; deterministic for the same input.
@@ -378,7 +394,9 @@ def plan_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> MotionPlan:
     # finish it: the foot hovers at its reach, then the CoM starts towards it and
     # the body falls the rest of the way onto it ("land", a controlled fall caught
     # by the landing foot).
-    foot = _stepping_foot(h, final)
+    if lead not in (None, "left", "right"):
+        raise ValueError(f"lead must be 'left', 'right' or None. Got {lead!r}.")
+    foot = _stepping_foot(h, final) if lead is None else lead
     stance = _other(foot)
     final_q = _align_foot(h, final, stance, start)
     shift_q = _align_foot(h, _shifted_onto(h, start, stance), stance, start)
@@ -389,15 +407,17 @@ def plan_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> MotionPlan:
     quat0 = _foot_quat(h, shift_q, foot)
     goal_pos, goal_quat = _foot_se3(h, final_q, foot)
     reach, step_q, hover, hover_quat = 0.0, lift_q, p_lift, quat0
-    for share in _REACH:
+    for share in _REACH_OUTWARDS if longest_step else _REACH:
         spot = p_floor + share * (goal_pos - p_floor)
         spot[2] = goal_pos[2] + (0.0 if share == 1.0 else _HOVER)
         # The foot turns with the share of the way it covers: the hip's twist range
         # cannot turn it all the way with the pelvis still facing forward.
         quat = slerp(quat0, goal_quat, share)
-        q = _keyframe(h, lift_q, {foot: (spot, quat)}, stance)
-        if _miss(h, q, {foot: spot}, stance) <= _REACH_TOL:
+        q = _keyframe(h, step_q if longest_step else lift_q, {foot: (spot, quat)}, stance)
+        reached = _miss(h, q, {foot: spot}, stance) <= _REACH_TOL
+        if reached:
             reach, step_q, hover, hover_quat = share, q, spot, quat
+        if reached != longest_step:
             break
     add(
         "step",

@@ -7,9 +7,11 @@ closed-loop balance controller (:class:`humanoid_pose.controller.BalanceControll
 free root, gravity, no welds, no mocap bodies, no forces other than the
 actuators'. The :class:`BalanceReport` describes that one run; its
 :class:`Trajectory` is what the video is drawn from. A pose that falls gets a
-balance repair (the IK re-solved with a stronger CoM task and a wider margin,
-then with the torso lean reduced), re-run from standing, and the report says
-what changed.
+repair, each try re-run from standing, and the report says what changed: first
+the motion, not the pose (into a wide stance by the longest step the leg reaches,
+then with the other leg leading), then the balance (the IK re-solved with a
+stronger CoM task and a wider margin, then with the torso lean reduced), then
+the posture (:mod:`humanoid_pose.pose_repair`).
 
 :func:`simulate` is the plain loop (servos tracking a joint-target schedule from
 a given state), for tests and experiments.
@@ -449,8 +451,10 @@ def _run_balance(
     limit_tol: float,
     sample_hz: float,
     com_cost: np.ndarray | None = None,
+    lead: str | None = None,
+    longest_step: bool = False,
 ) -> tuple[dict[str, Any], Trajectory]:
-    plan = plan_motion(h, ik, hold=duration)
+    plan = plan_motion(h, ik, hold=duration, lead=lead, longest_step=longest_step)
     probe = _Probe(h)
     reference = _Reference(h, plan, probe)
     m = h.model
@@ -575,8 +579,23 @@ def _run_balance(
         "non_foot_contacts": non_foot,
         "actuators_too_weak": overloaded,
         "joint_limit_violations": violations,
+        # Popped by check_balance: which foot stepped out, for a wide stance.
+        "lead": _other_foot(plan.stance) if "step" in [p.name for p in plan.phases] else None,
     }
     return result, traj
+
+
+def _repair_words(attempt: Mapping[str, Any]) -> str:
+    """What the kept repair attempt changed, in words."""
+    if "motion_change" in attempt:
+        return f"motion changed: {attempt['motion_change']}"
+    motion = f", moving in by {attempt['motion']}" if "motion" in attempt else ""
+    if "posture_change" in attempt:
+        return f"posture changed: {attempt['posture_change']}{motion}"
+    return (
+        f"CoM task cost {attempt['com_cost']}, margin target "
+        f"{attempt['com_margin_target']} m, torso lean kept {attempt['lean_kept']:.0%}" + motion
+    )
 
 
 def _other_foot(foot: str) -> str:
@@ -632,14 +651,59 @@ def _posture_repair(
             "target_pa_mpjpe": distance,
             "pa_mpjpe": held,
         }  # fmt: skip
-        attempts.append(attempt)
         if held > MAX_REPAIR_DISTANCE:
             attempt["skipped"] = "the IK pose is farther than the bound from the lifted one"
+            attempts.append(attempt)
             continue
-        res, tr = _run_balance(h, fixed, duration, limit_tol, sample_hz)
-        attempt.update(_outcome(h, fixed, res))
+        found = _first_motion_that_holds(
+            h, fixed, (duration, limit_tol, sample_hz), attempts, attempt
+        )
+        if found is not None:
+            return (*found, fixed)
+    return None
+
+
+def _motions(lead: str | None) -> list[tuple[str | None, bool]]:
+    """``(lead, longest_step)`` of the motions a repair tries, the plan's own first:
+    for a wide stance (``lead`` the foot its plan steps out with) also the longest
+    step, then the longest step with the other leg leading."""
+    if lead is None:
+        return [(None, False)]
+    return [(None, False), (lead, True), (_other_foot(lead), True)]
+
+
+def _motion_words(lead: str | None, foot: str | None) -> str:
+    if foot == lead:
+        return "the longest quasi-static step before the landing"
+    return f"the longest step, the {foot} foot stepping out, not the {lead}"
+
+
+def _first_motion_that_holds(
+    h: Humanoid,
+    ik: IKResult,
+    run: tuple[float, float, float],
+    attempts: list[dict[str, Any]],
+    describe: dict[str, Any],
+    com_cost: Sequence[float] | None = None,
+) -> tuple[dict[str, Any], Trajectory] | None:
+    """``ik`` run from standing by each of :func:`_motions` until one stays upright
+    (its result and trajectory) or none does (None); each try appended to
+    ``attempts`` as ``describe`` with its outcome (and, past the first, its motion)."""
+    cost = None if com_cost is None else np.asarray(com_cost, dtype=float)
+    res, tr = _run_balance(h, ik, *run, com_cost=cost)
+    lead = res.pop("lead")
+    attempts.append({**describe, **_outcome(h, ik, res)})
+    if res["upright"]:
+        return res, tr
+    for foot, longest in _motions(lead)[1:]:
+        res, tr = _run_balance(h, ik, *run, com_cost=cost, lead=foot, longest_step=longest)
+        res.pop("lead")
+        attempts.append(
+            {**describe, "motion": _motion_words(lead, foot), "lead": foot,
+             "longest_step": longest, **_outcome(h, ik, res)}
+        )  # fmt: skip
         if res["upright"]:
-            return res, tr, fixed
+            return res, tr
     return None
 
 
@@ -659,14 +723,19 @@ def check_balance(
         humanoid: The humanoid (default: the one the IK was solved for).
         duration: How long the pose is held after the motion into it [s].
         repair: When the humanoid falls (or the pose is not statically stable
-            and falls), re-solve the IK with a stronger CoM task (then also a
-            smaller torso lean), each re-run from standing with a stronger CoM
-            task in the controller; then with the posture changed in order of
-            preference (stance width, knee bend, torso lean, arm placement:
+            and falls), first change the motion into a wide stance, the pose
+            as lifted (the longest step the leg reaches before the landing,
+            then also the other leg leading); then re-solve the IK with a
+            stronger CoM task (then also a smaller torso lean), each re-run
+            from standing with a stronger CoM task in the controller; then
+            with the posture changed in order of preference (stance width,
+            knee bend, torso lean, arm placement:
             :func:`~humanoid_pose.pose_repair.repair_steps`) while the change
             stays within 80 mm PA-MPJPE of the lifted pose, each re-run with
-            the usual IK and controller. The first version that stays upright
-            is kept and the report says what changed; "fell" means none did.
+            the usual IK and controller. Each re-solved pose of a wide stance
+            is tried with the plan's motion, then the two changed ones. The
+            first version that stays upright is kept and the report says
+            what changed; "fell" means none did.
         limit_tol: Joint-limit excursion tolerated before it is reported [rad].
         sample_hz: Recording rate of the trajectory [1/s].
 
@@ -683,10 +752,28 @@ def check_balance(
     margin0 = _static_margin(h, ik_result)
     stable = bool(margin0 >= _MIN_STATIC_MARGIN) or not ik_result.support
     result, traj = _run_balance(h, ik_result, duration, limit_tol, sample_hz)
+    lead = result.pop("lead")
     chosen, chosen_traj, chosen_ik, chosen_margin = result, traj, ik_result, margin0
     attempts: list[dict[str, Any]] = []
     needs_repair = repair and bool(ik_result.support) and not result["upright"]
+    motion_changed = False
     if needs_repair:
+        # First the motion, not the pose: into a wide stance by the longest step the
+        # leg reaches before the landing, then also with the other leg leading (which
+        # one a landing catches best is not known before the run).
+        for foot, longest in _motions(lead)[1:]:
+            res, tr = _run_balance(
+                h, ik_result, duration, limit_tol, sample_hz, lead=foot, longest_step=longest
+            )
+            res.pop("lead")
+            attempts.append(
+                {"motion_change": _motion_words(lead, foot), "lead": foot,
+                 "longest_step": longest, **_outcome(h, ik_result, res)}
+            )  # fmt: skip
+            if res["upright"]:
+                chosen, chosen_traj, motion_changed = res, tr, True
+                break
+    if needs_repair and not motion_changed:
         for com_cost, margin_target, keep in _REPAIRS:
             targets = less_lean(ik_result.target_keypoints, keep)
             fixed = solve_ik(
@@ -696,20 +783,22 @@ def check_balance(
                 com_cost=com_cost,
                 com_margin_target=margin_target,
             )
-            res, tr = _run_balance(
-                h, fixed, duration, limit_tol, sample_hz, com_cost=_REPAIR_CONTROL_COM_COST
-            )
-            attempts.append(
+            found = _first_motion_that_holds(
+                h,
+                fixed,
+                (duration, limit_tol, sample_hz),
+                attempts,
                 {
                     "com_cost": com_cost,
                     "com_margin_target": margin_target,
                     "lean_kept": keep,
                     "controller_com_cost": list(_REPAIR_CONTROL_COM_COST),
-                    **_outcome(h, fixed, res),
-                }
+                },
+                com_cost=_REPAIR_CONTROL_COM_COST,
             )
-            if res["upright"]:
-                chosen, chosen_traj, chosen_ik = res, tr, fixed
+            if found is not None:
+                chosen, chosen_traj = found
+                chosen_ik = fixed
                 chosen_margin = _static_margin(h, fixed)
                 break
         else:
@@ -717,7 +806,7 @@ def check_balance(
             if found is not None:
                 chosen, chosen_traj, chosen_ik = found
                 chosen_margin = _static_margin(h, chosen_ik)
-    repaired = chosen_ik is not ik_result
+    repaired = chosen_ik is not ik_result or motion_changed
     repair_info: dict[str, Any] = {"attempted": needs_repair, "attempts": attempts}
     if needs_repair:
         repair_info["reason"] = (
@@ -742,14 +831,7 @@ def check_balance(
                 "com_margin_before": float(margin0),
                 "com_margin_after": float(chosen_margin),
                 "description": (
-                    (
-                        f"posture changed: {attempts[-1]['posture_change']}"
-                        if "posture_change" in attempts[-1]
-                        else f"CoM task cost {attempts[-1]['com_cost']}, margin target "
-                        f"{attempts[-1]['com_margin_target']} m, torso lean kept "
-                        f"{attempts[-1]['lean_kept']:.0%}"
-                    )
-                    + f"; {len(changes)} joints changed by > 1 deg; "
+                    _repair_words(attempts[-1]) + f"; {len(changes)} joints changed by > 1 deg; "
                     f"the repaired pose is {pa * 1000:.0f} mm PA-MPJPE from the lifted one "
                     f"(the unrepaired IK pose {pa_before * 1000:.0f} mm)."
                 ),

@@ -235,6 +235,30 @@ def test_phases_of_the_plan(humanoid):
     assert names("sitting")[:3] == ["settle", "crouch", "sit down"]
 
 
+def test_longest_step_and_lead(humanoid, ik):
+    """Star's step, planned by the default search and by ``longest_step``: the latter
+    hovers the foot at least as far out (measured: 0.28 and 0.35 m of the 0.70 m to
+    its spot; catalog warrior II 0.23 and 0.39 of 0.77), the stance foot the one not
+    leading; a bad lead is refused."""
+
+    def hover(plan):
+        step = next(p for p in plan.phases if p.name == "step")
+        land = next(p for p in plan.phases if p.name == "land")
+        way = np.subtract(land.swing_to, step.swing_from)[:2]
+        return float(np.subtract(step.swing_to, step.swing_from)[:2] @ way / (way @ way))
+
+    star = ik("star")
+    default = plan_motion(humanoid, star, hold=1.0)
+    longest = plan_motion(humanoid, star, hold=1.0, longest_step=True)
+    assert hover(longest) > hover(default) + 0.05, (hover(default), hover(longest))
+    for lead in ("left", "right"):
+        plan = plan_motion(humanoid, star, hold=1.0, lead=lead)
+        assert plan.stance == ("right" if lead == "left" else "left")
+        assert next(p for p in plan.phases if p.name == "step").swing == lead
+    with pytest.raises(ValueError, match="lead must be"):
+        plan_motion(humanoid, star, lead="both")
+
+
 def _leaning_skeleton(humanoid, degrees):
     """Standing keypoints turned forward about the ankles: leaning far past the toes."""
     k = posture_keypoints("standing", humanoid)

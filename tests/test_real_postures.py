@@ -110,13 +110,18 @@ def test_warrior_ii_stands_upright_over_its_hips(warrior):
     assert np.abs(feet).max() < 0.3  # [m] in front of or behind the hips.
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 25: the development set's warrior II (a 1.2 m stance, both knees "
-    "bent) falls in the landing of the step out; no posture change within 80 mm holds",
-)
 def test_warrior_ii_holds_from_standing(warrior):
-    assert warrior.balance.upright
+    """Seen failing before the repair changed the motion first (a strict xfail):
+    the 1.07 m step out fell in the landing, the foot planned to hover where it
+    was lifted (the step keyframe's search found no share of the way reached).
+    Measured: the longest step (0.32 m) still lands at 24 deg of tilt, the other
+    leg leading at 22; the CoM-weight repair then holds at 18 deg, its pose 34 mm
+    from the lifted one."""
+    b = warrior.balance
+    assert b.upright, (b.fell_at, b.fell_phase)
+    assert b.repair["pa_mpjpe"] <= 0.08
+    changes = [a for a in b.repair["attempts"] if "motion_change" in a]
+    assert changes and all(a["longest_step"] for a in changes)
 
 
 def test_the_mirrored_photos_give_the_same_tree_pose(tree, cache, tmp_path):
