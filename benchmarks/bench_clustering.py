@@ -43,6 +43,7 @@ import tracemalloc
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.distance import cdist
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -293,8 +294,44 @@ def main() -> None:
         return
     with tempfile.TemporaryDirectory() as tmp:
         if not args.consensus_only:
+            closed_form_silhouette()
             run_all(args.quick, Path(tmp))
         run_consensus_all(args.quick, Path(tmp))
+
+
+def closed_form_silhouette(n: int = 8_000) -> None:
+    """The squared-Euclidean silhouette by its closed form (what the package uses)
+    against the pairwise sums and scikit-learn, on the same split of n poses."""
+    from sklearn.metrics import silhouette_samples as sk_silhouette
+
+    from humanoid_pose import silhouette as sil
+
+    x = make_features(n, "structured")
+    labels = (x[:, 0] > np.median(x[:, 0])).astype(int)
+    codes, k = sil._as_labels(labels, n)
+    rows = np.arange(n)
+    t0 = time.perf_counter()
+    closed = sil._silhouette_from_sums(
+        sil._sqeuclidean_sums_closed(x, codes, k, rows), codes, np.bincount(codes)
+    )
+    t_closed = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    onehot = np.eye(k)[codes]
+    sums = np.zeros((n, k))
+    for r0 in range(0, n, 1024):  # The pairwise method, in blocks.
+        sums[r0 : r0 + 1024] = cdist(x[r0 : r0 + 1024], x, "sqeuclidean") @ onehot
+    pairwise = sil._silhouette_from_sums(sums, codes, np.bincount(codes))
+    t_pair = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    reference = sk_silhouette(x, labels, metric="sqeuclidean")
+    t_sk = time.perf_counter() - t0
+    print(
+        f"Squared-Euclidean silhouette of {n:,} poses: closed form {1000 * t_closed:.0f} ms, "
+        f"pairwise {t_pair:.2f} s (ratio {t_pair / t_closed:.0f}x), scikit-learn "
+        f"{t_sk:.2f} s; max |closed - pairwise| {np.abs(closed - pairwise).max():.1e}, "
+        f"max |closed - scikit-learn| {np.abs(closed - reference).max():.1e}\n",
+        flush=True,
+    )
 
 
 def run_all(quick: bool, tmp: Path) -> None:

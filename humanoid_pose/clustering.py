@@ -342,7 +342,8 @@ def binary_silhouette_clustering(
             gives the same result.
         silhouette: ``"exact"``, ``"sampled"`` (see :func:`cluster_silhouettes`),
             or ``"auto"``: exact while the set being split has at most
-            ``exact_limit`` poses, sampled above.
+            ``exact_limit`` poses, sampled above; always exact for
+            ``metric="sqeuclidean"`` (its closed form costs O(N D)).
         sample_size: Members per cluster evaluated by the sampled silhouette.
         reference_size: Members per cluster the sampled silhouette averages
             distances over (>= ``sample_size``).
@@ -446,8 +447,9 @@ def binary_silhouette_clustering(
             else (_N_INIT_SMALL if len(current) <= _N_INIT_LARGE_ABOVE else 1)
         )
         method = silhouette
-        if method == "auto":
-            method = "exact" if len(current) <= exact_limit else "sampled"
+        if method == "auto":  # The squared distance's exact sums are O(N D): any size.
+            exact = len(current) <= exact_limit or metric == "sqeuclidean"
+            method = "exact" if exact else "sampled"
         threads = 1 if len(current) <= _SINGLE_THREAD_UP_TO else None
         with threadpool_limits(limits=threads):
             kmeans = KMeans(n_clusters=2, n_init=inits, random_state=seed)

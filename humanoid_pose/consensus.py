@@ -494,7 +494,8 @@ def find_consensus(
         labels = np.zeros(len(arr), dtype=int)
         labels[members] = 1
         if len(arr) >= 3:
-            method = "exact" if len(arr) <= DEFAULT_EXACT_LIMIT else "sampled"
+            exact = len(arr) <= DEFAULT_EXACT_LIMIT or metric == "sqeuclidean"
+            method = "exact" if exact else "sampled"
             sil = float(
                 cluster_silhouettes(
                     features, labels, method=method, metric=metric, random_state=random_state

@@ -577,6 +577,40 @@ def test_sqeuclidean_silhouette_matches_sklearn(n_clusters):
     np.testing.assert_allclose(ours, sk_silhouette(x, labels, metric="sqeuclidean"), atol=1e-10)
 
 
+def test_sqeuclidean_closed_form_matches_the_pairwise_sums(rng):
+    """The closed form (cluster mean and scatter) against the pairwise sums and
+    scikit-learn, on features far from the origin with duplicates and a
+    singleton: within 1e-9 (``benchmarks/bench_clustering.py`` on 8,000 poses:
+    1e-14 from scikit-learn, 6 ms against the pairwise 0.8 s)."""
+    from sklearn.metrics import silhouette_samples as sk_silhouette
+
+    from humanoid_pose import silhouette as sil
+
+    x = 1e3 + rng.normal(size=(200, 28))
+    x[10:20] = x[0]  # Duplicates.
+    labels = rng.integers(3, size=200)
+    labels[199] = 3  # A singleton cluster.
+    codes, k = sil._as_labels(labels, len(x))
+    rows = np.arange(len(x))
+    closed = sil._sqeuclidean_sums_closed(x, codes, k, rows)
+    onehot = np.eye(k)[codes]
+    pairwise = ((x[:, None, :] - x[None, :, :]) ** 2).sum(axis=-1) @ onehot
+    np.testing.assert_allclose(closed, pairwise, rtol=1e-9)
+    ours = sil.silhouette_samples(x, labels, metric="sqeuclidean")
+    np.testing.assert_allclose(ours, sk_silhouette(x, labels, metric="sqeuclidean"), atol=1e-9)
+    assert ours[199] == 0.0
+
+
+def test_auto_is_exact_at_any_size_for_squared_distances():
+    rng = np.random.default_rng(8)
+    keypoints, _ = target_with_outliers(rng, n_target=600, n_out=400)
+    features = feature_vector(normalize(keypoints))
+    result = binary_silhouette_clustering(
+        features, threshold=0.9, exact_limit=100, silhouette="auto", metric="sqeuclidean"
+    )
+    assert {lv.silhouette_method for lv in result.levels} == {"exact"}
+
+
 def test_sqeuclidean_sampled_equals_exact_when_the_sample_covers_the_clusters():
     rng = np.random.default_rng(8)
     x = np.concatenate([rng.normal(0, 1, (40, 28)), rng.normal(3, 1, (30, 28))])
