@@ -217,3 +217,21 @@ def test_every_third_party_import_is_declared():
         if not owners & declared:
             missing[name] = sorted(owners)
     assert not missing, f"imported but not declared in pyproject.toml: {missing}"
+
+
+def test_one_opencv_and_no_jax():
+    """The README's setup drops what the estimator's fork requires and nothing uses:
+    one OpenCV distribution (two install one ``cv2`` over the other) and no jax,
+    which every ``import mink`` would otherwise load (qpsolvers probes its jaxopt
+    solver): seen failing in a venv set up without that step."""
+    from importlib import metadata
+
+    opencv = sorted(
+        d.metadata["Name"].lower()
+        for d in metadata.distributions()
+        if d.metadata["Name"] and d.metadata["Name"].lower().startswith("opencv")
+    )
+    assert opencv == ["opencv-python-headless"], opencv
+    code = "import sys, mink, humanoid_pose.retarget; print('jax' in sys.modules)"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert proc.stdout.strip() == "False", proc.stdout
