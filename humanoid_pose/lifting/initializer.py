@@ -211,7 +211,8 @@ def _write(table: StartTable, out: Path) -> None:
     tmp = out.with_name(out.name + f".{os.getpid()}.tmp.npz")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(tmp, **{f: getattr(table, f) for f in StartTable.__dataclass_fields__})
+        # Uncompressed: 20 MB instead of 17, written in 0.02 s instead of 0.7.
+        np.savez(tmp, **{f: getattr(table, f) for f in StartTable.__dataclass_fields__})
         os.replace(tmp, out)
     except OSError as err:
         logger.warning(
