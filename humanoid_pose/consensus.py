@@ -48,7 +48,7 @@ it:
 Rows are kept in input order throughout: ``indices`` index the input. Ground
 truth never enters; :func:`purity_recall` scores a result against it afterwards.
 
-Over STYLE.md's 300 lines because it is one step: the label check, the consensus
+Over CONTRIBUTING.md's 300 lines because it is one step: the label check, the consensus
 set and the result that carries the hierarchy's levels belong to
 :func:`find_consensus` (the paper's parts it calls live in
 :mod:`~humanoid_pose.clustering`, :mod:`~humanoid_pose.silhouette`,

@@ -31,7 +31,7 @@ the planted feet and projected onto each foot's ankle joints (the hinges between
 foot and the knee), added to the feed-forward torques. It moves the centre of
 pressure at once, where the joint targets alone move it only through the servos.
 
-Over STYLE.md's 300-line guide (about 400 lines) because it is one concept: the
+Over CONTRIBUTING.md's 300-line guide (about 400 lines) because it is one concept: the
 tasks, their targets per phase and the touchdown logic act on one mink
 configuration at every tick.
 """

@@ -19,7 +19,7 @@ a given state), for tests and experiments.
 The report types live in :mod:`humanoid_pose.balance_report` and the actuator
 driving and statics in :mod:`humanoid_pose.servos` (both re-exported here). This
 module stays one concept, the verdict of a simulated motion, at about 700 lines
-(over STYLE.md's 300-line guide): the
+(over CONTRIBUTING.md's 300-line guide): the
 observer that judges every phase as it runs (height, tilt, stance foot, slip, contacts,
 limits) and the repair loop need the plan, the reference and the trajectory together.
 

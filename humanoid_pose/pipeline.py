@@ -6,7 +6,7 @@ called here only through its public API. It returns a
 writes the run folder (:mod:`humanoid_pose.run_folder`, its report by
 :mod:`humanoid_pose.run_report`); :func:`render_saved_pose` draws a saved run again.
 
-Over STYLE.md's 300 lines because it is the one place the stages are composed:
+Over CONTRIBUTING.md's 300 lines because it is the one place the stages are composed:
 :func:`learn_pose`'s argument checks, counts, provenance and its documented
 arguments are most of it.
 """

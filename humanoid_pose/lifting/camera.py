@@ -7,7 +7,7 @@ such as the clustering's normalized box; ``"perspective"`` (pinhole with a fixed
 focal length) when the 2D pose is in pixels of an image of known size or focal
 length.
 
-Over STYLE.md's 300 lines because it is one concept, the camera of a 2D pose:
+Over CONTRIBUTING.md's 300 lines because it is one concept, the camera of a 2D pose:
 the projection model, fitting it to one view or many at once, the view angles of
 a rotation and lenses carried into the normalized box.
 """

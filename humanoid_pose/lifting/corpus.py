@@ -13,7 +13,7 @@ else :func:`~humanoid_pose.cache.cache_root`), keyed by the model file's content
 and the sampling arguments. A cache that cannot be written (a read-only home) is
 warned about, not fatal: the corpus is then built again by the next run.
 
-Slightly over STYLE.md's 300 lines: sampling, filtering and caching the corpus
+Slightly over CONTRIBUTING.md's 300 lines: sampling, filtering and caching the corpus
 are one concept.
 """
 

@@ -28,7 +28,7 @@ minimum. The distinct minima are the candidates, led by their posterior mean.
 
 Use it through :func:`humanoid_pose.lifting.lift` with ``method="kinematic"``.
 
-Over STYLE.md's 300 lines because it is one least-squares problem: the
+Over CONTRIBUTING.md's 300 lines because it is one least-squares problem: the
 residuals, their analytic Jacobian, the bounded Levenberg-Marquardt solver and the
 depth-flip search share one parameter layout, and split apart they would share
 private state.

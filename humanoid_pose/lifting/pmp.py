@@ -12,7 +12,7 @@ extrinsics (rotation, translation) are estimated. For perspective inputs the
 weak-perspective solution is refined with the exact pinhole model by rescaling
 each 2D point by its current depth (the coefficient step stays linear).
 
-Over STYLE.md's 300 lines because it is one method: the dictionary (built from
+Over CONTRIBUTING.md's 300 lines because it is one method: the dictionary (built from
 the corpus, cached) and the lift that searches it.
 """
 

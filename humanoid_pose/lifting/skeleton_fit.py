@@ -7,7 +7,7 @@ complement; residuals whitened by each member's covariance (white noise plus
 joint jitter, since members are different people); priors on the joints, the
 proportions, upright cameras and a bounded pull towards the single-view lift.
 
-Over STYLE.md's 300 lines because it is one problem: the 3D fit that starts
+Over CONTRIBUTING.md's 300 lines because it is one problem: the 3D fit that starts
 the bundle adjustment, the bundle adjustment with its Schur complement, whitening
 and lens model, and their priors share one parameter vector.
 """

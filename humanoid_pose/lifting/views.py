@@ -31,7 +31,7 @@ Inputs are the members' 2D keypoints (N, 14, 2), image y down, in normalized box
 units (as the clustering gives them) or pixels, NaN where missing, already
 brought to one handedness (:func:`~humanoid_pose.clustering.align_mirror_images`).
 
-Over STYLE.md's 300 lines because it is one procedure: validation, the free
+Over CONTRIBUTING.md's 300 lines because it is one procedure: validation, the free
 shapes, the skeleton fits of each start and its reflection, the choice between them
 and the per-member report are the steps of :func:`lift_views` and nothing else
 calls them.

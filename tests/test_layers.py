@@ -1,0 +1,135 @@
+"""The house map of CONTRIBUTING.md, checked: which layer may import which.
+
+Every ``import humanoid_pose...`` of every module (at any depth in the module, lazy
+imports included) is read with :mod:`ast`; a module may import from its own layer and
+the layers below. The exceptions that exist today are listed with their reason; a new
+upward import or a new import loop fails here.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "humanoid_pose"
+
+LAYERS = {  # Bottom first, as CONTRIBUTING.md draws them top first.
+    "base": ["errors", "skeleton", "cache", "native_logs", "_arrays", "_files", "_json", "_paths"],
+    "images": ["sources", "detection", "estimation", "extraction", "posedb", "executors"],
+    "consensus": [
+        "silhouette", "unimodality", "clustering", "consensus", "approximate",
+        "mirror_alignment",
+    ],
+    "lifting": ["lifting"],
+    "robot": [
+        "model", "robots", "catalog", "retarget", "motion", "controller", "servos",
+        "physics", "balance_report", "pose_repair",
+    ],
+    "pictures": ["render", "camera", "figures", "_gl"],
+    "run": [
+        "learned", "run_folder", "run_schema", "run_load", "run_report", "report",
+        "runs_index", "exports", "joint_table", "run_records",
+    ],
+    "entry": ["pipeline", "cli"],
+}  # fmt: skip
+
+# (importer, imported) upward imports that exist today (issue 27 removes them).
+KNOWN_UPWARD = {
+    # The rendered library draws the catalog postures on the humanoid.
+    ("sources.library", "catalog"),
+    ("sources.library", "model"),
+    ("sources.library", "render"),
+    ("sources.library", "retarget"),
+    # The kinematic fit's skeleton and joint-range priors are the Humanoid's.
+    ("lifting.corpus", "model"),
+    ("lifting.initializer", "model"),
+    ("lifting.kinematic", "model"),
+    ("lifting.lifter", "model"),
+    ("lifting.skeleton_fit", "model"),
+    ("lifting.views", "model"),
+}
+KNOWN_LOOPS = [  # Modules that import each other today (issue 27 removes them).
+    {"approximate", "clustering", "consensus"},  # Re-export shims.
+    {"learned", "run_folder", "run_load", "run_report", "run_schema"},  # Result and its files.
+    {"sources", "sources.library"},  # get_source imports the library it names.
+]
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for path in PACKAGE.rglob("*.py"):
+        parts = path.relative_to(PACKAGE).with_suffix("").parts
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        if name:
+            out[name] = path
+    return out
+
+
+def _imports(modules: dict[str, Path]) -> dict[str, set[str]]:
+    edges: dict[str, set[str]] = {m: set() for m in modules}
+    for name, path in modules.items():
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            found = []
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                found.append(node.module)
+                found += [f"{node.module}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                found += [a.name for a in node.names]
+            for full in found:
+                if full.startswith("humanoid_pose."):
+                    target = full.removeprefix("humanoid_pose.")
+                    if target in modules and target != name:
+                        edges[name].add(target)
+    return edges
+
+
+def _layer(module: str) -> int:
+    top = module.split(".")[0]
+    for k, (_, members) in enumerate(LAYERS.items()):
+        if top in members:
+            return k
+    raise AssertionError(f"{module} is in no layer of CONTRIBUTING.md's house map")
+
+
+def test_every_module_has_a_layer():
+    for module in _modules():
+        _layer(module)
+
+
+def test_no_new_upward_import():
+    edges = _imports(_modules())
+    upward = {(m, t) for m, ts in edges.items() for t in ts if _layer(t) > _layer(m)}
+    assert upward - KNOWN_UPWARD == set(), sorted(upward - KNOWN_UPWARD)
+    assert KNOWN_UPWARD - upward == set(), f"gone, remove from the list: {KNOWN_UPWARD - upward}"
+
+
+def test_no_new_import_loop():
+    edges = _imports(_modules())
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    loops: list[set[str]] = []
+
+    def visit(v: str) -> None:  # Tarjan's strongly connected components.
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in edges[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = set()
+            while True:
+                w = stack.pop()
+                component.add(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                loops.append(component)
+
+    for v in sorted(edges):
+        if v not in index:
+            visit(v)
+    assert sorted(map(sorted, loops)) == sorted(map(sorted, KNOWN_LOOPS)), loops
