@@ -509,6 +509,24 @@ class TestG1Physics:
         assert report.reached and not report.joint_limit_violations
         assert not _self_contacts(g1, report.trajectory.qpos)
 
+    def test_mirrored_warrior_ii_holds_by_the_longest_step(self, g1):
+        """The mirror image of warrior II (the other leg in front) fell in the landing at
+        every landing duration tried; the repair's first motion change, the longest
+        quasi-static step before the landing, holds it with the pose as solved
+        (measured: landing tilt 9.8 deg, hold 2.7)."""
+        from humanoid_pose.physics import check_balance
+
+        ik = solve_ik(posture_keypoints("warrior ii", mirrored=True), g1)
+        plain = check_balance(ik, g1, repair=False)
+        assert not plain.upright and plain.fell_phase in ("land", "into pose", "hold")
+        report = check_balance(ik, g1)
+        assert report.upright and report.repaired, report.repair.get("description")
+        assert report.ik is ik  # The pose unchanged: only the motion into it.
+        kept = report.repair["attempts"][-1]
+        assert kept["longest_step"] and "motion_change" in kept
+        assert np.degrees(report.max_tilt) < 12.0
+        assert not report.joint_limit_violations
+
     def test_without_the_ankle_feedback_tree_pose_falls(self, g1):
         """The map's ankle strategy is what holds the one-foot phases on 5 cm soles."""
         from humanoid_pose.physics import check_balance
