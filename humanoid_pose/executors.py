@@ -62,12 +62,16 @@ class Executor(Protocol):
 # -- local executor ------------------------------------------------------------------
 
 _WORKER_TASK: WorkerTask | None = None
+_WORKER_ERROR: Exception | None = None  # What the task's setup raised in this worker.
 
 
 def _init_worker(task: WorkerTask) -> None:
-    global _WORKER_TASK
+    global _WORKER_TASK, _WORKER_ERROR
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
-    task.setup()
+    try:
+        task.setup()
+    except Exception as exc:  # Raised from each call: the caller sees it, not a broken pool.
+        _WORKER_ERROR = exc
     _WORKER_TASK = task
 
 
@@ -79,6 +83,8 @@ def _exit_with_parent(parent: int) -> None:
 
 
 def _call_worker(item: Any) -> Any:
+    if _WORKER_ERROR is not None:
+        raise _WORKER_ERROR
     return _WORKER_TASK(item)
 
 

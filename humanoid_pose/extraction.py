@@ -175,6 +175,13 @@ class _ExtractTask:
     def setup(self) -> None:
         if self._estimator is None:
             self._estimator = self.estimator_factory()
+            built = _estimator_identity(self._estimator)
+            if built != (self.name, self.version):  # Results would be stored mislabelled.
+                self._estimator.close()
+                self._estimator = None
+                raise HumanoidPoseError(
+                    f"The workers' estimator is {built!r}, not {(self.name, self.version)!r}."
+                )
         if self.db_path is not None and Path(self.db_path).exists():
             try:
                 self._db = open_read_only(self.db_path)
@@ -273,6 +280,7 @@ def extract_poses(
     tag: str | None = None,
     batch_size: int = _DEFAULT_BATCH,
     retry_skipped: bool = False,
+    identity: tuple[str, str] | None = None,
 ) -> ExtractionSummary:
     """Estimate the poses of image records into the pose database, skipping work done.
 
@@ -280,8 +288,8 @@ def extract_poses(
         records: The images, e.g. ``source.search(query, limit)``; consumed lazily.
         estimator_factory: Picklable callable building a :class:`PoseEstimator`,
             e.g. ``BlazePoseEstimator`` or ``functools.partial(BlazePoseEstimator,
-            max_people=3)``. Called once here (for its name and version) and once
-            per worker.
+            max_people=3)``. Called once per worker, and once here for its name
+            and version unless ``identity`` gives them.
         db: Where results go; only this process writes to it.
         executor: Where to run; by default ``LocalExecutor(workers)``.
         workers: Worker processes of the default executor (None: every core).
@@ -290,6 +298,11 @@ def extract_poses(
         batch_size: Results per commit.
         retry_skipped: Process records again that were skipped before (e.g. after
             a network failure) instead of counting them as done.
+        identity: The ``(name, version)`` the factory's estimators have, when known
+            without building one (:meth:`BlazePoseEstimator.identity`): this process
+            then builds none (BlazePose: 0.5-0.6 s of importing MediaPipe and
+            building its graph). Each worker checks it against the estimator it
+            builds.
 
     Worker processes are started with ``spawn``, which re-imports the calling
     script's main module: call this from under ``if __name__ == "__main__":``.
@@ -298,18 +311,29 @@ def extract_poses(
         The :class:`ExtractionSummary`.
 
     Raises:
-        HumanoidPoseError: When the factory does not build a valid estimator.
+        HumanoidPoseError: When the factory does not build a valid estimator, or
+            one whose name and version are not ``identity``.
     """
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1. Got {batch_size}.")
     start = time.perf_counter()
     executor = executor if executor is not None else LocalExecutor(workers)
-    probe = estimator_factory()
-    name, version = _estimator_identity(probe)
+    in_process = isinstance(executor, LocalExecutor) and executor.workers == 0
+    probe = None
+    if identity is None or in_process:
+        probe = estimator_factory()
+        name, version = _estimator_identity(probe)
+        if identity is not None and (name, version) != tuple(identity):
+            probe.close()
+            raise HumanoidPoseError(
+                f"identity {tuple(identity)!r} is not the estimator's {(name, version)!r}."
+            )
+    else:  # Known without building one here: the workers check it (_ExtractTask.setup).
+        name, version = identity
     task = _ExtractTask(estimator_factory, str(db.path), name, version)
-    if isinstance(executor, LocalExecutor) and executor.workers == 0:
+    if in_process:
         task.adopt(probe)  # Runs here: use the probe, closed by the task's teardown.
-    else:
+    elif probe is not None:
         probe.close()
     counts: Counter[str] = Counter()
     reasons: Counter[str] = Counter()

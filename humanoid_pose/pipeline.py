@@ -230,7 +230,15 @@ def retrieve_detections(
     try:
         with _timed(timings, "estimation"):
             summary = extract_poses(
-                records, _estimator_factory(), db, workers=workers, progress=progress, tag=query
+                records,
+                _estimator_factory(),
+                db,
+                workers=workers,
+                progress=progress,
+                tag=query,
+                identity=BlazePoseEstimator.identity(
+                    min_keypoint_confidence=_MIN_KEYPOINT_CONFIDENCE
+                ),
             )
         ids = [r.id for r in records]
         # Only this estimator's results: the database also keeps other estimators'

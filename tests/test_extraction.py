@@ -482,3 +482,51 @@ def test_progress_bar(photo_folder, tmp_path, capsys):
         extract_poses(iter(records), _FAST, db, workers=0, progress=True)
     err = capsys.readouterr().err
     assert "blazepose poses" in err and "3img" in err.replace(" ", "")
+
+
+class _ParentMustNotBuild:
+    """A factory that fails if it runs in the process that made it (the parent)."""
+
+    def __init__(self) -> None:
+        self.parent = os.getpid()
+
+    def __call__(self):
+        if os.getpid() == self.parent:
+            raise AssertionError("the estimator was built in the parent process")
+        return BlazePoseEstimator(small_person_search=False)
+
+
+def test_blazepose_identity_without_building_one():
+    for kwargs in ({}, {"small_person_search": False, "min_keypoint_confidence": 0.1}):
+        est = BlazePoseEstimator(**kwargs)
+        try:
+            assert BlazePoseEstimator.identity(**kwargs) == (est.name, est.version)
+        finally:
+            est.close()
+
+
+def test_known_identity_builds_no_estimator_here(real_people_dir, tmp_path):
+    """With ``identity`` the parent builds no estimator (the factory raises if it
+    does); a wrong identity is refused by the workers with a clear error, not a
+    broken pool (seen as BrokenProcessPool before the worker's error was kept)."""
+    identity = BlazePoseEstimator.identity(small_person_search=False)
+    with PoseDatabase(tmp_path / "p.sqlite") as db:
+        summary = extract_poses(
+            LocalFolderSource(real_people_dir).search("", 2),
+            _ParentMustNotBuild(),
+            db,
+            workers=1,
+            progress=False,
+            identity=identity,
+        )
+        assert summary.estimated == 2 and summary.version == identity[1]
+    with PoseDatabase(tmp_path / "q.sqlite") as db:
+        with pytest.raises(HumanoidPoseError, match="workers' estimator is"):
+            extract_poses(
+                LocalFolderSource(real_people_dir).search("", 2),
+                _ParentMustNotBuild(),
+                db,
+                workers=1,
+                progress=False,
+                identity=("blazepose", "another version"),
+            )
