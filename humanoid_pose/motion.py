@@ -608,11 +608,15 @@ _DEEP_SQUAT_DEG = {
     "abdomen_y": 30.0,
 }
 _SEAT_BEHIND = 0.15  # Sitting down, the pelvis lands this far behind the squat's [m].
-_SIT_DOWN_DEG = {  # Seat, then heels, on the floor; torso and arms forward.
-    "hip_y": 115.0,
+# Seat, then heels, on the floor; torso and arms forward and up: the seat lands behind
+# the feet and the body rocks back on it, which the arms' and torso's weight ahead of
+# the hips checks (the torso tilted 18.7 deg with hip_y 115 and shoulder_y 60; 9.5-11.5
+# in every phase with hip_y 118-120 and shoulder_y 120-160).
+_SIT_DOWN_DEG = {
+    "hip_y": 120.0,
     "knee": 70.0,
     "ankle_y": -45.0,
-    "shoulder_y": 60.0,
+    "shoulder_y": 150.0,
     "abdomen_y": 15.0,
 }
 

@@ -58,8 +58,9 @@ def catalog_report(humanoid):
 
 # Measured per posture (mirror image separate), 5 s hold: the largest torso tilt in
 # each phase [deg], the hold's mean keypoint error [mm] and the lowest torso height
-# over the planned one. Star lands with 19.0 deg and sitting sits down with 18.7 deg
-# (within the 20 deg fall line, a visible lurch; issue 31 asks the motion to improve).
+# over the planned one. Star lands with 19.0 deg (within the 20 deg fall line, a
+# visible lurch; issue 31 asks the motion to improve). Sitting sat down with 18.7 deg
+# until its sit-down keyframe put the arms and torso further forward (now 9.9).
 _MEASURED = {
     ("standing", False): ({"settle": 0.1, "into pose": 0.1, "hold": 0.1}, 0.6, 1.0),
     ("standing", True): ({"settle": 0.1, "into pose": 0.1, "hold": 0.1}, 0.6, 1.0),
@@ -132,14 +133,14 @@ _MEASURED = {
         1.0,
     ),
     ("sitting", False): (
-        {"settle": 0.1, "crouch": 2.6, "sit down": 18.7, "into pose": 5.0, "hold": 2.4},
+        {"settle": 0.1, "crouch": 2.6, "sit down": 9.9, "into pose": 10.7, "hold": 3.1},
         5.7,
-        0.887,
+        0.875,
     ),
     ("sitting", True): (
-        {"settle": 0.1, "crouch": 2.6, "sit down": 18.7, "into pose": 5.0, "hold": 2.4},
+        {"settle": 0.1, "crouch": 2.6, "sit down": 9.9, "into pose": 10.7, "hold": 3.1},
         5.7,
-        0.887,
+        0.875,
     ),
     ("star", False): (
         {
