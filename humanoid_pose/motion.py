@@ -66,7 +66,11 @@ _SIT = 2.0  # Crouch and sit-down phases of a seated pose, each [s].
 _REACH = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3)  # Shares of a step tried, longest first.
 _REACH_OUTWARDS = tuple(round(0.1 * k, 1) for k in range(1, 11))  # longest_step's, in order.
 _HOVER = 0.01  # A step that falls short of its spot hovers this high above the floor [m].
-_LAND = 1.6  # The controlled fall from the hover onto the landing foot [s].
+# The controlled fall from the hover onto the landing foot [s]. Slower is steadier
+# (catalog, largest landing tilt at 1.6 / 2.0 / 2.2 / 2.4 s: warrior II 12.1 / 10.8 /
+# 8.0 / 6.0 deg; star fell at 1.6 s, then held at 17.1 / 17.7 / 18.5; lunge 4.7 at
+# every one), up to where star's landing starts to tilt more.
+_LAND = 2.2
 # The landing keyframe's CoM: the first of these shares of the way from the stance
 # foot towards the landing foot at which the leg reaches its spot.
 _LEAN_SHARES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)

@@ -730,9 +730,9 @@ def check_balance(
             from standing with a stronger CoM task in the controller; then
             with the posture changed in order of preference (stance width,
             knee bend, torso lean, arm placement:
-            :func:`~humanoid_pose.pose_repair.repair_steps`) while the change
-            stays within 80 mm PA-MPJPE of the lifted pose, each re-run with
-            the usual IK and controller. Each re-solved pose of a wide stance
+            :func:`~humanoid_pose.pose_repair.repair_steps`), each re-run with
+            the usual IK and controller. A re-solved pose more than 80 mm
+            PA-MPJPE from the lifted one is not tried. Each re-solved pose of a wide stance
             is tried with the plan's motion, then the two changed ones. The
             first version that stays upright is kept and the report says
             what changed; "fell" means none did.
@@ -773,6 +773,8 @@ def check_balance(
             if res["upright"]:
                 chosen, chosen_traj, motion_changed = res, tr, True
                 break
+    # Against the lifted pose, as retargeted onto this robot (its IK targets).
+    lifted = np.asarray(ik_result.target_keypoints)
     if needs_repair and not motion_changed:
         for com_cost, margin_target, keep in _REPAIRS:
             targets = less_lean(ik_result.target_keypoints, keep)
@@ -783,17 +785,27 @@ def check_balance(
                 com_cost=com_cost,
                 com_margin_target=margin_target,
             )
+            describe = {
+                "com_cost": com_cost,
+                "com_margin_target": margin_target,
+                "lean_kept": keep,
+                "controller_com_cost": list(_REPAIR_CONTROL_COM_COST),
+            }
+            # The bound of every repair: a stronger CoM task may move the feet too (on
+            # the development set's warrior II one held 270 mm from the lifted pose).
+            held = float(pa_mpjpe(np.asarray(fixed.keypoints), lifted))
+            if held > MAX_REPAIR_DISTANCE:
+                attempts.append(
+                    {**describe, "pa_mpjpe": held,
+                     "skipped": "the IK pose is farther than the bound from the lifted one"}
+                )  # fmt: skip
+                continue
             found = _first_motion_that_holds(
                 h,
                 fixed,
                 (duration, limit_tol, sample_hz),
                 attempts,
-                {
-                    "com_cost": com_cost,
-                    "com_margin_target": margin_target,
-                    "lean_kept": keep,
-                    "controller_com_cost": list(_REPAIR_CONTROL_COM_COST),
-                },
+                {**describe, "pa_mpjpe": held},
                 com_cost=_REPAIR_CONTROL_COM_COST,
             )
             if found is not None:
@@ -819,8 +831,6 @@ def check_balance(
             for n in h.joint_names
             if abs(chosen_ik.joint_targets[n] - ik_result.joint_targets[n]) > np.deg2rad(1.0)
         }
-        # Against the lifted pose, as retargeted onto this robot (its IK targets).
-        lifted = np.asarray(ik_result.target_keypoints)
         pa = float(pa_mpjpe(np.asarray(chosen_ik.keypoints), lifted))
         pa_before = float(pa_mpjpe(np.asarray(ik_result.keypoints), lifted))
         repair_info.update(

@@ -35,15 +35,16 @@ CONVERGING = [
 ]  # fmt: skip
 
 
-# Measured (seed 0, 200 images, the full 5 s hold): every learned pose held; star only
-# after a repair (its lifted stance falls in the landing). Largest torso tilt [deg] of
-# the motion from standing: standing 2.4, tree pose 1.0, warrior II 11.3, t-pose 1.0,
-# arms raised 1.1, squat 3.4, lunge 4.1, star 15.7 (repaired). Bounds: measured plus
-# 25 % and 1 deg, capped by the fall line of 20 deg.
-REPAIRED = {"star"}
+# Measured (seed 0, 200 images, the full 5 s hold): every learned pose held, none
+# repaired (star needed a repair with the 1.6 s landing, and landed at 15.7 deg).
+# Largest torso tilt [deg] of the motion from standing: standing 2.4, tree pose 1.0,
+# warrior II 8.9 (11.3 with the 1.6 s landing), t-pose 1.0, arms raised 1.1, squat 3.4,
+# lunge 4.1, star 18.0. Bounds: measured plus 25 % and 1 deg, capped by the fall line
+# of 20 deg.
+REPAIRED: set[str] = set()
 _MEASURED_TILT_DEG = {
-    "standing": 2.4, "tree pose": 1.0, "warrior ii": 11.3, "t-pose": 1.0,
-    "arms raised": 1.1, "squat": 3.4, "lunge": 4.1, "star": 15.7,
+    "standing": 2.4, "tree pose": 1.0, "warrior ii": 8.9, "t-pose": 1.0,
+    "arms raised": 1.1, "squat": 3.4, "lunge": 4.1, "star": 18.0,
 }  # fmt: skip
 MAX_TILT_DEG = {k: min(1.25 * v + 1.0, 20.0) for k, v in _MEASURED_TILT_DEG.items()}
 

@@ -58,9 +58,11 @@ def catalog_report(humanoid):
 
 # Measured per posture (mirror image separate), 5 s hold: the largest torso tilt in
 # each phase [deg], the hold's mean keypoint error [mm] and the lowest torso height
-# over the planned one. Star lands with 19.0 deg (within the 20 deg fall line, a
-# visible lurch; issue 31 asks the motion to improve). Sitting sat down with 18.7 deg
-# until its sit-down keyframe put the arms and torso further forward (now 9.9).
+# over the planned one. Star lands with 17.7 deg (within the 20 deg fall line, a
+# visible lurch; issue 31 asks the motion to improve). With a 1.6 s landing star fell
+# (held after a repair, landing at 19.0 deg) and warrior II landed at 12.1 deg; sitting
+# sat down with 18.7 deg until its sit-down keyframe put the arms and torso further
+# forward (now 9.9).
 _MEASURED = {
     ("standing", False): ({"settle": 0.1, "into pose": 0.1, "hold": 0.1}, 0.6, 1.0),
     ("standing", True): ({"settle": 0.1, "into pose": 0.1, "hold": 0.1}, 0.6, 1.0),
@@ -80,11 +82,11 @@ _MEASURED = {
             "weight shift": 0.6,
             "swing": 1.0,
             "step": 1.8,
-            "land": 12.1,
-            "into pose": 7.5,
-            "hold": 4.0,
+            "land": 8.0,
+            "into pose": 6.3,
+            "hold": 2.9,
         },
-        20.2,
+        9.2,
         0.975,
     ),
     ("warrior ii", True): (
@@ -93,12 +95,12 @@ _MEASURED = {
             "weight shift": 0.5,
             "swing": 1.0,
             "step": 1.8,
-            "land": 11.8,
-            "into pose": 7.4,
-            "hold": 4.4,
+            "land": 7.8,
+            "into pose": 6.0,
+            "hold": 2.7,
         },
-        22.9,
-        0.981,
+        7.4,
+        0.97,
     ),
     ("t-pose", False): ({"settle": 0.1, "into pose": 0.1, "hold": 0.1}, 0.6, 1.0),
     ("t-pose", True): ({"settle": 0.1, "into pose": 0.1, "hold": 0.1}, 0.6, 1.0),
@@ -113,10 +115,10 @@ _MEASURED = {
             "swing": 1.0,
             "step": 1.3,
             "land": 4.7,
-            "into pose": 2.8,
-            "hold": 1.6,
+            "into pose": 2.7,
+            "hold": 1.4,
         },
-        2.7,
+        2.4,
         1.0,
     ),
     ("lunge", True): (
@@ -125,11 +127,11 @@ _MEASURED = {
             "weight shift": 0.5,
             "swing": 1.0,
             "step": 1.3,
-            "land": 4.7,
-            "into pose": 3.0,
-            "hold": 1.8,
+            "land": 4.5,
+            "into pose": 3.1,
+            "hold": 1.7,
         },
-        2.5,
+        2.3,
         1.0,
     ),
     ("sitting", False): (
@@ -145,28 +147,28 @@ _MEASURED = {
     ("star", False): (
         {
             "settle": 0.1,
-            "weight shift": 0.7,
+            "weight shift": 0.6,
             "swing": 1.0,
-            "step": 1.6,
-            "land": 19.0,
-            "into pose": 9.4,
-            "hold": 2.7,
+            "step": 1.5,
+            "land": 17.7,
+            "into pose": 4.9,
+            "hold": 1.3,
         },
-        8.3,
-        0.937,
+        6.6,
+        0.933,
     ),
     ("star", True): (
         {
             "settle": 0.1,
-            "weight shift": 0.7,
+            "weight shift": 0.6,
             "swing": 1.0,
-            "step": 1.6,
-            "land": 19.0,
-            "into pose": 9.4,
-            "hold": 2.7,
+            "step": 1.5,
+            "land": 17.7,
+            "into pose": 4.9,
+            "hold": 1.3,
         },
-        8.3,
-        0.937,
+        6.6,
+        0.933,
     ),
 }
 

@@ -114,9 +114,10 @@ def test_warrior_ii_holds_from_standing(warrior):
     """Seen failing before the repair changed the motion first (a strict xfail):
     the 1.07 m step out fell in the landing, the foot planned to hover where it
     was lifted (the step keyframe's search found no share of the way reached).
-    Measured: the longest step (0.32 m) still lands at 24 deg of tilt, the other
-    leg leading at 22; the CoM-weight repair then holds at 18 deg, its pose 34 mm
-    from the lifted one."""
+    Measured: the motion changes alone still fall in the landing; the CoM-weight
+    repairs fall or move the pose past the bound (one held 270 mm from the lifted
+    pose before the bound applied to them); the feet 30 % nearer their hips hold,
+    the largest tilt 14 deg, the pose 52 mm from the lifted one."""
     b = warrior.balance
     assert b.upright, (b.fell_at, b.fell_phase)
     assert b.repair["pa_mpjpe"] <= 0.08
