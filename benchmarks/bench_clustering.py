@@ -308,19 +308,15 @@ def closed_form_silhouette(n: int = 8_000) -> None:
 
     x = make_features(n, "structured")
     labels = (x[:, 0] > np.median(x[:, 0])).astype(int)
-    codes, k = sil._as_labels(labels, n)
-    rows = np.arange(n)
     t0 = time.perf_counter()
-    closed = sil._silhouette_from_sums(
-        sil._sqeuclidean_sums_closed(x, codes, k, rows), codes, np.bincount(codes)
-    )
+    closed = sil.silhouette_samples(x, labels, metric="sqeuclidean")  # The closed form.
     t_closed = time.perf_counter() - t0
     t0 = time.perf_counter()
-    onehot = np.eye(k)[codes]
-    sums = np.zeros((n, k))
-    for r0 in range(0, n, 1024):  # The pairwise method, in blocks.
+    onehot = np.eye(2)[labels]
+    sums = np.zeros((n, 2))
+    for r0 in range(0, n, 1024):  # The pairwise method it replaced, in blocks.
         sums[r0 : r0 + 1024] = cdist(x[r0 : r0 + 1024], x, "sqeuclidean") @ onehot
-    pairwise = sil._silhouette_from_sums(sums, codes, np.bincount(codes))
+    pairwise = sil._silhouette_from_sums(sums, labels, np.bincount(labels))
     t_pair = time.perf_counter() - t0
     t0 = time.perf_counter()
     reference = sk_silhouette(x, labels, metric="sqeuclidean")

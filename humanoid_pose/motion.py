@@ -418,11 +418,12 @@ def plan_motion(
         # cannot turn it all the way with the pelvis still facing forward.
         quat = slerp(quat0, goal_quat, share)
         q = _keyframe(h, step_q if longest_step else lift_q, {foot: (spot, quat)}, stance)
-        reached = _miss(h, q, {foot: spot}, stance) <= _REACH_TOL
-        if reached:
+        if _miss(h, q, {foot: spot}, stance) <= _REACH_TOL:
             reach, step_q, hover, hover_quat = share, q, spot, quat
-        if reached != longest_step:
-            break
+            if not longest_step:
+                break  # Longest first: the first reached is the longest.
+        elif longest_step:
+            break  # Outwards: past the leg's reach.
     add(
         "step",
         _STEP,

@@ -453,7 +453,9 @@ def _run_balance(
     com_cost: np.ndarray | None = None,
     lead: str | None = None,
     longest_step: bool = False,
-) -> tuple[dict[str, Any], Trajectory]:
+) -> tuple[dict[str, Any], Trajectory, str | None]:
+    """One run from standing: the report's fields, the trajectory, and the foot the
+    plan stepped out with (None: no step)."""
     plan = plan_motion(h, ik, hold=duration, lead=lead, longest_step=longest_step)
     probe = _Probe(h)
     reference = _Reference(h, plan, probe)
@@ -579,10 +581,9 @@ def _run_balance(
         "non_foot_contacts": non_foot,
         "actuators_too_weak": overloaded,
         "joint_limit_violations": violations,
-        # Popped by check_balance: which foot stepped out, for a wide stance.
-        "lead": _other_foot(plan.stance) if "step" in [p.name for p in plan.phases] else None,
     }
-    return result, traj
+    stepped = "step" in [p.name for p in plan.phases]
+    return result, traj, _other_foot(plan.stance) if stepped else None
 
 
 def _repair_words(attempt: Mapping[str, Any]) -> str:
@@ -685,21 +686,27 @@ def _first_motion_that_holds(
     attempts: list[dict[str, Any]],
     describe: dict[str, Any],
     com_cost: Sequence[float] | None = None,
+    *,
+    planned: tuple[dict[str, Any], Trajectory, str | None] | None = None,
+    motion_key: str = "motion",
 ) -> tuple[dict[str, Any], Trajectory] | None:
     """``ik`` run from standing by each of :func:`_motions` until one stays upright
     (its result and trajectory) or none does (None); each try appended to
-    ``attempts`` as ``describe`` with its outcome (and, past the first, its motion)."""
+    ``attempts`` as ``describe`` with its outcome (and, past the first, its motion
+    under ``motion_key``). ``planned``: the plan's own motion, already run (neither
+    run again nor listed)."""
     cost = None if com_cost is None else np.asarray(com_cost, dtype=float)
-    res, tr = _run_balance(h, ik, *run, com_cost=cost)
-    lead = res.pop("lead")
-    attempts.append({**describe, **_outcome(h, ik, res)})
-    if res["upright"]:
-        return res, tr
+    if planned is None:
+        res, tr, lead = _run_balance(h, ik, *run, com_cost=cost)
+        attempts.append({**describe, **_outcome(h, ik, res)})
+        if res["upright"]:
+            return res, tr
+    else:
+        lead = planned[2]
     for foot, longest in _motions(lead)[1:]:
-        res, tr = _run_balance(h, ik, *run, com_cost=cost, lead=foot, longest_step=longest)
-        res.pop("lead")
+        res, tr, _ = _run_balance(h, ik, *run, com_cost=cost, lead=foot, longest_step=longest)
         attempts.append(
-            {**describe, "motion": _motion_words(lead, foot), "lead": foot,
+            {**describe, motion_key: _motion_words(lead, foot), "lead": foot,
              "longest_step": longest, **_outcome(h, ik, res)}
         )  # fmt: skip
         if res["upright"]:
@@ -751,8 +758,8 @@ def check_balance(
         raise ValueError(f"duration must be a positive number of seconds. Got {duration!r}.")
     margin0 = _static_margin(h, ik_result)
     stable = bool(margin0 >= _MIN_STATIC_MARGIN) or not ik_result.support
-    result, traj = _run_balance(h, ik_result, duration, limit_tol, sample_hz)
-    lead = result.pop("lead")
+    planned = _run_balance(h, ik_result, duration, limit_tol, sample_hz)
+    result, traj, _ = planned
     chosen, chosen_traj, chosen_ik, chosen_margin = result, traj, ik_result, margin0
     attempts: list[dict[str, Any]] = []
     needs_repair = repair and bool(ik_result.support) and not result["upright"]
@@ -761,18 +768,12 @@ def check_balance(
         # First the motion, not the pose: into a wide stance by the longest step the
         # leg reaches before the landing, then also with the other leg leading (which
         # one a landing catches best is not known before the run).
-        for foot, longest in _motions(lead)[1:]:
-            res, tr = _run_balance(
-                h, ik_result, duration, limit_tol, sample_hz, lead=foot, longest_step=longest
-            )
-            res.pop("lead")
-            attempts.append(
-                {"motion_change": _motion_words(lead, foot), "lead": foot,
-                 "longest_step": longest, **_outcome(h, ik_result, res)}
-            )  # fmt: skip
-            if res["upright"]:
-                chosen, chosen_traj, motion_changed = res, tr, True
-                break
+        found = _first_motion_that_holds(
+            h, ik_result, (duration, limit_tol, sample_hz), attempts, {},
+            planned=planned, motion_key="motion_change",
+        )  # fmt: skip
+        if found is not None:
+            (chosen, chosen_traj), motion_changed = found, True
     # Against the lifted pose, as retargeted onto this robot (its IK targets).
     lifted = np.asarray(ik_result.target_keypoints)
     if needs_repair and not motion_changed:

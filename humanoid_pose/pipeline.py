@@ -229,16 +229,15 @@ def retrieve_detections(
     db = PoseDatabase(cache / "poses.sqlite")
     try:
         with _timed(timings, "estimation"):
+            factory = _estimator_factory()
             summary = extract_poses(
                 records,
-                _estimator_factory(),
+                factory,
                 db,
                 workers=workers,
                 progress=progress,
                 tag=query,
-                identity=BlazePoseEstimator.identity(
-                    min_keypoint_confidence=_MIN_KEYPOINT_CONFIDENCE
-                ),
+                identity=BlazePoseEstimator.identity(**factory.keywords),
             )
         ids = [r.id for r in records]
         # Only this estimator's results: the database also keeps other estimators'

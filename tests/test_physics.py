@@ -139,11 +139,6 @@ _MEASURED = {
         5.7,
         0.875,
     ),
-    ("sitting", True): (
-        {"settle": 0.1, "crouch": 2.6, "sit down": 9.9, "into pose": 10.7, "hold": 3.1},
-        5.7,
-        0.875,
-    ),
     ("star", False): (
         {
             "settle": 0.1,
@@ -157,20 +152,10 @@ _MEASURED = {
         6.6,
         0.933,
     ),
-    ("star", True): (
-        {
-            "settle": 0.1,
-            "weight shift": 0.6,
-            "swing": 1.0,
-            "step": 1.5,
-            "land": 17.7,
-            "into pose": 4.9,
-            "hold": 1.3,
-        },
-        6.6,
-        0.933,
-    ),
 }
+# Symmetric postures measured the same both ways (the mirror image's run, to 0.1 deg).
+for _name in ("sitting", "star"):
+    _MEASURED[_name, True] = _MEASURED[_name, False]
 
 
 @pytest.mark.slow
