@@ -8,6 +8,10 @@ Prints:
     per posture: verdict, repair, phase start times, lowest torso height, wall
     time and real-time factor; beside it, in the same run, a bare mj_step loop
     over the same number of steps, and the controller's overhead as their ratio;
+  * floor postures (hands and feet, knees, back): per posture, from standing, the
+    verdict (held / fell / collapsed / not held, with the phase), pose error, contact
+    slip, unplanned contacts and real-time factor; beside it, in the same run, the
+    no-motion baseline: the posture started in place and held by its servos alone;
   * other humanoids: which postures hold on the dm_control suite and CMU
     humanoids, and why not (actuators too weak to stand still) where they fall;
   * rendering (humanoid_pose.render): frames/s at 640x480, with and without
@@ -30,10 +34,15 @@ import bench_robots  # noqa: E402  (benchmarks/ is the script's folder, on sys.p
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from humanoid_pose.catalog import CATALOG, posture_keypoints  # noqa: E402
+from humanoid_pose.balance_report import verdict_short  # noqa: E402
+from humanoid_pose.catalog import CATALOG, posture_keypoints, posture_qpos  # noqa: E402
+from humanoid_pose.floor import is_floor_support  # noqa: E402
 from humanoid_pose.model import load_humanoid  # noqa: E402
-from humanoid_pose.physics import check_balance  # noqa: E402
+from humanoid_pose.physics import check_balance, judge_floor_hold, simulate  # noqa: E402
 from humanoid_pose.retarget import BONES, bone_directions, solve_ik  # noqa: E402
+
+FLOOR = [n for n, p in CATALOG.items() if is_floor_support(p.support)]
+STANDING = [n for n in CATALOG if n not in FLOOR]
 
 
 def _noisy(keypoints: np.ndarray, rng: np.random.Generator, degrees: float) -> np.ndarray:
@@ -86,7 +95,7 @@ def bench_physics(h, quick: bool) -> dict:
         f"{'RTF':>6}  phases (start [s], largest torso tilt in it [deg])"
     )
     rows = []
-    for name in list(CATALOG)[: 3 if quick else None]:
+    for name in STANDING[: 3 if quick else None]:
         for mirrored in (False, True):
             if quick and mirrored:
                 continue
@@ -124,8 +133,39 @@ def bench_physics(h, quick: bool) -> dict:
         f"{ours / bare:.1f}x (target: the check >= 5x real time)"
     )
     held = sum(r.upright for _, r, _ in rows)
-    print(f"{held}/{len(rows)} catalog postures upright from standing")
+    print(f"{held}/{len(rows)} catalog postures on their feet or seat upright from standing")
     return {"tree pose": rep}
+
+
+def bench_floor(h, quick: bool) -> None:
+    """The floor postures: from standing, and the no-motion baseline."""
+    print("\n== Floor postures: from standing (the motion), and started in place ==")
+    print(
+        f"{'posture':<19}{'support':<12}{'from standing':<32}{'error':>7}{'slip':>7}"
+        f"{'RTF':>6}  {'in place, servos only':<24}unplanned contacts (from standing)"
+    )
+    names = FLOOR[:2] if quick else FLOOR
+    held = 0
+    for name in names:
+        posture = CATALOG[name]
+        ik = solve_ik(posture_keypoints(name, h), h)
+        t0 = time.perf_counter()
+        rep = check_balance(ik, h, duration=5.0)
+        wall = time.perf_counter() - t0
+        floor = rep.floor or {}
+        q = posture_qpos(name, h)
+        verdict0, summary0 = judge_floor_hold(
+            h, simulate(h, q, h.joints_from_qpos(q), 5.0), posture.support
+        )
+        base = f"{verdict0} (slip {1000 * summary0['max_slip']:.0f} mm)"
+        unplanned = ", ".join(sorted(floor.get("unplanned_contacts", {}))) or "none"
+        print(
+            f"{name:<19}{posture.support:<12}{verdict_short(rep):<32}"
+            f"{1000 * rep.pose_error:6.0f}mm{1000 * floor.get('max_slip', np.nan):5.0f}mm"
+            f"{rep.duration / wall:6.1f}  {base:<24}{unplanned}"
+        )
+        held += rep.verdict == "held"
+    print(f"{held}/{len(names)} floor postures held from standing (target: all)")
 
 
 def bench_other_models(quick: bool) -> None:
@@ -186,6 +226,7 @@ def main() -> None:
     print(f"{h!r}; timestep {h.model.opt.timestep * 1e3:.0f} ms, integrator implicitfast")
     bench_ik(h, args.quick)
     reports = bench_physics(h, args.quick)
+    bench_floor(h, args.quick)
     bench_other_models(args.quick)
     bench_robots_table(args.quick)
     bench_render(h, reports, args.quick)
@@ -201,7 +242,7 @@ def bench_robots_table(quick: bool) -> None:
     if not (robots_cache_dir() / "g1" / "g1.xml").is_file():
         print("(g1 not fetched: `humanoid-pose robots fetch g1`; left out)")
         models.remove("g1")
-    postures = ["standing", "t-pose", "warrior ii"] if quick else list(CATALOG)
+    postures = ["standing", "t-pose", "warrior ii"] if quick else STANDING
     bench_robots.print_table(models, postures)
 
 

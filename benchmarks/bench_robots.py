@@ -20,6 +20,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 
 from humanoid_pose.catalog import CATALOG, posture_keypoints  # noqa: E402
+from humanoid_pose.floor import is_floor_support  # noqa: E402
 from humanoid_pose.model import load_humanoid  # noqa: E402
 from humanoid_pose.physics import check_balance  # noqa: E402
 from humanoid_pose.retarget import solve_ik  # noqa: E402
@@ -69,7 +70,9 @@ def bench(model: str, postures: list[str]) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--models", default=",".join(_MODELS))
-    parser.add_argument("--postures", default=",".join(CATALOG))
+    # The postures on feet or seat; the floor postures have bench_humanoid.py's table.
+    standing = [n for n, p in CATALOG.items() if not is_floor_support(p.support)]
+    parser.add_argument("--postures", default=",".join(standing))
     args = parser.parse_args()
     print_table(args.models.split(","), args.postures.split(","))
 

@@ -14,7 +14,14 @@ from humanoid_pose._json import finite_or_none as _finite_or_none
 from humanoid_pose._json import jsonable as _jsonable
 from humanoid_pose.retarget import IKResult
 
-__all__ = ["Trajectory", "BalanceReport"]
+__all__ = ["Trajectory", "BalanceReport", "VERDICTS", "verdict_of", "verdict_short"]
+
+VERDICTS = ("upright", "held", "fell", "collapsed", "not held")
+"""What :attr:`BalanceReport.verdict` can say: a standing posture is ``upright`` or
+``fell``; a floor posture is ``held``, ``fell`` (its torso dropped or tilted past
+the limits), ``collapsed`` (a part its support does not name touched the floor in
+the hold, or a planned contact left it) or ``not held`` (its contacts slipped, a
+joint left its range, or the pose was not reached)."""
 
 
 @dataclass(frozen=True)
@@ -108,7 +115,8 @@ class BalanceReport:
 
     Attributes:
         upright: The body never fell in any phase (torso height and tilt within
-            the limits of the module docstring at every instant).
+            the limits of the module docstring at every instant; for a floor
+            posture, its torso within 5 cm of its planned height as well).
         fell_at: First time [s] the body was no longer upright, or None.
         fell_phase: The phase it fell in, or None.
         phases: ``({"name", "start", "end"}, ...)`` of the simulated motion [s].
@@ -152,6 +160,21 @@ class BalanceReport:
         ik: The IK result that was simulated (the repaired one when repaired).
         trajectory: The simulated motion: the video is drawn from it.
         original: Summary of the unrepaired run when a repair was tried.
+        verdict: What the run says in one word (:data:`VERDICTS`):
+            ``upright`` / ``fell`` for a standing posture; ``held`` / ``fell`` /
+            ``collapsed`` / ``not held`` for a floor posture. ``held``: reached
+            (``pose_error`` below 5 cm), the planned parts on the floor through the
+            hold (each touching it for at least 95 % of it), their slip below 2 cm,
+            no other part touching, no joint past its range, never fallen.
+        verdict_at: When what the verdict reports happened [s] (the fall, the first
+            unplanned contact), or None.
+        verdict_phase: The phase it happened in, or None.
+        floor: For a floor posture, what its hold rested on: ``required`` and
+            ``allowed`` parts, ``touching_share`` (part -> share of the hold it
+            touched the floor), ``slip`` (part -> largest horizontal displacement of
+            its contact point in the hold [m]), ``max_slip`` [m],
+            ``unplanned_contacts`` (part -> first time [s] it touched in the hold);
+            None for a standing posture.
     """
 
     upright: bool
@@ -182,10 +205,27 @@ class BalanceReport:
     ik: IKResult
     trajectory: Trajectory
     original: Mapping[str, Any] | None = None
+    verdict: str = ""
+    verdict_at: float | None = None
+    verdict_phase: str | None = None
+    floor: Mapping[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        if not self.verdict:  # Built by hand (or read from an older file): from upright.
+            object.__setattr__(self, "verdict", "upright" if self.upright else "fell")
+
+    @property
+    def ok(self) -> bool:
+        """The verdict is a success: ``upright`` (standing) or ``held`` (on the floor)."""
+        return self.verdict in ("upright", "held")
 
     def summary(self) -> dict[str, Any]:
         """The scalar findings as plain Python values."""
         return {
+            "verdict": self.verdict,
+            "verdict_at": None if self.verdict_at is None else float(self.verdict_at),
+            "verdict_phase": self.verdict_phase,
+            "floor": _jsonable(self.floor),
             "upright": bool(self.upright),
             "fell_at": None if self.fell_at is None else float(self.fell_at),
             "fell_phase": self.fell_phase,
@@ -244,3 +284,27 @@ class BalanceReport:
             "reached": "mean keypoint distance to the IK pose at the end, rigidly aligned, < 5 cm",
         }
         return out
+
+
+def verdict_of(balance: Any) -> tuple[str, float | None, str | None]:
+    """``(verdict, when [s], phase)`` of a :class:`BalanceReport` or of one read back
+    from a run folder; a report written before floor postures has only ``upright``
+    and ``fell_at``: "upright" or "fell" then."""
+    verdict = getattr(balance, "verdict", "") or ("upright" if balance.upright else "fell")
+    when = getattr(balance, "verdict_at", None)
+    phase = getattr(balance, "verdict_phase", None)
+    if verdict == "fell":
+        when = balance.fell_at if when is None else when
+        phase = balance.fell_phase if phase is None else phase
+    return verdict, when, phase
+
+
+def verdict_short(balance: Any) -> str:
+    """The verdict in a few words: "upright", "held", "fell at 5.0 s (land)",
+    "collapsed at 20.1 s (hold)", "not held (slipped 3 cm)"."""
+    verdict, when, phase = verdict_of(balance)
+    if verdict in ("upright", "held"):
+        return verdict + (" after repair" if getattr(balance, "repaired", False) else "")
+    if when is not None:
+        return f"{verdict} at {float(when):.1f} s ({phase})"
+    return verdict

@@ -49,6 +49,10 @@ CATALOG_PATH = DATA_DIR / "postures.json"
 _MIDLINE_ODD = ("abdomen_x", "abdomen_z", "neck_x")
 
 
+# Words that relate nothing: "lying on the back" is no kin of "sitting on the floor".
+_NOT_RELATING = frozenset({"pose", "the", "and", "with", "for"})
+
+
 @dataclass(frozen=True)
 class Posture:
     """A named posture of ``models/humanoid.xml``.
@@ -93,7 +97,8 @@ class Posture:
     def words(self) -> frozenset[str]:
         """Words of the name, synonyms and tags (for relatedness)."""
         text = " ".join((self.name, *self.synonyms, *self.tags))
-        return frozenset(w for w in re.split(r"[\s\-_]+", text) if len(w) > 2 and w != "pose")
+        words = re.split(r"[\s\-_]+", text)
+        return frozenset(w for w in words if len(w) > 2 and w not in _NOT_RELATING)
 
 
 def _load_catalog() -> Mapping[str, Posture]:

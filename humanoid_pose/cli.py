@@ -32,6 +32,7 @@ EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_USAGE = 2
 EXIT_NO_POSE = 3
+EXIT_NOT_HELD = 5  # A pose was learned; the humanoid did not hold it (fell, collapsed).
 
 # humanoid_pose.exports.FORMATS, spelled here so that --help imports no MuJoCo (a test
 # checks the two agree).
@@ -185,7 +186,10 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     )
     paths = result.save(args.out, video=not args.no_video)
     print(result.summary_table(paths))
-    return EXIT_OK if result.converged else EXIT_NO_POSE
+    if not result.converged:
+        return EXIT_NO_POSE
+    held = result.balance is None or result.balance.ok
+    return EXIT_OK if held else EXIT_NOT_HELD
 
 
 def _cmd_render(args: argparse.Namespace) -> int:

@@ -44,7 +44,8 @@ import mink
 import mujoco
 import numpy as np
 
-from humanoid_pose.model import Humanoid
+from humanoid_pose.floor import ContactPointTask, part_geoms, point_world
+from humanoid_pose.model import Humanoid, convex_hull_xy
 from humanoid_pose.motion import MotionPlan, Phase, slerp, smoothstep
 from humanoid_pose.retarget import self_collision_limit, signed_margin
 from humanoid_pose.skeleton import KEYPOINTS
@@ -66,6 +67,11 @@ _LAND_CARRY_END = 0.8  # Share of a landing by which the foot is over its spot.
 _LANDING_RADIUS = 0.04  # A swing foot touching down this near its spot has landed [m].
 _DAMPING = 1e-3  # Levenberg-Marquardt damping of the IK QP.
 _COM_VELOCITY_GAIN = 0.15  # CoM target moved against the measured CoM velocity by this [s].
+_FLOOR_JOINT_SPEED = 3.0  # Fastest commanded joint motion with a part held on the floor [rad/s].
+_LOW_COM = 0.2  # A floor phase's CoM planned below this height: no CoM task [m].
+_FLOOR_COM_MARGIN = 0.15  # On the floor, the CoM target this far inside the held points [m].
+_LANDING_COST = 20.0  # A part coming down onto the floor follows its way there.
+_PRESS = 0.01  # A part coming down onto the floor is aimed this far into it [m].
 _COM_MARGIN = 0.03  # With feet planted, the CoM target stays this far inside their polygon [m].
 _VELOCITY_FILTER = 0.5  # Share of the new finite difference in the ankle feedback's CoM velocity.
 # Self-collision pairs closer than their minimum distance plus this are constrained: a
@@ -108,7 +114,8 @@ class BalanceController:
         self.configuration = mink.Configuration(m, plan.start_qpos.copy())
         self.q_cmd = h.joint_vector(plan.start_qpos).copy()
         cost = _COM_COST if com_cost is None else com_cost
-        self.com_task = mink.ComTask(cost=np.broadcast_to(cost, (3,)).astype(float))
+        self._com_cost = np.broadcast_to(cost, (3,)).astype(float)
+        self.com_task = mink.ComTask(cost=self._com_cost.copy())
         self.com_task.gain = _COM_GAIN
         self.posture_task = mink.PostureTask(m, cost=_POSTURE_COST)  # noqa
         self.root_task = mink.FrameTask(
@@ -162,6 +169,33 @@ class BalanceController:
         self._ankle_joints = {f: _ankle_joints(h, f) for f in self.foot_tasks}
         self._ankle_velocity = np.zeros(2)
         self._ankle_com_last: np.ndarray | None = None
+        # Floor phases: part -> (body id, point in its frame, world position held).
+        self._anchors: dict[str, tuple[int, np.ndarray, np.ndarray]] = {}
+        # Parts on their way down: part -> (body, point, world start, world goal).
+        self._landing: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._keyframe_points: list[dict[str, np.ndarray]] = []
+        self._keyframe_clearance: list[dict[str, float]] = []
+        for ph in plan.phases:
+            scratch.qpos[:] = ph.keyframe
+            mujoco.mj_kinematics(m, scratch)
+            points = ph.contact_points.items()
+            self._keyframe_points.append(
+                {p: point_world(scratch, b, loc).copy() for p, (b, loc) in points}
+            )
+            # How high above its lowest surface point each contact point is: a hand's
+            # point is its end, lower than its side only when the hand hangs.
+            clear = {}
+            for p in ph.contact_points:
+                geoms = part_geoms(h, [p]).get(p)
+                if geoms is not None:
+                    low = h.geom_points(scratch, geoms)[:, 2].min()
+                    clear[p] = max(float(self._keyframe_points[-1][p][2] - low), 0.0)
+            self._keyframe_clearance.append(clear)
+        self._part_geoms = {p: set(g.tolist()) for p, g in part_geoms(h).items()}
+        self._anchor_tasks: dict[str, ContactPointTask] = {}
+        self._velocity_limit = mink.VelocityLimit(
+            m, dict.fromkeys(h.joint_names, _FLOOR_JOINT_SPEED)
+        )
 
     # ------------------------------------------------------------ helpers
     def _flat_pose(self, data: mujoco.MjData, foot: str) -> mink.SE3:
@@ -197,6 +231,28 @@ class BalanceController:
             f: (data.xpos[self._foot_body[f]].copy(), data.xquat[self._foot_body[f]].copy())
             for f in ph.sliding
         }
+        anchors, landing = {}, {}
+        for part in (*ph.contacts, *ph.touchdown):
+            body, local = ph.contact_points[part]
+            old = self._anchors.get(part)
+            here = point_world(data, body, local).copy()
+            if part in ph.contacts and old is not None and old[0] == body:
+                if np.allclose(old[1], local, atol=0.02):
+                    anchors[part] = old  # Still the same point where it was put down.
+                    continue
+            touching = self._geoms_touch_floor(data, self._part_geoms.get(part, set()))
+            if part in ph.contacts and touching:
+                anchors[part] = (body, local, here)  # On the floor: it stays where it is.
+                continue
+            # In the air (or another point of it, a foot rolling onto the tops of its
+            # toes): carried to its planned spot, a centimetre into the floor so that
+            # it gets there, and held from when it touches.
+            goal = self._keyframe_points[k][part].copy()
+            goal[2] = self._keyframe_clearance[k].get(part, 0.0) - _PRESS
+            landing[part] = (body, local, here, goal)
+        self._anchors = anchors
+        self._landing = landing
+        self._foot_quat0 = {f: data.xquat[b].copy() for f, b in self._foot_body.items()}
 
     def _swing_target(self, ph: Phase, s: float) -> mink.SE3:
         """Lift straight up first, carry over the floor turning the foot, set down last."""
@@ -231,11 +287,15 @@ class BalanceController:
     def _inside_support(self, q: np.ndarray, target: np.ndarray) -> np.ndarray:
         """``target`` moved towards the centre of the planted feet's support polygon
         until it is ``_COM_MARGIN`` inside it."""
-        key = tuple(sorted(self._planted))
+        key = (*sorted(self._planted), *sorted(self._anchors))
         if self._polygon is None or self._polygon[0] != key:
             # The planted feet do not move while they are planted: one polygon each time
-            # the set of planted feet changes.
-            self._polygon = (key, self.h.support_polygon(q, key))
+            # the set of planted feet changes. Hands already on the floor count too.
+            poly = self.h.support_polygon(q, tuple(sorted(self._planted)))
+            if self._anchors:
+                held = np.array([w[:2] for _, _, w in self._anchors.values()])
+                poly = convex_hull_xy(np.concatenate([poly.reshape(-1, 2), held]))
+            self._polygon = (key, poly)
         poly = self._polygon[1]
         if len(poly) < 3:
             return target
@@ -248,6 +308,37 @@ class BalanceController:
         out = target.copy()
         if dist > 1e-9:
             out[:2] += towards / dist * min(_COM_MARGIN - d, dist)
+        return out
+
+    def _point_task(
+        self, part: str, body: int, local: np.ndarray, target: np.ndarray, cost: float
+    ) -> ContactPointTask:
+        task = self._anchor_tasks.get(part)
+        if task is None or task.body != body or not np.array_equal(task.local, local):
+            task = self._anchor_tasks[part] = ContactPointTask(body, local, cost)
+        task.cost[:] = cost
+        task.set_target(target)
+        return task
+
+    def _inside_anchors(self, target: np.ndarray) -> np.ndarray:
+        """``target`` moved towards the centre of the held floor points' polygon until it
+        is well inside it (unchanged with fewer than three points)."""
+        if len(self._anchors) < 3:
+            return target
+        poly = convex_hull_xy(np.array([w[:2] for _, _, w in self._anchors.values()]))
+        if len(poly) < 3:
+            return target
+        d = signed_margin(target[:2], poly)
+        # Well inside, half as deep as the middle is: a CoM near the hands loads the
+        # arms more than they carry.
+        margin = min(_FLOOR_COM_MARGIN, 0.5 * signed_margin(poly.mean(axis=0), poly))
+        if d >= margin:
+            return target
+        towards = poly.mean(axis=0) - target[:2]
+        dist = float(np.linalg.norm(towards))
+        out = target.copy()
+        if dist > 1e-9:
+            out[:2] += towards / dist * min(margin - d, dist)
         return out
 
     def _start_quat(self, ph: Phase) -> np.ndarray:
@@ -263,7 +354,9 @@ class BalanceController:
         return bool(close or t_phase > 0.9)
 
     def _touches_floor(self, data: mujoco.MjData, foot: str) -> bool:
-        sole = self._sole_geoms[foot]
+        return self._geoms_touch_floor(data, self._sole_geoms[foot])
+
+    def _geoms_touch_floor(self, data: mujoco.MjData, sole: set[int]) -> bool:
         floor = self.h.floor_geom
         for c in data.contact[: data.ncon]:
             g1, g2 = int(c.geom1), int(c.geom2)
@@ -282,6 +375,8 @@ class BalanceController:
         self._polygon = None
         self._ankle_velocity = np.zeros(2)
         self._ankle_com_last = None
+        self._anchors = {}
+        self._landing = {}
         self._phase_com0 = data.subtree_com[self._root_body].copy()
         self._enter_phase(0, data)
 
@@ -306,6 +401,13 @@ class BalanceController:
                 self._planted[ph.swing] = self._flat_pose(data, ph.swing)
                 self._com_offset = self._anchor_offset(k)
                 self._polygon = None
+        for part, (body, local, _, _) in list(self._landing.items()):
+            # Down on the floor (early, if the body came down onto it): it carries.
+            if (t_phase > 0.3 or part in ph.contacts) and self._geoms_touch_floor(
+                data, self._part_geoms.get(part, set())
+            ):
+                self._anchors[part] = (body, local, point_world(data, body, local).copy())
+                del self._landing[part]
         prev = plan.previous_keyframe(k)
 
         q = data.qpos.copy()
@@ -323,16 +425,25 @@ class BalanceController:
         com = data.subtree_com[self._root_body].copy()
         com_vel = (com - self._com_prev) / self.dt if self._com_prev is not None else 0.0 * com
         self._com_prev = com
-        if ph.planted or ph.seated:
+        if ph.planted or ph.seated or ph.floor:
             # Aiming against the CoM's measured velocity damps the sway the way
             # a capture point does: a body already moving is stopped before the target.
             goal = ph.com + self._com_offset
+            if ph.floor:
+                # The goal well inside what will carry it; the way there from where the
+                # CoM was (over the flat feet, behind the toes the phase holds).
+                goal = self._inside_anchors(goal)
             target = self._phase_com0 + s * (goal - self._phase_com0)
-            if not (ph.leaves_support or ph.seated):
+            if not (ph.leaves_support or ph.seated or ph.floor):
                 target = self._inside_support(q, target)
             self._com_target = target.copy()
             target[:2] -= _COM_VELOCITY_GAIN * com_vel[:2]
             self.com_task.set_target(target)
+            # A body whose CoM is planned lower than _LOW_COM lies on the floor and
+            # cannot fall: a CoM task turns its spine to move the CoM a centimetre, and
+            # the body slides about.
+            lying = ph.floor and float(ph.com[2]) < _LOW_COM
+            self.com_task.cost[:] = 0.0 if lying else self._com_cost
             tasks.append(self.com_task)
         for f, task in self.foot_tasks.items():
             if f in self._planted:
@@ -353,9 +464,32 @@ class BalanceController:
             else:
                 continue
             tasks.append(task)
+        for part, (body, local, world) in self._anchors.items():
+            side = part.removesuffix("_foot")
+            if ph.floor and side in self.foot_tasks and body == self._foot_body[side]:
+                # A foot on the floor turns as planned about the point it rests on (onto
+                # its toes): held on a point alone it could turn any way in the IK,
+                # through the floor too, and the body with it.
+                # From where it was as the phase began (measured), to the plan's.
+                quat = slerp(self._foot_quat0[side], self._keyframe_quats[k][side], s)
+                rot = np.empty(9)
+                mujoco.mju_quat2Mat(rot, quat)
+                origin = world - rot.reshape(3, 3) @ local
+                task = self.foot_tasks[side]
+                task.set_position_cost(_FOOT_POSITION_COST)
+                task.set_orientation_cost(_FOOT_ORIENTATION_COST)
+                task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3(quat), origin))
+                tasks.append(task)
+                continue
+            tasks.append(self._point_task(part, body, local, world, _FOOT_POSITION_COST))
+        for part, (body, local, p0, p1) in self._landing.items():
+            tasks.append(self._point_task(part, body, local, p0 + s * (p1 - p0), _LANDING_COST))
         try:
+            # On hands and feet the body is a closed chain: near a straight arm the QP's
+            # step can jump by tens of degrees, which the servos turn into a kick.
+            limits = self.limits + [self._velocity_limit] if self._anchors else self.limits
             vel = mink.solve_ik(
-                self.configuration, tasks, self.dt, "daqp", damping=_DAMPING, limits=self.limits
+                self.configuration, tasks, self.dt, "daqp", damping=_DAMPING, limits=limits
             )
             q_new = self.configuration.integrate(vel, self.dt)
         except mink.NoSolutionFound:
@@ -363,11 +497,23 @@ class BalanceController:
         self.q_cmd = np.clip(q_new[h.qpos_adr], *h.joint_ranges.T)
         q_new[h.qpos_adr] = self.q_cmd
         feet = tuple(self._planted)
-        self.tau = (
-            self._feedforward(h, q_new, feet, data=self._scratch)
-            if feet
-            else np.zeros(len(h.joint_names))
-        )
+        if self._anchors:
+            # A foot held on the floor carries on whatever of its sole is down (the
+            # whole sole while the heel is still on the floor, the toes once it rose):
+            # a feed-forward on the toe point alone, with the CoM still over the heels,
+            # pushes the body back off its hands.
+            held = [f for f in self.foot_tasks if f"{f}_foot" in self._anchors]
+            contacts = [
+                (body, local)
+                for part, (body, local, _) in self._anchors.items()
+                if part.removesuffix("_foot") not in held
+            ]
+            both = tuple(dict.fromkeys((*feet, *held)))
+            self.tau = self._feedforward(h, q_new, both, data=self._scratch, contacts=contacts)
+        elif feet:
+            self.tau = self._feedforward(h, q_new, feet, data=self._scratch)
+        else:
+            self.tau = np.zeros(len(h.joint_names))
         if self._ankle_feedback is not None and feet and self._com_target is not None:
             self.tau = self.tau + self._ankle_moment(data, com, feet)
         return self.q_cmd.copy(), self.tau

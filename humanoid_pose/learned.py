@@ -75,7 +75,8 @@ class LearnedPose:
             (:class:`~humanoid_pose.consensus.ConsensusResult`: the hierarchy's every
             level, the consensus set in ``indices``, each pose's mirror and label
             choices).
-        balance: The physics report (``balance.upright`` is the verdict).
+        balance: The physics report (``balance.verdict``: upright / held / fell /
+            collapsed / not held; ``balance.ok`` whether it stood or held).
         images: Provenance of every retrieved image (id, source, url, licence,
             attribution), with whether it yielded a plausible pose in the final cluster.
         counts: Images retrieved, with a person, plausible poses, in the final cluster.

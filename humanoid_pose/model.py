@@ -54,15 +54,22 @@ __all__ = [
     "CMU_KEYPOINT_MAP",
     "MODEL_NAMES",
     "SUPPORTS",
+    "FLOOR_SUPPORTS",
+    "convex_hull_xy",
     "load_humanoid",
     "model_path",
     "prepare_spec",
 ]
 
-SUPPORTS = ("both", "left", "right", "seated")
-"""Valid support modes: which feet carry the body ("seated": the lowest geom does)."""
+FLOOR_SUPPORTS = ("hands_feet", "knees", "knees_hands", "back")
+"""Support modes of postures on the floor: hands and feet (plank, downward dog), knees
+and shins (kneeling upright), knees, shins and hands (child's pose), the back (lying
+on it). :mod:`humanoid_pose.floor` names the body parts each one puts on the floor."""
+SUPPORTS = ("both", "left", "right", "seated", *FLOOR_SUPPORTS)
+"""Valid support modes: which feet carry the body ("seated": the lowest geom does; the
+floor supports: the parts :data:`humanoid_pose.floor.FLOOR_CONTACTS` names)."""
 
-Support = Literal["both", "left", "right", "seated"]
+Support = Literal["both", "left", "right", "seated", "hands_feet", "knees", "knees_hands", "back"]
 
 
 @dataclass(frozen=True)
@@ -778,10 +785,12 @@ class Humanoid:
                 ids = self.body_geom_ids()
             pts = self.geom_points(data, ids, sole=bool(sides))
         low = pts[pts[:, 2] <= pts[:, 2].min() + contact_tol, :2]
-        return _convex_hull(low)
+        return convex_hull_xy(low)
 
 
-def _convex_hull(points: np.ndarray) -> np.ndarray:
+def convex_hull_xy(points: np.ndarray) -> np.ndarray:
+    """Convex hull of (N, 2) points, (K, 2) counter-clockwise; a line's two extreme
+    points or the points themselves when fewer than three are distinct."""
     uniq = np.unique(np.round(points, 9), axis=0)
     if len(uniq) < 3:
         return uniq

@@ -32,27 +32,48 @@ part would import the others' helpers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 
 import mink
 import mujoco
 import numpy as np
 
+from humanoid_pose.floor import FloorContacts, is_floor_support
 from humanoid_pose.model import Humanoid
 from humanoid_pose.retarget import IKError, IKResult, signed_margin, solve_ik
 from humanoid_pose.skeleton import KEYPOINT_INDEX
 
-__all__ = ["Phase", "MotionPlan", "plan_motion", "PHASE_NAMES", "smoothstep", "slerp"]
+__all__ = [
+    "Phase",
+    "MotionPlan",
+    "plan_motion",
+    "PHASE_NAMES",
+    "smoothstep",
+    "slerp",
+    "align_feet",
+    "deep_squat",
+    "sitting_down",
+]
 
 PHASE_NAMES = (
     "settle",
     "crouch",
+    "hands down",
+    "onto the hands",
+    "kneel down",
+    "left hand forward",
+    "right hand forward",
+    "all fours",
+    "left leg back",
+    "right leg back",
     "sit down",
     "weight shift",
     "swing",
     "step",
     "land",
     "into pose",
+    "lie back",
     "hold",
 )
 """Every phase name a plan may use, in the order they can occur."""
@@ -111,6 +132,16 @@ class Phase:
             on purpose (a controlled fall onto a landing foot).
         sliding: Feet carried along the floor to where the keyframe has them (the
             heels of a seated body stretching its legs).
+        floor: A phase of a floor motion (:mod:`humanoid_pose.floor_motion`): the
+            body rests on the parts in ``contacts`` (feet included), not on flat
+            feet; ``planted`` is empty.
+        contacts: Parts (:data:`humanoid_pose.floor.PARTS`) that stay where they are
+            on the floor throughout the phase.
+        touchdown: Parts that come down onto the floor during the phase and carry
+            from when they touch it.
+        contact_points: Part -> (3,) the point of it that touches the floor, in the
+            frame of the body it lies on [m] (for ``contacts`` and ``touchdown``),
+            measured on the keyframe.
     """
 
     name: str
@@ -126,6 +157,10 @@ class Phase:
     seated: bool = False
     leaves_support: bool = False
     sliding: tuple[str, ...] = ()
+    floor: bool = False
+    contacts: tuple[str, ...] = ()
+    touchdown: tuple[str, ...] = ()
+    contact_points: Mapping[str, tuple[int, np.ndarray]] = field(default_factory=dict)
 
     @property
     def end(self) -> float:
@@ -141,11 +176,14 @@ class MotionPlan:
         start_qpos: (nq,) the neutral stance on the floor the motion starts in.
         phases: The phases in order; the last is ``hold``.
         stance: The foot that never leaves the floor (None when seated).
+        floor_contacts: For a floor posture, the parts its hold must rest on and
+            may rest on (:class:`humanoid_pose.floor.FloorContacts`); None otherwise.
     """
 
     start_qpos: np.ndarray
     phases: tuple[Phase, ...]
     stance: str | None
+    floor_contacts: FloorContacts | None = None
 
     @property
     def duration(self) -> float:
@@ -220,9 +258,9 @@ def _align_foot(h: Humanoid, qpos: np.ndarray, foot: str, reference: np.ndarray)
     return _moved(h, qpos, d_yaw, shift)
 
 
-def _align_feet(h: Humanoid, qpos: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """``qpos`` moved rigidly so that the midpoint and heading of its two feet match
-    ``reference``'s."""
+def align_feet(h: Humanoid, qpos: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(nq,) ``qpos`` moved rigidly (a turn about z, a horizontal shift) so that the
+    midpoint and heading of its two feet match those of (nq,) ``reference``."""
 
     def frame(q: np.ndarray) -> tuple[np.ndarray, float]:
         (pl, yl), (pr, yr) = _foot_pose(h, q, "left"), _foot_pose(h, q, "right")
@@ -336,6 +374,11 @@ def plan_motion(
     Returns:
         The :class:`MotionPlan`; deterministic for the same input.
     """
+    if is_floor_support(ik.support_mode):
+        raise ValueError(
+            f"A pose on the floor ({ik.support_mode!r}) is planned by "
+            "humanoid_pose.floor_motion.plan_floor_motion."
+        )
     start = h.neutral_qpos()
     final = np.asarray(ik.qpos, dtype=float)
     phases: list[Phase] = []
@@ -363,9 +406,9 @@ def plan_motion(
     add("settle", _SETTLE, start, both)
     if not ik.support:  # Seated: crouch over the feet, sit back onto the floor, then
         # stretch into the pose.
-        crouch = _align_feet(h, _deep_squat(h, start), start)
+        crouch = align_feet(h, deep_squat(h, start), start)
         add("crouch", _SIT, crouch, both)
-        sit = _sitting_down(h, crouch, final)
+        sit = sitting_down(h, crouch, final)
         add("sit down", _SIT, sit, (), seated=True, sliding=both)
         a = h.root_qpos_adr
         seated = final.copy()
@@ -377,7 +420,7 @@ def plan_motion(
     one_foot = len(ik.support) == 1
     wide = not one_foot and _feet_apart(h, start, final)
     if not one_foot and not wide:
-        key = _align_feet(h, final, start)
+        key = align_feet(h, final, start)
         add("into pose", _INTO_POSE, key, both)
         add("hold", hold, key, both)
         return MotionPlan(start_qpos=start, phases=tuple(phases), stance=None)
@@ -638,8 +681,8 @@ def _joint_pose(h: Humanoid, degrees: dict[str, float]) -> np.ndarray:
     return h.qpos_from_joints(joints, root=h.neutral_qpos()[a : a + 7])
 
 
-def _sitting_down(h: Humanoid, crouch: np.ndarray, seated: np.ndarray) -> np.ndarray:
-    """Seated on the floor with the knees up and the feet flat in front, the seat just
+def sitting_down(h: Humanoid, crouch: np.ndarray, seated: np.ndarray) -> np.ndarray:
+    """(nq,) seated on the floor with the knees up and the feet flat in front, the seat just
     behind where ``crouch`` has its pelvis: what a body lowering itself out of a deep
     squat sits down into (its feet slide forward as the seat takes the weight)."""
     a = h.root_qpos_adr
@@ -648,8 +691,9 @@ def _sitting_down(h: Humanoid, crouch: np.ndarray, seated: np.ndarray) -> np.nda
     return q
 
 
-def _deep_squat(h: Humanoid, start: np.ndarray) -> np.ndarray:
-    """A deep squat, heels down, with the CoM between the feet."""
+def deep_squat(h: Humanoid, start: np.ndarray) -> np.ndarray:
+    """(nq,) a deep squat, heels down, with the CoM between the feet (the crouch of a
+    seated motion; ``start``: the (nq,) stance it crouches from)."""
     q = h.place_on_floor(_joint_pose(h, _DEEP_SQUAT_DEG))
     if not all(f"left_{n}" in h.joint_names for n in ("hip_y", "knee")):
         q = solve_ik(_crouch_keypoints(h, start), h, support="both", com_cost=50.0).qpos

@@ -43,8 +43,17 @@ import numpy.typing as npt
 from scipy.spatial import ConvexHull, QhullError
 
 from humanoid_pose._json import jsonable as _jsonable
-from humanoid_pose.balance_report import BalanceReport, Trajectory
+from humanoid_pose.balance_report import VERDICTS, BalanceReport, Trajectory
 from humanoid_pose.controller import CONTROL_HZ, BalanceController
+from humanoid_pose.floor import (
+    FloorContacts,
+    contact_point,
+    contacts_of,
+    is_floor_support,
+    part_geoms,
+    point_world,
+)
+from humanoid_pose.floor_motion import plan_floor_motion
 from humanoid_pose.lifting import pa_mpjpe, procrustes_align
 from humanoid_pose.model import MODEL_NAMES, Humanoid, load_humanoid
 from humanoid_pose.motion import MotionPlan, plan_motion, slerp, smoothstep
@@ -65,6 +74,9 @@ __all__ = [
     "UPRIGHT_HEIGHT_RATIO",
     "MAX_TILT",
     "JOINT_LIMIT_TOL",
+    "MAX_CONTACT_SLIP",
+    "judge_floor_hold",
+    "VERDICTS",
 ]
 
 
@@ -82,6 +94,10 @@ _STANCE_TIP = np.deg2rad(10.0)  # A stance foot tipped by more has not stayed do
 _REACHED_ERROR = 0.05  # Held pose within this mean keypoint distance of the IK pose [m].
 _CONTACT_HEIGHT = 0.005  # Geometry this close to the floor counts as support [m].
 _OBSERVE_EVERY = 5  # Balance metrics are taken every this many physics steps.
+_FLOOR_FALL = 0.05  # A floor posture's torso this far below its planned height has fallen [m].
+MAX_CONTACT_SLIP = 0.02  # A held floor posture's contacts move less than this in the hold [m].
+_ON_FLOOR = 0.01  # A part this close to the floor rests on it [m].
+_CONTACT_KEPT = 0.95  # Share of the hold each planned contact must touch the floor for.
 
 TargetSchedule = (
     Mapping[str, float]
@@ -204,6 +220,15 @@ def _hull(points: np.ndarray) -> np.ndarray:
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.arccos(np.clip(a @ b, -1.0, 1.0)))
+
+
+def _tilt(axis: np.ndarray, planned: Sequence[np.ndarray], on_floor: bool) -> float:
+    """The torso's tilt from the nearest planned direction [rad]; on the floor, only its
+    elevation counts (a body lying or on all fours may turn about the vertical)."""
+    if not on_floor:
+        return min(_angle(axis, a) for a in planned)
+    up = float(np.arcsin(np.clip(axis[2], -1.0, 1.0)))
+    return min(abs(up - float(np.arcsin(np.clip(a[2], -1.0, 1.0)))) for a in planned)
 
 
 # --------------------------------------------------------------- simulation
@@ -333,13 +358,28 @@ class _Reference:
         for k, ph in enumerate(plan.phases):
             q = 0.5 * (keys[k] + keys[k + 1])
             q[a + 3 : a + 7] = slerp(keys[k][a + 3 : a + 7], keys[k + 1][a + 3 : a + 7], 0.5)
-            q = h.place_on_floor(q, "seated" if ph.seated else "both")
+            q = h.place_on_floor(q, "seated" if ph.seated or ph.floor else "both")
             data.qpos[:] = q
             mujoco.mj_kinematics(h.model, data)
             self.halfway.append(probe.torso(data)[0])
+        # A floor phase turns the torso through a large angle (folding forward onto the
+        # hands, lying back): its directions along the whole way, so that a body ahead
+        # of or behind the plan on that way is not counted as tilted.
+        self.path: list[list[np.ndarray]] = []
+        for k, ph in enumerate(plan.phases):
+            axes = []
+            if ph.floor or any(ph.contacts) or any(ph.touchdown):
+                for w in np.linspace(0.0, 1.0, 9):
+                    q = (1 - w) * keys[k] + w * keys[k + 1]
+                    q[a + 3 : a + 7] = slerp(keys[k][a + 3 : a + 7], keys[k + 1][a + 3 : a + 7], w)
+                    data.qpos[:] = q
+                    mujoco.mj_kinematics(h.model, data)
+                    axes.append(probe.torso(data)[1])
+            self.path.append(axes)
 
-    def at(self, t: float) -> tuple[int, float, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """(phase index, the lowest planned height [m], (start, interpolated, end) axes).
+    def at(self, t: float) -> tuple[int, float, tuple[np.ndarray, ...]]:
+        """(phase index, the lowest planned height [m], (start, interpolated, end) axes,
+        and for a phase on the floor the planned axes along its whole way).
 
         The planned heights of a phase: at its two keyframes and halfway between.
         A seated phase may go as low as the seated pose itself: sitting down ends
@@ -353,7 +393,7 @@ class _Reference:
         low = min(self.height[k], self.height[k + 1], self.halfway[k])
         if ph.seated:
             low = min(low, self.height[-1])
-        return k, low, (a0, mid, a1)
+        return k, low, (a0, mid, a1, *self.path[k])
 
 
 def simulate_motion(
@@ -411,7 +451,7 @@ def simulate_motion(
         rec["t"].append(data.time)
         rec["q"].append(data.qpos.copy())
         rec["h"].append(height)
-        rec["tilt"].append(min(_angle(axis, a) for a in axes))
+        rec["tilt"].append(_tilt(axis, axes, plan.floor_contacts is not None))
         rec["m"].append(probe.com_margin(data))
         rec["phase"].append(k)
         rec["ref"].append(height_ref)
@@ -456,7 +496,10 @@ def _run_balance(
 ) -> tuple[dict[str, Any], Trajectory, str | None]:
     """One run from standing: the report's fields, the trajectory, and the foot the
     plan stepped out with (None: no step)."""
-    plan = plan_motion(h, ik, hold=duration, lead=lead, longest_step=longest_step)
+    if is_floor_support(ik.support_mode):
+        plan = plan_floor_motion(h, ik, hold=duration)
+    else:
+        plan = plan_motion(h, ik, hold=duration, lead=lead, longest_step=longest_step)
     probe = _Probe(h)
     reference = _Reference(h, plan, probe)
     m = h.model
@@ -489,14 +532,23 @@ def _run_balance(
         set(int(g) for g in h.sole_geom_ids(_other_foot(plan.stance))) if plan.stance else set()
     )
 
+    floor = None
+    if plan.floor_contacts is not None:
+        points = plan.phases[-1].contact_points
+        floor = _FloorObserver(h, plan.floor_contacts, points, hold=len(plan.phases) - 1)
+
     def observe(data: mujoco.MjData, step: int) -> None:
         k, height_ref, axes = reference.at(data.time)
         height, axis = probe.torso(data)
-        tilt = min(_angle(axis, a) for a in axes)
+        tilt = _tilt(axis, axes, floor is not None)
         state["min_ratio"] = min(state["min_ratio"], height / height_ref)
         state["min_height"] = min(state["min_height"], height)
         state["max_tilt"] = max(state["max_tilt"], tilt)
-        fallen = height < UPRIGHT_HEIGHT_RATIO * height_ref or tilt > MAX_TILT
+        low = UPRIGHT_HEIGHT_RATIO * height_ref
+        if floor is not None:  # A body lying low: 15 % of its height is a few cm.
+            low = min(low, height_ref - _FLOOR_FALL)
+            floor.observe(data, k)
+        fallen = height < low or tilt > MAX_TILT
         if fallen and state["fell_at"] is None:
             state["fell_at"] = float(data.time)
             state["fell_phase"] = plan.phases[k].name
@@ -560,7 +612,14 @@ def _run_balance(
     planned = h.keypoint_positions(plan.phases[-1].keyframe)
     aligned = procrustes_align(held, planned, scale=False)  # Rotation and shift only.
     pose_error = float(np.linalg.norm(aligned - planned, axis=1).mean())
+    verdict, verdict_at, verdict_phase = _verdict(
+        state, floor, violations, pose_error, hold_start=plan.phases[-1].start
+    )
     result = {
+        "verdict": verdict,
+        "verdict_at": verdict_at,
+        "verdict_phase": verdict_phase,
+        "floor": None if floor is None else floor.summary(),
         "upright": state["fell_at"] is None,
         "fell_at": state["fell_at"],
         "fell_phase": state["fell_phase"],
@@ -584,6 +643,146 @@ def _run_balance(
     }
     stepped = "step" in [p.name for p in plan.phases]
     return result, traj, _other_foot(plan.stance) if stepped else None
+
+
+class _FloorObserver:
+    """What a floor posture's hold rests on: which parts touch the floor, how far the
+    planned ones move, and the first part touching that its support does not name."""
+
+    def __init__(
+        self,
+        h: Humanoid,
+        contacts: FloorContacts,
+        points: Mapping[str, tuple[int, np.ndarray]],
+        hold: int | None = None,
+    ) -> None:
+        self.h = h
+        self.hold = hold  # The phase index the judgement is made in (None: every sample).
+        self.required = tuple(contacts.required)
+        self.planned = contacts.planned
+        self.geoms = part_geoms(h)
+        self.points = dict(points)
+        self.samples = 0
+        self.touching = dict.fromkeys(self.required, 0)
+        self.unplanned: dict[str, float] = {}
+        self.lost_at: float | None = None
+        self.start: dict[str, np.ndarray] = {}
+        self.slip = dict.fromkeys(self.required, 0.0)
+
+    def observe(self, data: mujoco.MjData, k: int | None = None) -> None:
+        if self.hold is not None and k != self.hold:
+            return
+        # On the floor: within a centimetre of it (a contact that flickers on and off
+        # at a millimetre is still a part resting there).
+        down = {
+            p for p, g in self.geoms.items() if self.h.geom_points(data, g)[:, 2].min() < _ON_FLOOR
+        }
+        self.samples += 1
+        for part in self.required:
+            self.touching[part] += part in down
+            if part not in down and self.samples > 1 and self.lost_at is None:
+                share = self.touching[part] / self.samples
+                if share < _CONTACT_KEPT and self.samples > 20:
+                    self.lost_at = float(data.time)
+        for part in sorted(down - self.planned - {""}):
+            self.unplanned.setdefault(part, float(data.time))
+        for part in self.required:
+            body, local = self.points[part]
+            p = point_world(data, body, local)
+            if part not in self.start:
+                self.start[part] = p.copy()
+            moved = float(np.linalg.norm(p[:2] - self.start[part][:2]))
+            self.slip[part] = max(self.slip[part], moved)
+
+    def summary(self) -> dict[str, Any]:
+        n = max(self.samples, 1)
+        return {
+            "required": list(self.required),
+            "allowed": sorted(self.planned - set(self.required)),
+            "touching_share": {p: self.touching[p] / n for p in self.required},
+            "slip": dict(self.slip),
+            "unplanned_contacts": dict(self.unplanned),
+            "max_slip": max(self.slip.values(), default=0.0),
+        }
+
+
+def judge_floor_hold(
+    humanoid: Humanoid,
+    trajectory: Trajectory,
+    support: str,
+    *,
+    start: float = 0.0,
+    limit_tol: float = JOINT_LIMIT_TOL,
+) -> tuple[str, dict[str, Any]]:
+    """The floor verdict of a recorded hold: what rested on the floor from ``start``.
+
+    The same judgement :func:`check_balance` makes of a floor posture's hold, on any
+    trajectory (one from :func:`simulate` held in the pose, for instance): the parts
+    ``support`` names must touch the floor (within 1 cm) for 95 % of the samples, and
+    move less than 2 cm; no other part may touch it; no joint may leave its range.
+
+    Args:
+        humanoid: The humanoid the trajectory is of.
+        trajectory: The recorded motion.
+        support: A floor support (:data:`~humanoid_pose.model.FLOOR_SUPPORTS`).
+        start: Time the hold starts [s]; earlier samples are not judged.
+        limit_tol: Joint-limit excursion tolerated [rad].
+
+    Returns:
+        ``(verdict, summary)``: "held", "collapsed" or "not held", and the same
+        ``floor`` summary a :class:`BalanceReport` carries.
+
+    Raises:
+        ValueError: ``support`` is not a floor support, or nothing is at or after ``start``.
+    """
+    if not is_floor_support(support):
+        raise ValueError(f"support must be a floor support. Got {support!r}.")
+    h = humanoid
+    keep = np.flatnonzero(np.asarray(trajectory.time) >= start)
+    if not len(keep):
+        raise ValueError(f"The trajectory has no sample at or after {start} s.")
+    contacts = contacts_of(h, support)
+    q0 = np.asarray(trajectory.qpos[keep[0]])
+    points = {p: contact_point(h, q0, p) for p in contacts.required}
+    observer = _FloorObserver(h, contacts, points)
+    data = mujoco.MjData(h.model)
+    lo, hi = h.joint_ranges.T
+    excess = np.zeros(len(h.joint_names))
+    for i in keep:
+        data.qpos[:] = trajectory.qpos[i]
+        data.time = float(trajectory.time[i])
+        mujoco.mj_kinematics(h.model, data)
+        observer.observe(data)
+        q = data.qpos[h.qpos_adr]
+        np.maximum(excess, np.maximum(lo - q, q - hi), out=excess)
+    violations = {n: float(e) for n, e in zip(h.joint_names, excess) if e > limit_tol}
+    state = {"fell_at": None, "fell_phase": None}
+    verdict, _, _ = _verdict(state, observer, violations, 0.0, hold_start=float(start))
+    return verdict, observer.summary()
+
+
+def _verdict(
+    state: Mapping[str, Any],
+    floor: _FloorObserver | None,
+    violations: Mapping[str, float],
+    pose_error: float,
+    hold_start: float,
+) -> tuple[str, float | None, str | None]:
+    """``(verdict, when [s], phase)`` of a run (:data:`VERDICTS`); the time and phase
+    of what failed, None when nothing did."""
+    if state["fell_at"] is not None:
+        return "fell", state["fell_at"], state["fell_phase"]
+    if floor is None:
+        return "upright", None, None
+    lost = [p for p in floor.required if floor.touching[p] < _CONTACT_KEPT * max(floor.samples, 1)]
+    if floor.unplanned or lost:
+        times = [*floor.unplanned.values(), floor.lost_at if floor.lost_at is not None else np.inf]
+        when = min(times)
+        return "collapsed", float(when if np.isfinite(when) else hold_start), "hold"
+    slipped = max(floor.slip.values(), default=0.0) >= MAX_CONTACT_SLIP
+    if slipped or violations or pose_error >= _REACHED_ERROR:
+        return "not held", None, "hold"
+    return "held", None, None
 
 
 def _repair_words(attempt: Mapping[str, Any]) -> str:

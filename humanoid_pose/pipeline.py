@@ -580,6 +580,7 @@ def render_saved_pose(
     """
     # Deferred, as in learn_pose: MuJoCo, mink and the renderer.
     from humanoid_pose import physics, render, retarget
+    from humanoid_pose.balance_report import verdict_short
     from humanoid_pose.model import load_humanoid
 
     pose_json = Path(pose_json)
@@ -607,13 +608,12 @@ def render_saved_pose(
     support = learned.ik.support if learned.ik is not None else None
     ik = retarget.solve_ik(keypoints, humanoid, support=support or None)
     balance = physics.check_balance(ik, humanoid)
-    if not balance.upright:
+    if not balance.ok:
         logger.warning(
-            "%s on %s fell at %.2f s (%s); the video shows the fall.",
+            "%s on %s: %s; the video shows it.",
             learned.query,
             humanoid.name,
-            balance.fell_at,
-            balance.fell_phase,
+            verdict_short(balance),
         )
     if out.suffix.lower() == ".png":
         render.render_held_still(humanoid, balance.trajectory.qpos[-1], out)

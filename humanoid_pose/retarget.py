@@ -41,6 +41,12 @@ import numpy as np
 import numpy.typing as npt
 
 from humanoid_pose.errors import HumanoidPoseError, InvalidKeypointsError, UnknownNameError
+from humanoid_pose.floor import (
+    contacts_of,
+    floor_support_from_keypoints,
+    is_floor_support,
+    rest_on_floor,
+)
 from humanoid_pose.model import SUPPORTS, Humanoid, load_humanoid
 from humanoid_pose.skeleton import KEYPOINT_INDEX, KEYPOINTS, NUM_KEYPOINTS
 
@@ -325,16 +331,22 @@ def retarget_keypoints(
 def detect_support(targets: np.ndarray) -> str:
     """Which feet carry a (retargeted, z-up, robot-sized) skeleton.
 
-    Seated when the mid-hip is less than 0.25 m above the lowest ankle; one foot
-    when the other ankle is more than 0.10 m higher; otherwise both.
+    A floor support when the keypoints resting near the lowest say so
+    (:func:`humanoid_pose.floor.floor_support_from_keypoints`: hands and feet,
+    knees, knees and hands, the back); else seated when the mid-hip is less than
+    0.25 m above the lowest ankle; one foot when the other ankle is more than 0.10 m
+    higher; otherwise both.
 
     Args:
         targets: (14, 3) in the body frame [m].
 
     Returns:
-        "both", "left", "right" or "seated".
+        "both", "left", "right", "seated" or a floor support.
     """
     i = KEYPOINT_INDEX
+    floor = floor_support_from_keypoints(targets)
+    if floor is not None:
+        return floor
     zl, zr = targets[i["left_ankle"], 2], targets[i["right_ankle"], 2]
     mid = 0.5 * (targets[i["left_hip"], 2] + targets[i["right_hip"], 2])
     if mid - min(zl, zr) < _SEATED_HIP:
@@ -512,6 +524,8 @@ def solve_ik(
         if err.max() < _GOOD_ENOUGH:
             break
     _, solved, iterations, converged = best
+    if is_floor_support(mode):  # On every part its support names, not only the lowest.
+        solved = rest_on_floor(h, solved, contacts_of(h, mode).required)
     qpos = h.place_on_floor(solved, support=mode)
     keypoints = h.keypoint_positions(qpos)
     com = h.com(qpos)

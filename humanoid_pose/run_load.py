@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from humanoid_pose.balance_report import VERDICTS
 from humanoid_pose.errors import RunFolderError
 from humanoid_pose.run_records import (
     SavedBalance,
@@ -485,7 +486,19 @@ def _balance(
         duration=b.number("duration", None, optional=True),
         document=dict(b.value),
         trajectory=trajectory,
+        # Written since floor postures (held / collapsed / not held); older files
+        # have only upright, from which the verdict follows.
+        verdict=_verdict_word(b),
+        verdict_at=b.number("verdict_at", None, optional=True),
+        verdict_phase=b.text("verdict_phase", None, optional=True),
     )
+
+
+def _verdict_word(b: _Fields) -> str:
+    word = b.text("verdict", "", optional=True) or ""
+    if word and word not in VERDICTS:
+        b.fail(b.path("verdict"), f"one of {', '.join(VERDICTS)}", word)
+    return word
 
 
 def _texts(f: _Fields, key: str) -> list[str]:

@@ -141,6 +141,9 @@ class SavedBalance:
     duration: float | None
     document: Mapping[str, Any] = field(repr=False)
     trajectory: SavedTrajectory | None = None
+    verdict: str = ""
+    verdict_at: float | None = None
+    verdict_phase: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """pose.json's ``balance``, as it was read."""

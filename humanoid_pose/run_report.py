@@ -22,6 +22,7 @@ import numpy as np
 
 from humanoid_pose import report
 from humanoid_pose._files import real_directory
+from humanoid_pose.balance_report import verdict_of, verdict_short
 from humanoid_pose.errors import HumanoidPoseError
 from humanoid_pose.joint_table import joint_rows
 from humanoid_pose.pose_repair import MAX_REPAIR_DISTANCE
@@ -272,6 +273,15 @@ def _balance_figure(
 _PHASE_WORDS = {  # What the humanoid is doing in each phase of its motion.
     "settle": "standing still before the motion",
     "crouch": "crouching",
+    "hands down": "putting the hands down on the floor",
+    "onto the hands": "moving its weight onto the hands",
+    "kneel down": "kneeling down",
+    "left hand forward": "moving the left hand forward",
+    "right hand forward": "moving the right hand forward",
+    "all fours": "getting onto all fours",
+    "left leg back": "stretching the left leg back",
+    "right leg back": "stretching the right leg back",
+    "lie back": "lying back",
     "sit down": "sitting down",
     "weight shift": "shifting its weight",
     "swing": "lifting the free foot",
@@ -294,8 +304,19 @@ def verdict_sentence(result: LearnedPose) -> str:
     repair = doc.get("repair") or {}
     hold = doc.get("hold_duration")
     held = f" for {float(hold):g} s" if isinstance(hold, int | float) else ""
-    if b.upright:
+    verdict, when, phase = verdict_of(b)
+    floor = doc.get("floor") or {}
+    if verdict in ("collapsed", "not held"):
+        what = _floor_failure(floor)
+        at = f" {float(when):.1f} s into the motion, in the {phase}" if when is not None else ""
+        return f"Reached the floor but {verdict}{at}: {what}."
+    if verdict == "held" or (verdict == "upright" and b.upright):
         text = f"Moved into the pose from standing and held it{held}"
+        if verdict == "held":
+            slip = floor.get("max_slip")
+            on = ", ".join(str(p).replace("_", " ") for p in floor.get("required", []))
+            text += f" on the {on}" if on else ""
+            text += f" (largest slip {1000 * float(slip):.0f} mm)" if slip is not None else ""
         if b.repaired:
             why = repair.get("reason")
             what = repair.get("description")
@@ -315,13 +336,27 @@ def verdict_sentence(result: LearnedPose) -> str:
     return "Did not stay upright in the motion from standing."
 
 
+def _floor_failure(floor: Mapping[str, Any]) -> str:
+    """Why a floor posture was not held, from pose.json's ``balance.floor``."""
+    unplanned = floor.get("unplanned_contacts") or {}
+    if unplanned:
+        parts = ", ".join(str(p).replace("_", " ") for p in unplanned)
+        return f"the {parts} touched the floor, which its support does not name"
+    share = floor.get("touching_share") or {}
+    lost = [p for p, v in share.items() if float(v) < 0.95]
+    if lost:
+        return "the " + ", ".join(str(p).replace("_", " ") for p in lost) + " left the floor"
+    slip = floor.get("max_slip")
+    if slip is not None and float(slip) >= 0.02:
+        return f"its contacts slipped {1000 * float(slip):.0f} mm"
+    return "the pose was not reached or a joint left its range"
+
+
 def _report_summary(result: LearnedPose) -> dict[str, object]:
     verdict = "no balance check"
     b = result.balance
     if b is not None:
-        verdict = "upright" if b.upright else "not upright"
-        if not b.upright and b.fell_at is not None:
-            verdict = f"fell at {b.fell_at:.2f} s ({b.fell_phase})"
+        verdict = verdict_short(b)
     consensus = consensus_document(result)
     summary: dict[str, object] = {
         "query": result.query,
@@ -364,8 +399,7 @@ def summary_table(result: LearnedPose, paths: Mapping[str, Path] | None = None) 
         rows.append(("lifted", lifted_row(result)))
     b = result.balance
     if b is not None:
-        fell = f"FELL at {b.fell_at:.2f} s ({b.fell_phase})" if b.fell_at is not None else ""
-        rows.append(("balance", "upright" if b.upright else fell or "FELL"))
+        rows.append(("balance", verdict_short(b)))
         if b.phases:  # The motion the video shows, from standing.
             motion = ", ".join(f"{p['name']} {float(p['start']):.1f} s" for p in b.phases)
             rows.append(("motion", motion + (" (repaired)" if b.repaired else "")))

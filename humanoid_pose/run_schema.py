@@ -13,6 +13,7 @@ import numpy as np
 
 from humanoid_pose import __version__
 from humanoid_pose._json import jsonable
+from humanoid_pose.balance_report import verdict_of
 from humanoid_pose.run_records import SavedClustering, SavedPose3D
 from humanoid_pose.skeleton import KEYPOINTS
 
@@ -114,6 +115,8 @@ def to_document(result: LearnedPose) -> dict[str, Any]:
         "converged": result.converged,
         "reason": result.reason,
         "upright": None if result.balance is None else bool(result.balance.upright),
+        # upright / held / fell / collapsed / not held (humanoid_pose.physics.VERDICTS).
+        "verdict": None if result.balance is None else verdict_of(result.balance)[0],
         "joint_targets": result.joint_targets,
         # Each target's joint range [rad], so the joint table needs no model.
         "joint_limits": None

@@ -25,6 +25,7 @@ from urllib.parse import quote
 import numpy as np
 
 from humanoid_pose._files import replace_atomically
+from humanoid_pose.balance_report import verdict_short
 from humanoid_pose.errors import HumanoidPoseError
 
 __all__ = ["RunSummary", "find_run_folders", "summarize_run", "write_runs_index"]
@@ -97,11 +98,7 @@ def _verdict(result) -> str:
     b = result.balance
     if b is None:
         return "no balance check"
-    if b.upright:
-        return "upright" + (" after repair" if getattr(b, "repaired", False) else "")
-    if b.fell_at is not None:
-        return f"fell at {b.fell_at:.1f} s ({b.fell_phase})"
-    return "not upright"
+    return verdict_short(b)
 
 
 def _catalog_error(query: str, keypoints: np.ndarray) -> float | None:

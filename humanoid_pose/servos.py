@@ -132,6 +132,7 @@ def static_torques(
     feet: Sequence[str],
     *,
     data: mujoco.MjData | None = None,
+    contacts: Sequence[tuple[int, np.ndarray]] = (),
 ) -> np.ndarray:
     """Joint torques that hold ``qpos`` still on the support ``feet`` (gravity feed-forward).
 
@@ -142,7 +143,10 @@ def static_torques(
     Args:
         h: The humanoid.
         qpos: (nq,) configuration at rest on the floor.
-        feet: Support feet; empty for none (then no feed-forward).
+        feet: Support feet; empty for none (then no feed-forward unless ``contacts``).
+        contacts: Further points carrying the body, ``(body id, (3,) point in the
+            body's frame [m])`` each (a hand or a knee on the floor,
+            :func:`humanoid_pose.floor.contact_point`).
         data: Scratch ``MjData`` of ``h.model`` to compute in (a controller calling
             this 50 times a second keeps one); default a new one.
 
@@ -151,7 +155,7 @@ def static_torques(
     """
     m = h.model
     q = np.asarray(qpos, dtype=float)
-    if not feet:
+    if not feet and not contacts:
         return np.zeros(len(h.joint_names))
     data = mujoco.MjData(m) if data is None else data
     data.qpos[:] = q
@@ -166,6 +170,9 @@ def static_torques(
         low = pts[pts[:, 2] <= pts[:, 2].min() + 0.01]
         points.append(low)
         bodies += [m.body(h.feet[f].body).id] * len(low)
+    for body, local in contacts:
+        points.append((data.xpos[body] + data.xmat[body].reshape(3, 3) @ local)[None])
+        bodies.append(int(body))
     pts = np.concatenate(points)
     rows = np.vstack([np.ones(len(pts)), pts[:, 0] - com[0], pts[:, 1] - com[1]])
     # With two feet down the split between them is statically indeterminate;

@@ -20,6 +20,7 @@ from humanoid_pose.catalog import (
     root_quat_from_rpy,
 )
 from humanoid_pose.errors import UnknownNameError
+from humanoid_pose.floor import FLOOR_CONTACTS, is_floor_support, parts_on_floor
 from humanoid_pose.model import load_humanoid
 from humanoid_pose.skeleton import MIRROR_PERMUTATION
 from tests.utils import assert_close, kp
@@ -120,6 +121,16 @@ def test_support_on_floor_and_com_inside(name, humanoid):
         if support == "seated":
             # The pelvis rests on the floor; the feet do not carry the body.
             assert q[2] < 0.3
+            continue
+        if is_floor_support(support):
+            # Every part its support names is on the floor (1 cm), no part it does not
+            # name touches it, and the CoM is 1.5 cm inside what touches.
+            contacts = FLOOR_CONTACTS[support]
+            down = set(parts_on_floor(humanoid, q, tol=0.01))
+            assert set(contacts.required) <= down, (name, down)
+            assert down <= contacts.planned, (name, down - contacts.planned)
+            poly = humanoid.support_polygon(q, "seated", contact_tol=0.01)
+            assert _signed_margin(humanoid.com(q)[:2], poly) > 0.015, name
             continue
         feet = ("left", "right") if support == "both" else (support,)
         for foot in feet:

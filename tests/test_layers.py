@@ -22,7 +22,8 @@ LAYERS = {  # Bottom first, as CONTRIBUTING.md draws them top first.
     ],
     "lifting": ["lifting"],
     "robot": [
-        "model", "robots", "catalog", "retarget", "motion", "controller", "servos",
+        "model", "robots", "catalog", "floor", "retarget", "motion", "floor_motion",
+        "controller", "servos",
         "physics", "balance_report", "pose_repair",
     ],
     "pictures": ["render", "camera", "figures", "_gl"],

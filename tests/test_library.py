@@ -511,3 +511,17 @@ def test_records_render_identically_in_a_spawn_pool(small_lib):
         remote = list(pool.map(_load_in_worker, records, timeout=120))
     for a, b in zip(local, remote):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_record_names_what_its_picture_is_drawn_from():
+    """The fingerprint the pose database checks: the same for the same picture (another
+    library instance), another when what is drawn changes under the same record id
+    (here the pose by a hundredth of a radian), so no stale skeleton is served."""
+    from humanoid_pose.sources.base import FINGERPRINT_KEY
+
+    a = next(iter(RenderedLibrary().search("tree pose", 1)))
+    b = next(iter(RenderedLibrary().search("tree pose", 1)))
+    assert a.id == b.id and a.metadata[FINGERPRINT_KEY] == b.metadata[FINGERPRINT_KEY]
+    spec = a.loader.spec
+    moved = dataclasses.replace(spec, qpos=spec.qpos + 0.01)
+    assert moved.fingerprint() != spec.fingerprint() == a.metadata[FINGERPRINT_KEY]

@@ -182,7 +182,7 @@ def test_support_polygon(humanoid):
     assert_close(both.max(0), [0.185, 0.138], 1e-9)
     left = humanoid.support_polygon(q, ["left"])
     assert len(left) == 4 and np.all(left[:, 1] > 0)
-    with pytest.raises(UnknownNameError, match="Available: both, left, right, seated"):
+    with pytest.raises(UnknownNameError, match="Available: back, both, hands_feet, .*, seated"):
         humanoid.support_polygon(q, "middle")
     seat = humanoid.support_polygon(humanoid.place_on_floor(q, "seated"), "seated")
     assert len(seat) >= 3  # Standing, the lowest points are the soles.

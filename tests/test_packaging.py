@@ -127,7 +127,7 @@ def test_the_installed_wheel_loads_its_humanoid_outside_the_checkout(wheel, tmp_
     assert proc.returncode == 0, proc.stderr[-2000:]
     module, models, joints, postures = proc.stdout.split()
     assert Path(module).is_relative_to(target) and Path(models) == target / "humanoid_pose/models"
-    assert int(joints) > 20 and int(postures) == 9
+    assert int(joints) > 20 and int(postures) == 14  # 9 on feet or seat, 5 on the floor.
 
 
 # Names with a leading underscore that are public API of the standard library.

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from humanoid_pose.catalog import get_posture, posture_keypoints, posture_names
+from humanoid_pose.floor import is_floor_support
 from humanoid_pose.model import load_humanoid
 from humanoid_pose.motion import PHASE_NAMES, plan_motion
 from humanoid_pose.physics import (
@@ -23,7 +24,10 @@ from humanoid_pose.retarget import solve_ik
 from humanoid_pose.skeleton import MIRROR_PERMUTATION
 from tests.utils import assert_close
 
-CATALOG = [(name, mirrored) for name in posture_names() for mirrored in (False, True)]
+# The postures on their feet or seat; those on the floor (hands, knees, back) have
+# their own verdict and tests (tests/test_floor.py).
+STANDING = [n for n in posture_names() if not is_floor_support(get_posture(n).support)]
+CATALOG = [(name, mirrored) for name in STANDING for mirrored in (False, True)]
 
 
 @pytest.fixture(scope="module")
@@ -445,7 +449,7 @@ def _estimate(frames):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", posture_names())
+@pytest.mark.parametrize("name", STANDING)
 def test_every_phase_of_the_video_is_the_motion(humanoid, catalog_report, name, tmp_path):
     """The saved video of each catalog posture, decoded: in every phase a frame is the
     trajectory's sample at that time seen by that frame's camera (a still rendered

@@ -39,6 +39,15 @@ ROUND_TRIP_DEG = {
     "lunge": (1.0, 0.4),
     "sitting": (1.5, 0.5),
     "star": (0.5, 0.2),
+    # Floor postures rest on the parts their support names (floor.rest_on_floor): the
+    # whole body turns until they touch, so its bones turn with it, most for a body
+    # on its knees (measured 5.7 / 3.2, 0.3 / 0.1, 12.0 / 8.3, 11.5 / 4.2, 1.6 / 1.1,
+    # x 1.5).
+    "downward dog": (8.5, 4.8),
+    "plank": (0.5, 0.2),
+    "kneeling": (18.0, 12.5),
+    "child's pose": (17.3, 6.3),
+    "lying on the back": (2.4, 1.7),
 }
 # Warrior II's excess is all in its bent leg: thigh 9.8 deg, shin 8.1 deg (its knee over
 # the ankle at the ankle's inversion limit with both soles flat); every other bone is

@@ -396,8 +396,8 @@ def test_a_verdict_without_a_fall_time_still_reports(tmp_path, capsys):
     run = _write_run(tmp_path / "run", doc)
     code, _, err = _cli(["report", str(run)], capsys)
     assert code == 0, err
-    assert "not upright" in (run / "report.html").read_text()
-    assert "FELL" in LearnedPose.load(run).summary_table()
+    assert "fell" in (run / "report.html").read_text()
+    assert "balance" in (table := LearnedPose.load(run).summary_table()) and "fell" in table
 
 
 def test_save_removes_what_a_killed_run_left_and_keeps_the_users_files(tmp_path):

@@ -86,7 +86,7 @@ from humanoid_pose.catalog import (
 from humanoid_pose.errors import RenderError, UnknownNameError
 from humanoid_pose.skeleton import KEYPOINT_INDEX, NUM_KEYPOINTS
 from humanoid_pose.sources import studio
-from humanoid_pose.sources.base import ImageRecord
+from humanoid_pose.sources.base import FINGERPRINT_KEY, ImageRecord
 
 __all__ = [
     "RenderedLibrary",
@@ -292,6 +292,15 @@ class RenderSpec:
 
     def __hash__(self) -> int:
         return hash((self.group, self.variant, self.qpos.tobytes(), self.camera))
+
+    def fingerprint(self) -> str:
+        """A digest of everything the picture is drawn from: a record whose picture
+        changed under the same id (the catalog gained postures, so a query's related
+        images are others) is estimated again, not served from the pose database."""
+        parts = [self.group, str(self.variant), repr(self.camera), str(self.floor), str(self.wall)]
+        arrays = (self.qpos, self.colours, self.light_dirs, self.light_diffuse, self.headlight)
+        data = "\0".join(parts).encode() + b"".join(np.asarray(a).tobytes() for a in arrays)
+        return hashlib.sha256(data).hexdigest()[:16]
 
 
 # ---------------------------------------------------------------------------
@@ -810,7 +819,12 @@ class RenderedLibrary:
             licence=LICENCE,
             attribution=ATTRIBUTION,
             url=None,
-            metadata={"query": posture.name, "index": index, "ground_truth": truth},
+            metadata={
+                "query": posture.name,
+                "index": index,
+                "ground_truth": truth,
+                FINGERPRINT_KEY: spec.fingerprint(),
+            },
         )
 
     # ------------------------------------------------------------ sampling helpers
