@@ -44,10 +44,10 @@ import mink
 import mujoco
 import numpy as np
 
-from humanoid_pose.floor import ContactPointTask, part_geoms, point_world
-from humanoid_pose.model import Humanoid, convex_hull_xy
+from humanoid_pose.floor import ContactPointTask, move_inside, part_geoms, point_world
+from humanoid_pose.model import Humanoid, convex_hull_xy, signed_margin
 from humanoid_pose.motion import MotionPlan, Phase, slerp, smoothstep
-from humanoid_pose.retarget import self_collision_limit, signed_margin
+from humanoid_pose.retarget import self_collision_limit
 from humanoid_pose.skeleton import KEYPOINTS
 
 __all__ = ["BalanceController", "CONTROL_HZ"]
@@ -326,19 +326,9 @@ class BalanceController:
         if len(self._anchors) < 3:
             return target
         poly = convex_hull_xy(np.array([w[:2] for _, _, w in self._anchors.values()]))
-        if len(poly) < 3:
-            return target
-        d = signed_margin(target[:2], poly)
-        # Well inside, half as deep as the middle is: a CoM near the hands loads the
-        # arms more than they carry.
-        margin = min(_FLOOR_COM_MARGIN, 0.5 * signed_margin(poly.mean(axis=0), poly))
-        if d >= margin:
-            return target
-        towards = poly.mean(axis=0) - target[:2]
-        dist = float(np.linalg.norm(towards))
         out = target.copy()
-        if dist > 1e-9:
-            out[:2] += towards / dist * min(margin - d, dist)
+        # Well inside: a CoM near the hands loads the arms more than they carry.
+        out[:2] = move_inside(target[:2], poly, _FLOOR_COM_MARGIN)
         return out
 
     def _start_quat(self, ph: Phase) -> np.ndarray:

@@ -36,7 +36,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from humanoid_pose.model import FLOOR_SUPPORTS, Humanoid
+from humanoid_pose.model import FLOOR_SUPPORTS, Humanoid, signed_margin
 from humanoid_pose.skeleton import KEYPOINT_INDEX
 
 __all__ = [
@@ -53,6 +53,7 @@ __all__ = [
     "ContactPointTask",
     "point_world",
     "rest_on_floor",
+    "move_inside",
     "FEATURES",
     "feature_point",
 ]
@@ -395,3 +396,29 @@ def feature_point(h: Humanoid, part: str, feature: str) -> tuple[int, np.ndarray
     body = int(m.geom_bodyid[near_geom])
     local = data.xmat[body].reshape(3, 3).T @ (point - data.xpos[body])
     return body, local
+
+
+def move_inside(point: npt.ArrayLike, polygon: np.ndarray, margin: float) -> np.ndarray:
+    """(2,) ``point`` moved towards the centre of a convex ``polygon`` until it is
+    ``margin`` inside its edge, or half as deep as the centre is, whichever is less
+    (a narrow polygon has no point a full margin in) [m]. Unchanged when already
+    that deep, or when the polygon has fewer than three vertices.
+
+    Args:
+        point: (2,) xy [m].
+        polygon: (K, 2) counter-clockwise vertices [m].
+        margin: Depth wanted [m].
+    """
+    p = np.asarray(point, dtype=float)[:2].copy()
+    if len(polygon) < 3:
+        return p
+    centre = polygon.mean(axis=0)
+    depth = min(margin, 0.5 * signed_margin(centre, polygon))
+    d = signed_margin(p, polygon)
+    if d >= depth:
+        return p
+    towards = centre - p
+    dist = float(np.linalg.norm(towards))
+    if dist > 1e-9:
+        p += towards / dist * min(depth - d, dist)
+    return p

@@ -43,6 +43,7 @@ from humanoid_pose.floor import (
     contacts_of,
     feature_point,
     is_floor_support,
+    move_inside,
     point_world,
 )
 from humanoid_pose.model import Humanoid, convex_hull_xy, load_humanoid
@@ -51,9 +52,10 @@ from humanoid_pose.motion import (
     Phase,
     align_feet,
     deep_squat,
+    joint_pose,
     sitting_down,
 )
-from humanoid_pose.retarget import IKResult, signed_margin, solve_ik
+from humanoid_pose.retarget import IKResult, solve_ik
 from humanoid_pose.skeleton import KEYPOINT_INDEX
 
 __all__ = ["plan_floor_motion", "FLOOR_PHASE_SECONDS"]
@@ -522,15 +524,8 @@ def _com_inside(
         if dist > 1e-9:
             com[:2] += towards / dist * min(dist, 0.01)
         return com
-    d = signed_margin(com[:2], poly)
     # At most half as deep as the polygon's centre is: a foot's sole is narrow.
-    margin = min(_COM_MARGIN, 0.5 * signed_margin(poly.mean(axis=0), poly))
-    if d >= margin:
-        return com
-    towards = poly.mean(axis=0) - com[:2]
-    dist = float(np.linalg.norm(towards))
-    if dist > 1e-9:
-        com[:2] += towards / dist * min(margin - d, dist)
+    com[:2] = move_inside(com[:2], poly, _COM_MARGIN)
     return com
 
 
@@ -543,13 +538,7 @@ def _template_qpos(h: Humanoid, joints_deg: Mapping[str, float], pitch_deg: floa
         ours = load_humanoid()
         keypoints = ours.keypoint_positions(_template_qpos(ours, joints_deg, pitch_deg))
         return solve_ik(keypoints, h, support="seated").qpos
-    values = h.joints_from_qpos(h.neutral_qpos())
-    for name, value in joints_deg.items():
-        for full in (name, f"left_{name}", f"right_{name}"):
-            if full in values:
-                lo, hi = h.joint_ranges[h.joint_index(full)]
-                values[full] = float(np.clip(np.deg2rad(value), lo, hi))
-    return h.place_on_floor(h.qpos_from_joints(values, root=root), "seated")
+    return h.place_on_floor(joint_pose(h, joints_deg, root=root), "seated")
 
 
 def _seated_legs_out(h: Humanoid, sit: np.ndarray) -> np.ndarray:

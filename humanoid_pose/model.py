@@ -56,6 +56,7 @@ __all__ = [
     "SUPPORTS",
     "FLOOR_SUPPORTS",
     "convex_hull_xy",
+    "signed_margin",
     "load_humanoid",
     "model_path",
     "prepare_spec",
@@ -786,6 +787,37 @@ class Humanoid:
             pts = self.geom_points(data, ids, sole=bool(sides))
         low = pts[pts[:, 2] <= pts[:, 2].min() + contact_tol, :2]
         return convex_hull_xy(low)
+
+
+def signed_margin(point: npt.ArrayLike, polygon: np.ndarray) -> float:
+    """Signed distance of a 2D point to a convex polygon's edge, positive inside [m].
+
+    Args:
+        point: (2,).
+        polygon: (K, 2) vertices in counter-clockwise order (a hull from
+            :meth:`~humanoid_pose.model.Humanoid.support_polygon`). With fewer than
+            3 vertices, minus the distance to the segment or point.
+    """
+    p = np.asarray(point, dtype=float)[:2]
+    poly = np.asarray(polygon, dtype=float)
+    if len(poly) == 0:
+        return -np.inf
+    if len(poly) < 3:
+        a, b = poly[0], poly[-1]
+        e = b - a
+        t = 0.0 if not e.any() else float(np.clip((p - a) @ e / (e @ e), 0, 1))
+        return -float(np.linalg.norm(p - (a + t * e)))
+    edges = np.roll(poly, -1, axis=0) - poly
+    normals = np.stack([edges[:, 1], -edges[:, 0]], 1) / np.linalg.norm(edges, axis=1)[:, None]
+    dist = -np.sum((p - poly) * normals, axis=1)  # Positive on the inner side of each edge.
+    if (dist >= 0).all():
+        return float(dist.min())
+    # Outside: exact distance to the nearest edge segment.
+    best = np.inf
+    for a, e in zip(poly, edges):
+        t = float(np.clip((p - a) @ e / (e @ e), 0, 1))
+        best = min(best, float(np.linalg.norm(p - (a + t * e))))
+    return -best
 
 
 def convex_hull_xy(points: np.ndarray) -> np.ndarray:

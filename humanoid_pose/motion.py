@@ -40,8 +40,8 @@ import mujoco
 import numpy as np
 
 from humanoid_pose.floor import FloorContacts, is_floor_support
-from humanoid_pose.model import Humanoid
-from humanoid_pose.retarget import IKError, IKResult, signed_margin, solve_ik
+from humanoid_pose.model import Humanoid, signed_margin
+from humanoid_pose.retarget import IKError, IKResult, solve_ik
 from humanoid_pose.skeleton import KEYPOINT_INDEX
 
 __all__ = [
@@ -54,6 +54,7 @@ __all__ = [
     "align_feet",
     "deep_squat",
     "sitting_down",
+    "joint_pose",
 ]
 
 PHASE_NAMES = (
@@ -669,8 +670,12 @@ _SIT_DOWN_DEG = {
 }
 
 
-def _joint_pose(h: Humanoid, degrees: dict[str, float]) -> np.ndarray:
-    """The neutral stance with the named joints (both sides for limb joints) set [deg]."""
+def joint_pose(
+    h: Humanoid, degrees: Mapping[str, float], root: np.ndarray | None = None
+) -> np.ndarray:
+    """(nq,) the neutral stance with the named joints (both sides for limb joints) set
+    [deg], clipped to their ranges; ``root``: (7,) the root's position and quaternion
+    (default the neutral stance's)."""
     joints = h.joints_from_qpos(h.neutral_qpos())
     for name, value in degrees.items():
         for full in (name, f"left_{name}", f"right_{name}"):
@@ -678,7 +683,7 @@ def _joint_pose(h: Humanoid, degrees: dict[str, float]) -> np.ndarray:
                 lo, hi = h.joint_ranges[h.joint_index(full)]
                 joints[full] = float(np.clip(np.deg2rad(value), lo, hi))
     a = h.root_qpos_adr
-    return h.qpos_from_joints(joints, root=h.neutral_qpos()[a : a + 7])
+    return h.qpos_from_joints(joints, root=h.neutral_qpos()[a : a + 7] if root is None else root)
 
 
 def sitting_down(h: Humanoid, crouch: np.ndarray, seated: np.ndarray) -> np.ndarray:
@@ -686,7 +691,7 @@ def sitting_down(h: Humanoid, crouch: np.ndarray, seated: np.ndarray) -> np.ndar
     behind where ``crouch`` has its pelvis: what a body lowering itself out of a deep
     squat sits down into (its feet slide forward as the seat takes the weight)."""
     a = h.root_qpos_adr
-    q = h.place_on_floor(_joint_pose(h, _SIT_DOWN_DEG), "seated")
+    q = h.place_on_floor(joint_pose(h, _SIT_DOWN_DEG), "seated")
     q[a : a + 2] = crouch[a : a + 2] - [_SEAT_BEHIND, 0.0]
     return q
 
@@ -694,7 +699,7 @@ def sitting_down(h: Humanoid, crouch: np.ndarray, seated: np.ndarray) -> np.ndar
 def deep_squat(h: Humanoid, start: np.ndarray) -> np.ndarray:
     """(nq,) a deep squat, heels down, with the CoM between the feet (the crouch of a
     seated motion; ``start``: the (nq,) stance it crouches from)."""
-    q = h.place_on_floor(_joint_pose(h, _DEEP_SQUAT_DEG))
+    q = h.place_on_floor(joint_pose(h, _DEEP_SQUAT_DEG))
     if not all(f"left_{n}" in h.joint_names for n in ("hip_y", "knee")):
         q = solve_ik(_crouch_keypoints(h, start), h, support="both", com_cost=50.0).qpos
     return _keyframe(h, q, {}, "left", com_share=0.5)

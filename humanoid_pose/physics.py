@@ -55,10 +55,10 @@ from humanoid_pose.floor import (
 )
 from humanoid_pose.floor_motion import plan_floor_motion
 from humanoid_pose.lifting import pa_mpjpe, procrustes_align
-from humanoid_pose.model import MODEL_NAMES, Humanoid, load_humanoid
+from humanoid_pose.model import MODEL_NAMES, Humanoid, load_humanoid, signed_margin
 from humanoid_pose.motion import MotionPlan, plan_motion, slerp, smoothstep
 from humanoid_pose.pose_repair import MAX_REPAIR_DISTANCE, less_lean, repair_steps
-from humanoid_pose.retarget import IKResult, signed_margin, solve_ik
+from humanoid_pose.retarget import IKResult, solve_ik
 from humanoid_pose.servos import ServoDriver, actuator_strength, static_torques
 from humanoid_pose.skeleton import KEYPOINT_INDEX
 

@@ -24,9 +24,9 @@ left on +y, standing at the world origin.
 Size (about 770 lines, over the 300-line guide): two concepts. The pose IK (the mink
 problem, its starts, self-collision limit and result) is one; the skeleton geometry
 it reads (bone directions, facing, retargeting onto segment lengths, support
-detection, the support-polygon margin, about 200 lines) is the other, kept here
-because the IK's costs are defined on it; it is the next to move out (the controller
-and the motion plan import ``signed_margin`` from here only for the margin).
+detection, about 200 lines) is the other, kept here because the IK's costs are
+defined on it; it is the next to move out (the support-polygon margin,
+``signed_margin``, moved to :mod:`humanoid_pose.model` beside the support polygon).
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ from humanoid_pose.floor import (
     is_floor_support,
     rest_on_floor,
 )
-from humanoid_pose.model import SUPPORTS, Humanoid, load_humanoid
+from humanoid_pose.model import SUPPORTS, Humanoid, load_humanoid, signed_margin
 from humanoid_pose.skeleton import KEYPOINT_INDEX, KEYPOINTS, NUM_KEYPOINTS
 
 __all__ = [
@@ -60,7 +60,6 @@ __all__ = [
     "detect_support",
     "bone_directions",
     "direction_errors",
-    "signed_margin",
     "self_collision_limit",
 ]
 
@@ -356,37 +355,6 @@ def detect_support(targets: np.ndarray) -> str:
     if zl - zr > _LIFTED_FOOT:
         return "right"
     return "both"
-
-
-def signed_margin(point: npt.ArrayLike, polygon: np.ndarray) -> float:
-    """Signed distance of a 2D point to a convex polygon's edge, positive inside [m].
-
-    Args:
-        point: (2,).
-        polygon: (K, 2) vertices in counter-clockwise order (a hull from
-            :meth:`~humanoid_pose.model.Humanoid.support_polygon`). With fewer than
-            3 vertices, minus the distance to the segment or point.
-    """
-    p = np.asarray(point, dtype=float)[:2]
-    poly = np.asarray(polygon, dtype=float)
-    if len(poly) == 0:
-        return -np.inf
-    if len(poly) < 3:
-        a, b = poly[0], poly[-1]
-        e = b - a
-        t = 0.0 if not e.any() else float(np.clip((p - a) @ e / (e @ e), 0, 1))
-        return -float(np.linalg.norm(p - (a + t * e)))
-    edges = np.roll(poly, -1, axis=0) - poly
-    normals = np.stack([edges[:, 1], -edges[:, 0]], 1) / np.linalg.norm(edges, axis=1)[:, None]
-    dist = -np.sum((p - poly) * normals, axis=1)  # Positive on the inner side of each edge.
-    if (dist >= 0).all():
-        return float(dist.min())
-    # Outside: exact distance to the nearest edge segment.
-    best = np.inf
-    for a, e in zip(poly, edges):
-        t = float(np.clip((p - a) @ e / (e @ e), 0, 1))
-        best = min(best, float(np.linalg.norm(p - (a + t * e))))
-    return -best
 
 
 def _yaw_of(rot: np.ndarray) -> float:

@@ -279,3 +279,15 @@ def test_floor_posture_is_learned_from_the_library(query, tmp_path):
     assert err < error(flat_lift(result.pose_2d.keypoints))
     assert result.ik.support_mode == "hands_feet"
     assert result.balance.floor is not None  # Judged as a floor posture.
+
+
+def test_move_inside_known_answers():
+    """A unit square: a point on its edge moved 0.1 in; one deep inside left; the depth
+    capped at half the centre's (0.25 of a 0.5 margin asked)."""
+    from humanoid_pose.floor import move_inside
+
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    np.testing.assert_allclose(move_inside([1.0, 0.5], square, 0.1), [0.9, 0.5], atol=1e-12)
+    np.testing.assert_allclose(move_inside([0.5, 0.4], square, 0.1), [0.5, 0.4])
+    np.testing.assert_allclose(move_inside([2.0, 0.5], square, 0.5), [0.75, 0.5], atol=1e-12)
+    np.testing.assert_allclose(move_inside([3.0, 3.0], square[:2], 0.1), [3.0, 3.0])

@@ -9,7 +9,7 @@ import pytest
 
 from humanoid_pose.catalog import CATALOG, posture_keypoints, posture_support
 from humanoid_pose.errors import InvalidKeypointsError, UnknownNameError
-from humanoid_pose.model import load_humanoid
+from humanoid_pose.model import load_humanoid, signed_margin
 from humanoid_pose.retarget import (
     BONES,
     bone_directions,
@@ -17,7 +17,6 @@ from humanoid_pose.retarget import (
     direction_errors,
     facing_rotation,
     retarget_keypoints,
-    signed_margin,
     solve_ik,
 )
 from tests.utils import assert_close, kp
