@@ -1,19 +1,21 @@
 """Motion plans from standing onto the floor: kneeling, on all fours, hands and feet, lying.
 
 :func:`plan_floor_motion` is :func:`humanoid_pose.motion.plan_motion` for the floor
-supports (:data:`humanoid_pose.model.FLOOR_SUPPORTS`). Every transition keeps the
-body on at least three points of the floor except the first, the way a person gets
-down without a hand to hold: from a deep squat onto the knees.
+supports (:data:`humanoid_pose.model.FLOOR_SUPPORTS`). The body gets down the way a
+person without a hand to hold does, on three or more points of the floor at every
+step after the hands are down:
 
-* kneeling upright (``knees``): ``settle`` -> ``crouch`` (a deep squat, heels down)
-  -> ``kneel down`` (onto the toes, the knees lowered to the floor, sitting back
-  on the heels) -> ``into pose`` (the hips rise over the knees) -> ``hold``;
-* child's pose (``knees_hands``): ... ``kneel down`` -> ``into pose`` (folded
-  forward over the knees, the hands reaching forward to the floor) -> ``hold``;
-* plank, downward dog (``hands_feet``): ... ``kneel down`` -> ``hands down``
-  (folded forward, hands on the floor) -> ``all fours`` (hips over the knees,
-  shoulders over the hands) -> ``left leg back`` -> ``right leg back`` (each leg
-  stretched back onto its toes in turn, on both hands and the other knee) ->
+* all but lying: ``settle`` -> ``hands down`` (folded forward from standing, knees
+  bent, the hands to the floor in front of the flat feet, the CoM still over them)
+  -> ``onto the hands`` (the weight forward between hands and flat feet) -> ``kneel
+  down`` (the knees lowered to the floor, the feet rolling onto the tucked toes), then
+* kneeling upright (``knees``): ``into pose`` (up onto the knees, the hands leaving the
+  floor) -> ``hold``;
+* child's pose (``knees_hands``): ``left hand forward`` -> ``right hand forward`` (to
+  where the folded body has them) -> ``into pose`` (sitting back) -> ``hold``;
+* plank, downward dog (``hands_feet``): the hands forward to where ``all fours`` (hips
+  over the knees, shoulders over the hands) has them -> ``all fours`` -> ``left leg
+  back`` -> ``right leg back`` (each leg stretched back onto its toes in turn) ->
   ``into pose`` -> ``hold``;
 * lying on the back (``back``): the seated motion (``crouch`` -> ``sit down`` ->
   ``into pose``, legs stretched along the floor) -> ``lie back`` -> ``hold``.
@@ -154,12 +156,12 @@ def plan_floor_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> Motion
     flat = _at(h, start, {**toes, **heels})
     hands = b.solve("hands down", held=flat, landing=_ahead(h, start, palms, flat), com_over=flat)
     b.add("hands down", hands, planted=both, touchdown=tuple(palms), contact_points=palms)
-    # The weight forward over the hands and the flat feet.
-    # The weight forward over the hands, the heels rising off the floor (the ankles
-    # bend no further): on hands and toes, the CoM over their middle.
-    on_hands = _at(h, hands, {**palms, **toes})
+    # The weight forward over hands and flat feet, the CoM over their middle (onto hands
+    # and toes at once, the heels rising, it is not followed: the hands lift and the
+    # body sits back behind its heels).
+    on_hands = {**_at(h, hands, palms), **flat}
     lean = _keyframe(h, hands, on_hands, {}, centre=True)
-    b.add_floor("onto the hands", lean, {**palms, **toes})
+    b.add("onto the hands", lean, planted=both, contacts=tuple(palms), contact_points=palms)
     # Knees to the floor between the hands and the feet, the feet rolling onto the toes.
     on_four = _at(h, lean, {**palms, **toes})
     # The shoulders over the hands as the knees come down: an arm carrying weight at

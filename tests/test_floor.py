@@ -226,12 +226,12 @@ def test_lying_on_the_back_from_standing_is_held(humanoid, lying):
     assert k[:, 2].max() < 0.3
 
 
-# Not yet: from standing these go down onto the hands (folded forward, the weight
-# moved over hands and toes) and fall there, measured: downward dog and plank fall in
-# "onto the hands", kneeling and child's pose too (the controller does not yet move
-# the weight forward onto the hands; see docs/floor_postures.md). Strict: a fix shows.
+# Not yet, measured: each gets down onto hands and knees, then kneeling kneels upright
+# but its feet slide (collapsed in the hold), child's pose tips over in its hold, plank
+# and downward dog fall moving from all fours into the pose (docs/floor_postures.md).
+# Strict: a fix shows.
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="floor motions onto the hands fall (issue 26)")
+@pytest.mark.xfail(strict=True, reason="not held from standing yet (issue 26)")
 @pytest.mark.parametrize("name", ["downward dog", "plank", "kneeling", "child's pose"])
 def test_floor_posture_from_standing_is_held(humanoid, name):
     ik = solve_ik(posture_keypoints(name, humanoid), humanoid)
