@@ -137,7 +137,8 @@ class Phase:
             body rests on the parts in ``contacts`` (feet included), not on flat
             feet; ``planted`` is empty.
         contacts: Parts (:data:`humanoid_pose.floor.PARTS`) that stay where they are
-            on the floor throughout the phase.
+            on the floor throughout the phase (in a phase on flat ``planted`` feet
+            too: the hands held beside them).
         touchdown: Parts that come down onto the floor during the phase and carry
             from when they touch it.
         contact_points: Part -> (3,) the point of it that touches the floor, in the
