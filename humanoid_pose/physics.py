@@ -945,6 +945,11 @@ def check_balance(
         limit_tol: Joint-limit excursion tolerated before it is reported [rad].
         sample_hz: Recording rate of the trajectory [1/s].
 
+    A pose on the floor (support on hands and feet, knees or the back) moves there by
+    :func:`~humanoid_pose.floor_motion.plan_floor_motion` and is judged on its
+    contacts (``verdict`` held / fell / collapsed / not held, ``floor``); it gets no
+    repair.
+
     Returns:
         The :class:`BalanceReport` (``to_dict()`` gives JSON); its ``trajectory``
         is the motion the verdict describes.
