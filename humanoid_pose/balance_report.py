@@ -14,7 +14,18 @@ from humanoid_pose._json import finite_or_none as _finite_or_none
 from humanoid_pose._json import jsonable as _jsonable
 from humanoid_pose.retarget import IKResult
 
-__all__ = ["Trajectory", "BalanceReport", "VERDICTS", "verdict_of", "verdict_short"]
+__all__ = [
+    "Trajectory",
+    "BalanceReport",
+    "VERDICTS",
+    "MAX_CONTACT_SLIP",
+    "CONTACT_KEPT",
+    "verdict_of",
+    "verdict_short",
+]
+
+MAX_CONTACT_SLIP = 0.02  # A held floor posture's contacts move less than this in the hold [m].
+CONTACT_KEPT = 0.95  # Share of the hold each planned contact must touch the floor for.
 
 VERDICTS = ("upright", "held", "fell", "collapsed", "not held")
 """What :attr:`BalanceReport.verdict` can say: a standing posture is ``upright`` or
@@ -300,8 +311,9 @@ def verdict_of(balance: Any) -> tuple[str, float | None, str | None]:
 
 
 def verdict_short(balance: Any) -> str:
-    """The verdict in a few words: "upright", "held", "fell at 5.0 s (land)",
-    "collapsed at 20.1 s (hold)", "not held (slipped 3 cm)"."""
+    """The verdict in a few words: "upright", "held" ("... after repair"), "fell at
+    5.0 s (land)", "collapsed at 20.1 s (hold)", "not held" (why: the report's
+    ``floor``)."""
     verdict, when, phase = verdict_of(balance)
     if verdict in ("upright", "held"):
         return verdict + (" after repair" if getattr(balance, "repaired", False) else "")

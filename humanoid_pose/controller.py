@@ -175,6 +175,7 @@ class BalanceController:
         self._landing: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]] = {}
         self._keyframe_points: list[dict[str, np.ndarray]] = []
         self._keyframe_clearance: list[dict[str, float]] = []
+        geoms_of = part_geoms(h)
         for ph in plan.phases:
             scratch.qpos[:] = ph.keyframe
             mujoco.mj_kinematics(m, scratch)
@@ -186,12 +187,11 @@ class BalanceController:
             # point is its end, lower than its side only when the hand hangs.
             clear = {}
             for p in ph.contact_points:
-                geoms = part_geoms(h, [p]).get(p)
-                if geoms is not None:
-                    low = h.geom_points(scratch, geoms)[:, 2].min()
+                if p in geoms_of:
+                    low = h.geom_points(scratch, geoms_of[p])[:, 2].min()
                     clear[p] = max(float(self._keyframe_points[-1][p][2] - low), 0.0)
             self._keyframe_clearance.append(clear)
-        self._part_geoms = {p: set(g.tolist()) for p, g in part_geoms(h).items()}
+        self._part_geoms = {p: set(g.tolist()) for p, g in geoms_of.items()}
         self._anchor_tasks: dict[str, ContactPointTask] = {}
         self._velocity_limit = mink.VelocityLimit(
             m, dict.fromkeys(h.joint_names, _FLOOR_JOINT_SPEED)
@@ -346,11 +346,11 @@ class BalanceController:
     def _touches_floor(self, data: mujoco.MjData, foot: str) -> bool:
         return self._geoms_touch_floor(data, self._sole_geoms[foot])
 
-    def _geoms_touch_floor(self, data: mujoco.MjData, sole: set[int]) -> bool:
+    def _geoms_touch_floor(self, data: mujoco.MjData, geoms: set[int]) -> bool:
         floor = self.h.floor_geom
         for c in data.contact[: data.ncon]:
             g1, g2 = int(c.geom1), int(c.geom2)
-            if (g1 == floor and g2 in sole) or (g2 == floor and g1 in sole):
+            if (g1 == floor and g2 in geoms) or (g2 == floor and g1 in geoms):
                 return True
         return False
 
@@ -492,14 +492,11 @@ class BalanceController:
             # whole sole while the heel is still on the floor, the toes once it rose):
             # a feed-forward on the toe point alone, with the CoM still over the heels,
             # pushes the body back off its hands.
-            held = [f for f in self.foot_tasks if f"{f}_foot" in self._anchors]
+            held = [f for f in self.foot_tasks if f in feet or f"{f}_foot" in self._anchors]
             contacts = [
-                (body, local)
-                for part, (body, local, _) in self._anchors.items()
-                if part.removesuffix("_foot") not in held
+                (b, loc) for p, (b, loc, _) in self._anchors.items() if not p.endswith("_foot")
             ]
-            both = tuple(dict.fromkeys((*feet, *held)))
-            self.tau = self._feedforward(h, q_new, both, data=self._scratch, contacts=contacts)
+            self.tau = self._feedforward(h, q_new, held, data=self._scratch, contacts=contacts)
         elif feet:
             self.tau = self._feedforward(h, q_new, feet, data=self._scratch)
         else:

@@ -113,14 +113,13 @@ _LOW_HAND_FOOT = 0.2
 
 def contacts_of(h: Humanoid, support: str) -> FloorContacts:
     """:data:`FLOOR_CONTACTS` of ``support`` for this robot: the parts it has colliding
-    geometry on (the G1's chest carries none, so lying on its back rests on its pelvis
-    and head, not its torso)."""
+    geometry on (the G1's chest carries none, so lying on its back it must rest on its
+    pelvis, not its torso)."""
     have = set(part_geoms(h))
     contacts = FLOOR_CONTACTS[support]
     return FloorContacts(
         tuple(p for p in contacts.required if p in have),
-        tuple(p for p in contacts.allowed if p in have)
-        + (("head",) if support == "back" and "torso" not in have and "head" in have else ()),
+        tuple(p for p in contacts.allowed if p in have),
     )
 
 
@@ -171,17 +170,13 @@ def part_geoms(h: Humanoid, parts: Sequence[str] | None = None) -> dict[str, np.
     return {p: np.array(ids, dtype=int) for p, ids in out.items()}
 
 
-def _lowest(h: Humanoid, data: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
-    return h.geom_points(data, geoms)
-
-
 def parts_on_floor(h: Humanoid, qpos: npt.ArrayLike, tol: float = 0.02) -> tuple[str, ...]:
     """Parts whose lowest point is within ``tol`` of the body's lowest point [m], in
     :data:`PARTS` order: what a pose placed on the floor rests on."""
     data = mujoco.MjData(h.model)
     data.qpos[:] = np.asarray(qpos, dtype=float)
     mujoco.mj_kinematics(h.model, data)
-    lows = {p: float(_lowest(h, data, g)[:, 2].min()) for p, g in part_geoms(h).items()}
+    lows = {p: float(h.geom_points(data, g)[:, 2].min()) for p, g in part_geoms(h).items()}
     floor = min(lows.values())
     return tuple(p for p in PARTS if p in lows and lows[p] <= floor + tol)
 
@@ -204,7 +199,7 @@ def contact_point(
     data = mujoco.MjData(h.model)
     data.qpos[:] = np.asarray(qpos, dtype=float)
     mujoco.mj_kinematics(h.model, data)
-    per_geom = [(g, _lowest(h, data, np.array([g]))) for g in geoms]
+    per_geom = [(g, h.geom_points(data, np.array([g]))) for g in geoms]
     g, pts = min(per_geom, key=lambda gp: gp[1][:, 2].min())
     low = pts[pts[:, 2] <= pts[:, 2].min() + tol].mean(axis=0)
     body = int(h.model.geom_bodyid[g])
@@ -364,7 +359,6 @@ def feature_point(h: Humanoid, part: str, feature: str) -> tuple[int, np.ndarray
     data.qpos[:] = h.neutral_qpos()
     mujoco.mj_kinematics(m, data)
     pts = h.geom_points(data, geoms)
-    body = int(m.geom_bodyid[geoms[0]])
     if kind == "foot":
         front = pts[pts[:, 0] >= pts[:, 0].max() - 0.02]
         if feature == "toes":

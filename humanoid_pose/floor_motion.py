@@ -84,7 +84,7 @@ the body moves its weight between hands, knees and feet)."""
 # root pitch [deg] of each intermediate keyframe; the keyframe IK moves them until
 # the planted points are where they were.
 _TEMPLATES: Mapping[str, tuple[Mapping[str, float], float]] = {
-    # A deep squat folded forward, the arms reaching down to the floor ahead.
+    # Folded forward from standing, knees bent, the arms reaching down to the floor.
     "hands down": (
         {"hip_y": 110, "knee": 70, "ankle_y": 15, "abdomen_y": 40, "shoulder_y": 80},
         30.0,
@@ -125,6 +125,7 @@ def plan_floor_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> Motion
     mode = ik.support_mode
     if not is_floor_support(mode):
         raise ValueError(f"plan_floor_motion plans floor supports. Got {mode!r}.")
+    contacts = contacts_of(h, mode)
     start = h.neutral_qpos()
     final = np.asarray(ik.qpos, dtype=float)
     b = _Builder(h, start)
@@ -141,10 +142,11 @@ def plan_floor_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> Motion
         a = h.root_qpos_adr
         lying = final.copy()
         lying[a : a + 2] += _part_xy(h, seated, "pelvis") - _part_xy(h, final, "pelvis")
-        seat = {"pelvis": _measured(h, lying, "pelvis")}
-        b.add_floor("lie back", lying, seat, {"torso": _measured(h, lying, "torso")})
-        b.add_floor("hold", lying, _all_measured(h, lying, ("pelvis", "torso")), hold=hold)
-        return b.plan(contacts_of(h, mode))
+        seat = {"pelvis": contact_point(h, lying, "pelvis")}
+        back = _all_measured(h, lying, [p for p in contacts.required if p != "pelvis"])
+        b.add_floor("lie back", lying, seat, back)
+        b.add_floor("hold", lying, _all_measured(h, lying, contacts.required), hold=hold)
+        return b.plan(contacts)
 
     toes = {f"{s}_foot": feature_point(h, f"{s}_foot", "toes") for s in both}
     heels = {f"{s}_heel": feature_point(h, f"{s}_foot", "heel") for s in both}
@@ -174,10 +176,10 @@ def plan_floor_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> Motion
     on_knees = {**knees, **toes}
     if mode == "knees":  # Up onto the knees, the hands leaving the floor.
         final_q = _align(h, final, knees, _at(h, kneel, knees))
-        down = _all_measured(h, final_q, contacts_of(h, mode).required)
+        down = _all_measured(h, final_q, contacts.required)
         b.add_floor("into pose", final_q, down)
         b.add_floor("hold", final_q, down, hold=hold)
-        return b.plan(contacts_of(h, mode))
+        return b.plan(contacts)
 
     if mode == "knees_hands":  # The hands walk out to where the folded body has them.
         final_q = _align(h, final, knees, _at(h, kneel, knees))
@@ -197,10 +199,10 @@ def plan_floor_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> Motion
         )
         b.add_floor(f"{side} hand forward", key, stay, {hand: reach[hand][:2]})
     if mode == "knees_hands":  # Sitting back, folded forward over the knees.
-        down = _all_measured(h, final_q, contacts_of(h, mode).required)
+        down = _all_measured(h, final_q, contacts.required)
         b.add_floor("into pose", final_q, down)
         b.add_floor("hold", final_q, down, hold=hold)
-        return b.plan(contacts_of(h, mode))
+        return b.plan(contacts)
 
     b.add_floor("all fours", fours, {**on_knees, **palms})
     final_q = _align(h, final, palms, _at(h, fours, palms))
@@ -214,10 +216,10 @@ def plan_floor_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> Motion
         key = b.leg_back(key, side, held=_at(h, key, stay), landing=landing)
         b.add_floor(f"{side} leg back", key, stay, {foot: feet_down[foot]})
         stay = {**stay, foot: feet_down[foot]}
-    hands_feet = _all_measured(h, final_q, contacts_of(h, mode).required)
+    hands_feet = _all_measured(h, final_q, contacts.required)
     b.add_floor("into pose", final_q, hands_feet)
     b.add_floor("hold", final_q, hands_feet, hold=hold)
-    return b.plan(contacts_of(h, mode))
+    return b.plan(contacts)
 
 
 Point = tuple[int, np.ndarray]  # (body id, (3,) point in its frame [m]).
@@ -296,29 +298,24 @@ class _Builder:
         """``prev`` with the ``side`` leg stretched back onto the ``landing`` point, the
         ``held`` points staying."""
         h = self.h
-        joints = h.joints_from_qpos(prev)
-        for name, value in _LEG_BACK_DEG.items():
-            full = f"{side}_{name}"
-            if full in joints:
-                lo, hi = h.joint_ranges[h.joint_index(full)]
-                joints[full] = float(np.clip(np.deg2rad(value), lo, hi))
         a = h.root_qpos_adr
-        q = h.qpos_from_joints(joints, root=prev[a : a + 7])
+        leg = {f"{side}_{name}": value for name, value in _LEG_BACK_DEG.items()}
+        q = joint_pose(h, leg, root=prev[a : a + 7], base=prev)
         return _keyframe(h, q, held, landing)
 
 
 def _world(h: Humanoid, q: np.ndarray, point: Point) -> np.ndarray:
-    data = mujoco.MjData(h.model)
-    data.qpos[:] = q
-    mujoco.mj_kinematics(h.model, data)
-    return point_world(data, point[0], point[1]).copy()
+    return _at(h, q, {"": point})[""][2]
 
 
 def _at(
     h: Humanoid, q: np.ndarray, points: Mapping[str, Point]
 ) -> dict[str, tuple[int, np.ndarray, np.ndarray]]:
-    """Part -> (body, local, where ``q`` has the point [m])."""
-    return {p: (b, l, _world(h, q, (b, l))) for p, (b, l) in points.items()}
+    """Part -> (body, local, where ``q`` has the point [m]), one forward kinematics."""
+    data = mujoco.MjData(h.model)
+    data.qpos[:] = q
+    mujoco.mj_kinematics(h.model, data)
+    return {p: (b, l, point_world(data, b, l).copy()) for p, (b, l) in points.items()}
 
 
 def _free(points: Mapping[str, Point]) -> dict[str, tuple[int, np.ndarray, None]]:
@@ -326,11 +323,8 @@ def _free(points: Mapping[str, Point]) -> dict[str, tuple[int, np.ndarray, None]
     return {p: (b, l, None) for p, (b, l) in points.items()}
 
 
-def _measured(h: Humanoid, q: np.ndarray, part: str) -> Point:
-    return contact_point(h, q, part)
-
-
 def _all_measured(h: Humanoid, q: np.ndarray, parts) -> dict[str, Point]:
+    """Part -> where it touches the floor in ``q`` (:func:`~humanoid_pose.floor.contact_point`)."""
     return {p: contact_point(h, q, p) for p in parts}
 
 
@@ -347,10 +341,8 @@ def _ahead(
     fwd /= np.linalg.norm(fwd)
     left = np.array([-fwd[1], fwd[0], 0.0])
     toes = np.mean([w for name, (_, _, w) in feet.items() if name.endswith("_foot")], axis=0)
-    width = 0.5 * np.linalg.norm(
-        _world(h, q, feature_point(h, "left_hand", "palm"))
-        - _world(h, q, feature_point(h, "right_hand", "palm"))
-    )
+    both = _at(h, q, palms)
+    width = 0.5 * np.linalg.norm(both["left_hand"][2] - both["right_hand"][2])
     out = {}
     for part, (body, local) in palms.items():
         side = 1.0 if part.startswith("left") else -1.0
@@ -414,7 +406,8 @@ def _align(
     ``targets`` has them best in the least-squares sense (2-D Kabsch)."""
     if not points:
         return q
-    pts = np.array([_world(h, q, points[p])[:2] for p in points])
+    placed = _at(h, q, points)
+    pts = np.array([placed[p][2][:2] for p in points])
     want = np.array([targets[p][2][:2] for p in points])
     yaw = 0.0
     if len(pts) >= 2:
@@ -440,7 +433,6 @@ def _keyframe(
     landing: Mapping[str, Placed | tuple[int, np.ndarray, None]],
     com_over: Mapping[str, Placed] | None = None,
     centre: bool = False,
-    symmetric: bool = True,
     above: Mapping[str, Placed] | None = None,
 ) -> np.ndarray:
     """A configuration near ``q0`` with the ``held`` points at their world positions,
@@ -484,8 +476,11 @@ def _keyframe(
         except mink.NoSolutionFound:
             break
         configuration.integrate_inplace(vel, 0.05)
-        if symmetric:  # The templates are left-right symmetric: so stays the solve.
-            configuration.update(_symmetric(h, configuration.q, y0=float(q0[a + 1])))
+        # Kept left-right symmetric, one-sided steps too (a hand forward, a leg back
+        # come out as both halfway): solved one-sided, plank and downward dog fell
+        # moving the first hand forward (9.7 s) where symmetric keyframes bring them
+        # onto all fours.
+        configuration.update(_symmetric(h, configuration.q, y0=float(q0[a + 1])))
         if np.abs(vel).max() * 0.05 < 1e-5:
             break
     q = configuration.q.copy()

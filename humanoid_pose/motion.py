@@ -672,12 +672,15 @@ _SIT_DOWN_DEG = {
 
 
 def joint_pose(
-    h: Humanoid, degrees: Mapping[str, float], root: np.ndarray | None = None
+    h: Humanoid,
+    degrees: Mapping[str, float],
+    root: np.ndarray | None = None,
+    base: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(nq,) the neutral stance with the named joints (both sides for limb joints) set
-    [deg], clipped to their ranges; ``root``: (7,) the root's position and quaternion
-    (default the neutral stance's)."""
-    joints = h.joints_from_qpos(h.neutral_qpos())
+    """(nq,) the neutral stance (or the (nq,) ``base``) with the named joints (both
+    sides for limb joints) set [deg], clipped to their ranges; ``root``: (7,) the
+    root's position and quaternion (default the neutral stance's)."""
+    joints = h.joints_from_qpos(h.neutral_qpos() if base is None else base)
     for name, value in degrees.items():
         for full in (name, f"left_{name}", f"right_{name}"):
             if full in joints:

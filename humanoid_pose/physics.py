@@ -43,7 +43,13 @@ import numpy.typing as npt
 from scipy.spatial import ConvexHull, QhullError
 
 from humanoid_pose._json import jsonable as _jsonable
-from humanoid_pose.balance_report import VERDICTS, BalanceReport, Trajectory
+from humanoid_pose.balance_report import (
+    CONTACT_KEPT,
+    MAX_CONTACT_SLIP,
+    VERDICTS,
+    BalanceReport,
+    Trajectory,
+)
 from humanoid_pose.controller import CONTROL_HZ, BalanceController
 from humanoid_pose.floor import (
     FloorContacts,
@@ -95,9 +101,7 @@ _REACHED_ERROR = 0.05  # Held pose within this mean keypoint distance of the IK 
 _CONTACT_HEIGHT = 0.005  # Geometry this close to the floor counts as support [m].
 _OBSERVE_EVERY = 5  # Balance metrics are taken every this many physics steps.
 _FLOOR_FALL = 0.05  # A floor posture's torso this far below its planned height has fallen [m].
-MAX_CONTACT_SLIP = 0.02  # A held floor posture's contacts move less than this in the hold [m].
 _ON_FLOOR = 0.01  # A part this close to the floor rests on it [m].
-_CONTACT_KEPT = 0.95  # Share of the hold each planned contact must touch the floor for.
 
 TargetSchedule = (
     Mapping[str, float]
@@ -368,7 +372,7 @@ class _Reference:
         self.path: list[list[np.ndarray]] = []
         for k, ph in enumerate(plan.phases):
             axes = []
-            if ph.floor or any(ph.contacts) or any(ph.touchdown):
+            if ph.floor or ph.contacts or ph.touchdown:
                 for w in np.linspace(0.0, 1.0, 9):
                     q = (1 - w) * keys[k] + w * keys[k + 1]
                     q[a + 3 : a + 7] = slerp(keys[k][a + 3 : a + 7], keys[k + 1][a + 3 : a + 7], w)
@@ -665,7 +669,7 @@ class _FloorObserver:
         self.samples = 0
         self.touching = dict.fromkeys(self.required, 0)
         self.unplanned: dict[str, float] = {}
-        self.lost_at: float | None = None
+        self.off_at: dict[str, float] = {}  # Planned part -> first time it was off the floor.
         self.start: dict[str, np.ndarray] = {}
         self.slip = dict.fromkeys(self.required, 0.0)
 
@@ -680,11 +684,9 @@ class _FloorObserver:
         self.samples += 1
         for part in self.required:
             self.touching[part] += part in down
-            if part not in down and self.samples > 1 and self.lost_at is None:
-                share = self.touching[part] / self.samples
-                if share < _CONTACT_KEPT and self.samples > 20:
-                    self.lost_at = float(data.time)
-        for part in sorted(down - self.planned - {""}):
+            if part not in down:
+                self.off_at.setdefault(part, float(data.time))
+        for part in sorted(down - self.planned):
             self.unplanned.setdefault(part, float(data.time))
         for part in self.required:
             body, local = self.points[part]
@@ -774,11 +776,11 @@ def _verdict(
         return "fell", state["fell_at"], state["fell_phase"]
     if floor is None:
         return "upright", None, None
-    lost = [p for p in floor.required if floor.touching[p] < _CONTACT_KEPT * max(floor.samples, 1)]
+    lost = [p for p in floor.required if floor.touching[p] < CONTACT_KEPT * max(floor.samples, 1)]
     if floor.unplanned or lost:
-        times = [*floor.unplanned.values(), floor.lost_at if floor.lost_at is not None else np.inf]
-        when = min(times)
-        return "collapsed", float(when if np.isfinite(when) else hold_start), "hold"
+        # When the first unplanned part touched, or a lost one first left the floor.
+        times = [*floor.unplanned.values(), *(floor.off_at.get(p, hold_start) for p in lost)]
+        return "collapsed", float(min(times)), "hold"
     slipped = max(floor.slip.values(), default=0.0) >= MAX_CONTACT_SLIP
     if slipped or violations or pose_error >= _REACHED_ERROR:
         return "not held", None, "hold"

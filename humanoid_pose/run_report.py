@@ -22,7 +22,12 @@ import numpy as np
 
 from humanoid_pose import report
 from humanoid_pose._files import real_directory
-from humanoid_pose.balance_report import verdict_of, verdict_short
+from humanoid_pose.balance_report import (
+    CONTACT_KEPT,
+    MAX_CONTACT_SLIP,
+    verdict_of,
+    verdict_short,
+)
 from humanoid_pose.errors import HumanoidPoseError
 from humanoid_pose.joint_table import joint_rows
 from humanoid_pose.pose_repair import MAX_REPAIR_DISTANCE
@@ -310,7 +315,7 @@ def verdict_sentence(result: LearnedPose) -> str:
         what = _floor_failure(floor)
         at = f" {float(when):.1f} s into the motion, in the {phase}" if when is not None else ""
         return f"Reached the floor but {verdict}{at}: {what}."
-    if verdict == "held" or (verdict == "upright" and b.upright):
+    if verdict in ("held", "upright"):
         text = f"Moved into the pose from standing and held it{held}"
         if verdict == "held":
             slip = floor.get("max_slip")
@@ -343,11 +348,11 @@ def _floor_failure(floor: Mapping[str, Any]) -> str:
         parts = ", ".join(str(p).replace("_", " ") for p in unplanned)
         return f"the {parts} touched the floor, which its support does not name"
     share = floor.get("touching_share") or {}
-    lost = [p for p, v in share.items() if float(v) < 0.95]
+    lost = [p for p, v in share.items() if float(v) < CONTACT_KEPT]
     if lost:
         return "the " + ", ".join(str(p).replace("_", " ") for p in lost) + " left the floor"
     slip = floor.get("max_slip")
-    if slip is not None and float(slip) >= 0.02:
+    if slip is not None and float(slip) >= MAX_CONTACT_SLIP:
         return f"its contacts slipped {1000 * float(slip):.0f} mm"
     return "the pose was not reached or a joint left its range"
 
