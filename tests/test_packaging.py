@@ -235,3 +235,48 @@ def test_one_opencv_and_no_jax():
     code = "import sys, mink, humanoid_pose.retarget; print('jax' in sys.modules)"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert proc.stdout.strip() == "False", proc.stdout
+
+
+def test_the_estimator_opens_no_internet_socket(tmp_path, real_people_dir):
+    """BlazePose as the package runs it makes no network connection: traced at the
+    system-call level, since MediaPipe's native code bypasses Python's sockets.
+    Official ``mediapipe`` 1.5 (its tasks API, the same bundle) fails this: it
+    resolves play.googleapis.com for its usage metrics (README, "Quick start"); the
+    fork this package uses opens no internet socket at all."""
+    import shutil
+
+    strace = shutil.which("strace")
+    if strace is None:
+        pytest.skip("strace is not installed (CI installs it)")
+    photo = sorted(real_people_dir.glob("*.jpg"))[0]
+    code = (
+        "import time, cv2, numpy as np\n"
+        "from humanoid_pose.estimation import BlazePoseEstimator\n"
+        f"image = np.ascontiguousarray(cv2.imread({str(photo)!r})[:, :, ::-1])\n"
+        "with BlazePoseEstimator() as e:\n"
+        "    found = [len(e.estimate(image)) for _ in range(10)]\n"
+        "    time.sleep(2.0)\n"
+        "print(sum(found))\n"
+    )
+    log = tmp_path / "trace.txt"
+    proc = subprocess.run(
+        [
+            strace,
+            "-f",
+            "-qq",
+            "-e",
+            "trace=socket,connect",
+            "-o",
+            str(log),
+            sys.executable,
+            "-c",
+            code,
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=300,
+    )
+    assert proc.stdout.strip() == "10", proc.stdout  # The estimator did run.
+    internet = [c for c in log.read_text().splitlines() if "AF_INET" in c]
+    assert not internet, internet[:5]
