@@ -24,6 +24,7 @@ from humanoid_pose.errors import (
 )
 from humanoid_pose.native_logs import NATIVE_LOGS_ENV
 from humanoid_pose.run_folder import check_output_folder
+from humanoid_pose.schemas import SCHEMAS
 
 # The catalog and the pipeline import MuJoCo, which reads MUJOCO_GL once: they are
 # imported inside the commands, after main() has set it (and `--help` stays quick).
@@ -37,6 +38,7 @@ EXIT_NOT_HELD = 5  # A pose was learned; the humanoid did not hold it (fell, col
 # humanoid_pose.exports.FORMATS, spelled here so that --help imports no MuJoCo (a test
 # checks the two agree).
 _EXPORT_FORMATS = ("mjcf-keyframe", "joints-json", "joints-csv", "motion-csv", "motion-npz")
+_SCHEMA_NAMES = tuple(SCHEMAS)
 
 logger = logging.getLogger("humanoid_pose")
 
@@ -125,6 +127,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     exp.add_argument("--out", type=Path, default=None, help="the file to write")
     exp.add_argument("--fps", type=float, default=30.0, help="frame rate of a motion (30)")
+
+    schema = sub.add_parser(
+        "schema", help="print the JSON Schema of a file format (robot-map) for an editor"
+    )
+    schema.add_argument("name", choices=_SCHEMA_NAMES, help=" | ".join(_SCHEMA_NAMES))
 
     robots = sub.add_parser("robots", help="list the robots, fetch a robot model (g1)")
     robots_sub = robots.add_subparsers(dest="robots_command", parser_class=_Parser)
@@ -267,6 +274,13 @@ def _cmd_robots(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_schema(args: argparse.Namespace) -> int:
+    from humanoid_pose.schemas import schema_text
+
+    sys.stdout.write(schema_text(args.name))
+    return EXIT_OK
+
+
 class _UsageError(Exception):
     pass
 
@@ -278,6 +292,7 @@ _COMMANDS = {
     "report": _cmd_report,
     "export": _cmd_export,
     "robots": _cmd_robots,
+    "schema": _cmd_schema,
 }
 
 

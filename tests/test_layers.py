@@ -15,7 +15,9 @@ PACKAGE = Path(__file__).resolve().parents[1] / "humanoid_pose"
 
 LAYERS = {  # Bottom first, as CONTRIBUTING.md draws them top first.
     "base": ["errors", "skeleton", "cache", "native_logs", "_arrays", "_files", "_json", "_paths"],
-    "images": ["sources", "detection", "estimation", "extraction", "posedb", "executors"],
+    "images": [
+        "sources", "detection", "pose_models", "estimation", "extraction", "posedb", "executors",
+    ],
     "consensus": [
         "silhouette", "unimodality", "clustering", "consensus", "approximate",
         "mirror_alignment",
@@ -29,7 +31,7 @@ LAYERS = {  # Bottom first, as CONTRIBUTING.md draws them top first.
     "pictures": ["render", "camera", "figures", "_gl"],
     "run": [
         "learned", "run_folder", "run_schema", "run_load", "run_report", "report",
-        "runs_index", "exports", "joint_table", "run_records",
+        "runs_index", "exports", "joint_table", "run_records", "schemas",
     ],
     "entry": ["pipeline", "cli"],
 }  # fmt: skip

@@ -59,10 +59,21 @@ import json
 import math
 import os
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    create_model,
+    field_validator,
+    model_validator,
+)
 
 from humanoid_pose._paths import MODELS_DIR
 from humanoid_pose.errors import InvalidModelError
@@ -83,17 +94,14 @@ __all__ = [
     "ActuatorGroup",
     "SelfCollision",
     "RobotMap",
+    "RobotMapDoc",
     "load_robot_map",
     "parse_robot_map",
+    "robot_map_json_schema",
 ]
 
 MAP_FORMAT = "humanoid-pose/robot-map"
 MAP_VERSION = 1
-_TOP_FIELDS = {
-    "format", "version", "name", "description", "mjcf", "bare_mjcf", "keypoints",
-    "existing_sites", "feet", "neutral", "actuators", "self_collision", "ik_seeds", "balance",
-    "sources",
-}  # fmt: skip
 
 
 # Phases of humanoid_pose.motion whose duration a map may set (not imported from
@@ -237,59 +245,23 @@ _MAX_DISTANCE = 1.0  # [m] self_collision.min_distance.
 _MAX_PATTERN = 200  # Characters of a joint or geom name pattern.
 
 
-def _finite(value: Any, bound: float = _MAX_NUMBER) -> bool:
-    """A real number within +-``bound`` (a 10**400 integer or a 5000-digit one is not)."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        return False
-    try:
-        return math.isfinite(value) and abs(value) <= bound
-    except (OverflowError, ValueError):
-        return False
-
-
-def _show(value: Any) -> str:
-    """``repr`` of a value for a message, shortened (a 5000-digit integer)."""
-    try:
-        text = repr(value)
-    except ValueError:  # Integers past the int -> str conversion limit.
-        return "a number too large to print"
-    return text if len(text) <= 80 else text[:77] + "..."
-
-
-def _number(
-    src: str, name: str, value: Any, *, positive: bool = False, maximum: float = _MAX_NUMBER
-) -> float:
-    if not _finite(value, maximum):
-        raise RobotMapError(
-            src, name, f"must be a finite number of at most {maximum:g}. Got {_show(value)}."
-        )
-    if positive and value <= 0:
-        raise RobotMapError(src, name, f"must be positive. Got {value!r}.")
-    if not positive and value < 0:
-        raise RobotMapError(src, name, f"must not be negative. Got {value!r}.")
-    return float(value)
-
-
-def _pattern(src: str, name: str, value: Any) -> str:
+def _check_pattern(text: str) -> str:
     """A name pattern (a regular expression matched whole), compiled and bounded.
 
     A pattern with a repeat inside a repeat, or a repeat over alternatives
     (``((.|.)|(.|.))*X``), takes exponential time on a non-matching name: such
     patterns are refused (list the names instead), so matching stays linear.
     """
-    text = _string(src, name, value)
     if len(text) > _MAX_PATTERN:
-        raise RobotMapError(src, name, f"is longer than {_MAX_PATTERN} characters.")
+        raise ValueError(f"is longer than {_MAX_PATTERN} characters.")
     try:
         parsed = _sre_parse.parse(text)
     except (re.error, RecursionError, OverflowError) as exc:
-        raise RobotMapError(src, name, f"is not a valid pattern: {exc}") from None
+        raise ValueError(f"is not a valid pattern: {exc}") from None
     if _nested_repeat(parsed, inside=False):
-        raise RobotMapError(
-            src,
-            name,
+        raise ValueError(
             f"({text!r}) repeats a group that repeats or has alternatives; that can take "
-            "exponential time to match. List the names, or use one repeat (e.g. 'l_.*').",
+            "exponential time to match. List the names, or use one repeat (e.g. 'l_.*')."
         )
     return text
 
@@ -318,51 +290,240 @@ def _nested_repeat(parsed, inside: bool) -> bool:
     return False
 
 
-def _string(src: str, name: str, value: Any) -> str:
-    if not isinstance(value, str) or not value:
-        raise RobotMapError(src, name, f"must be a non-empty string. Got {value!r}.")
-    return value
+# ---------------------------------------------------------------- the schema
+# One description of the file, read by parse_robot_map and exported as JSON Schema
+# (robot_map_json_schema, shipped in humanoid_pose/data/schemas). Strict: no string
+# is read as a number, no number as a string, no unknown field anywhere.
+
+_Text = Annotated[str, Field(min_length=1)]
+_Pattern = Annotated[
+    str, Field(min_length=1, max_length=_MAX_PATTERN), AfterValidator(_check_pattern)
+]
+_Number = Annotated[float, Field(ge=-_MAX_NUMBER, le=_MAX_NUMBER, allow_inf_nan=False)]
+_Positive = Annotated[float, Field(gt=0, le=_MAX_NUMBER, allow_inf_nan=False)]
+_NonNegative = Annotated[float, Field(ge=0, le=_MAX_NUMBER, allow_inf_nan=False)]
+_Angle = Annotated[float, Field(ge=-_MAX_ANGLE, le=_MAX_ANGLE, allow_inf_nan=False)]
+_Phase = Literal[_PHASES]  # type: ignore[valid-type]
 
 
-def _strings(src: str, name: str, value: Any) -> tuple[str, ...]:
-    if isinstance(value, str) or not isinstance(value, Sequence) or not value:
-        raise RobotMapError(src, name, f"must be a non-empty list of strings. Got {value!r}.")
-    return tuple(_string(src, f"{name}[{i}]", v) for i, v in enumerate(value))
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
 
 
-def _object(src: str, name: str, value: Any) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        raise RobotMapError(src, name, f"must be an object. Got {type(value).__name__}.")
-    return value
+class KeypointDoc(_Section):
+    """A keypoint on a body, ``offset`` [m] in the body's frame."""
+
+    body: _Text = Field(description="The MJCF body the keypoint is on.")
+    offset: Annotated[list[_Number], Field(min_length=3, max_length=3)] = Field(
+        [0.0, 0.0, 0.0], description="[m] in the body's frame."
+    )
 
 
-def _vector(src: str, name: str, value: Any, n: int) -> tuple[float, ...]:
-    if isinstance(value, str) or not isinstance(value, Sequence) or len(value) != n:
-        raise RobotMapError(src, name, f"must be a list of {n} numbers. Got {_show(value)}.")
-    out = []
-    for i, v in enumerate(value):
-        if not _finite(v):
-            raise RobotMapError(
-                src,
-                f"{name}[{i}]",
-                f"must be a finite number of at most {_MAX_NUMBER:g}. Got {_show(v)}.",
-            )
-        out.append(float(v))
-    return tuple(out)
+KeypointsDoc = create_model(
+    "KeypointsDoc",
+    __base__=_Section,
+    __doc__="All 14 keypoints of humanoid_pose.skeleton.KEYPOINTS.",
+    **{k: (KeypointDoc, ...) for k in KEYPOINTS},
+)
 
 
-def _angle(src: str, name: str, value: Any) -> float:
-    if not _finite(value, _MAX_ANGLE):
-        raise RobotMapError(
-            src,
-            name,
-            f"must be a finite angle [rad] of at most {_MAX_ANGLE:g}. Got {_show(value)}.",
-        )
-    return float(value)
+class FootDoc(_Section):
+    """A foot's body and the geoms it stands on."""
+
+    body: _Text
+    sole_geoms: Annotated[list[_Text], Field(min_length=1)] = Field(
+        description="The geoms the foot stands on."
+    )
+
+
+class FeetDoc(_Section):
+    left: FootDoc
+    right: FootDoc
+
+    @model_validator(mode="before")
+    @classmethod
+    def _both_feet(cls, value: Any) -> Any:
+        if isinstance(value, dict) and set(value) != {"left", "right"}:
+            raise ValueError(f"must name 'left' and 'right'. Got {sorted(value)}.")
+        return value
+
+
+class NeutralDoc(_Section):
+    """The standing pose: root orientation (w, x, y, z), joint angles [rad]."""
+
+    root_quat: Annotated[list[_Number], Field(min_length=4, max_length=4)] | None = Field(
+        None, description="(w, x, y, z), normalised on load: stands the model upright facing +x."
+    )
+    joints: dict[str, _Angle] = Field({}, description="Joint name -> angle [rad].")
+
+    @field_validator("root_quat")
+    @classmethod
+    def _not_zero(cls, value: list[float] | None) -> list[float] | None:
+        if value is not None and math.hypot(*value) < 1e-9:
+            raise ValueError("must not be zero.")
+        return value
+
+
+class ActuatorGroupDoc(_Section):
+    """Position servos for joints (names or patterns matched whole)."""
+
+    joints: Annotated[list[_Pattern], Field(min_length=1)]
+    kp: _Positive = Field(description="Position gain [N m/rad].")
+    kv: _NonNegative = Field(0.0, description="Velocity gain [N m s/rad].")
+    torque_limit: _Positive = Field(description="Largest torque [N m].")
+    armature: _NonNegative | None = Field(None, description="Joint armature [kg m^2].")
+    damping: _NonNegative | None = Field(None, description="Joint damping [N m s/rad].")
+    note: str | None = None
+
+
+class ActuatorsDoc(_Section):
+    groups: Annotated[list[ActuatorGroupDoc], Field(min_length=1)]
+    sources: list[str] = []
+
+
+class SelfCollisionDoc(_Section):
+    geoms: Annotated[list[_Pattern], Field(min_length=1)]
+    min_distance: Annotated[float, Field(ge=0, le=_MAX_DISTANCE, allow_inf_nan=False)] = Field(
+        0.01, description="[m] kept between every pair of these geoms in the IK."
+    )
+
+
+class AnkleFeedbackDoc(_Section):
+    gain: _NonNegative = Field(description="Ankle moment per (m g z x CoM error) [1].")
+    lead: _NonNegative = Field(description="[s] of CoM velocity added to its error.")
+
+
+class BalanceDoc(_Section):
+    ankle_feedback: AnkleFeedbackDoc | None = None
+    phase_durations: dict[
+        _Phase, Annotated[float, Field(gt=0, le=_MAX_DURATION, allow_inf_nan=False)]
+    ] = Field({}, description="Motion phase -> duration [s].")
+
+
+class RobotMapDoc(_Section):
+    """A robot map file (``humanoid-pose/robot-map``, version 1)."""
+
+    schema_ref: str | None = Field(None, alias="$schema", description="This schema's URI.")
+    format: Literal["humanoid-pose/robot-map"]
+    version: Literal[1]
+    name: _Text
+    description: str = ""
+    mjcf: _Text = Field(
+        description="The model: a path relative to the map, absolute, or models:<file>, "
+        "dm_control:<path>, fetched:<robot>/<file>."
+    )
+    bare_mjcf: _Text | None = Field(None, description="The same robot without floor and lights.")
+    keypoints: KeypointsDoc  # type: ignore[valid-type]
+    existing_sites: Literal["keep", "replace"] = "replace"
+    feet: FeetDoc | None = None
+    neutral: NeutralDoc | None = None
+    actuators: ActuatorsDoc | None = None
+    self_collision: SelfCollisionDoc | None = None
+    ik_seeds: list[dict[str, _Angle]] = Field(
+        [], description="Further IK starting poses: joint -> angle [rad] each."
+    )
+    balance: BalanceDoc | None = None
+    sources: Annotated[list[_Text], Field(min_length=1)] | None = None
+
+
+def robot_map_json_schema() -> dict[str, Any]:
+    """The robot map's JSON Schema (draft 2020-12), as shipped in
+    ``humanoid_pose/data/schemas/robot-map.schema.json``."""
+    schema = RobotMapDoc.model_json_schema(by_alias=True)
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        **schema,
+    }
+
+
+def _field_path(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if part == "[key]":
+            continue
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "the document"
+
+
+def _show(value: Any) -> str:
+    """``repr`` of a value for a message, shortened (a 5000-digit integer)."""
+    try:
+        text = repr(value)
+    except ValueError:  # Integers past the int -> str conversion limit.
+        return "a number too large to print"
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _section_model(annotation: Any) -> type[BaseModel] | None:
+    """The section type inside an annotation (``X``, ``X | None``, ``list[X]``)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in getattr(annotation, "__args__", ()):
+        found = _section_model(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _section_fields(loc: tuple[Any, ...]) -> list[str]:
+    """The fields of the section at ``loc`` (list positions skipped), for messages."""
+    model: type[BaseModel] | None = RobotMapDoc
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        info = None if model is None else model.model_fields.get(part)
+        model = None if info is None else _section_model(info.annotation)
+    if model is None:
+        return []
+    return sorted(f.alias or k for k, f in model.model_fields.items())
+
+
+def _problem(error: Mapping[str, Any]) -> str:
+    """Our wording of one of pydantic's errors (what the field must be, what it was)."""
+    kind, ctx, got = error["type"], error.get("ctx") or {}, error.get("input")
+    loc = tuple(error["loc"])
+    if kind == "missing":
+        if loc[:1] == ("keypoints",):
+            return f"is missing. The map needs all of: {', '.join(KEYPOINTS)}."
+        return "is missing."
+    if kind == "extra_forbidden":
+        fields = _section_fields(loc[:-1])
+        if len(loc) == 1:
+            return f"is not a field of a robot map. Fields: {', '.join(fields)}."
+        if len(loc) == 2 and loc[0] == "keypoints":
+            return f"is not a keypoint. Keypoints: {', '.join(KEYPOINTS)}."
+        return f"is not a field ({', '.join(fields)})."
+    if kind == "value_error":
+        return str(ctx.get("error", error["msg"]))
+    if kind == "greater_than":
+        return f"must be positive. Got {_show(got)}."
+    if kind == "greater_than_equal" and ctx.get("ge") == 0:
+        return f"must not be negative. Got {_show(got)}."
+    if kind in ("greater_than_equal", "less_than_equal", "finite_number", "float_type"):
+        bound = ctx.get("le", ctx.get("ge"))
+        limit = "" if bound is None else f" of at most {abs(float(bound)):g}"
+        return f"must be a finite number{limit}. Got {_show(got)}."
+    if kind == "literal_error":
+        if "[key]" in loc:
+            return f"is not a phase. Phases: {', '.join(_PHASES)}."
+        return f"must be {ctx.get('expected')}. Got {_show(got)}."
+    if kind == "string_too_long":
+        return f"is longer than {ctx.get('max_length')} characters."
+    if kind in ("string_type", "string_too_short"):
+        return f"must be a non-empty string. Got {_show(got)}."
+    if kind in ("dict_type", "model_type", "model_attributes_type"):
+        return f"must be an object. Got {type(got).__name__}."
+    if kind == "too_short":
+        return f"must be a list of at least {ctx.get('min_length')} items. Got {_show(got)}."
+    if kind == "too_long":
+        return f"must be a list of at most {ctx.get('max_length')} items. Got {_show(got)}."
+    if kind == "list_type":
+        return f"must be a list. Got {_show(got)}."
+    return f"is invalid: {error['msg']}. Got {_show(got)}."
 
 
 def parse_robot_map(doc: Mapping[str, Any], source: str, base: Path | None = None) -> RobotMap:
-    """Check a robot map document and build the :class:`RobotMap`.
+    """Check a robot map document against :class:`RobotMapDoc` and build the :class:`RobotMap`.
 
     Args:
         doc: The parsed JSON.
@@ -372,201 +533,48 @@ def parse_robot_map(doc: Mapping[str, Any], source: str, base: Path | None = Non
     Raises:
         RobotMapError: Naming the first malformed field.
     """
-    src = source
-    doc = _object(src, "the document", doc)
-    unknown = sorted(set(doc) - _TOP_FIELDS)
-    if unknown:
-        raise RobotMapError(
-            src,
-            unknown[0],
-            f"is not a field of a robot map. Fields: {', '.join(sorted(_TOP_FIELDS))}.",
-        )
-    if doc.get("format") != MAP_FORMAT:
-        raise RobotMapError(src, "format", f"must be {MAP_FORMAT!r}. Got {doc.get('format')!r}.")
-    if doc.get("version") != MAP_VERSION:
-        raise RobotMapError(src, "version", f"must be {MAP_VERSION}. Got {doc.get('version')!r}.")
-    for required in ("name", "mjcf", "keypoints"):
-        if required not in doc:
-            raise RobotMapError(src, required, "is missing.")
-    name = _string(src, "name", doc["name"])
-    mjcf = resolve_mjcf(_string(src, "mjcf", doc["mjcf"]), base)
-    bare = None
-    if "bare_mjcf" in doc:
-        bare = resolve_mjcf(_string(src, "bare_mjcf", doc["bare_mjcf"]), base)
-
-    kps = _object(src, "keypoints", doc["keypoints"])
-    missing = [k for k in KEYPOINTS if k not in kps]
-    if missing:
-        raise RobotMapError(
-            src,
-            f"keypoints.{missing[0]}",
-            f"is missing. The map needs all of: {', '.join(KEYPOINTS)}.",
-        )
-    extra = sorted(set(kps) - set(KEYPOINTS))
-    if extra:
-        raise RobotMapError(
-            src, f"keypoints.{extra[0]}", f"is not a keypoint. Keypoints: {', '.join(KEYPOINTS)}."
-        )
-    keypoints = {}
-    for k in KEYPOINTS:
-        entry = _object(src, f"keypoints.{k}", kps[k])
-        bad = sorted(set(entry) - {"body", "offset"})
-        if bad:
-            raise RobotMapError(src, f"keypoints.{k}.{bad[0]}", "is not a field (body, offset).")
-        if "body" not in entry:
-            raise RobotMapError(src, f"keypoints.{k}.body", "is missing.")
-        offset = _vector(src, f"keypoints.{k}.offset", entry.get("offset", [0, 0, 0]), 3)
-        keypoints[k] = KeypointEntry(_string(src, f"keypoints.{k}.body", entry["body"]), offset)
-    existing = doc.get("existing_sites", "replace")
-    if existing not in ("keep", "replace"):
-        raise RobotMapError(
-            src, "existing_sites", f"must be 'keep' or 'replace'. Got {existing!r}."
-        )
-
-    feet = {}
-    if "feet" in doc:
-        f_doc = _object(src, "feet", doc["feet"])
-        if set(f_doc) != {"left", "right"}:
-            raise RobotMapError(src, "feet", f"must name 'left' and 'right'. Got {sorted(f_doc)}.")
-        for side in ("left", "right"):
-            e = _object(src, f"feet.{side}", f_doc[side])
-            for req in ("body", "sole_geoms"):
-                if req not in e:
-                    raise RobotMapError(src, f"feet.{side}.{req}", "is missing.")
-            feet[side] = FootEntry(
-                _string(src, f"feet.{side}.body", e["body"]),
-                _strings(src, f"feet.{side}.sole_geoms", e["sole_geoms"]),
-            )
-
-    quat, joints = None, {}
-    if "neutral" in doc:
-        n_doc = _object(src, "neutral", doc["neutral"])
-        bad = sorted(set(n_doc) - {"root_quat", "joints"})
-        if bad:
-            raise RobotMapError(src, f"neutral.{bad[0]}", "is not a field (root_quat, joints).")
-        if "root_quat" in n_doc:
-            quat = _vector(src, "neutral.root_quat", n_doc["root_quat"], 4)
-            if math.hypot(*quat) < 1e-9:
-                raise RobotMapError(src, "neutral.root_quat", "must not be zero.")
-        for j, v in _object(src, "neutral.joints", n_doc.get("joints", {})).items():
-            joints[str(j)] = _angle(src, f"neutral.joints.{j}", v)
-
-    groups = []
-    if "actuators" in doc:
-        a_doc = _object(src, "actuators", doc["actuators"])
-        bad = sorted(set(a_doc) - {"groups", "sources"})
-        if bad:
-            raise RobotMapError(src, f"actuators.{bad[0]}", "is not a field (groups, sources).")
-        g_list = a_doc.get("groups")
-        if not isinstance(g_list, Sequence) or isinstance(g_list, str) or not g_list:
-            raise RobotMapError(src, "actuators.groups", "must be a non-empty list of groups.")
-        for i, g in enumerate(g_list):
-            fld = f"actuators.groups[{i}]"
-            g = _object(src, fld, g)
-            allowed = {"joints", "kp", "kv", "torque_limit", "armature", "damping", "note"}
-            bad = sorted(set(g) - allowed)
-            if bad:
-                raise RobotMapError(
-                    src, f"{fld}.{bad[0]}", f"is not a field ({', '.join(sorted(allowed))})."
-                )
-            for req in ("joints", "kp", "torque_limit"):
-                if req not in g:
-                    raise RobotMapError(src, f"{fld}.{req}", "is missing.")
-            groups.append(
-                ActuatorGroup(
-                    joints=tuple(
-                        _pattern(src, f"{fld}.joints[{k}]", v)
-                        for k, v in enumerate(_strings(src, f"{fld}.joints", g["joints"]))
-                    ),
-                    kp=_number(src, f"{fld}.kp", g["kp"], positive=True),
-                    kv=_number(src, f"{fld}.kv", g.get("kv", 0.0)),
-                    torque_limit=_number(
-                        src, f"{fld}.torque_limit", g["torque_limit"], positive=True
-                    ),
-                    armature=None
-                    if "armature" not in g
-                    else _number(src, f"{fld}.armature", g["armature"]),
-                    damping=None
-                    if "damping" not in g
-                    else _number(src, f"{fld}.damping", g["damping"]),
-                )
-            )
-
-    collision = None
-    if "self_collision" in doc:
-        c_doc = _object(src, "self_collision", doc["self_collision"])
-        if "geoms" not in c_doc:
-            raise RobotMapError(src, "self_collision.geoms", "is missing.")
-        geoms = _strings(src, "self_collision.geoms", c_doc["geoms"])
-        collision = SelfCollision(
-            tuple(_pattern(src, f"self_collision.geoms[{k}]", g) for k, g in enumerate(geoms)),
-            _number(
-                src,
-                "self_collision.min_distance",
-                c_doc.get("min_distance", 0.01),
-                maximum=_MAX_DISTANCE,
-            ),
-        )
-    seeds = []
-    if "ik_seeds" in doc:
-        s_list = doc["ik_seeds"]
-        if not isinstance(s_list, Sequence) or isinstance(s_list, str):
-            raise RobotMapError(src, "ik_seeds", "must be a list of {joint: angle} objects.")
-        for i, seed in enumerate(s_list):
-            seed = _object(src, f"ik_seeds[{i}]", seed)
-            seeds.append({str(j): _angle(src, f"ik_seeds[{i}].{j}", v) for j, v in seed.items()})
-    ankle, durations = None, {}
-    if "balance" in doc:
-        b_doc = _object(src, "balance", doc["balance"])
-        bad = sorted(set(b_doc) - {"ankle_feedback", "phase_durations"})
-        if bad:
-            raise RobotMapError(
-                src, f"balance.{bad[0]}", "is not a field (ankle_feedback, phase_durations)."
-            )
-        if "ankle_feedback" in b_doc:
-            a_doc = _object(src, "balance.ankle_feedback", b_doc["ankle_feedback"])
-            for req in ("gain", "lead"):
-                if req not in a_doc:
-                    raise RobotMapError(src, f"balance.ankle_feedback.{req}", "is missing.")
-            ankle = (
-                _number(src, "balance.ankle_feedback.gain", a_doc["gain"]),
-                _number(src, "balance.ankle_feedback.lead", a_doc["lead"]),
-            )
-        for phase, value in _object(
-            src, "balance.phase_durations", b_doc.get("phase_durations", {})
-        ).items():
-            if phase not in _PHASES:
-                raise RobotMapError(
-                    src,
-                    f"balance.phase_durations.{phase}",
-                    f"is not a phase. Phases: {', '.join(_PHASES)}.",
-                )
-            durations[phase] = _number(
-                src, f"balance.phase_durations.{phase}", value, positive=True, maximum=_MAX_DURATION
-            )
-    sources = ()
-    if "sources" in doc:
-        sources = _strings(src, "sources", doc["sources"])
-    description = doc.get("description", "")
-    if not isinstance(description, str):
-        raise RobotMapError(src, "description", "must be a string.")
+    if not isinstance(doc, Mapping):
+        raise RobotMapError(source, "the document", f"must be an object. Got {type(doc).__name__}.")
+    try:
+        m = RobotMapDoc.model_validate(dict(doc))
+    except ValidationError as exc:
+        first = exc.errors(include_url=False)[0]
+        raise RobotMapError(source, _field_path(tuple(first["loc"])), _problem(first)) from None
+    neutral = m.neutral or NeutralDoc()
+    feedback = None if m.balance is None else m.balance.ankle_feedback
     return RobotMap(
-        name=name,
-        source=src,
-        mjcf=mjcf,
-        bare_mjcf=bare,
-        keypoints=keypoints,
-        existing_sites=existing,
-        feet=feet,
-        neutral_root_quat=quat,
-        neutral_joints=joints,
-        actuators=tuple(groups),
-        self_collision=collision,
-        ik_seeds=tuple(seeds),
-        ankle_feedback=ankle,
-        phase_durations=durations,
-        description=description,
-        sources=sources,
+        name=m.name,
+        source=source,
+        mjcf=resolve_mjcf(m.mjcf, base),
+        bare_mjcf=None if m.bare_mjcf is None else resolve_mjcf(m.bare_mjcf, base),
+        keypoints={
+            k: KeypointEntry(e.body, tuple(e.offset))
+            for k in KEYPOINTS
+            for e in (getattr(m.keypoints, k),)
+        },
+        existing_sites=m.existing_sites,
+        feet={}
+        if m.feet is None
+        else {
+            side: FootEntry(f.body, tuple(f.sole_geoms))
+            for side, f in (("left", m.feet.left), ("right", m.feet.right))
+        },
+        neutral_root_quat=None if neutral.root_quat is None else tuple(neutral.root_quat),
+        neutral_joints=dict(neutral.joints),
+        actuators=()
+        if m.actuators is None
+        else tuple(
+            ActuatorGroup(tuple(g.joints), g.kp, g.kv, g.torque_limit, g.armature, g.damping)
+            for g in m.actuators.groups
+        ),
+        self_collision=None
+        if m.self_collision is None
+        else SelfCollision(tuple(m.self_collision.geoms), m.self_collision.min_distance),
+        ik_seeds=tuple(dict(seed) for seed in m.ik_seeds),
+        ankle_feedback=None if feedback is None else (feedback.gain, feedback.lead),
+        phase_durations={} if m.balance is None else dict(m.balance.phase_durations),
+        description=m.description,
+        sources=() if m.sources is None else tuple(m.sources),
         path=None,
     )
 
