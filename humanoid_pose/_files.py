@@ -11,9 +11,9 @@ file.
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
 import stat
-import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -28,36 +28,73 @@ __all__ = [
 ]
 
 
+def _umask() -> int:
+    """The process's umask, read without changing it.
+
+    ``os.umask`` can only be read by setting it, and while it is 0 a file another
+    thread creates (a download, a worker's cache entry) is world-writable; Linux
+    says it in ``/proc/self/status``. Elsewhere the set-and-restore is the only way.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o077)  # Never 0: the window leaves new files private, not open.
+    os.umask(mask)
+    return mask
+
+
 def permissions(mode: int) -> int:
     """``mode`` less the process's umask: what ``open`` or ``mkdir`` would have given."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return mode & ~mask
+    return mode & ~_umask()
+
+
+def _exclusive_file(folder: Path, prefix: str, suffix: str) -> Path:
+    """A new empty file with a random name in ``folder``, created with ``O_EXCL`` (never
+    an existing file or link) and mode 0666 less the umask, as ``open`` gives."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0)
+    for _ in range(100):
+        name = folder / f"{prefix}{secrets.token_hex(8)}{suffix}"
+        try:
+            os.close(os.open(name, flags, 0o666))
+        except FileExistsError:
+            continue
+        return name
+    raise FileExistsError(f"No free temporary name in {folder}.")
 
 
 @contextmanager
-def replace_atomically(path: str | Path) -> Iterator[Path]:
+def replace_atomically(path: str | Path, *, durable: bool = False) -> Iterator[Path]:
     """A temporary path beside ``path`` to write; renamed over ``path`` on success.
 
-    The temporary file is created exclusively (``mkstemp``: a random name, never an
-    existing file or link) in ``path``'s folder, so the rename is atomic and a
-    symlink at ``path`` is replaced, its target untouched. On an error the
-    temporary file is removed and ``path`` is left as it was.
+    The temporary file is created exclusively (a random name, never an existing
+    file or link) in ``path``'s folder, so the rename is atomic and a symlink at
+    ``path`` is replaced, its target untouched; its mode is what ``open`` would
+    give (0666 less the umask). On an error the temporary file is removed and
+    ``path`` is left as it was.
 
     Args:
         path: The file to write.
+        durable: fsync the file before the rename (a cache entry that must survive
+            a crash whole or not at all).
 
     Yields:
         The temporary file's path (same suffix as ``path``, for writers that go
         by the extension).
     """
     path = Path(path)
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    tmp = Path(name)
+    tmp = _exclusive_file(path.parent, f".{path.name}.", path.suffix)
     try:
         yield tmp
-        os.chmod(tmp, permissions(0o666))  # mkstemp's 0600 otherwise.
+        if durable:
+            fd = os.open(tmp, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)

@@ -20,6 +20,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
+import mujoco
 import numpy as np
 
 from humanoid_pose._paths import DATA_DIR
@@ -178,26 +179,18 @@ def mirror_joints(joints: Mapping[str, float]) -> dict[str, float]:
 
 
 def root_quat_from_rpy(rpy: tuple[float, float, float]) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll); rpy in [rad]."""
-    r, p, y = (0.5 * float(v) for v in rpy)
-    qx = np.array([np.cos(r), np.sin(r), 0, 0])
-    qy = np.array([np.cos(p), 0, np.sin(p), 0])
-    qz = np.array([np.cos(y), 0, 0, np.sin(y)])
-    return quat_multiply(quat_multiply(qz, qy), qx)
+    """Unit quaternion (w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll); rpy in [rad]
+    (MuJoCo's ``mju_euler2Quat``, intrinsic X then Y then Z)."""
+    quat = np.empty(4)
+    mujoco.mju_euler2Quat(quat, np.asarray(rpy, dtype=float), "XYZ")
+    return quat
 
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a * b`` of two (w, x, y, z) quaternions (MuJoCo's order)."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
+    """Hamilton product ``a * b`` of two (w, x, y, z) quaternions (``mju_mulQuat``)."""
+    out = np.empty(4)
+    mujoco.mju_mulQuat(out, np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+    return out
 
 
 def _support_mirrored(support: str) -> str:

@@ -37,6 +37,7 @@ results, with their skip rules and counts.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import re
 import time
@@ -46,6 +47,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm.auto import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
 
 from humanoid_pose.detection import PoseDetection, PoseEstimator, validate_image
 from humanoid_pose.errors import HumanoidPoseError
@@ -375,36 +377,39 @@ def extract_poses(
 
     total = len(records) if hasattr(records, "__len__") else None
     bar = tqdm(total=total, disable=not progress, unit="img", desc=f"{name} poses")
+    # Log lines (a skipped image) print above the bar instead of through it.
+    redirect = logging_redirect_tqdm() if progress else contextlib.nullcontext()
     try:
-        for out in executor.map_unordered(task, to_do()):
-            record = pending_records.pop(out.index)
-            if out.status.startswith(STATUS_SKIPPED):
-                logger.warning("Skipped %s %r: %s", record.source, record.id, out.status)
-            if out.cached:
-                counts["cached"] += 1
-            elif out.estimated or out.status.startswith(STATUS_SKIPPED):
-                if out.estimated:
-                    counts["estimated"] += 1
-                db.add_result(
-                    StoredResult(
-                        out.content_hash,
-                        name,
-                        version,
-                        out.status,
-                        out.image_size,
-                        out.detections,
-                        out.seconds,
+        with redirect:
+            for out in executor.map_unordered(task, to_do()):
+                record = pending_records.pop(out.index)
+                if out.status.startswith(STATUS_SKIPPED):
+                    logger.warning("Skipped %s %r: %s", record.source, record.id, out.status)
+                if out.cached:
+                    counts["cached"] += 1
+                elif out.estimated or out.status.startswith(STATUS_SKIPPED):
+                    if out.estimated:
+                        counts["estimated"] += 1
+                    db.add_result(
+                        StoredResult(
+                            out.content_hash,
+                            name,
+                            version,
+                            out.status,
+                            out.image_size,
+                            out.detections,
+                            out.seconds,
+                        )
                     )
+                db.add_record(
+                    record.provenance(), out.content_hash, tag, record.metadata.get(FINGERPRINT_KEY)
                 )
-            db.add_record(
-                record.provenance(), out.content_hash, tag, record.metadata.get(FINGERPRINT_KEY)
-            )
-            outcome(out.status)
-            since_commit += 1
-            if since_commit >= batch_size:
-                db.commit()
-                since_commit = 0
-            bar.update()
+                outcome(out.status)
+                since_commit += 1
+                if since_commit >= batch_size:
+                    db.commit()
+                    since_commit = 0
+                bar.update()
     finally:
         db.commit()
         bar.close()

@@ -420,7 +420,7 @@ def _align(
     root_xy = q[r : r + 2]
     out[r : r + 2] = want.mean(0) + rot @ (root_xy - pts.mean(0))
     quat = np.empty(4)
-    turn = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+    turn = mink.SO3.from_z_radians(yaw).wxyz
     mujoco.mju_mulQuat(quat, turn, q[r + 3 : r + 7])
     out[r + 3 : r + 7] = quat / np.linalg.norm(quat)
     return out

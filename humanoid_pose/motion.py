@@ -230,20 +230,13 @@ def _foot_quat(h: Humanoid, qpos: np.ndarray, foot: str) -> np.ndarray:
     return _foot_se3(h, qpos, foot)[1]
 
 
-def _rotz(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def _moved(h: Humanoid, qpos: np.ndarray, yaw: float, shift: np.ndarray) -> np.ndarray:
     """``qpos`` turned by ``yaw`` about the world z axis through the origin, then shifted."""
     out = qpos.copy()
     a = h.root_qpos_adr
-    out[a : a + 3] = _rotz(yaw) @ qpos[a : a + 3] + shift
+    out[a : a + 3] = mink.SO3.from_z_radians(yaw).as_matrix() @ qpos[a : a + 3] + shift
     quat = np.empty(4)
-    mujoco.mju_mulQuat(
-        quat, np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]), qpos[a + 3 : a + 7]
-    )
+    mujoco.mju_mulQuat(quat, mink.SO3.from_z_radians(yaw).wxyz, qpos[a + 3 : a + 7])
     out[a + 3 : a + 7] = quat / np.linalg.norm(quat)
     return out
 
@@ -289,7 +282,7 @@ def _level_on(h: Humanoid, qpos: np.ndarray, foot: str) -> np.ndarray:
     r_foot = data.xmat[body].reshape(3, 3)
     r_rest = rest.xmat[body].reshape(3, 3)
     rel = r_foot @ r_rest.T
-    r_want = _rotz(np.arctan2(rel[1, 0], rel[0, 0])) @ r_rest
+    r_want = mink.SO3.from_z_radians(np.arctan2(rel[1, 0], rel[0, 0])).as_matrix() @ r_rest
     a = h.root_qpos_adr
     r_root = np.empty(9)
     mujoco.mju_quat2Mat(r_root, qpos[a + 3 : a + 7])

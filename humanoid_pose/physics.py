@@ -40,7 +40,6 @@ from typing import Any
 import mujoco
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial import ConvexHull, QhullError
 
 from humanoid_pose._json import jsonable as _jsonable
 from humanoid_pose.balance_report import (
@@ -61,7 +60,13 @@ from humanoid_pose.floor import (
 )
 from humanoid_pose.floor_motion import plan_floor_motion
 from humanoid_pose.lifting import pa_mpjpe, procrustes_align
-from humanoid_pose.model import MODEL_NAMES, Humanoid, load_humanoid, signed_margin
+from humanoid_pose.model import (
+    MODEL_NAMES,
+    Humanoid,
+    convex_hull_xy,
+    load_humanoid,
+    signed_margin,
+)
 from humanoid_pose.motion import MotionPlan, plan_motion, slerp, smoothstep
 from humanoid_pose.pose_repair import MAX_REPAIR_DISTANCE, less_lean, repair_steps
 from humanoid_pose.retarget import IKResult, solve_ik
@@ -207,19 +212,7 @@ class _Probe:
         low = pts[pts[:, 2] < _CONTACT_HEIGHT, :2]
         if len(low) == 0:
             return float("nan")
-        return signed_margin(data.subtree_com[self.root][:2], _hull(low))
-
-
-def _hull(points: np.ndarray) -> np.ndarray:
-    uniq = np.unique(np.round(points, 6), axis=0)
-    if len(uniq) < 3:
-        return uniq
-    try:
-        return uniq[ConvexHull(uniq).vertices]
-    except QhullError:
-        d = uniq - uniq.mean(0)
-        t = d @ np.linalg.svd(d)[2][0]
-        return uniq[[np.argmin(t), np.argmax(t)]]
+        return signed_margin(data.subtree_com[self.root][:2], convex_hull_xy(low))
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:

@@ -361,11 +361,6 @@ def _yaw_of(rot: np.ndarray) -> float:
     return float(np.arctan2(rot[1, 0], rot[0, 0]))
 
 
-def _rotz(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 # ----------------------------------------------------------------------- IK
 def _support_feet(mode: str) -> tuple[str, ...]:
     return {"both": ("left", "right"), "left": ("left",), "right": ("right",)}.get(mode, ())
@@ -712,7 +707,7 @@ class _Problem:
             for f, task in self.foot_tasks.items():
                 rot = configuration.data.body(h.feet[f].body).xmat.reshape(3, 3)
                 rest = self.foot_rest[f]
-                flat = _rotz(_yaw_of(rot @ rest.T)) @ rest
+                flat = mink.SO3.from_z_radians(_yaw_of(rot @ rest.T)).as_matrix() @ rest
                 task.set_target(
                     mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(flat), np.zeros(3))
                 )

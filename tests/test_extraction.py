@@ -484,6 +484,28 @@ def test_progress_bar(photo_folder, tmp_path, capsys):
     assert "blazepose poses" in err and "3img" in err.replace(" ", "")
 
 
+def test_log_lines_print_above_the_progress_bar(photo_folder, tmp_path, capsys):
+    """A skipped image's warning, logged to a console handler (as the CLI sets up),
+    starts its own line instead of running on from the bar (tqdm's
+    logging_redirect_tqdm); seen failing without it."""
+    import sys
+
+    root = logging.getLogger()
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    root.addHandler(handler)
+    try:
+        records = list(LocalFolderSource(photo_folder).search("walking", 100))
+        with PoseDatabase(tmp_path / "p.sqlite") as db:
+            extract_poses(iter(records), _FAST, db, workers=0, progress=True)
+    finally:
+        root.removeHandler(handler)
+    lines = [ln for ln in capsys.readouterr().err.split("\n") if "skipped:" in ln]
+    assert len(lines) == 6
+    for line in lines:
+        assert line.split("\r")[-1].lstrip().startswith("WARNING"), repr(line)
+
+
 class _ParentMustNotBuild:
     """A factory that fails if it runs in the process that made it (the parent)."""
 

@@ -101,14 +101,18 @@ def test_retry_after_is_capped_by_max_wait(web, tmp_path):
     assert c.stats.waited == pytest.approx(0.2)
 
 
-def test_parse_retry_after_forms():
-    now = datetime(2015, 10, 21, 7, 28, 0, tzinfo=UTC)
-    assert parse_retry_after("120", now) == 120.0
-    assert parse_retry_after("Wed, 21 Oct 2015 07:28:30 GMT", now) == pytest.approx(30.0)
-    assert parse_retry_after("Wed, 21 Oct 2015 07:00:00 GMT", now) == 0.0  # In the past.
-    assert parse_retry_after("-5", now) == 0.0
-    for bad in (None, "", "soon", "nan"):
-        assert parse_retry_after(bad, now) is None
+def test_parse_retry_after_forms(monkeypatch):
+    import urllib3.util.retry
+
+    now = datetime(2015, 10, 21, 7, 28, 0, tzinfo=UTC).timestamp()
+    monkeypatch.setattr(urllib3.util.retry.time, "time", lambda: now)
+    assert parse_retry_after("120") == 120.0
+    assert parse_retry_after(" 120 ") == 120.0
+    assert parse_retry_after("Wed, 21 Oct 2015 07:28:30 GMT") == pytest.approx(30.0)
+    assert parse_retry_after("Wed, 21 Oct 2015 07:00:00 GMT") == 0.0  # In the past.
+    # RFC 9110's delay-seconds is whole and non-negative: the rest is unreadable.
+    for bad in (None, "", "soon", "nan", "-5", "3.5", "1e400"):
+        assert parse_retry_after(bad) is None
 
 
 def test_retry_after_http_date_is_honoured(web, tmp_path):
@@ -373,7 +377,7 @@ def test_cache_serves_a_new_client_without_downloading(web, tmp_path):
     # Other parameters are another page.
     assert second.get_json(web.url("/api"), {"q": "x", "page": 2}) == {"page": "2"}
     assert web.hits["/api"] == 2
-    leftovers = [p for p in (tmp_path / "cache").rglob("*") if p.name.startswith(".tmp-")]
+    leftovers = [p for p in (tmp_path / "cache").rglob("*") if p.name.startswith(".")]
     assert leftovers == []
 
 

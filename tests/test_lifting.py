@@ -193,6 +193,31 @@ def test_scale_translation_mpjpe_hand_computed():
     assert scale_translation_mpjpe(pred, gt) == pytest.approx(1.0)
 
 
+def test_similarity_transform_known_answers(rng):
+    """The package's one Umeyama: recovers a similarity in 3D and 2D, one or a batch,
+    agrees with scipy's Kabsch (``Rotation.align_vectors``) on noisy points, and never
+    returns a reflection."""
+    from humanoid_pose.lifting.metrics import similarity_transform
+
+    src = rng.normal(size=(14, 3))
+    rot = Rotation.from_rotvec([0.3, -0.5, 1.0]).as_matrix()
+    r, c, t = similarity_transform(src, 2.5 * src @ rot.T + [1.0, 2.0, 3.0])
+    assert np.allclose(r, rot, atol=1e-12) and c == pytest.approx(2.5)
+    assert np.allclose(t, [1.0, 2.0, 3.0], atol=1e-12)
+    noisy = src @ rot.T + 0.05 * rng.normal(size=src.shape)
+    r, c, _ = similarity_transform(src, noisy, scale=False)
+    ref, _ = Rotation.align_vectors(noisy - noisy.mean(0), src - src.mean(0))
+    assert c == 1.0 and np.allclose(r, ref.as_matrix(), atol=1e-9)
+    r, _, _ = similarity_transform(src, src * [1, -1, 1])  # A mirror: the best rotation.
+    assert np.linalg.det(r) == pytest.approx(1.0)
+    turn = np.array([[0.0, -1.0], [1.0, 0.0]])
+    r, c, t = similarity_transform(src[:, :2], 0.5 * src[:, :2] @ turn.T + [3.0, 0.0])
+    assert np.allclose(r, turn) and c == pytest.approx(0.5) and np.allclose(t, [3.0, 0.0])
+    batch = np.stack([src, src + 1.0])
+    r, c, t = similarity_transform(batch, batch @ rot.T)
+    assert r.shape == (2, 3, 3) and np.allclose(r, rot) and np.allclose(c, 1.0)
+
+
 def test_procrustes_rejects_mismatched_shapes():
     with pytest.raises(InvalidKeypointsError):
         procrustes_align(np.zeros((14, 3)), np.zeros((13, 3)))

@@ -7,7 +7,50 @@ import numpy.typing as npt
 
 from humanoid_pose.errors import InvalidKeypointsError
 
-__all__ = ["pa_mpjpe", "procrustes_align", "scale_translation_mpjpe"]
+__all__ = ["pa_mpjpe", "procrustes_align", "scale_translation_mpjpe", "similarity_transform"]
+
+
+def similarity_transform(
+    src: npt.ArrayLike, dst: npt.ArrayLike, *, scale: bool = True
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares similarity taking ``src`` to ``dst`` (Umeyama 1991; no reflection).
+
+    ``dst ~ c R src + t`` point by point, in any dimension D. The one Kabsch/Umeyama
+    of the package: :func:`procrustes_align`, the people prior's alignments and the
+    skeleton fit's start all use it.
+
+    Args:
+        src: (K, D) or (N, K, D) points.
+        dst: Same shape.
+        scale: Whether to fit the scale ``c`` (else 1).
+
+    Returns:
+        ``(R, c, t)``: rotations (D, D) or (N, D, D), scales () or (N,), translations
+        (D,) or (N, D).
+    """
+    p = np.asarray(src, dtype=float)
+    g = np.asarray(dst, dtype=float)
+    single = p.ndim == 2
+    if single:
+        p, g = p[None], g[None]
+    pm, gm = p.mean(axis=1, keepdims=True), g.mean(axis=1, keepdims=True)
+    pc, gc = p - pm, g - gm
+    h = pc.transpose(0, 2, 1) @ gc  # (N, D, D); matmul: einsum is slow here
+    u, s, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(u @ vt))
+    d = np.where(d == 0, 1.0, d)
+    s = s.copy()
+    s[:, -1] *= d
+    vt = vt.copy()
+    vt[:, -1] *= d[:, None]
+    rot = (u @ vt).transpose(0, 2, 1)  # R = V U^T (applied to column vectors)
+    if scale:
+        var = (pc * pc).sum(axis=(1, 2))
+        c = np.where(var > 0, s.sum(axis=1) / np.where(var > 0, var, 1.0), 1.0)
+    else:
+        c = np.ones(len(p))
+    t = gm[:, 0] - c[:, None] * (pm @ rot.transpose(0, 2, 1))[:, 0]
+    return (rot[0], c[0], t[0]) if single else (rot, c, t)
 
 
 def procrustes_align(
@@ -36,21 +79,17 @@ def procrustes_align(
     pm, gm = p.mean(axis=1, keepdims=True), g.mean(axis=1, keepdims=True)
     pc, gc = p - pm, g - gm
     if rotation:
-        h = pc.transpose(0, 2, 1) @ gc  # (N, 3, 3); matmul: einsum is slow here
-        u, s, vt = np.linalg.svd(h)
-        d = np.sign(np.linalg.det(u @ vt))
-        s = s.copy()
-        s[:, 2] *= d
-        vt = vt.copy()
-        vt[:, 2] *= d[:, None]
-        rot = (u @ vt).transpose(0, 2, 1)  # R = V U^T (rows applied to pc)
+        rot, c, _ = similarity_transform(p, g, scale=scale)
         pr = pc @ rot.transpose(0, 2, 1)
-        trace = s.sum(axis=1)
     else:
         pr = pc
+        var = (pc * pc).sum(axis=(1, 2))
         trace = (pc * gc).sum(axis=(1, 2))
-    var = (pc * pc).sum(axis=(1, 2))
-    c = np.where(var > 0, trace / np.where(var > 0, var, 1.0), 1.0) if scale else np.ones(len(p))
+        c = (
+            np.where(var > 0, trace / np.where(var > 0, var, 1.0), 1.0)
+            if scale
+            else np.ones(len(p))
+        )
     out = c[:, None, None] * pr + gm
     return out[0] if single else out
 

@@ -35,6 +35,7 @@ import numpy.typing as npt
 from humanoid_pose.errors import InvalidKeypointsError
 from humanoid_pose.lifting.camera import fit_camera
 from humanoid_pose.lifting.frames import canonicalize, flip_signature
+from humanoid_pose.lifting.metrics import similarity_transform
 from humanoid_pose.lifting.results import DEPTH_SOURCES, Pose3D
 from humanoid_pose.skeleton import MIRROR_PERMUTATION, NUM_KEYPOINTS
 
@@ -58,12 +59,8 @@ _MIN_LANDMARKS = 8  # Fewest keypoints a member's world landmarks must have to a
 
 def umeyama_rotation(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation and translation (no scale) aligning src (K,3) to dst (K,3)."""
-    ms, md = src.mean(axis=0), dst.mean(axis=0)
-    h = (src - ms).T @ (dst - md)
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return rot, md - rot @ ms
+    rot, _, shift = similarity_transform(src, dst, scale=False)
+    return rot, shift
 
 
 def view_spread(azimuth: npt.ArrayLike) -> float:
@@ -213,11 +210,8 @@ def depth_from_people(
     a = image[has] - image[has].mean(axis=0)
     b = median[has, 1:] - median[has, 1:].mean(axis=0)
     # Least-squares similarity a -> b (Umeyama in 2D, no reflection).
-    left, sv, right = np.linalg.svd(a.T @ b)
-    sign = np.sign(np.linalg.det(left @ right)) or 1.0
-    rot2 = left @ np.diag([1.0, sign]) @ right
-    scale = float((sv[0] + sign * sv[1]) / max(float((a**2).sum()), 1e-12))
-    plane = (image - image[has].mean(axis=0)) @ rot2 * scale + median[has, 1:].mean(axis=0)
+    rot2, scale, _ = similarity_transform(a, b)
+    plane = (image - image[has].mean(axis=0)) @ rot2.T * scale + median[has, 1:].mean(axis=0)
     # Where no member had the keypoint's landmark, the lift's depth (in the frame
     # of the others, by a rigid fit of the lift to the combined pose).
     depth = np.where(has, median[:, 0], 0.0)

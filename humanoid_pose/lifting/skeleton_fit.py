@@ -33,7 +33,7 @@ from humanoid_pose.lifting.kinematic import (
     segment_scale_map,
     skew,
 )
-from humanoid_pose.lifting.metrics import pa_mpjpe
+from humanoid_pose.lifting.metrics import pa_mpjpe, similarity_transform
 from humanoid_pose.model import Humanoid
 from humanoid_pose.skeleton import NUM_KEYPOINTS
 
@@ -191,14 +191,10 @@ class HumanoidViewsFit:
         params[self.s_q] = np.clip(joints, self.lo[self.s_q], self.hi[self.s_q])
         kp = self.keypoints(params)
         sel = TORSO_MASK & np.isfinite(points).all(axis=1)
-        src, dst = kp[sel], points[sel]
-        ms, md = src.mean(axis=0), dst.mean(axis=0)
-        u, _, vt = np.linalg.svd((src - ms).T @ (dst - md))
-        d = np.sign(np.linalg.det(vt.T @ u.T))
-        rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+        rot, _, shift = similarity_transform(kp[sel], points[sel], scale=False)
         # The keypoints were computed with the root at the origin, unrotated.
         params[self.s_rot] = Rotation.from_matrix(rot).as_rotvec()
-        params[self.s_pos] = md - rot @ ms
+        params[self.s_pos] = shift
         return params
 
     def _residual_3d(self, params: np.ndarray, points: np.ndarray) -> np.ndarray:

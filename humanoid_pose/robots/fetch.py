@@ -135,11 +135,8 @@ def is_fetched(name: str, cache_dir: str | os.PathLike | None = None) -> bool:
 
 
 def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
     with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def _pip_download(pkg: RobotPackage, dest: Path) -> Path:

@@ -13,11 +13,10 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
-import tempfile
 import time
 from pathlib import Path
 
+from humanoid_pose._files import replace_atomically
 from humanoid_pose.cache import cache_root
 from humanoid_pose.errors import (
     ContentTypeError,
@@ -91,24 +90,12 @@ class DiskCache:
         final = self.path(kind, key)
         try:
             final.parent.mkdir(parents=True, exist_ok=True)
-            # Same directory as the final file, so os.replace is an atomic rename: a
-            # reader sees the old entry, or none, or the whole new one, never a part.
-            fd, tmp = tempfile.mkstemp(dir=final.parent, prefix=".tmp-", suffix=".part")
+            # Beside the final file, so the rename is atomic: a reader sees the old
+            # entry, or none, or the whole new one, never a part.
+            with replace_atomically(final, durable=True) as tmp:
+                tmp.write_bytes(data)
         except OSError as exc:
             logger.warning("Cannot write the cache under %s (%s); not caching.", self.root, exc)
-            return
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(data)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, final)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
 
     def remove(self, kind: str, key: str) -> None:
         """Delete an entry, if there is one."""

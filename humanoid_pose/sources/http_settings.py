@@ -9,14 +9,14 @@ worker process can rebuild the client (a client itself does not pickle);
 
 from __future__ import annotations
 
-import email.utils
 import ipaddress
 import os
 from dataclasses import dataclass
-from datetime import UTC, datetime
 
 import numpy as np
 import requests
+from urllib3.exceptions import InvalidHeader
+from urllib3.util.retry import Retry
 
 from humanoid_pose import __version__
 from humanoid_pose.errors import UnknownNameError
@@ -179,34 +179,24 @@ class ClientStats:
     waited: float = 0.0
 
 
-def parse_retry_after(value: str | None, now: datetime | None = None) -> float | None:
-    """Seconds to wait from a ``Retry-After`` header.
+_RETRY = Retry(0)  # Only its header parser is used; the client retries by itself.
+
+
+def parse_retry_after(value: str | None) -> float | None:
+    """Seconds to wait from a ``Retry-After`` header (urllib3's
+    ``Retry.parse_retry_after``: RFC 9110's delay-seconds, whole and non-negative, or
+    an HTTP-date, 0 when in the past).
 
     Args:
-        value: The header: delay-seconds (``"120"``) or an HTTP-date
-            (``"Wed, 21 Oct 2015 07:28:00 GMT"``).
-        now: The current time (aware); defaults to the clock. For tests.
+        value: The header: ``"120"`` or ``"Wed, 21 Oct 2015 07:28:00 GMT"``.
 
     Returns:
-        The wait in [s] (0 for a date in the past), or None when the header is
-        missing or unreadable.
+        The wait in [s], or None when the header is missing or unreadable (``"-5"``,
+        ``"3.5"``, ``"soon"``): then the client's own backoff applies.
     """
-    if value is None:
-        return None
-    value = value.strip()
-    if not value:
+    if value is None or not value.strip():
         return None
     try:
-        seconds = float(value)
-    except ValueError:
-        pass
-    else:
-        return max(0.0, seconds) if np.isfinite(seconds) else None
-    try:
-        when = email.utils.parsedate_to_datetime(value)
-    except (TypeError, ValueError, IndexError):
+        return float(_RETRY.parse_retry_after(value.strip()))
+    except (InvalidHeader, OverflowError, ValueError):
         return None
-    if when.tzinfo is None:  # HTTP-dates are GMT by definition.
-        when = when.replace(tzinfo=UTC)
-    now = now or datetime.now(UTC)
-    return max(0.0, (when - now).total_seconds())

@@ -550,7 +550,9 @@ class LibraryImageLoader:
 
 
 def _yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+    quat = np.empty(4)
+    mujoco.mju_axisAngle2Quat(quat, np.array([0.0, 0.0, 1.0]), float(yaw))
+    return quat
 
 
 def _body_front(keypoints: np.ndarray) -> float:
