@@ -129,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--fps", type=float, default=30.0, help="frame rate of a motion (30)")
 
     schema = sub.add_parser(
-        "schema", help="print the JSON Schema of a file format (robot-map) for an editor"
+        "schema", help="print the JSON Schema of a file format (robot-map, pose) for an editor"
     )
     schema.add_argument("name", choices=_SCHEMA_NAMES, help=" | ".join(_SCHEMA_NAMES))
 

@@ -1,12 +1,12 @@
-"""Read a run folder back: pose.json checked field by field, pose.npz without pickles.
+"""Read a run folder back: pose.json through its schema, pose.npz without pickles.
 
-A field of the wrong type or shape (a damaged or edited ``pose.json``) is a
-:class:`~humanoid_pose.errors.RunFolderError` that names the field, never a bare
-``KeyError`` or ``TypeError``; older schema versions lack some sections and read
-as runs without them.
-
-One concept over 300 lines: every section of ``pose.json`` and ``pose.npz`` is
-read back and checked here, field by field.
+``pose.json`` is checked against :class:`humanoid_pose.run_schema.PoseDocument`, the
+one description its writer checks against too; a field of the wrong type or shape
+(a damaged or edited file) is a :class:`~humanoid_pose.errors.RunFolderError` that
+names the field, never a bare ``KeyError`` or ``TypeError``. Older schema versions
+lack some sections and read as runs without them. What a schema cannot say is
+checked here: indices within the clustered poses, arrays of pose.npz against each
+other and against the run's qpos.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
-from humanoid_pose.balance_report import VERDICTS
 from humanoid_pose.errors import RunFolderError
 from humanoid_pose.run_records import (
     SavedBalance,
@@ -38,13 +38,17 @@ from humanoid_pose.run_schema import (
     SCHEMA,
     SCHEMA_VERSION,
     TRAJECTORY_ARRAYS,
+    BalanceDoc,
+    ClusteringDoc,
+    KeypointsDoc,
+    LiftDoc,
+    PoseDocument,
 )
 
 __all__ = ["read_run"]
 
 _MAX_DOCUMENT_BYTES = 256 * 2**20  # Largest pose.json read [bytes].
 _MAX_ARRAY_BYTES = 1 * 2**30  # Largest pose.npz member read [bytes] (a 10k-image run: ~10 MB).
-_MAX_QPOS = 500  # Longest qpos a run may hold.
 # Arrays LearnedPose.save writes beside RUN_ARRAYS, balance_* and views_*.
 _OWN_ARRAYS = (
     "qpos",
@@ -56,119 +60,66 @@ _OWN_ARRAYS = (
     "final_cluster",
     "hierarchy_cluster",
 )
-_MISSING = object()
 
 
-class _Fields:
-    """One JSON object of pose.json; each read names its path in pose.json on error."""
+def _field_path(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if part == "[key]":
+            continue
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "the document"
 
-    def __init__(self, value: Any, where: str, file: Path) -> None:
-        self.file = file
-        self.where = where
-        if not isinstance(value, Mapping):
-            self.fail(where, "an object", value)
-        self.value = value
 
-    def fail(self, where: str, expected: str, got: Any) -> None:
-        shown = repr(got)
+def _expected(error: Mapping[str, Any]) -> str:
+    """What a field must be, in words, from one of pydantic's errors."""
+    kind, ctx = error["type"], error.get("ctx") or {}
+    words = {
+        "missing": "present",
+        "extra_forbidden": "absent (not a field of pose.json)",
+        "bool_type": "true or false",
+        "string_type": "a string",
+        "int_type": "an integer",
+        "int_from_float": "an integer",
+        "float_type": "a finite number",
+        "finite_number": "a finite number",
+        "list_type": "a list",
+        "dict_type": "an object",
+        "model_type": "an object",
+        "model_attributes_type": "an object",
+    }
+    if kind in words:
+        return words[kind]
+    if kind in ("greater_than_equal", "less_than_equal"):
+        return f"a number {'>=' if 'ge' in ctx else '<='} {ctx.get('ge', ctx.get('le'))}"
+    if kind == "too_short":
+        return f"a list of at least {ctx.get('min_length')} items"
+    if kind == "too_long":
+        return f"a list of at most {ctx.get('max_length')} items"
+    if kind == "literal_error":
+        return f"one of {ctx.get('expected')}"
+    if kind == "value_error":
+        return str(ctx.get("error", error["msg"])).removeprefix("must be ")
+    return error["msg"]
+
+
+def _document(value: Any, file: Path) -> PoseDocument:
+    """pose.json checked against :class:`PoseDocument`; the first fault named."""
+    try:
+        return PoseDocument.model_validate(value)
+    except ValidationError as exc:
+        error = exc.errors(include_url=False)[0]
+        shown = repr(error.get("input"))
         shown = shown if len(shown) <= 60 else shown[:57] + "..."
         raise RunFolderError(
-            f"{self.file}: {where or 'the document'} must be {expected}, got {shown} "
-            "(a damaged or edited pose.json; write the run again)."
-        )
+            f"{file}: {_field_path(tuple(error['loc']))} must be {_expected(error)}, got "
+            f"{shown} (a damaged or edited pose.json; write the run again)."
+        ) from None
 
-    def path(self, key: str) -> str:
-        return f"{self.where}.{key}" if self.where else key
 
-    def raw(self, key: str, default: Any = _MISSING) -> Any:
-        if key not in self.value:
-            if default is _MISSING:
-                self.fail(self.path(key), "present", "nothing")
-            return default
-        return self.value[key]
-
-    def text(self, key: str, default: Any = _MISSING, *, optional: bool = False) -> Any:
-        v = self.raw(key, default)
-        if isinstance(v, str) or (optional and v is None) or v is default:
-            return v
-        self.fail(self.path(key), "a string", v)
-
-    def flag(self, key: str, default: Any = _MISSING, *, optional: bool = False) -> Any:
-        v = self.raw(key, default)
-        if isinstance(v, bool) or (optional and v is None) or v is default:
-            return v
-        self.fail(self.path(key), "true or false", v)
-
-    def integer(self, key: str, default: Any = _MISSING, *, minimum: int | None = None) -> Any:
-        v = self.raw(key, default)
-        if v is default or (
-            isinstance(v, int) and not isinstance(v, bool) and (minimum is None or v >= minimum)
-        ):
-            return v
-        self.fail(self.path(key), "an integer" + ("" if minimum is None else f" >= {minimum}"), v)
-
-    def number(self, key: str, default: Any = _MISSING, *, optional: bool = False) -> Any:
-        v = self.raw(key, default)
-        if v is default or (optional and v is None):
-            return v
-        if isinstance(v, int | float) and not isinstance(v, bool):
-            try:
-                if math.isfinite(v):
-                    return float(v)
-            except OverflowError:  # An integer past any float.
-                pass
-        self.fail(self.path(key), "a finite number" + (" or null" if optional else ""), v)
-
-    def object(self, key: str, *, optional: bool = True) -> _Fields | None:
-        v = self.raw(key, None if optional else _MISSING)
-        if v is None and optional:
-            return None
-        return _Fields(v, self.path(key), self.file)
-
-    def items(self, key: str, default: Any = _MISSING) -> list[Any]:
-        v = self.raw(key, default)
-        if v is None and default is not _MISSING:
-            return []
-        if not isinstance(v, list):
-            self.fail(self.path(key), "a list", v)
-        return v
-
-    def objects(self, key: str, default: Any = _MISSING) -> list[_Fields]:
-        where = self.path(key)
-        return [
-            _Fields(x, f"{where}[{i}]", self.file) for i, x in enumerate(self.items(key, default))
-        ]
-
-    def array(
-        self,
-        key: str,
-        shape: tuple[int | None, ...],
-        *,
-        optional: bool = False,
-        finite: bool = True,
-        length: tuple[int, int] | None = None,
-    ) -> Any:
-        """A numeric array of ``shape`` (None: any size), finite unless told, and a
-        first axis within ``length`` (inclusive) when given."""
-        v = self.raw(key, None if optional else _MISSING)
-        if v is None and optional:
-            return None
-        try:
-            a = np.asarray(v, dtype=float)
-        except (TypeError, ValueError, OverflowError):
-            a = None
-        if (
-            a is None
-            or a.ndim != len(shape)
-            or any(n is not None and n != m for n, m in zip(shape, a.shape))
-            or (finite and not np.isfinite(a).all())
-            or (length is not None and not length[0] <= len(a) <= length[1])
-        ):
-            dims = " x ".join("n" if n is None else str(n) for n in shape)
-            bound = "" if length is None else f", n in [{length[0]}, {length[1]}]"
-            what = f"an array of shape ({dims}{bound}) of {'finite ' if finite else ''}numbers"
-            self.fail(self.path(key), what, v)
-        return a
+def _array(value: Any) -> np.ndarray | None:
+    """A JSON array as floats, null entries NaN; None stays None."""
+    return None if value is None else np.array(value, dtype=float)
 
 
 def read_run(run_dir: str | Path) -> dict[str, Any]:
@@ -195,8 +146,9 @@ def read_run(run_dir: str | Path) -> dict[str, Any]:
         value = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise RunFolderError(f"{file} is not JSON ({exc}); write the run again.") from None
-    doc = _Fields(value, "", file)
-    schema, version = doc.raw("schema", None), doc.raw("schema_version", 0)
+    if not isinstance(value, Mapping):
+        raise RunFolderError(f"{file}: the document must be an object (a damaged pose.json).")
+    schema, version = value.get("schema"), value.get("schema_version", 0)
     if (
         schema != SCHEMA
         or not isinstance(version, int)
@@ -207,8 +159,9 @@ def read_run(run_dir: str | Path) -> dict[str, Any]:
             f"{file} has schema {schema!r} version {version!r}; this package reads "
             f"{SCHEMA!r} up to version {SCHEMA_VERSION}."
         )
+    doc = _document(value, file)
     arrays = _read_arrays(run / "pose.npz")
-    return _fields(doc, arrays)
+    return _fields(doc, arrays, file)
 
 
 def _known_array(name: str) -> bool:
@@ -262,19 +215,17 @@ def _read_arrays(path: Path) -> dict[str, np.ndarray]:
     return arrays
 
 
-def _fields(doc: _Fields, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
-    file = doc.file
-    clustering, scores = _clustering(doc.object("clustering"), arrays)
-    keypoints = doc.object("keypoints") or _Fields({}, "keypoints", file)
+def _fields(doc: PoseDocument, arrays: dict[str, np.ndarray], file: Path) -> dict[str, Any]:
+    clustering, scores = _clustering(doc.clustering, arrays, file)
+    keypoints = doc.keypoints or KeypointsDoc()
     pose_2d = None
-    approx_2d = keypoints.array("approximate_2d", (14, 2), optional=True)
-    if approx_2d is not None:
-        median = keypoints.array("median_2d", (14, 2), optional=True)
-        pose_2d = SavedPose2D(approx_2d, approx_2d if median is None else median)
-    lifting = doc.object("lifting")
+    if keypoints.approximate_2d is not None:
+        approx_2d = _array(keypoints.approximate_2d)
+        median = keypoints.median_2d
+        pose_2d = SavedPose2D(approx_2d, approx_2d if median is None else _array(median))
+    lifting = doc.lifting
     pose_3d = pose_3d_approximate = None
-    lifted = keypoints.array("lifted_3d", (14, 3), optional=True)
-    if lifted is not None and lifting is not None and lifting.value:
+    if keypoints.lifted_3d is not None and lifting is not None:
         members = None
         if all(f"views_{n}" in arrays for n in MEMBER_ARRAYS):
             members = SavedMembers(
@@ -282,54 +233,40 @@ def _fields(doc: _Fields, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
             )
             if len({len(getattr(members, n)) for n in MEMBER_ARRAYS}) != 1:
                 raise RunFolderError(f"{file.parent / 'pose.npz'}: views_* differ in length.")
-        pose_3d = _pose_3d(lifting, lifted, members)
-    approx = None if lifting is None else lifting.object("approximate")
-    lifted_approx = keypoints.array("lifted_3d_approximate", (14, 3), optional=True)
-    if lifted_approx is not None and approx is not None:
-        pose_3d_approximate = _pose_3d(approx, lifted_approx, None)
-    targets = doc.object("joint_targets")
-    joint_targets = None
-    if targets is not None:
-        joint_targets = {k: targets.number(k) for k in targets.value}
-    limits = doc.object("joint_limits")  # Absent from runs saved before it was added.
+        pose_3d = _pose_3d(lifting, _array(keypoints.lifted_3d), members)
+    approx = None if lifting is None else lifting.approximate
+    if keypoints.lifted_3d_approximate is not None and approx is not None:
+        pose_3d_approximate = _pose_3d(approx, _array(keypoints.lifted_3d_approximate), None)
+    joint_targets = None if doc.joint_targets is None else dict(doc.joint_targets)
     joint_limits = None
-    if limits is not None:
-        joint_limits = {}
-        for k in limits.value:
-            lo, hi = limits.array(k, (2,))
-            if lo > hi:
-                limits.fail(limits.path(k), "[lower, upper] with lower <= upper", [lo, hi])
-            joint_limits[k] = (float(lo), float(hi))
-    # A free joint (7) and at most a few hundred joints: no humanoid has more.
-    qpos = doc.array("qpos", (None,), optional=True, length=(7, _MAX_QPOS))
+    if doc.joint_limits is not None:  # Absent from runs saved before it was added.
+        joint_limits = {k: (float(lo), float(hi)) for k, (lo, hi) in doc.joint_limits.items()}
+    qpos = _array(doc.qpos)
     ik = None
-    ik_doc = doc.object("ik")
-    if ik_doc is not None:
+    if doc.ik is not None:
         if qpos is None or joint_targets is None:
-            doc.fail("qpos and joint_targets", "present beside ik", None)
+            raise RunFolderError(
+                f"{file}: qpos and joint_targets must be present beside ik (a damaged or "
+                "edited pose.json; write the run again)."
+            )
         ik = SavedIK(
             qpos=qpos,
             joint_targets=dict(joint_targets),
-            support=tuple(_texts(ik_doc, "support")),
-            com_margin=ik_doc.number("com_margin"),
-            iterations=ik_doc.integer("iterations"),
-            converged=ik_doc.flag("converged"),
-            direction_error=np.radians(
-                ik_doc.array("direction_error_deg", (None,), finite=False, length=(0, 100))
-            ),
+            support=tuple(doc.ik.support),
+            com_margin=doc.ik.com_margin,
+            iterations=doc.ik.iterations,
+            converged=doc.ik.converged,
+            direction_error=np.radians(_array(doc.ik.direction_error_deg)),
         )
-    model = doc.text("model")
-    balance = _balance(doc.object("balance"), arrays, model, None if qpos is None else len(qpos))
-    counts = doc.object("counts")
-    timings = doc.object("timings")
+    balance = _balance(doc.balance, arrays, doc.model, None if qpos is None else len(qpos), file)
     return {
-        "query": doc.text("query"),
-        "source": doc.text("source"),
-        "seed": doc.integer("seed"),
-        "threshold": doc.number("threshold"),
-        "model": model,
-        "converged": doc.flag("converged"),
-        "reason": doc.text("reason"),
+        "query": doc.query,
+        "source": doc.source,
+        "seed": doc.seed,
+        "threshold": doc.threshold,
+        "model": doc.model,
+        "converged": doc.converged,
+        "reason": doc.reason,
         "joint_targets": joint_targets,
         "joint_limits": joint_limits,
         "qpos": qpos,
@@ -341,11 +278,9 @@ def _fields(doc: _Fields, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
         "clustering": clustering,
         "balance": balance,
         "scores": scores,
-        "images": [dict(o.value) for o in doc.objects("provenance", [])],
-        "counts": (
-            {} if counts is None else {k: counts.integer(k, minimum=0) for k in counts.value}
-        ),
-        "timings": {} if timings is None else {k: timings.number(k) for k in timings.value},
+        "images": [p.model_dump(exclude_unset=True) for p in doc.provenance],
+        "counts": dict(doc.counts or {}),
+        "timings": dict(doc.timings or {}),
         "arrays": {
             k: v
             for k, v in arrays.items()
@@ -355,157 +290,126 @@ def _fields(doc: _Fields, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
 
 
 def _clustering(
-    c: _Fields | None, arrays: dict[str, np.ndarray]
+    c: ClusteringDoc | None, arrays: dict[str, np.ndarray], file: Path
 ) -> tuple[SavedClustering | None, dict[str, Any] | None]:
-    if c is None or not c.value:
+    if c is None:
         return None, None
-    file = c.file
-    levels_doc = c.objects("levels")
     # Every index into the plausible poses is below their count.
-    n_input = c.integer("n_input", minimum=0)
     levels = tuple(
         SavedLevel(
-            level=(n := lv.integer("level", minimum=1)),
-            kept_size=lv.integer("kept_size", minimum=0),
-            discarded_size=lv.integer("discarded_size", minimum=0),
-            kept_silhouette=lv.number("kept_silhouette"),
-            discarded_silhouette=lv.number("discarded_silhouette"),
-            silhouette_method=lv.text("silhouette_method"),
-            kept_indices=_indices(arrays, f"level_{n}_kept", file, optional=True, bound=n_input),
+            level=lv.level,
+            kept_size=lv.kept_size,
+            discarded_size=lv.discarded_size,
+            kept_silhouette=lv.kept_silhouette,
+            discarded_silhouette=lv.discarded_silhouette,
+            silhouette_method=lv.silhouette_method,
+            kept_indices=_indices(
+                arrays, f"level_{lv.level}_kept", file, optional=True, bound=c.n_input
+            ),
         )
-        for lv in levels_doc
+        for lv in c.levels
     )
-    consensus = c.object("consensus")
-    if consensus is not None:  # The report and the summary table print these.
-        for key in ("size", "hierarchy_size", "swapped_labels"):
-            consensus.integer(key, minimum=0)
-        if consensus.number("radius", None, optional=True) is not None:
-            consensus.integer("refinements", minimum=0)
-            consensus.number("silhouette")
+    consensus = c.consensus
+    if consensus is not None and consensus.radius is not None:
+        # The report and the summary table print these beside the radius.
+        for key in ("refinements", "silhouette"):
+            if getattr(consensus, key) is None:
+                raise RunFolderError(
+                    f"{file}: clustering.consensus.{key} must be present beside its radius "
+                    "(a damaged or edited pose.json; write the run again)."
+                )
     clustering = SavedClustering(
-        converged=c.flag("converged"),
-        threshold=c.number("threshold"),
-        metric=c.text("metric", "euclidean"),
-        reason=c.text("reason"),
-        n_input=n_input,
-        indices=_indices(arrays, "final_cluster", file, bound=n_input),
+        converged=c.converged,
+        threshold=c.threshold,
+        metric=c.metric,
+        reason=c.reason,
+        n_input=c.n_input,
+        indices=_indices(arrays, "final_cluster", file, bound=c.n_input),
         levels=levels,
-        consensus=None if consensus is None else dict(consensus.value),
-        stopping_rule=c.text("stopping_rule", "silhouette"),
+        consensus=None if consensus is None else consensus.model_dump(exclude_unset=True),
+        stopping_rule=c.stopping_rule,
     )
     scores = None
-    if "purity" in c.value:  # Schema 4, a run whose source knew the postures.
+    if "purity" in c.model_fields_set:  # Schema 4, a run whose source knew the postures.
         nan = float("nan")
+
+        def value(v: float | None) -> float:
+            return nan if v is None else v
+
         scores = {
-            "purity": np.array([lv.number("purity", nan) for lv in levels_doc], dtype=float),
-            "recall": np.array([lv.number("recall", nan) for lv in levels_doc], dtype=float),
-            "final_purity": nan if (p := c.number("purity", optional=True)) is None else p,
-            "final_recall": nan if (r := c.number("recall", optional=True)) is None else r,
-            "n_target": c.integer("n_target", 0),
+            "purity": np.array([value(lv.purity) for lv in c.levels], dtype=float),
+            "recall": np.array([value(lv.recall) for lv in c.levels], dtype=float),
+            "final_purity": value(c.purity),
+            "final_recall": value(c.recall),
+            "n_target": c.n_target,
         }
     return clustering, scores
 
 
-def _pose_3d(lift: _Fields, keypoints: np.ndarray, members: SavedMembers | None) -> SavedPose3D:
+def _pose_3d(lift: LiftDoc, keypoints: np.ndarray, members: SavedMembers | None) -> SavedPose3D:
     return SavedPose3D(
         keypoints=keypoints,
-        method=lift.text("method"),
-        reprojection_error=lift.number("reprojection_error", optional=True),
-        reprojection_error_normalized=lift.number(
-            "reprojection_error_normalized", None, optional=True
-        ),
+        method=lift.method,
+        reprojection_error=lift.reprojection_error,
+        reprojection_error_normalized=lift.reprojection_error_normalized,
         members=members,
-        noise=lift.number("noise", None, optional=True),
-        ambiguity=lift.text("ambiguity", None, optional=True),
-        depth_source=_depth_source(lift),
+        noise=lift.noise,
+        ambiguity=lift.ambiguity,
+        depth_source=None if lift.depth_source is None else tuple(lift.depth_source),
     )
 
 
-# humanoid_pose.lifting.DEPTH_SOURCES, spelled out: reading a run folder does not
-# import the lifting (MuJoCo, mink).
-_DEPTH_SOURCES = ("views", "people", "prior")
-
-
-def _depth_source(lift: _Fields) -> tuple[str, ...] | None:
-    value = lift.raw("depth_source", None)
-    if value is None:
-        return None
-    if (
-        not isinstance(value, list)
-        or len(value) != 14
-        or not all(isinstance(v, str) and v in _DEPTH_SOURCES for v in value)
-    ):
-        lift.fail(lift.path("depth_source"), f"null or 14 of {list(_DEPTH_SOURCES)}", value)
-    return tuple(value)
-
-
 def _balance(
-    b: _Fields | None, arrays: dict[str, np.ndarray], model: str, nq: int | None = None
+    b: BalanceDoc | None,
+    arrays: dict[str, np.ndarray],
+    model: str,
+    nq: int | None,
+    file: Path,
 ) -> SavedBalance | None:
-    if b is None or not b.value:
+    if b is None:
         return None
-    phases = b.objects("phases", [])
-    for p in phases:
-        p.text("name")
-        p.number("start")
+    phases = b.phases
+    npz = file.parent / "pose.npz"
     trajectory = None
     if "balance_time" in arrays:
         got = {n: arrays.get(f"balance_{n}") for n in TRAJECTORY_ARRAYS}
         if got["qpos"] is None or got["time"].ndim != 1 or got["qpos"].ndim != 2:
-            raise RunFolderError(
-                f"{b.file.parent / 'pose.npz'}: balance_time must be (T,) and balance_qpos (T, nq)."
-            )
+            raise RunFolderError(f"{npz}: balance_time must be (T,) and balance_qpos (T, nq).")
         if any(a is not None and len(a) != len(got["time"]) for a in got.values()):
-            raise RunFolderError(f"{b.file.parent / 'pose.npz'}: balance_* differ in length.")
+            raise RunFolderError(f"{npz}: balance_* differ in length.")
         t, q = got["time"], got["qpos"]
         # What render replays: a finite trajectory in time order, one qpos per sample
         # as long as the run's own (the model's nq).
         if not (np.isfinite(t).all() and np.isfinite(q).all()) or np.any(np.diff(t) < 0):
             raise RunFolderError(
-                f"{b.file.parent / 'pose.npz'}: balance_time and balance_qpos must be "
-                "finite, the times in order."
+                f"{npz}: balance_time and balance_qpos must be finite, the times in order."
             )
         if nq is not None and q.shape[1] != nq:
             raise RunFolderError(
-                f"{b.file.parent / 'pose.npz'}: balance_qpos has {q.shape[1]} columns; "
-                f"the run's qpos has {nq}."
+                f"{npz}: balance_qpos has {q.shape[1]} columns; the run's qpos has {nq}."
             )
         trajectory = SavedTrajectory(
             **got,
-            phase_names=tuple(p.value["name"] for p in phases),
-            phase_starts=np.array([p.value["start"] for p in phases], dtype=float),
+            phase_names=tuple(p.name for p in phases),
+            phase_starts=np.array([p.start for p in phases], dtype=float),
             model_name=model,
-            model_path=b.text("model_path", ""),
+            model_path=b.model_path,
         )
     return SavedBalance(
-        upright=b.flag("upright"),
-        fell_at=b.number("fell_at", None, optional=True),
-        fell_phase=b.text("fell_phase", None, optional=True),
-        phases=tuple(dict(p.value) for p in phases),
-        repaired=b.flag("repaired", False),
-        duration=b.number("duration", None, optional=True),
-        document=dict(b.value),
+        upright=b.upright,
+        fell_at=b.fell_at,
+        fell_phase=b.fell_phase,
+        phases=tuple(p.model_dump(exclude_unset=True) for p in phases),
+        repaired=b.repaired,
+        duration=b.duration,
+        document=b.model_dump(exclude_unset=True),
         trajectory=trajectory,
         # Written since floor postures (held / collapsed / not held); older files
         # have only upright, from which the verdict follows.
-        verdict=_verdict_word(b),
-        verdict_at=b.number("verdict_at", None, optional=True),
-        verdict_phase=b.text("verdict_phase", None, optional=True),
+        verdict=b.verdict or "",
+        verdict_at=b.verdict_at,
+        verdict_phase=b.verdict_phase,
     )
-
-
-def _verdict_word(b: _Fields) -> str:
-    word = b.text("verdict", "", optional=True) or ""
-    if word and word not in VERDICTS:
-        b.fail(b.path("verdict"), f"one of {', '.join(VERDICTS)}", word)
-    return word
-
-
-def _texts(f: _Fields, key: str) -> list[str]:
-    values = f.items(key)
-    if not all(isinstance(v, str) for v in values):
-        f.fail(f.path(key), "a list of strings", values)
-    return values
 
 
 def _vector(arrays: dict[str, np.ndarray], name: str, file: Path) -> np.ndarray:

@@ -1,19 +1,29 @@
 """pose.json and pose.npz: what a run folder holds, made from a run's result.
 
-``pose.json`` is a versioned document (:data:`SCHEMA`, :data:`SCHEMA_VERSION`);
-``pose.npz`` holds the run's arrays under the names listed here. The loader
-(:mod:`humanoid_pose.run_load`) reads every version up to this one.
+``pose.json`` is a versioned document (:data:`SCHEMA`, :data:`SCHEMA_VERSION`)
+described once, by :class:`PoseDocument`: :func:`to_document` checks what it writes
+against it and the loader (:mod:`humanoid_pose.run_load`) reads every version up to
+this one through it; its JSON Schema ships as
+``humanoid_pose/data/schemas/pose.schema.json`` (``humanoid-pose schema pose``).
+``pose.npz`` holds the run's arrays under the names listed here.
+
+Strict everywhere (no string read as a number, no NaN or infinity where a number is
+meant: the writer writes NaN as null), unknown fields refused except in three open
+records kept verbatim for the report: the balance report's figures beyond those read
+back, a motion phase's, and an image's provenance (a source of one's own may add to
+it). Sections added by later versions are optional, so older files still load.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from humanoid_pose import __version__
 from humanoid_pose._json import jsonable
-from humanoid_pose.balance_report import verdict_of
+from humanoid_pose.balance_report import VERDICTS, verdict_of
 from humanoid_pose.run_records import SavedClustering, SavedPose3D
 from humanoid_pose.skeleton import KEYPOINTS
 
@@ -24,9 +34,11 @@ if TYPE_CHECKING:
 __all__ = [
     "SCHEMA",
     "SCHEMA_VERSION",
+    "PoseDocument",
     "balance_arrays",
     "consensus_document",
     "npz_arrays",
+    "pose_json_schema",
     "to_document",
 ]
 
@@ -62,8 +74,211 @@ RUN_ARRAYS = (
 )
 
 
+# ---------------------------------------------------------------- the schema
+_Finite = Annotated[float, Field(allow_inf_nan=False)]
+_Count = Annotated[int, Field(ge=0)]
+# humanoid_pose.lifting.DEPTH_SOURCES, spelled out: reading a run folder does not
+# import the lifting (MuJoCo, mink).
+DEPTH_SOURCES = ("views", "people", "prior")
+_MAX_QPOS = 500  # Longest qpos a run may hold: a free joint and a few hundred joints.
+
+
+def _rows(n: int, width: int, item: Any = _Finite) -> Any:
+    """An (n, width) array as JSON: n lists of ``width`` numbers."""
+    row = Annotated[list[item], Field(min_length=width, max_length=width)]
+    return Annotated[list[row], Field(min_length=n, max_length=n)]
+
+
+def _ordered(pair: list[float]) -> list[float]:
+    if pair[0] > pair[1]:
+        raise ValueError("must be [lower, upper] with lower <= upper")
+    return pair
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+class _Record(BaseModel):
+    """An open record: the fields named here are checked, others kept as written."""
+
+    model_config = ConfigDict(extra="allow", strict=True, frozen=True)
+
+
+class LevelDoc(_Section):
+    """One level of the hierarchical binary clustering (section 4)."""
+
+    level: Annotated[int, Field(ge=1)]
+    kept_size: _Count
+    discarded_size: _Count
+    kept_silhouette: _Finite
+    discarded_silhouette: _Finite
+    silhouette_method: str
+    purity: _Finite | None = None  # Schema 4, a source that knows the postures.
+    recall: _Finite | None = None
+
+
+class ConsensusDoc(_Section):
+    """What the consensus step made of the levels (schema 4)."""
+
+    size: _Count
+    hierarchy_size: _Count
+    swapped_labels: _Count
+    selection: str | None = None
+    radius: _Finite | None = None
+    refinements: _Count | None = None
+    silhouette: _Finite | None = None
+    swapped_labels_all: _Count | None = None
+    mirrored: _Count | None = None
+
+
+class ClusteringDoc(_Section):
+    converged: bool
+    threshold: _Finite
+    metric: str = "euclidean"
+    reason: str
+    stopping_rule: str = "silhouette"
+    n_input: _Count
+    final_size: _Count | None = None
+    levels: list[LevelDoc]
+    consensus: ConsensusDoc | None = None
+    purity: _Finite | None = None
+    recall: _Finite | None = None
+    n_target: _Count = 0
+
+
+class KeypointsDoc(_Section):
+    """The poses of the run [px] and [m]."""
+
+    approximate_2d: _rows(14, 2) | None = None
+    median_2d: _rows(14, 2) | None = None
+    lifted_3d: _rows(14, 3) | None = None
+    lifted_3d_approximate: _rows(14, 3) | None = None
+    humanoid_3d: _rows(14, 3, _Finite | None) | None = None
+
+
+class MembersDoc(_Section):
+    count: _Count
+    inliers: _Count
+    swapped_labels: _Count
+
+
+class LiftDoc(_Section):
+    """One lift: its method, errors and what decided its depth."""
+
+    method: str
+    reprojection_error: _Finite | None
+    reprojection_error_normalized: _Finite | None = None
+    candidates: _Count | None = None
+    noise: _Finite | None = None
+    ambiguity: str | None = None
+    depth_source: (
+        Annotated[list[Literal[DEPTH_SOURCES]], Field(min_length=14, max_length=14)] | None
+    ) = None  # type: ignore[valid-type]
+    members: MembersDoc | None = None
+
+
+class LiftingDoc(LiftDoc):
+    """Which lift drove the humanoid (``used``), and both lifts."""
+
+    used: Literal["views", "approximate"] | None = None
+    views: LiftDoc | None = None
+    approximate: LiftDoc | None = None
+
+
+class IKDoc(_Section):
+    converged: bool
+    iterations: _Count
+    support: list[str]
+    com_margin: _Finite
+    direction_error_deg: Annotated[list[_Finite | None], Field(max_length=100)]
+
+
+class PhaseDoc(_Record):
+    name: str
+    start: _Finite
+
+
+class BalanceDoc(_Record):
+    """The balance report: the fields read back typed, the rest kept for the report."""
+
+    upright: bool
+    fell_at: _Finite | None = None
+    fell_phase: str | None = None
+    phases: list[PhaseDoc] = []
+    repaired: bool = False
+    duration: _Finite | None = None
+    model_path: str = ""
+    verdict: Literal[VERDICTS + ("",)] | None = None  # type: ignore[valid-type]
+    verdict_at: _Finite | None = None
+    verdict_phase: str | None = None
+
+
+class ProvenanceDoc(_Record):
+    """Where an image came from: id, source, url, licence, attribution."""
+
+    id: str | None = None
+    source: str | None = None
+    url: str | None = None
+    licence: str | None = None
+    attribution: str | None = None
+    in_final_cluster: bool | None = None
+    duplicate_of: str | None = None
+
+
+class PoseDocument(_Section):
+    """``pose.json`` (``humanoid-pose/learned-pose``, versions 1 to 4)."""
+
+    schema_name: Literal["humanoid-pose/learned-pose"] = Field(alias="schema")
+    schema_version: Annotated[int, Field(ge=1, le=SCHEMA_VERSION)]
+    package_version: str | None = None
+    query: str
+    source: str
+    seed: int
+    threshold: _Finite
+    model: str
+    converged: bool
+    reason: str
+    upright: bool | None = None
+    verdict: Literal[VERDICTS] | None = None  # type: ignore[valid-type]
+    joint_targets: dict[str, _Finite] | None = None
+    joint_limits: (
+        dict[
+            str,
+            Annotated[list[_Finite], Field(min_length=2, max_length=2), AfterValidator(_ordered)],
+        ]
+        | None
+    ) = None
+    qpos: Annotated[list[_Finite], Field(min_length=7, max_length=_MAX_QPOS)] | None = None
+    keypoint_names: list[str] | None = None
+    keypoints: KeypointsDoc | None = None
+    lifting: LiftingDoc | None = None
+    ik: IKDoc | None = None
+    balance: BalanceDoc | None = None
+    clustering: ClusteringDoc | None = None
+    counts: dict[str, _Count] | None = None
+    timings: dict[str, _Finite] | None = None
+    provenance: list[ProvenanceDoc] = []
+
+
+def pose_json_schema() -> dict[str, Any]:
+    """pose.json's JSON Schema (draft 2020-12), as shipped in
+    ``humanoid_pose/data/schemas/pose.schema.json``."""
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        **PoseDocument.model_json_schema(by_alias=True),
+    }
+
+
 def to_document(result: LearnedPose) -> dict[str, Any]:
-    """The ``pose.json`` document of a run (JSON-ready)."""
+    """The ``pose.json`` document of a run (JSON-ready), checked against
+    :class:`PoseDocument` (a failure is a bug in the writer, raised as such)."""
+    doc = jsonable(_document(result))
+    PoseDocument.model_validate(doc)
+    return doc
+
+
+def _document(result: LearnedPose) -> dict[str, Any]:
     clustering = None
     c = result.clustering
     if c is not None:

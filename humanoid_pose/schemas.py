@@ -1,11 +1,13 @@
 """JSON Schemas of the files users write and read, generated from their one description.
 
 Each file format is described once, as a pydantic model that the package reads the
-file with: the robot map (:class:`humanoid_pose.robots.mapfile.RobotMapDoc`). The
+file with: the robot map (:class:`humanoid_pose.robots.mapfile.RobotMapDoc`) and a
+run's ``pose.json`` (:class:`humanoid_pose.run_schema.PoseDocument`, which its writer
+checks against too). The
 JSON Schema generated from it ships in ``humanoid_pose/data/schemas`` (a test keeps
 the shipped file equal to the generated one), so an editor can check a file as it is
 typed: point the file's ``"$schema"`` at it, or ``humanoid-pose schema robot-map``
-prints it.
+(``pose``) prints it.
 """
 
 from __future__ import annotations
@@ -28,7 +30,13 @@ def _robot_map() -> dict[str, Any]:
     return robot_map_json_schema()
 
 
-SCHEMAS: dict[str, Callable[[], dict[str, Any]]] = {"robot-map": _robot_map}
+def _pose() -> dict[str, Any]:
+    from humanoid_pose.run_schema import pose_json_schema
+
+    return pose_json_schema()
+
+
+SCHEMAS: dict[str, Callable[[], dict[str, Any]]] = {"robot-map": _robot_map, "pose": _pose}
 """Schema name -> the function that generates it."""
 
 

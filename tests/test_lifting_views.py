@@ -376,3 +376,71 @@ def test_other_bodies_are_lifted_from_their_views(other_bodies):
     assert all(errors[n] < 0.5 * flats[n] for n in errors), (shown, flats)
     # The lift is the better of its candidates wherever one is near the truth.
     assert all(errors[n] <= rivals[n] for n in errors), (shown, rivals)
+
+
+def test_bundle_adjustment_agrees_with_scipy_least_squares():
+    """The hand-kept bundle adjustment (Levenberg-Marquardt, cameras eliminated by the
+    Schur complement, whitened, robust weights; kept by hand for its speed: many small
+    solves inside the lift's budget) against scipy's trust-region least squares on the
+    same small problem: six exact scaled-orthographic views of a known configuration
+    (joints and proportions varied), both from the same perturbed start, scipy on the
+    plain reprojection residual over the noise floor plus the fit's own priors.
+    Tolerances: each within 5 mm of the truth after similarity alignment, and of each
+    other within 3 mm."""
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    from humanoid_pose.lifting.skeleton_fit import HumanoidViewsFit
+
+    fit = HumanoidViewsFit(load_humanoid(), 0.01)
+    rng = np.random.default_rng(5)
+    nq, n = fit.s_q.stop, 6
+    truth = np.zeros(fit.size)
+    lo, hi = fit.lo[fit.s_q] + 0.1, fit.hi[fit.s_q] - 0.1
+    truth[fit.s_q] = np.clip(fit.q0 + rng.normal(0.0, 0.25, nq), lo, hi)
+    truth[fit.s_scale] = rng.normal(0.0, 0.04, fit.s_scale.stop - fit.s_scale.start)
+    body = fit.keypoints(truth)
+    rot = np.stack(
+        [upright_rotation(a, e) for a, e in zip(np.linspace(-60, 60, n), rng.uniform(-5, 20, n))]
+    )
+    scale = rng.uniform(0.8, 1.2, n) / fit.height
+    trans = rng.normal(0.0, 0.05, (n, 2))
+    un = scale[:, None, None] * (body @ rot[:, :2].transpose(0, 2, 1)) + trans[:, None]
+    mask = np.ones((n, 14), dtype=bool)
+    start = truth.copy()
+    start[fit.s_q] = np.clip(
+        truth[fit.s_q] + rng.normal(0.0, 0.08, nq), fit.lo[fit.s_q], fit.hi[fit.s_q]
+    )
+    turn = Rotation.from_rotvec(rng.normal(0.0, 0.05, (n, 3))).as_matrix()
+    cams0 = (turn @ rot, scale * 1.05, trans + 0.01)
+    floor = 0.005
+
+    params, *_ = fit.bundle_adjust(start, cams0, un, mask, np.ones(n), floor)
+
+    def unpack(x):
+        c = x[fit.size :].reshape(n, 6)
+        return x[: fit.size], Rotation.from_rotvec(c[:, :3]).as_matrix(), np.exp(c[:, 3]), c[:, 4:]
+
+    def residuals(x):
+        p, r, s, t = unpack(x)
+        proj = s[:, None, None] * (fit.keypoints(p) @ r[:, :2].transpose(0, 2, 1)) + t[:, None]
+        return np.concatenate([((proj - un) / floor).ravel(), fit.priors(p)])
+
+    x0 = np.concatenate(
+        [
+            start,
+            np.column_stack(
+                [Rotation.from_matrix(cams0[0]).as_rotvec(), np.log(cams0[1]), cams0[2]]
+            ).ravel(),
+        ]
+    )
+    bounds = (
+        np.concatenate([np.where(np.isfinite(fit.lo), fit.lo, -np.inf), np.full(6 * n, -np.inf)]),
+        np.concatenate([np.where(np.isfinite(fit.hi), fit.hi, np.inf), np.full(6 * n, np.inf)]),
+    )
+    reference = unpack(least_squares(residuals, x0, bounds=bounds, x_scale="jac").x)[0]
+
+    ours, theirs = fit.keypoints(params), fit.keypoints(reference)
+    assert pa_mpjpe(ours, body) < 0.005, pa_mpjpe(ours, body)
+    assert pa_mpjpe(theirs, body) < 0.005, pa_mpjpe(theirs, body)
+    assert pa_mpjpe(ours, theirs) < 0.003

@@ -175,6 +175,13 @@ def test_run_folder_round_trip(learned, tmp_path):
 
     doc = json.loads(paths["pose.json"].read_text())
     assert doc["schema_version"] == 4 and doc["upright"] is True
+    # The file as an editor or another tool checks it: the shipped JSON Schema.
+    import jsonschema
+
+    from humanoid_pose.schemas import shipped_schema_path
+
+    schema = json.loads(shipped_schema_path("pose").read_text())
+    assert not list(jsonschema.Draft202012Validator(schema).iter_errors(doc))
     # The clustering as the result has it: levels with their purity, the consensus step.
     c = doc["clustering"]
     assert c["final_size"] == len(result.clustering.indices) == result.counts["final_cluster"]

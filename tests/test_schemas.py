@@ -15,6 +15,7 @@ from humanoid_pose import robots
 from humanoid_pose.errors import UnknownNameError
 from humanoid_pose.robots.mapfile import RobotMapError, parse_robot_map
 from humanoid_pose.schemas import SCHEMAS, json_schema, schema_text, shipped_schema_path
+from tests.test_run_folder_hostile import _TAMPERED, _document, _edit
 
 
 @pytest.mark.parametrize("name", sorted(SCHEMAS))
@@ -33,7 +34,7 @@ def test_the_cli_prints_the_schema():
         check=True,
     )
     assert json.loads(proc.stdout) == json_schema("robot-map")
-    with pytest.raises(UnknownNameError, match="Available: robot-map"):
+    with pytest.raises(UnknownNameError, match="Available: pose, robot-map"):
         json_schema("pose-of-the-day")
 
 
@@ -79,3 +80,29 @@ def test_a_broken_map_fails_the_schema_and_the_reader_alike(mutate, field):
     with pytest.raises(RobotMapError) as info:
         parse_robot_map(doc, "test")
     assert info.value.field == field
+
+
+def _pose_validator():
+    return jsonschema.Draft202012Validator(json.loads(shipped_schema_path("pose").read_text()))
+
+
+# The tampered pose.json fields of the run-folder tests; the three whose fault is a
+# NaN or a number past any float are left out: JSON Schema sees numbers, not floats.
+_TAMPERED_FOR_SCHEMA = [
+    t for t in _TAMPERED if not isinstance(t[1], int | float) or abs(t[1]) < 1e300
+]
+_TAMPERED_FOR_SCHEMA = [t for t in _TAMPERED_FOR_SCHEMA if t[1] == t[1]]
+
+
+def test_a_saved_document_validates():
+    assert not list(_pose_validator().iter_errors(_document()))
+    assert not list(_pose_validator().iter_errors(_document(converged=False)))
+
+
+@pytest.mark.parametrize(
+    "path,value,named", _TAMPERED_FOR_SCHEMA, ids=[t[2] for t in _TAMPERED_FOR_SCHEMA]
+)
+def test_a_tampered_pose_json_fails_the_schema(path, value, named):
+    """What the package's reader refuses (tests/test_run_folder_hostile.py), the shipped
+    schema refuses too."""
+    assert list(_pose_validator().iter_errors(_edit(_document(), path, value))), named
