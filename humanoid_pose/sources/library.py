@@ -758,7 +758,8 @@ class RenderedLibrary:
             if rng.random() < 0.3:  # Lying on the back, front or side.
                 axis = [0.0, 1.0, 0.0] if rng.random() < 0.6 else [1.0, 0.0, 0.0]
                 angle = rng.choice([-1, 1]) * np.pi / 2
-                tilt = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * np.array(axis)])
+                tilt = np.empty(4)
+                mujoco.mju_axisAngle2Quat(tilt, np.array(axis), float(angle))
                 quat = quat_multiply(quat, tilt)
             root[3:] = quat
             qpos = humanoid.qpos_from_joints(
