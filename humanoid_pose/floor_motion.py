@@ -57,7 +57,7 @@ from humanoid_pose.motion import (
     joint_pose,
     sitting_down,
 )
-from humanoid_pose.retarget import IKResult, solve_ik
+from humanoid_pose.retarget import IKResult, solve_ik, yaw_quat
 from humanoid_pose.skeleton import KEYPOINT_INDEX
 
 __all__ = ["plan_floor_motion", "FLOOR_PHASE_SECONDS"]
@@ -420,7 +420,7 @@ def _align(
     root_xy = q[r : r + 2]
     out[r : r + 2] = want.mean(0) + rot @ (root_xy - pts.mean(0))
     quat = np.empty(4)
-    turn = mink.SO3.from_z_radians(yaw).wxyz
+    turn = yaw_quat(yaw)
     mujoco.mju_mulQuat(quat, turn, q[r + 3 : r + 7])
     out[r + 3 : r + 7] = quat / np.linalg.norm(quat)
     return out

@@ -41,7 +41,7 @@ import numpy as np
 
 from humanoid_pose.floor import FloorContacts, is_floor_support
 from humanoid_pose.model import Humanoid, signed_margin
-from humanoid_pose.retarget import IKError, IKResult, solve_ik
+from humanoid_pose.retarget import IKError, IKResult, solve_ik, yaw_quat, yaw_rotation
 from humanoid_pose.skeleton import KEYPOINT_INDEX
 
 __all__ = [
@@ -234,9 +234,9 @@ def _moved(h: Humanoid, qpos: np.ndarray, yaw: float, shift: np.ndarray) -> np.n
     """``qpos`` turned by ``yaw`` about the world z axis through the origin, then shifted."""
     out = qpos.copy()
     a = h.root_qpos_adr
-    out[a : a + 3] = mink.SO3.from_z_radians(yaw).as_matrix() @ qpos[a : a + 3] + shift
+    out[a : a + 3] = yaw_rotation(yaw) @ qpos[a : a + 3] + shift
     quat = np.empty(4)
-    mujoco.mju_mulQuat(quat, mink.SO3.from_z_radians(yaw).wxyz, qpos[a + 3 : a + 7])
+    mujoco.mju_mulQuat(quat, yaw_quat(yaw), qpos[a + 3 : a + 7])
     out[a + 3 : a + 7] = quat / np.linalg.norm(quat)
     return out
 
@@ -282,7 +282,7 @@ def _level_on(h: Humanoid, qpos: np.ndarray, foot: str) -> np.ndarray:
     r_foot = data.xmat[body].reshape(3, 3)
     r_rest = rest.xmat[body].reshape(3, 3)
     rel = r_foot @ r_rest.T
-    r_want = mink.SO3.from_z_radians(np.arctan2(rel[1, 0], rel[0, 0])).as_matrix() @ r_rest
+    r_want = yaw_rotation(np.arctan2(rel[1, 0], rel[0, 0])) @ r_rest
     a = h.root_qpos_adr
     r_root = np.empty(9)
     mujoco.mju_quat2Mat(r_root, qpos[a + 3 : a + 7])

@@ -357,6 +357,23 @@ def detect_support(targets: np.ndarray) -> str:
     return "both"
 
 
+def yaw_rotation(yaw: float) -> np.ndarray:
+    """Rotation (3, 3) by ``yaw`` [rad] about the world z axis.
+
+    Written out rather than ``mink.SO3.from_z_radians(yaw).as_matrix()``, which goes
+    through a quaternion and differs in the last bit: the motion plans' keyframes are
+    built on it, and the landing of a learned warrior II amplifies that bit to 6 deg
+    of torso tilt (8.9 -> 14.6 deg, measured). The motion plan uses this one too.
+    """
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of a turn by ``yaw`` [rad] about the world z axis."""
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
 def _yaw_of(rot: np.ndarray) -> float:
     return float(np.arctan2(rot[1, 0], rot[0, 0]))
 
@@ -707,7 +724,7 @@ class _Problem:
             for f, task in self.foot_tasks.items():
                 rot = configuration.data.body(h.feet[f].body).xmat.reshape(3, 3)
                 rest = self.foot_rest[f]
-                flat = mink.SO3.from_z_radians(_yaw_of(rot @ rest.T)).as_matrix() @ rest
+                flat = yaw_rotation(_yaw_of(rot @ rest.T)) @ rest
                 task.set_target(
                     mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(flat), np.zeros(3))
                 )

@@ -30,9 +30,22 @@ def similarity_transform(
     """
     p = np.asarray(src, dtype=float)
     g = np.asarray(dst, dtype=float)
-    single = p.ndim == 2
-    if single:
-        p, g = p[None], g[None]
+    if p.ndim == 2:
+        # One point set: the products in the order the callers' own copies had, so
+        # their results stay the same to the last bit (the motion that follows a lift
+        # is chaotic enough to turn a last-bit change into degrees of tilt).
+        ms, md = p.mean(axis=0), g.mean(axis=0)
+        pc = p - ms
+        u, s, vt = np.linalg.svd(pc.T @ (g - md))
+        d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+        flip = np.ones(p.shape[1])
+        flip[-1] = d
+        rot = vt.T @ np.diag(flip) @ u.T
+        if scale:
+            var = float((pc * pc).sum())
+            c = float(s @ flip) / var if var > 0 else 1.0
+            return rot, np.float64(c), md - c * (rot @ ms)
+        return rot, np.float64(1.0), md - rot @ ms
     pm, gm = p.mean(axis=1, keepdims=True), g.mean(axis=1, keepdims=True)
     pc, gc = p - pm, g - gm
     h = pc.transpose(0, 2, 1) @ gc  # (N, D, D); matmul: einsum is slow here
@@ -50,7 +63,7 @@ def similarity_transform(
     else:
         c = np.ones(len(p))
     t = gm[:, 0] - c[:, None] * (pm @ rot.transpose(0, 2, 1))[:, 0]
-    return (rot[0], c[0], t[0]) if single else (rot, c, t)
+    return rot, c, t
 
 
 def procrustes_align(
