@@ -207,10 +207,8 @@ def depth_from_people(
     # right, z up; the image's (right, up) is its (y, z).
     has = np.isfinite(median).all(axis=1)
     image = np.column_stack([u[:, 0], -u[:, 1]])
-    a = image[has] - image[has].mean(axis=0)
-    b = median[has, 1:] - median[has, 1:].mean(axis=0)
-    # Least-squares similarity a -> b (Umeyama in 2D, no reflection).
-    rot2, scale, _ = similarity_transform(a, b)
+    # Least-squares similarity image -> the median's (y, z) (Umeyama in 2D, no reflection).
+    rot2, scale, _ = similarity_transform(image[has], median[has, 1:])
     plane = (image - image[has].mean(axis=0)) @ rot2.T * scale + median[has, 1:].mean(axis=0)
     # Where no member had the keypoint's landmark, the lift's depth (in the frame
     # of the others, by a rigid fit of the lift to the combined pose).
