@@ -49,6 +49,9 @@ def _arc_cost(angles: np.ndarray, at: float) -> float:
 def circular_median(angles: npt.ArrayLike) -> float:
     """Circular median: the angle minimising the sum of arc distances to ``angles``.
 
+    By hand: scipy has the circular mean and variance (``scipy.stats.circmean``) but
+    no circular median, which the paper's per-joint median of angles needs.
+
     The cost ``sum_j |wrap(alpha - theta_j)|`` is piecewise linear in ``alpha``
     with convex kinks only at the data, so a minimiser is always a data angle;
     it is found exactly in O(n log n) from prefix sums over the sorted angles.

@@ -232,6 +232,9 @@ def test_one_opencv_and_no_jax():
         if d.metadata["Name"] and d.metadata["Name"].lower().startswith("opencv")
     )
     assert opencv == ["opencv-python-headless"], opencv
+    names = {(d.metadata["Name"] or "").lower().replace("_", "-") for d in metadata.distributions()}
+    unused = {"jax", "jaxlib", "ml-dtypes", "opt-einsum", "sentencepiece", "sounddevice"}
+    assert not names & unused, sorted(names & unused)
     code = "import sys, mink, humanoid_pose.retarget; print('jax' in sys.modules)"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert proc.stdout.strip() == "False", proc.stdout

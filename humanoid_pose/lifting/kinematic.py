@@ -271,7 +271,12 @@ def _rotvec_matrix(rotvec: np.ndarray) -> np.ndarray:
 
 
 def left_jacobian(rotvec: np.ndarray) -> np.ndarray:
-    """SO(3) left Jacobian: d(R(v) p)/dv = -[R(v) p]x J_l(v)."""
+    """SO(3) left Jacobian: d(R(v) p)/dv = -[R(v) p]x J_l(v).
+
+    By hand, like :func:`_rotvec_matrix`: it is on the hot path of the analytic
+    Jacobian, called per member and per iteration, where ``mink.SO3(...).ljac()``
+    builds objects that cost more than this closed form.
+    """
     theta = float(np.linalg.norm(rotvec))
     k = skew(rotvec)
     if theta < 1e-8:

@@ -6,6 +6,11 @@ request URL (:func:`cache_key`), one folder per kind: ``json`` (API pages),
 resumed run does not ask again). Each is written atomically (temporary file in the
 same directory, fsync, :func:`os.replace`), so an interrupted run resumes without
 downloading again and never reads half an entry.
+
+By hand rather than ``requests-cache``: that one stores whole responses in one
+SQLite file keyed by the full request, where this keeps plain files that several
+worker processes read at once without a lock, and remembers an image's permanent
+failure, which is not a response to cache.
 """
 
 from __future__ import annotations
