@@ -48,3 +48,14 @@ def write_json_atomic(path: str | Path, doc: Any) -> Path:
     with replace_atomically(path) as tmp:  # A link at path is replaced, not followed.
         tmp.write_text(text, encoding="utf-8")
     return path
+
+
+def field_path(loc: tuple[Any, ...]) -> str:
+    """A location in a JSON document as a message names it: ``a.b[0].c`` (pydantic's
+    error locations: keys, list positions, its ``[key]`` marker for a dict key)."""
+    out = ""
+    for part in loc:
+        if part == "[key]":
+            continue
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "the document"

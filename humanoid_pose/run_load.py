@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
+from humanoid_pose._json import field_path
 from humanoid_pose.errors import RunFolderError
 from humanoid_pose.run_records import (
     SavedBalance,
@@ -60,15 +61,6 @@ _OWN_ARRAYS = (
     "final_cluster",
     "hierarchy_cluster",
 )
-
-
-def _field_path(loc: tuple[Any, ...]) -> str:
-    out = ""
-    for part in loc:
-        if part == "[key]":
-            continue
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "the document"
 
 
 def _expected(error: Mapping[str, Any]) -> str:
@@ -112,7 +104,7 @@ def _document(value: Any, file: Path) -> PoseDocument:
         shown = repr(error.get("input"))
         shown = shown if len(shown) <= 60 else shown[:57] + "..."
         raise RunFolderError(
-            f"{file}: {_field_path(tuple(error['loc']))} must be {_expected(error)}, got "
+            f"{file}: {field_path(tuple(error['loc']))} must be {_expected(error)}, got "
             f"{shown} (a damaged or edited pose.json; write the run again)."
         ) from None
 

@@ -75,6 +75,7 @@ from pydantic import (
     model_validator,
 )
 
+from humanoid_pose._json import field_path
 from humanoid_pose._paths import MODELS_DIR
 from humanoid_pose.errors import InvalidModelError
 from humanoid_pose.robots.fetch import robots_cache_dir
@@ -436,15 +437,6 @@ def robot_map_json_schema() -> dict[str, Any]:
     }
 
 
-def _field_path(loc: tuple[Any, ...]) -> str:
-    out = ""
-    for part in loc:
-        if part == "[key]":
-            continue
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "the document"
-
-
 def _show(value: Any) -> str:
     """``repr`` of a value for a message, shortened (a 5000-digit integer)."""
     try:
@@ -539,7 +531,7 @@ def parse_robot_map(doc: Mapping[str, Any], source: str, base: Path | None = Non
         m = RobotMapDoc.model_validate(dict(doc))
     except ValidationError as exc:
         first = exc.errors(include_url=False)[0]
-        raise RobotMapError(source, _field_path(tuple(first["loc"])), _problem(first)) from None
+        raise RobotMapError(source, field_path(tuple(first["loc"])), _problem(first)) from None
     neutral = m.neutral or NeutralDoc()
     feedback = None if m.balance is None else m.balance.ankle_feedback
     return RobotMap(

@@ -16,8 +16,8 @@ mounts. Its connections obey a :class:`Guard`:
 :func:`iter_body` reads a body as it arrives, so the size cap and the deadline are
 checked between pieces. By hand: requests and urllib3 offer neither a check of the
 address actually connected to (a name that resolves to 127.0.0.1 on the second
-lookup) nor a deadline over a whole fetch (their timeouts are per socket operation). Just over 300 lines: the guard and the deadline share the
-connections they watch.
+lookup) nor a deadline over a whole fetch (their timeouts are per socket operation).
+Just over 300 lines: the guard and the deadline share the connections they watch.
 """
 
 from __future__ import annotations
