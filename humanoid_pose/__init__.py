@@ -13,8 +13,6 @@ balance controller (:mod:`~humanoid_pose.controller`), simulated once and judged
 
 from __future__ import annotations
 
-# First: MuJoCo reads MUJOCO_GL once, at import, and our modules import mujoco.
-from humanoid_pose import _gl  # noqa: F401
 from humanoid_pose.errors import (
     EstimationError,
     HumanoidPoseError,

@@ -1,8 +1,11 @@
 """Choosing MuJoCo's OpenGL backend before anything imports mujoco.
 
 MuJoCo reads ``MUJOCO_GL`` once, when it is first imported, so the choice is made
-here, and :mod:`humanoid_pose` imports this module before any of its modules
-imports mujoco:
+here, when this module is first imported: every module of the package that imports
+mujoco (or mink or dm_control, which import it) imports this one first, in an import
+block of its own (``tests/test_layers.py`` checks it). Importing :mod:`humanoid_pose`
+itself does neither, so it starts no process and leaves the environment alone; the
+choice comes with the first module that needs MuJoCo.
 
 * ``MUJOCO_GL`` already set: it is used as given.
 * unset: EGL is probed in a short subprocess (a failed EGL or OSMesa start can

@@ -8,6 +8,10 @@ exact pixel where :class:`~humanoid_pose.render.SceneRenderer` draws them.
 
 from __future__ import annotations
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose it first (see _gl).
+from humanoid_pose import _gl  # noqa: F401
+
+# isort: split
 from dataclasses import dataclass, field
 from typing import Any
 

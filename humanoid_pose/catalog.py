@@ -14,6 +14,10 @@ related images).
 
 from __future__ import annotations
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose it first (see _gl).
+from humanoid_pose import _gl  # noqa: F401
+
+# isort: split
 import json
 import re
 from collections.abc import Mapping

@@ -38,6 +38,10 @@ configuration at every tick.
 
 from __future__ import annotations
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose it first (see _gl).
+from humanoid_pose import _gl  # noqa: F401
+
+# isort: split
 from collections.abc import Callable
 
 import mink

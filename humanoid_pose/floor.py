@@ -27,6 +27,10 @@ collapse. Pure geometry on MuJoCo kinematics; no simulation.
 
 from __future__ import annotations
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose it first (see _gl).
+from humanoid_pose import _gl  # noqa: F401
+
+# isort: split
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType

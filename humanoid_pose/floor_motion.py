@@ -32,6 +32,10 @@ robot gets them retargeted from our humanoid's keypoints by the pose IK.
 
 from __future__ import annotations
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose it first (see _gl).
+from humanoid_pose import _gl  # noqa: F401
+
+# isort: split
 from collections.abc import Mapping
 
 import mink

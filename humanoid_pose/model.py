@@ -26,6 +26,10 @@ first needs those types in a module of their own, or the two would import each o
 
 from __future__ import annotations
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose it first (see _gl).
+from humanoid_pose import _gl  # noqa: F401
+
+# isort: split
 import functools
 import re
 import threading

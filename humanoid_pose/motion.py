@@ -32,6 +32,10 @@ part would import the others' helpers.
 
 from __future__ import annotations
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose it first (see _gl).
+from humanoid_pose import _gl  # noqa: F401
+
+# isort: split
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 

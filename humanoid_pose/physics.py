@@ -34,6 +34,10 @@ heights and tilt <= 20 deg, at every instant of every phase.
 
 from __future__ import annotations
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose it first (see _gl).
+from humanoid_pose import _gl  # noqa: F401
+
+# isort: split
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 

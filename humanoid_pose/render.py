@@ -16,15 +16,16 @@ frames of its trajectories (frame times, orbiting cameras, the video encoding).
 
 from __future__ import annotations
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose it first (see _gl).
+from humanoid_pose import _gl  # noqa: F401
+
+# isort: split
 import logging
 import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from humanoid_pose import _gl  # First: it chooses MUJOCO_GL before mujoco is imported.
-
-# isort: split
 import mujoco
 import numpy as np
 import numpy.typing as npt

@@ -31,6 +31,10 @@ defined on it; it is the next to move out (the support-polygon margin,
 
 from __future__ import annotations
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose it first (see _gl).
+from humanoid_pose import _gl  # noqa: F401
+
+# isort: split
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any

@@ -9,6 +9,10 @@ ground-reaction feed-forward that holds a configuration still on its feet.
 
 from __future__ import annotations
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose it first (see _gl).
+from humanoid_pose import _gl  # noqa: F401
+
+# isort: split
 from collections.abc import Mapping, Sequence
 
 import mujoco

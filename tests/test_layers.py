@@ -14,7 +14,10 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parents[1] / "humanoid_pose"
 
 LAYERS = {  # Bottom first, as CONTRIBUTING.md draws them top first.
-    "base": ["errors", "skeleton", "cache", "native_logs", "_arrays", "_files", "_json", "_paths"],
+    "base": [
+        "errors", "skeleton", "cache", "native_logs", "_arrays", "_files", "_json", "_paths",
+        "_gl",
+    ],
     "images": [
         "sources", "detection", "pose_models", "estimation", "extraction", "posedb", "executors",
     ],
@@ -28,7 +31,7 @@ LAYERS = {  # Bottom first, as CONTRIBUTING.md draws them top first.
         "controller", "servos",
         "physics", "balance_report", "pose_repair",
     ],
-    "pictures": ["render", "camera", "figures", "_gl"],
+    "pictures": ["render", "camera", "figures"],
     "run": [
         "learned", "run_folder", "run_schema", "run_load", "run_report", "report",
         "runs_index", "exports", "joint_table", "run_records", "schemas",
@@ -136,3 +139,65 @@ def test_no_new_import_loop():
         if v not in index:
             visit(v)
     assert sorted(map(sorted, loops)) == sorted(map(sorted, KNOWN_LOOPS)), loops
+
+
+_MUJOCO_USERS = ("mujoco", "mink", "dm_control")  # mink and dm_control import mujoco.
+
+
+def test_the_gl_choice_comes_before_every_mujoco_import():
+    """MuJoCo reads MUJOCO_GL when first imported: every module that imports it (or
+    mink, dm_control) at its top imports humanoid_pose._gl before, so the backend is
+    chosen whichever module is imported first; seen failing with the _gl block moved
+    below ``import mujoco`` in model.py."""
+    late = []
+    for name, path in _modules().items():
+        if name == "_gl":
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        gl_at = None
+        for node in tree.body:
+            if (
+                isinstance(node, ast.ImportFrom)
+                and node.module == "humanoid_pose"
+                and any(a.name == "_gl" for a in node.names)
+            ):
+                gl_at = node.lineno if gl_at is None else gl_at
+            roots = []
+            if isinstance(node, ast.Import):
+                roots = [a.name.split(".")[0] for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                roots = [node.module.split(".")[0]]
+            if any(r in _MUJOCO_USERS for r in roots) and (gl_at is None or gl_at > node.lineno):
+                late.append(f"{name}:{node.lineno}")
+    assert not late, late
+
+
+def test_importing_the_package_starts_no_process_and_changes_no_environment():
+    """``import humanoid_pose`` has no side effects (issue 27): no subprocess (the GL
+    probe), no environment variable set, no MuJoCo loaded; the first module that
+    needs MuJoCo makes the choice."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import os, subprocess, sys\n"
+        "env = dict(os.environ)\n"
+        "started = []\n"
+        "real = subprocess.Popen.__init__\n"
+        "def spy(self, *a, **k):\n"
+        "    started.append(a[0] if a else k.get('args'))\n"
+        "    real(self, *a, **k)\n"
+        "subprocess.Popen.__init__ = spy\n"
+        "import humanoid_pose\n"
+        "print(started, dict(os.environ) == env, 'mujoco' in sys.modules)\n"
+        "import humanoid_pose.model\n"
+        "print(bool(started), os.environ.get('MUJOCO_GL'))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env
+    )
+    first, then = proc.stdout.strip().splitlines()
+    assert first == "[] True False", proc.stdout
+    assert then.startswith("True "), proc.stdout  # The probe ran, with the model.

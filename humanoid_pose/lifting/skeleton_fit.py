@@ -14,6 +14,10 @@ and lens model, and their priors share one parameter vector.
 
 from __future__ import annotations
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose it first (see _gl).
+from humanoid_pose import _gl  # noqa: F401
+
+# isort: split
 import functools
 from dataclasses import dataclass
 

@@ -56,6 +56,10 @@ camera and look each record gets, deterministically from the seed) and its rende
 
 from __future__ import annotations
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose it first (see _gl).
+from humanoid_pose import _gl  # noqa: F401
+
+# isort: split
 import dataclasses
 import functools
 import hashlib

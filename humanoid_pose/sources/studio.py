@@ -9,6 +9,10 @@ image by changing ``geom_matid`` of the compiled model.
 
 from __future__ import annotations
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose it first (see _gl).
+from humanoid_pose import _gl  # noqa: F401
+
+# isort: split
 import threading
 
 import mujoco
