@@ -275,7 +275,10 @@ def test_dask_executor_needs_a_scheduler():
 
 _KILLED_RUN = textwrap.dedent(
     """
-    import functools, sys
+    import functools, signal, sys
+    # As at a terminal: a suite started in the background of a non-interactive shell
+    # passes SIGINT on ignored, and Python then installs no KeyboardInterrupt handler.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     sys.path.insert(0, {repo!r})
     from humanoid_pose.extraction import extract_poses
     from humanoid_pose.posedb import PoseDatabase
