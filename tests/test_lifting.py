@@ -708,7 +708,13 @@ def test_lifting_package_has_no_import_loop_and_no_private_names_across_modules(
         deps = graph.setdefault(path.stem, set())
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("humanoid_pose"):
-                private = [a.name for a in node.names if a.name.startswith("_")]
+                # The GL choice is the one private module every MuJoCo user imports
+                # first, by design (test_layers.test_the_gl_choice_comes_before_...).
+                private = [
+                    a.name
+                    for a in node.names
+                    if a.name.startswith("_") and (node.module, a.name) != ("humanoid_pose", "_gl")
+                ]
                 assert not private, f"{path.name} imports private {private} from {node.module}"
                 if node.module.startswith("humanoid_pose.lifting."):
                     deps.add(node.module.rsplit(".", 1)[1])
