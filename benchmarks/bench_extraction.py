@@ -46,7 +46,8 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from humanoid_pose.estimation import BlazePoseEstimator  # noqa: E402
-from humanoid_pose.extraction import LocalExecutor, extract_poses  # noqa: E402
+from humanoid_pose.executors import LocalExecutor
+from humanoid_pose.extraction import extract_poses
 from humanoid_pose.posedb import PoseDatabase, open_read_only  # noqa: E402
 from humanoid_pose.sources.folder import FileLoader, LocalFolderSource  # noqa: E402
 

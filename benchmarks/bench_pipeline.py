@@ -98,6 +98,7 @@ def stage_floors(query: str, n_images: int, workers: int, result) -> dict[str, f
 
 def video_floors(result) -> dict[str, float]:
     """Draw the pose video's frames without encoding, then encode them without drawing."""
+    from humanoid_pose import camera as hp_camera
     from humanoid_pose import render
     from humanoid_pose.model import load_humanoid
 
@@ -110,7 +111,7 @@ def video_floors(result) -> dict[str, float]:
     t0 = time.perf_counter()
     drawn = list(
         render._iter_frames(
-            model, frames, cameras, render.DEFAULT_WIDTH, render.DEFAULT_HEIGHT, False,
+            model, frames, cameras, hp_camera.DEFAULT_WIDTH, hp_camera.DEFAULT_HEIGHT, False,
             multisample=False,
         )
     )  # fmt: skip

@@ -41,8 +41,8 @@ import bodies  # noqa: E402
 import numpy as np  # noqa: E402
 
 from humanoid_pose import lifting  # noqa: E402
+from humanoid_pose.approximate import approximate_pose
 from humanoid_pose.catalog import CATALOG, posture_qpos  # noqa: E402
-from humanoid_pose.clustering import approximate_pose  # noqa: E402
 from humanoid_pose.lifting.camera import upright_rotation  # noqa: E402
 from humanoid_pose.lifting.corpus import sample_configurations  # noqa: E402
 from humanoid_pose.model import load_humanoid  # noqa: E402

@@ -26,6 +26,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # Before mujoco is imported.
 
 import numpy as np  # noqa: E402
 
+from humanoid_pose import camera as hp_camera  # noqa: E402
 from humanoid_pose import render  # noqa: E402
 from humanoid_pose.skeleton import KEYPOINTS  # noqa: E402
 
@@ -61,8 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("video", type=Path, nargs="?", help="output .mp4")
     parser.add_argument("--hold", type=float, default=5.0, help="hold time [s]")
     parser.add_argument("--orbit", type=float, default=15.0, help="camera orbit [deg/s]")
-    parser.add_argument("--width", type=int, default=render.DEFAULT_WIDTH)
-    parser.add_argument("--height", type=int, default=render.DEFAULT_HEIGHT)
+    parser.add_argument("--width", type=int, default=hp_camera.DEFAULT_WIDTH)
+    parser.add_argument("--height", type=int, default=hp_camera.DEFAULT_HEIGHT)
     parser.add_argument("--write-example", metavar="POSTURE", help="write a sample input JSON")
     args = parser.parse_args(argv)
 

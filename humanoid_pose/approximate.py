@@ -31,7 +31,7 @@ from humanoid_pose.skeleton import (
     part_endpoints,
 )
 
-if TYPE_CHECKING:  # Annotation only: clustering imports this module.
+if TYPE_CHECKING:  # Annotation only: the result type of the clustering.
     from humanoid_pose.clustering import ClusteringResult
 
 __all__ = ["ApproximatePose", "approximate_pose", "approximate_poses_per_level", "circular_median"]

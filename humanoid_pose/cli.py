@@ -209,7 +209,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from humanoid_pose import run_report
-    from humanoid_pose.pipeline import LearnedPose  # MuJoCo (see the imports).
+    from humanoid_pose.learned import LearnedPose
     from humanoid_pose.run_folder import locked_run_folder
 
     if args.index:
@@ -232,7 +232,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from humanoid_pose import exports
-    from humanoid_pose.pipeline import LearnedPose  # MuJoCo (see the imports).
+    from humanoid_pose.learned import LearnedPose
     from humanoid_pose.run_folder import locked_run_folder
 
     if not Path(args.run_dir).is_dir():

@@ -71,7 +71,9 @@ rebuilt from the torso down the tree of Table 1. See :func:`approximate_pose`.
 
 The silhouette lives in :mod:`humanoid_pose.silhouette`, the approximate pose in
 :mod:`humanoid_pose.approximate` and the mirror-image alignment in
-:mod:`humanoid_pose.mirror_alignment`; their names are importable from here too.
+:mod:`humanoid_pose.mirror_alignment`, the consensus step that builds on this loop in
+:mod:`humanoid_pose.consensus`; each name is imported from its own module (the old
+paths through this one warn, see :mod:`humanoid_pose._deprecated`).
 This module is the split loop and its stopping rules: one concept, over 300 lines
 with the reading of the paper above.
 """
@@ -87,80 +89,52 @@ from sklearn.cluster import KMeans
 from threadpoolctl import threadpool_limits
 
 from humanoid_pose._arrays import readonly
-from humanoid_pose.approximate import (
-    ApproximatePose,
-    approximate_pose,
-    approximate_poses_per_level,
-    circular_median,
-)
-from humanoid_pose.mirror_alignment import (
-    MirrorAlignment,
-    align_mirror_images,
-    mirrored_features,
-    swapped_features,
-)
-from humanoid_pose.mirror_alignment import (  # Re-exported: consensus imports them from here.
-    reference_median as reference_median,
-)
-from humanoid_pose.mirror_alignment import (
-    squared_distances as squared_distances,
-)
+from humanoid_pose._deprecated import moved_names
 from humanoid_pose.silhouette import (
     DEFAULT_EXACT_LIMIT,
     DEFAULT_REFERENCE_SIZE,
     DEFAULT_SAMPLE_SIZE,
     SILHOUETTE_METHODS,
-    SILHOUETTE_METRICS,
-    ClusterSilhouettes,
     check_features,
     check_metric,
     check_sample_sizes,
-    cluster_silhouettes,
     partition_silhouettes,
-    silhouette_samples,
 )
 from humanoid_pose.unimodality import MIN_TEST_SIZE, check_split_alpha, split_p_value
 
 __all__ = [
-    "SILHOUETTE_METHODS",
-    "SILHOUETTE_METRICS",
     "SELECTION_RULES",
     "DEFAULT_THRESHOLD",
     "DEFAULT_MIN_CLUSTER_SIZE",
     "DEFAULT_MAX_LEVELS",
-    "DEFAULT_SAMPLE_SIZE",
-    "DEFAULT_REFERENCE_SIZE",
-    "DEFAULT_EXACT_LIMIT",
     "STOPPING_RULES",
-    "ClusterSilhouettes",
     "ClusteringLevel",
     "ClusteringResult",
-    "ApproximatePose",
-    "silhouette_samples",
-    "cluster_silhouettes",
     "binary_silhouette_clustering",
-    "circular_median",
-    "approximate_pose",
-    "approximate_poses_per_level",
-    "MirrorAlignment",
-    "align_mirror_images",
-    "swapped_features",
-    "mirrored_features",
 ]
 
-# The consensus step lives in humanoid_pose.consensus (it builds on this module);
-# its two main names are reachable from here too, as clustering.find_consensus
-# (imported on first use, not listed in __all__, which names this module's own).
-_CONSENSUS_NAMES = ("find_consensus", "ConsensusResult")
-
-
-def __getattr__(name: str):
-    if name in _CONSENSUS_NAMES:
-        from humanoid_pose import consensus
-
-        return getattr(consensus, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
+# Names that lived here before 0.2; each has one home now (see _deprecated).
+__getattr__ = moved_names(
+    __name__,
+    {
+        "ApproximatePose": "humanoid_pose.approximate",
+        "ClusterSilhouettes": "humanoid_pose.silhouette",
+        "ConsensusResult": "humanoid_pose.consensus",
+        "MirrorAlignment": "humanoid_pose.mirror_alignment",
+        "SILHOUETTE_METRICS": "humanoid_pose.silhouette",
+        "align_mirror_images": "humanoid_pose.mirror_alignment",
+        "approximate_pose": "humanoid_pose.approximate",
+        "approximate_poses_per_level": "humanoid_pose.approximate",
+        "circular_median": "humanoid_pose.approximate",
+        "cluster_silhouettes": "humanoid_pose.silhouette",
+        "find_consensus": "humanoid_pose.consensus",
+        "mirrored_features": "humanoid_pose.mirror_alignment",
+        "reference_median": "humanoid_pose.mirror_alignment",
+        "silhouette_samples": "humanoid_pose.silhouette",
+        "squared_distances": "humanoid_pose.mirror_alignment",
+        "swapped_features": "humanoid_pose.mirror_alignment",
+    },
+)
 
 _log = logging.getLogger(__name__)
 

@@ -8,7 +8,7 @@ it:
 
 1. **normalize** every pose into the unified box and, with ``mirror_invariant``,
    bring it to the majority's handedness
-   (:func:`~humanoid_pose.clustering.align_mirror_images`);
+   (:func:`~humanoid_pose.mirror_alignment.align_mirror_images`);
 2. **left/right labels per detection**: a pose whose label-swapped version (left
    and right keypoints exchanged, positions kept) has a feature vector nearer to
    the reference than its own by more than ``swap_margin`` (relative) is swapped
@@ -64,28 +64,27 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from humanoid_pose.approximate import ApproximatePose, approximate_pose
 from humanoid_pose.clustering import (
-    DEFAULT_EXACT_LIMIT,
     DEFAULT_THRESHOLD,
-    ApproximatePose,
     ClusteringLevel,
     ClusteringResult,
-    align_mirror_images,
-    approximate_pose,
     binary_silhouette_clustering,
-    cluster_silhouettes,
+)
+from humanoid_pose.errors import InvalidKeypointsError
+from humanoid_pose.mirror_alignment import (
+    align_mirror_images,
     reference_median,
     squared_distances,
     swapped_features,
 )
-from humanoid_pose.errors import InvalidKeypointsError
+from humanoid_pose.silhouette import DEFAULT_EXACT_LIMIT, cluster_silhouettes
 from humanoid_pose.skeleton import MIRROR_PERMUTATION, as_keypoints, feature_vector, normalize
 from humanoid_pose.unimodality import DEFAULT_MAX_UNIMODAL_SPREAD, DEFAULT_SPLIT_ALPHA
 
 __all__ = [
     "DEFAULT_RADIUS_FACTOR",
     "DEFAULT_RIVAL_RATIO",
-    "DEFAULT_SPLIT_ALPHA",
     "DEFAULT_SWAP_MARGIN",
     "ConsensusResult",
     "LevelScores",
@@ -153,7 +152,7 @@ def canonicalize_sides(
         n_iter: Largest number of rounds when ``reference`` is None, >= 1.
         features: (N, 28) feature vectors of ``keypoints`` when already known
             (saves computing them); those of the swapped poses are a column
-            permutation of them (:func:`~humanoid_pose.clustering.swapped_features`).
+            permutation of them (:func:`~humanoid_pose.mirror_alignment.swapped_features`).
 
     Returns:
         A :class:`SideChoice`. The input is not modified. Above 100,000 poses

@@ -41,22 +41,27 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from humanoid_pose.detection import PoseDetection, PoseEstimator, keypoint_box, validate_image
+from humanoid_pose._deprecated import moved_names
+from humanoid_pose.detection import PoseDetection, keypoint_box, validate_image
 from humanoid_pose.errors import EstimationError, InvalidKeypointsError
 from humanoid_pose.native_logs import native_logs_silenced, silence_worker_for_good
 from humanoid_pose.skeleton import KEYPOINT_INDEX, KEYPOINTS, NUM_KEYPOINTS
 
 __all__ = [
-    "PoseDetection",
-    "PoseEstimator",
     "BlazePoseEstimator",
     "BLAZEPOSE_TO_KEYPOINTS",
     "WORLD_FROM_BLAZEPOSE",
     "REQUIRED_KEYPOINTS",
     "blazepose_to_keypoints",
-    "validate_image",
-    "keypoint_box",
 ]
+
+# Names that lived here before 0.2; each has one home now (see _deprecated).
+__getattr__ = moved_names(
+    __name__,
+    {
+        "PoseEstimator": "humanoid_pose.detection",
+    },
+)
 
 logger = logging.getLogger(__name__)
 

@@ -49,9 +49,10 @@ from pathlib import Path
 from tqdm.auto import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
+from humanoid_pose._deprecated import moved_names
 from humanoid_pose.detection import PoseDetection, PoseEstimator, validate_image
 from humanoid_pose.errors import HumanoidPoseError
-from humanoid_pose.executors import DaskExecutor, Executor, LocalExecutor, WorkerTask
+from humanoid_pose.executors import Executor, LocalExecutor
 from humanoid_pose.posedb import (
     STATUS_NO_PERSON,
     STATUS_OK,
@@ -73,17 +74,18 @@ from humanoid_pose.sources.base import (  # The metadata keys are the source con
 
 __all__ = [
     "ANNOTATION_ESTIMATOR",
-    "DETECTIONS_KEY",
-    "CONTENT_HASH_KEY",
-    "FINGERPRINT_KEY",
-    "ANNOTATION_VERSION_KEY",
     "ExtractionSummary",
-    "Executor",
-    "WorkerTask",
-    "LocalExecutor",
-    "DaskExecutor",
     "extract_poses",
 ]
+
+# Names that lived here before 0.2; each has one home now (see _deprecated).
+__getattr__ = moved_names(
+    __name__,
+    {
+        "DaskExecutor": "humanoid_pose.executors",
+        "WorkerTask": "humanoid_pose.executors",
+    },
+)
 
 logger = logging.getLogger(__name__)
 

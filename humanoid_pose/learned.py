@@ -23,23 +23,22 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from humanoid_pose import run_report
-from humanoid_pose.run_folder import (
+from humanoid_pose.run_folder import locked_run_folder, save_run
+from humanoid_pose.run_load import read_run
+from humanoid_pose.run_records import (
     SavedBalance,
     SavedClustering,
     SavedIK,
     SavedPose2D,
     SavedPose3D,
-    locked_run_folder,
-    read_run,
-    save_run,
-    to_document,
 )
+from humanoid_pose.run_schema import to_document
 
 if TYPE_CHECKING:
-    from humanoid_pose.clustering import ApproximatePose
+    from humanoid_pose.approximate import ApproximatePose
+    from humanoid_pose.balance_report import BalanceReport
     from humanoid_pose.consensus import ConsensusResult
     from humanoid_pose.lifting import Pose3D
-    from humanoid_pose.physics import BalanceReport
     from humanoid_pose.retarget import IKResult
     from humanoid_pose.sources.base import ImageRecord
 

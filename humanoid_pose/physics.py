@@ -45,11 +45,11 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from humanoid_pose._deprecated import moved_names
 from humanoid_pose._json import jsonable as _jsonable
 from humanoid_pose.balance_report import (
     CONTACT_KEPT,
     MAX_CONTACT_SLIP,
-    VERDICTS,
     BalanceReport,
     Trajectory,
 )
@@ -78,21 +78,24 @@ from humanoid_pose.servos import ServoDriver, actuator_strength, static_torques
 from humanoid_pose.skeleton import KEYPOINT_INDEX
 
 __all__ = [
-    "Trajectory",
-    "BalanceReport",
     "TargetSchedule",
     "simulate",
     "simulate_motion",
-    "actuator_strength",
     "check_balance",
     "humanoid_for",
     "UPRIGHT_HEIGHT_RATIO",
     "MAX_TILT",
     "JOINT_LIMIT_TOL",
-    "MAX_CONTACT_SLIP",
     "judge_floor_hold",
-    "VERDICTS",
 ]
+
+# Names that lived here before 0.2; each has one home now (see _deprecated).
+__getattr__ = moved_names(
+    __name__,
+    {
+        "VERDICTS": "humanoid_pose.balance_report",
+    },
+)
 
 
 UPRIGHT_HEIGHT_RATIO = 0.85  # Torso height must stay above this share of its start.

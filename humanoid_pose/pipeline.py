@@ -24,31 +24,24 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
+from humanoid_pose._deprecated import moved_names
 from humanoid_pose.cache import CACHE_ENV, cache_root
 from humanoid_pose.errors import HumanoidPoseError, InvalidKeypointsError, UnknownNameError
 from humanoid_pose.estimation import BlazePoseEstimator
-from humanoid_pose.extraction import (
-    ANNOTATION_ESTIMATOR,
-    DETECTIONS_KEY,
-    ExtractionSummary,
-    extract_poses,
-)
+from humanoid_pose.extraction import ANNOTATION_ESTIMATOR, ExtractionSummary, extract_poses
 from humanoid_pose.learned import LearnedPose
 from humanoid_pose.posedb import PoseArrays, PoseDatabase
-from humanoid_pose.run_folder import SCHEMA, SCHEMA_VERSION
 from humanoid_pose.skeleton import DEFAULT_SIGMA, is_plausible
 from humanoid_pose.sources import get_source
+from humanoid_pose.sources.base import DETECTIONS_KEY
 from humanoid_pose.unimodality import DEFAULT_SPLIT_ALPHA, check_split_alpha
 
 if TYPE_CHECKING:
     from humanoid_pose.sources.base import ImageRecord
 
 __all__ = [
-    "SCHEMA",
-    "SCHEMA_VERSION",
     "NoPoseFoundError",
     "CacheError",
-    "LearnedPose",
     "learn_pose",
     "Retrieved",
     "retrieve_detections",
@@ -56,6 +49,15 @@ __all__ = [
     "render_saved_pose",
     "MAX_IMAGES",
 ]
+
+# Names that lived here before 0.2; each has one home now (see _deprecated).
+__getattr__ = moved_names(
+    __name__,
+    {
+        "SCHEMA": "humanoid_pose.run_schema",
+        "SCHEMA_VERSION": "humanoid_pose.run_schema",
+    },
+)
 
 logger = logging.getLogger(__name__)
 
@@ -343,7 +345,7 @@ def learn_pose(
         silhouette_metric: ``"sqeuclidean"`` (default) or ``"euclidean"`` (equation 3
             read literally); see :mod:`humanoid_pose.clustering` for why.
         mirror_invariant: Bring every pose to the majority's handedness before
-            clustering (:func:`~humanoid_pose.clustering.align_mirror_images`), so
+            clustering (:func:`~humanoid_pose.mirror_alignment.align_mirror_images`), so
             a tree pose on the left leg and one on the right count as one posture.
         split_alpha: Significance level of the clustering's unimodality stop
             (:mod:`humanoid_pose.unimodality`; default 1e-4): a set whose 2-means

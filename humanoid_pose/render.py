@@ -3,7 +3,8 @@
 Rendering goes through ``mujoco.Renderer`` with the OpenGL backend chosen by
 :mod:`humanoid_pose._gl` before mujoco was imported: ``MUJOCO_GL`` as the user set
 it, else EGL, else OSMesa with a warning, else a :class:`RenderError` naming what
-failed (see :data:`GL_BACKEND`, :data:`GL_PROBE_ERRORS`).
+failed (see :data:`GL_BACKEND` and :data:`GL_PROBE_ERRORS`, the choice's public
+face; :mod:`humanoid_pose._gl` makes it).
 
 Cameras are described by :class:`Camera` (MuJoCo's free-camera parameters) and
 turn into a :class:`Projection` (intrinsics and extrinsics) that maps world
@@ -30,21 +31,19 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from humanoid_pose._deprecated import moved_names
 from humanoid_pose._files import write_png
 from humanoid_pose._gl import GL_BACKEND, GL_PROBE_ERRORS, configure_gl
-from humanoid_pose.camera import DEFAULT_HEIGHT, DEFAULT_WIDTH, Camera, Projection
+from humanoid_pose.camera import DEFAULT_HEIGHT, DEFAULT_WIDTH, Camera
 from humanoid_pose.errors import RenderError
 from humanoid_pose.model import MODEL_NAMES, load_humanoid
 
 __all__ = [
-    "DEFAULT_WIDTH",
-    "DEFAULT_HEIGHT",
-    "DEFAULT_FPS",
+    # The backend choice made by the private _gl module: its public face is here.
     "GL_BACKEND",
     "GL_PROBE_ERRORS",
     "configure_gl",
-    "Camera",
-    "Projection",
+    "DEFAULT_FPS",
     "SceneRenderer",
     "default_camera",
     "facing_camera",
@@ -59,6 +58,14 @@ __all__ = [
     "read_video",
     "frame_indices",
 ]
+
+# Names that lived here before 0.2; each has one home now (see _deprecated).
+__getattr__ = moved_names(
+    __name__,
+    {
+        "Projection": "humanoid_pose.camera",
+    },
+)
 
 logger = logging.getLogger(__name__)
 

@@ -21,38 +21,33 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import quote, urlsplit
 
+from humanoid_pose._deprecated import moved_names
 from humanoid_pose._files import read_regular_file, replace_atomically
-from humanoid_pose.figures import (
-    BONES,
-    contact_sheet,
-    draw_skeleton,
-    plot_balance,
-    plot_level_poses,
-    plot_member_views,
-    plot_pca,
-    plot_purity,
-    plot_silhouettes,
-    plot_views_3d,
-    save_image,
-)
 from humanoid_pose.joint_table import NEAR_LIMIT, JointRow
 
 __all__ = [
-    "BONES",
-    "plot_member_views",
     "Figure",
     "ReportContent",
-    "draw_skeleton",
-    "plot_pca",
-    "plot_silhouettes",
-    "plot_purity",
-    "plot_level_poses",
-    "contact_sheet",
-    "plot_views_3d",
-    "plot_balance",
-    "save_image",
     "write_report",
 ]
+
+# Names that lived here before 0.2; each has one home now (see _deprecated).
+__getattr__ = moved_names(
+    __name__,
+    {
+        "BONES": "humanoid_pose.figures",
+        "contact_sheet": "humanoid_pose.figures",
+        "draw_skeleton": "humanoid_pose.figures",
+        "plot_balance": "humanoid_pose.figures",
+        "plot_level_poses": "humanoid_pose.figures",
+        "plot_member_views": "humanoid_pose.figures",
+        "plot_pca": "humanoid_pose.figures",
+        "plot_purity": "humanoid_pose.figures",
+        "plot_silhouettes": "humanoid_pose.figures",
+        "plot_views_3d": "humanoid_pose.figures",
+        "save_image": "humanoid_pose.figures",
+    },
+)
 
 logger = logging.getLogger(__name__)
 

@@ -30,21 +30,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from humanoid_pose import run_report
+from humanoid_pose._deprecated import moved_names
 from humanoid_pose._files import permissions, remove_entry, replace_atomically
 from humanoid_pose._json import write_json_atomic
 from humanoid_pose.errors import PartlySavedError, RenderError, RunFolderError
-from humanoid_pose.run_load import read_run
-from humanoid_pose.run_records import (
-    SavedBalance,
-    SavedClustering,
-    SavedIK,
-    SavedLevel,
-    SavedMembers,
-    SavedPose2D,
-    SavedPose3D,
-    SavedTrajectory,
-)
-from humanoid_pose.run_schema import SCHEMA, SCHEMA_VERSION, npz_arrays, to_document
+from humanoid_pose.run_schema import npz_arrays, to_document
 
 if TYPE_CHECKING:
     from humanoid_pose.learned import LearnedPose
@@ -52,24 +42,29 @@ if TYPE_CHECKING:
 __all__ = [
     "RUN_ENTRIES",
     "RUN_FIGURES",
-    "SCHEMA",
-    "SCHEMA_VERSION",
-    "SavedBalance",
-    "SavedClustering",
-    "SavedIK",
-    "SavedLevel",
-    "SavedMembers",
-    "SavedPose2D",
-    "SavedPose3D",
-    "SavedTrajectory",
     "RunFolderBusyError",
     "check_output_folder",
     "locked_run_folder",
-    "npz_arrays",
-    "read_run",
     "save_run",
-    "to_document",
 ]
+
+# Names that lived here before 0.2; each has one home now (see _deprecated).
+__getattr__ = moved_names(
+    __name__,
+    {
+        "SCHEMA": "humanoid_pose.run_schema",
+        "SCHEMA_VERSION": "humanoid_pose.run_schema",
+        "SavedBalance": "humanoid_pose.run_records",
+        "SavedClustering": "humanoid_pose.run_records",
+        "SavedIK": "humanoid_pose.run_records",
+        "SavedLevel": "humanoid_pose.run_records",
+        "SavedMembers": "humanoid_pose.run_records",
+        "SavedPose2D": "humanoid_pose.run_records",
+        "SavedPose3D": "humanoid_pose.run_records",
+        "SavedTrajectory": "humanoid_pose.run_records",
+        "read_run": "humanoid_pose.run_load",
+    },
+)
 
 RUN_ENTRIES = ("pose.json", "pose.npz", "video.mp4", "still.png", "report.html", "figures")
 """What a run writes into its folder; a new run replaces all of them."""

@@ -29,6 +29,16 @@ from humanoid_pose.balance_report import (
     verdict_short,
 )
 from humanoid_pose.errors import HumanoidPoseError
+from humanoid_pose.figures import (
+    contact_sheet,
+    plot_balance,
+    plot_level_poses,
+    plot_member_views,
+    plot_pca,
+    plot_purity,
+    plot_silhouettes,
+    plot_views_3d,
+)
 from humanoid_pose.joint_table import joint_rows
 from humanoid_pose.pose_repair import MAX_REPAIR_DISTANCE
 from humanoid_pose.run_schema import balance_arrays, consensus_document
@@ -77,7 +87,7 @@ def write_contact_sheets(result: LearnedPose, out: Path) -> dict[str, Path]:
             labels.append(label)
         if images:
             path = real_directory(out / "figures") / f"{name}_sheet.png"
-            paths[path.name] = report.contact_sheet(images, skeletons, path, labels=labels)
+            paths[path.name] = contact_sheet(images, skeletons, path, labels=labels)
     return paths
 
 
@@ -118,7 +128,7 @@ def write_run_report(result: LearnedPose, out_dir: str | Path) -> Path:
         figures.append(
             report.Figure(
                 "Poses in feature space (Fig. 4)",
-                report.plot_pca(a["features"], kept, fig_dir / "pca.png"),
+                plot_pca(a["features"], kept, fig_dir / "pca.png"),
                 "First three principal components of the 28-value features of every "
                 "plausible pose; the final cluster in blue.",
             )
@@ -127,7 +137,7 @@ def write_run_report(result: LearnedPose, out_dir: str | Path) -> Path:
         figures.append(
             report.Figure(
                 "Average silhouette per level (Fig. 10)",
-                report.plot_silhouettes(
+                plot_silhouettes(
                     [x.kept_silhouette for x in c.levels],
                     [x.discarded_silhouette for x in c.levels],
                     result.threshold,
@@ -141,7 +151,7 @@ def write_run_report(result: LearnedPose, out_dir: str | Path) -> Path:
         figures.append(
             report.Figure(
                 "Purity and recall per level",
-                report.plot_purity(
+                plot_purity(
                     sc["purity"],
                     sc["recall"],
                     fig_dir / "purity.png",
@@ -157,7 +167,7 @@ def write_run_report(result: LearnedPose, out_dir: str | Path) -> Path:
         figures.append(
             report.Figure(
                 "Approximate pose at every level (Figs. 6-8)",
-                report.plot_level_poses(result.level_poses, fig_dir / "levels.png"),
+                plot_level_poses(result.level_poses, fig_dir / "levels.png"),
                 "Per-part circular median orientation and median length, rebuilt from "
                 "the torso down.",
             )
@@ -219,7 +229,7 @@ def _lifting_figures(result: LearnedPose, fig_dir: Path, align: Any) -> list[rep
     figures = [
         report.Figure(
             "3D skeleton (Fig. 9)",
-            report.plot_views_3d(
+            plot_views_3d(
                 pose_3d.keypoints,
                 fig_dir / "skeleton_3d.png",
                 compare=compare,
@@ -234,7 +244,7 @@ def _lifting_figures(result: LearnedPose, fig_dir: Path, align: Any) -> list[rep
         figures.append(
             report.Figure(
                 "Where each photo of the cluster was taken from",
-                report.plot_member_views(
+                plot_member_views(
                     members.azimuth,
                     members.elevation,
                     members.inlier,
@@ -257,7 +267,7 @@ def _balance_figure(
     floor = a.get("balance_reference_height")
     return report.Figure(
         "Balance in physics, from standing into the pose and held",
-        report.plot_balance(
+        plot_balance(
             a["balance_time"],
             a["balance_torso_height"],
             a["balance_tilt"],

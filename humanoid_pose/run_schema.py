@@ -330,7 +330,7 @@ def _document(result: LearnedPose) -> dict[str, Any]:
         "converged": result.converged,
         "reason": result.reason,
         "upright": None if result.balance is None else bool(result.balance.upright),
-        # upright / held / fell / collapsed / not held (humanoid_pose.physics.VERDICTS).
+        # upright / held / fell / collapsed / not held (humanoid_pose.balance_report.VERDICTS).
         "verdict": None if result.balance is None else verdict_of(result.balance)[0],
         "joint_targets": result.joint_targets,
         # Each target's joint range [rad], so the joint table needs no model.

@@ -8,17 +8,16 @@ from scipy.spatial.distance import cdist
 from sklearn.metrics import silhouette_samples as sk_silhouette_samples
 
 from humanoid_pose import clustering
-from humanoid_pose.clustering import (
+from humanoid_pose.approximate import (
     ApproximatePose,
-    ClusteringResult,
     approximate_pose,
     approximate_poses_per_level,
-    binary_silhouette_clustering,
     circular_median,
-    cluster_silhouettes,
-    silhouette_samples,
 )
+from humanoid_pose.clustering import ClusteringResult, binary_silhouette_clustering
 from humanoid_pose.errors import InvalidFeaturesError, InvalidKeypointsError
+from humanoid_pose.mirror_alignment import align_mirror_images, mirrored_features, swapped_features
+from humanoid_pose.silhouette import cluster_silhouettes, silhouette_samples
 from humanoid_pose.skeleton import (
     KEYPOINT_INDEX,
     PART_INDEX,
@@ -573,7 +572,7 @@ def test_sqeuclidean_silhouette_matches_sklearn(n_clusters):
     rng = np.random.default_rng(7)
     x = rng.normal(size=(90, 28))
     labels = rng.integers(n_clusters, size=90)
-    ours = clustering.silhouette_samples(x, labels, metric="sqeuclidean")
+    ours = silhouette_samples(x, labels, metric="sqeuclidean")
     np.testing.assert_allclose(ours, sk_silhouette(x, labels, metric="sqeuclidean"), atol=1e-10)
 
 
@@ -615,8 +614,8 @@ def test_sqeuclidean_sampled_equals_exact_when_the_sample_covers_the_clusters():
     rng = np.random.default_rng(8)
     x = np.concatenate([rng.normal(0, 1, (40, 28)), rng.normal(3, 1, (30, 28))])
     labels = np.repeat([0, 1], [40, 30])
-    exact = clustering.cluster_silhouettes(x, labels, method="exact", metric="sqeuclidean")
-    sampled = clustering.cluster_silhouettes(
+    exact = cluster_silhouettes(x, labels, method="exact", metric="sqeuclidean")
+    sampled = cluster_silhouettes(
         x, labels, method="sampled", sample_size=40, reference_size=40, metric="sqeuclidean"
     )
     np.testing.assert_allclose(sampled.mean, exact.mean, atol=1e-9)
@@ -658,14 +657,14 @@ def test_mirror_alignment_flips_the_minority_handedness():
     rng = np.random.default_rng(11)
     batch = np.stack(_one_arm_up(rng, 7, False) + _one_arm_up(rng, 4, True))
     before = batch.copy()
-    aligned = clustering.align_mirror_images(batch)
+    aligned = align_mirror_images(batch)
     np.testing.assert_array_equal(batch, before)
     assert aligned.mirrored.tolist() == [False] * 7 + [True] * 4
     # After alignment all members raise the same (left) wrist: one consistent group.
     wrist_x = aligned.keypoints[:, KEYPOINT_INDEX["left_wrist"], 0]
     assert np.ptp(wrist_x) < 0.05
     # Aligning again changes nothing.
-    again = clustering.align_mirror_images(aligned.keypoints)
+    again = align_mirror_images(aligned.keypoints)
     assert not again.mirrored.any()
 
 
@@ -678,16 +677,16 @@ def test_mirror_alignment_keeps_one_handedness():
     batch = TREE + rng.normal(0, 0.5, size=(9, 14, 2))
     truth = normalize(TREE)
     assert np.abs(mirror(truth, axis_x=0.5) - truth).max() > 0.2  # Flips are visible.
-    aligned = clustering.align_mirror_images(batch)
+    aligned = align_mirror_images(batch)
     assert not aligned.mirrored.any()
     np.testing.assert_allclose(aligned.keypoints, normalize(batch), atol=1e-12)
-    assert_close(clustering.approximate_pose(aligned.keypoints).keypoints, truth, atol=0.02)
+    assert_close(approximate_pose(aligned.keypoints).keypoints, truth, atol=0.02)
 
 
 @pytest.mark.parametrize("bad", [np.zeros((3, 13, 2)), np.full((3, 14, 2), np.nan)])
 def test_mirror_alignment_bad_input(bad):
     with pytest.raises(ValueError):
-        clustering.align_mirror_images(bad)
+        align_mirror_images(bad)
 
 
 def test_swapped_and_mirrored_features_are_the_features_of_the_swapped_and_mirrored_poses(rng):
@@ -695,11 +694,9 @@ def test_swapped_and_mirrored_features_are_the_features_of_the_swapped_and_mirro
     f = feature_vector(poses)
     from humanoid_pose.skeleton import MIRROR_PERMUTATION
 
-    assert_close(
-        clustering.swapped_features(f), feature_vector(poses[:, MIRROR_PERMUTATION]), 1e-12
-    )
-    assert_close(clustering.mirrored_features(f), feature_vector(mirror(poses, axis_x=0.5)), 1e-12)
-    assert not np.allclose(clustering.swapped_features(f), f)  # Asymmetric poses: it moves.
+    assert_close(swapped_features(f), feature_vector(poses[:, MIRROR_PERMUTATION]), 1e-12)
+    assert_close(mirrored_features(f), feature_vector(mirror(poses, axis_x=0.5)), 1e-12)
+    assert not np.allclose(swapped_features(f), f)  # Asymmetric poses: it moves.
 
 
 def test_approximate_pose_of_more_members_than_its_median_sample(rng):

@@ -176,7 +176,8 @@ def test_result_indices_index_the_input_and_members_feed_the_lifting():
     assert scores.recall[0] == pytest.approx(
         target[result.levels[0].kept_indices].sum() / target.sum()
     )
-    assert clustering.find_consensus is find_consensus
+    with pytest.warns(DeprecationWarning, match="humanoid_pose.consensus"):  # The old path.
+        assert clustering.find_consensus is find_consensus
 
 
 def test_same_seed_same_result_and_input_unmodified():

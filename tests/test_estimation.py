@@ -11,15 +11,13 @@ import cv2
 import numpy as np
 import pytest
 
+from humanoid_pose.detection import PoseDetection, PoseEstimator, validate_image
 from humanoid_pose.errors import EstimationError, InvalidKeypointsError
 from humanoid_pose.estimation import (
     BLAZEPOSE_TO_KEYPOINTS,
     WORLD_FROM_BLAZEPOSE,
     BlazePoseEstimator,
-    PoseDetection,
-    PoseEstimator,
     blazepose_to_keypoints,
-    validate_image,
 )
 from humanoid_pose.skeleton import KEYPOINTS, is_plausible
 from tests.utils import kp, skip_or_fail_without_gl

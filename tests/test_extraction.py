@@ -17,17 +17,13 @@ import cv2
 import numpy as np
 import pytest
 
+from humanoid_pose.detection import PoseDetection
 from humanoid_pose.errors import HumanoidPoseError
-from humanoid_pose.estimation import BlazePoseEstimator, PoseDetection
-from humanoid_pose.extraction import (
-    ANNOTATION_ESTIMATOR,
-    DETECTIONS_KEY,
-    DaskExecutor,
-    LocalExecutor,
-    extract_poses,
-)
+from humanoid_pose.estimation import BlazePoseEstimator
+from humanoid_pose.executors import DaskExecutor, LocalExecutor
+from humanoid_pose.extraction import ANNOTATION_ESTIMATOR, extract_poses
 from humanoid_pose.posedb import PoseDatabase, open_read_only
-from humanoid_pose.sources.base import ImageRecord, content_hash
+from humanoid_pose.sources.base import DETECTIONS_KEY, ImageRecord, content_hash
 from humanoid_pose.sources.folder import FileLoader, LocalFolderSource
 from tests.test_folder_source import write_bad_files
 from tests.utils import STANDING_2D

@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from humanoid_pose.balance_report import verdict_of, verdict_short
+from humanoid_pose.balance_report import MAX_CONTACT_SLIP, verdict_of, verdict_short
 from humanoid_pose.catalog import CATALOG, get_posture, posture_keypoints, posture_qpos
 from humanoid_pose.floor import (
     FLOOR_CONTACTS,
@@ -26,12 +26,7 @@ from humanoid_pose.floor import (
 from humanoid_pose.floor_motion import plan_floor_motion
 from humanoid_pose.model import FLOOR_SUPPORTS, load_humanoid
 from humanoid_pose.motion import PHASE_NAMES, plan_motion
-from humanoid_pose.physics import (
-    MAX_CONTACT_SLIP,
-    check_balance,
-    judge_floor_hold,
-    simulate,
-)
+from humanoid_pose.physics import check_balance, judge_floor_hold, simulate
 from humanoid_pose.retarget import detect_support, solve_ik
 
 FLOOR = [n for n, p in CATALOG.items() if is_floor_support(p.support)]

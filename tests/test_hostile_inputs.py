@@ -22,20 +22,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from humanoid_pose.errors import SourceError
-from humanoid_pose.estimation import PoseDetection
+from humanoid_pose.detection import PoseDetection
+from humanoid_pose.errors import HttpError, NetworkError, SourceError
 from humanoid_pose.extraction import extract_poses
 from humanoid_pose.posedb import PoseDatabase, PoseDatabaseError, StoredResult
 from humanoid_pose.sources.base import UnreadableImageError
 from humanoid_pose.sources.coco import COCO_KEYPOINTS, CocoKeypointSource
 from humanoid_pose.sources.folder import FileLoader, LocalFolderSource
-from humanoid_pose.sources.http import (
-    ClientSettings,
-    HttpClient,
-    HttpError,
-    NetworkError,
-    WebImageLoader,
-)
+from humanoid_pose.sources.http import HttpClient, WebImageLoader
+from humanoid_pose.sources.http_settings import ClientSettings
 from tests.fake_web import FakeWeb, Reply, image_reply, json_reply, make_image
 
 PNG = make_image(7)

@@ -11,24 +11,26 @@ from datetime import UTC, datetime
 import numpy as np
 import pytest
 
-from humanoid_pose.errors import SourceError, UnknownNameError
-from humanoid_pose.sources.base import UnreadableImageError
-from humanoid_pose.sources.http import (
-    DEFAULT_USER_AGENT,
-    LOOPBACK_NETWORKS,
-    ClientSettings,
+from humanoid_pose.errors import (
     ContentTypeError,
     DisallowedSchemeError,
-    HttpClient,
     HttpError,
     HttpStatusError,
     InvalidResponseError,
     InvalidUrlError,
     NetworkError,
     ResponseTooLargeError,
+    SourceError,
     TooManyRedirectsError,
-    WebImageLoader,
-    default_cache_dir,
+    UnknownNameError,
+)
+from humanoid_pose.sources.base import UnreadableImageError
+from humanoid_pose.sources.http import HttpClient, WebImageLoader
+from humanoid_pose.sources.http_cache import default_cache_dir
+from humanoid_pose.sources.http_settings import (
+    DEFAULT_USER_AGENT,
+    LOOPBACK_NETWORKS,
+    ClientSettings,
     parse_retry_after,
 )
 from tests.fake_web import (

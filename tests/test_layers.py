@@ -16,7 +16,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "humanoid_pose"
 LAYERS = {  # Bottom first, as CONTRIBUTING.md draws them top first.
     "base": [
         "errors", "skeleton", "cache", "native_logs", "_arrays", "_files", "_json", "_paths",
-        "_gl",
+        "_gl", "_deprecated",
     ],
     "images": [
         "sources", "detection", "pose_models", "estimation", "extraction", "posedb", "executors",
@@ -42,6 +42,7 @@ LAYERS = {  # Bottom first, as CONTRIBUTING.md draws them top first.
 # (importer, imported) upward imports that exist today (issue 27 removes them).
 KNOWN_UPWARD = {
     # The rendered library draws the catalog postures on the humanoid.
+    ("sources.library", "camera"),
     ("sources.library", "catalog"),
     ("sources.library", "model"),
     ("sources.library", "render"),
@@ -55,9 +56,7 @@ KNOWN_UPWARD = {
     ("lifting.views", "model"),
 }
 KNOWN_LOOPS = [  # Modules that import each other today (issue 27 removes them).
-    {"approximate", "clustering", "consensus"},  # Re-export shims.
     {"learned", "run_folder", "run_load", "run_report", "run_schema"},  # Result and its files.
-    {"sources", "sources.library"},  # get_source imports the library it names.
 ]
 
 

@@ -8,6 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from humanoid_pose.balance_report import Trajectory
 from humanoid_pose.catalog import get_posture, posture_keypoints, posture_names
 from humanoid_pose.floor import is_floor_support
 from humanoid_pose.model import load_humanoid
@@ -15,7 +16,6 @@ from humanoid_pose.motion import PHASE_NAMES, plan_motion
 from humanoid_pose.physics import (
     MAX_TILT,
     UPRIGHT_HEIGHT_RATIO,
-    Trajectory,
     check_balance,
     simulate,
     static_torques,

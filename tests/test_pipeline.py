@@ -22,16 +22,12 @@ import pytest
 from humanoid_pose import render
 from humanoid_pose.catalog import CATALOG, get_posture, posture_keypoints
 from humanoid_pose.errors import UnknownNameError
+from humanoid_pose.learned import LearnedPose
 from humanoid_pose.lifting import mirror_3d, pa_mpjpe
 from humanoid_pose.model import load_humanoid
-from humanoid_pose.pipeline import LearnedPose, NoPoseFoundError, learn_pose
-from humanoid_pose.run_folder import (
-    RUN_FIGURES,
-    SavedBalance,
-    SavedClustering,
-    SavedIK,
-    SavedPose3D,
-)
+from humanoid_pose.pipeline import NoPoseFoundError, learn_pose
+from humanoid_pose.run_folder import RUN_FIGURES
+from humanoid_pose.run_records import SavedBalance, SavedClustering, SavedIK, SavedPose3D
 
 pytestmark = pytest.mark.slow
 

@@ -7,7 +7,7 @@ import sqlite3
 import numpy as np
 import pytest
 
-from humanoid_pose.estimation import PoseDetection
+from humanoid_pose.detection import PoseDetection
 from humanoid_pose.posedb import (
     PoseDatabase,
     PoseDatabaseError,

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from humanoid_pose import _gl, render
+from humanoid_pose import camera as hp_camera
 from humanoid_pose.errors import RenderError
 from tests.utils import assert_close, needs_gl
 
@@ -58,19 +59,19 @@ def toy() -> mujoco.MjModel:
 
 class TestCamera:
     def test_lookat_projects_to_principal_point(self):
-        cam = render.Camera(azimuth=33, elevation=-20, distance=3, lookat=(0.1, -0.2, 1.1))
+        cam = hp_camera.Camera(azimuth=33, elevation=-20, distance=3, lookat=(0.1, -0.2, 1.1))
         proj = cam.projection(640, 480)
         assert_close(proj.project(cam.lookat), [319.5, 239.5], 1e-9, "lookat pixel")
 
     def test_position_is_distance_from_lookat(self):
-        cam = render.Camera(azimuth=200, elevation=15, distance=2.5, lookat=(1, 2, 3))
+        cam = hp_camera.Camera(azimuth=200, elevation=15, distance=2.5, lookat=(1, 2, 3))
         assert np.linalg.norm(cam.position - cam.lookat) == pytest.approx(2.5, abs=1e-12)
         # azimuth 180 (looking along -x) puts the camera on the +x side of lookat.
-        front = render.Camera(azimuth=180, elevation=0, distance=4, lookat=(0, 0, 1))
+        front = hp_camera.Camera(azimuth=180, elevation=0, distance=4, lookat=(0, 0, 1))
         assert_close(front.position, [4, 0, 1], 1e-12, "frontal camera position")
 
     def test_extrinsics_are_a_rigid_transform(self):
-        cam = render.Camera(azimuth=70, elevation=-35, distance=5)
+        cam = hp_camera.Camera(azimuth=70, elevation=-35, distance=5)
         proj = cam.projection()
         rot = proj.rotation_world_to_camera
         assert_close(rot @ rot.T, np.eye(3), 1e-12, "R R^T")
@@ -82,20 +83,20 @@ class TestCamera:
         assert_close(homog[:2] / homog[2], proj.project(_MARKERS[1]), 1e-9, "K[R|t] vs project")
 
     def test_point_behind_camera_is_nan(self):
-        cam = render.Camera(azimuth=180, elevation=0, distance=4, lookat=(0, 0, 1))
+        cam = hp_camera.Camera(azimuth=180, elevation=0, distance=4, lookat=(0, 0, 1))
         px = cam.projection().project([[10.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
         assert np.isnan(px[0]).all() and np.isfinite(px[1]).all()
 
     def test_frontal_view_puts_the_bodys_left_on_image_right(self):
-        cam = render.Camera(azimuth=180, elevation=0, distance=4, lookat=(0, 0, 1))
+        cam = hp_camera.Camera(azimuth=180, elevation=0, distance=4, lookat=(0, 0, 1))
         left, right = cam.projection().project([[0, 0.3, 1], [0, -0.3, 1]])
         assert left[0] > 319.5 > right[0]
 
     def test_replace_and_dict(self):
-        cam = render.Camera()
+        cam = hp_camera.Camera()
         moved = cam.replace(azimuth=10.0)
         assert moved.azimuth == 10.0 and moved.distance == cam.distance
-        assert render.Camera(**cam.to_dict()) == cam
+        assert hp_camera.Camera(**cam.to_dict()) == cam
         with pytest.raises(TypeError, match="Fields"):
             cam.replace(zoom=2)
 
@@ -111,13 +112,13 @@ class TestCamera:
     )
     def test_bad_camera(self, kwargs):
         with pytest.raises(ValueError):
-            render.Camera(**kwargs)
+            hp_camera.Camera(**kwargs)
 
     def test_bad_projection_rotation(self):
         with pytest.raises(ValueError, match="rotation"):
-            render.Projection(1, 1, 0, 0, np.ones((3, 3)), np.zeros(3), 10, 10)
+            hp_camera.Projection(1, 1, 0, 0, np.ones((3, 3)), np.zeros(3), 10, 10)
         with pytest.raises(ValueError, match=r"\(3, 3\)"):
-            render.Projection(1, 1, 0, 0, np.eye(2), np.zeros(3), 10, 10)
+            hp_camera.Projection(1, 1, 0, 0, np.eye(2), np.zeros(3), 10, 10)
 
 
 @needs_gl
@@ -125,14 +126,14 @@ class TestProjectionMatchesPixels:
     @pytest.mark.parametrize(
         "cam, size",
         [
-            (render.Camera(), (640, 480)),
+            (hp_camera.Camera(), (640, 480)),
             (
-                render.Camera(
+                hp_camera.Camera(
                     azimuth=37, elevation=15, distance=3, lookat=(0.1, 0.2, 0.8), fovy=60
                 ),
                 (640, 480),
             ),
-            (render.Camera(azimuth=-60, elevation=-30, distance=4, fovy=35), (320, 400)),
+            (hp_camera.Camera(azimuth=-60, elevation=-30, distance=4, fovy=35), (320, 400)),
         ],
     )
     def test_marker_centroids(self, cam, size):
@@ -162,7 +163,7 @@ class TestStills:
         arm's skin colour and the floor's grey; the PNG holds the same pixels."""
         import cv2
 
-        cam = render.Camera(azimuth=180, elevation=-10, distance=3, lookat=(0, 0, 1))
+        cam = hp_camera.Camera(azimuth=180, elevation=-10, distance=3, lookat=(0, 0, 1))
         path = tmp_path / "sub" / "still.png"
         img = render.render_still(toy, None, path, camera=cam, width=160, height=120)
         assert img.shape == (120, 160, 3) and img.dtype == np.uint8
@@ -181,7 +182,7 @@ class TestStills:
         np.testing.assert_array_equal(back, img)
 
     def test_pixels_change_with_the_scene(self, toy):
-        cam = render.Camera(azimuth=180, elevation=-5, distance=3, lookat=(0, 0, 1))
+        cam = hp_camera.Camera(azimuth=180, elevation=-5, distance=3, lookat=(0, 0, 1))
         q = toy.qpos0.copy()
         a = render.render_still(toy, q, camera=cam, width=160, height=120, shadows=False)
         q[7] = np.pi / 2  # Raise the arm sideways.
@@ -196,7 +197,7 @@ class TestStills:
         assert img.shape == (100, 200, 3)
 
     def test_renderer_reuse(self, toy):
-        cam = render.Camera(lookat=(0, 0, 1))
+        cam = hp_camera.Camera(lookat=(0, 0, 1))
         with render.SceneRenderer(toy, 96, 64) as r:
             first = r.render(None, cam)
             second = r.render(toy.qpos0, cam.replace(azimuth=90))
@@ -251,7 +252,7 @@ class TestVideo:
         time = np.linspace(0.0, 1.0, 501)  # 1 s at 500 Hz, like physics output.
         qpos = np.tile(toy.qpos0, (len(time), 1))
         qpos[:, 7] = np.linspace(0, np.pi / 2, len(time))
-        cam = render.Camera(azimuth=180, elevation=-5, distance=3, lookat=(0, 0, 1))
+        cam = hp_camera.Camera(azimuth=180, elevation=-5, distance=3, lookat=(0, 0, 1))
         frames = render.render_trajectory(
             toy,
             _Trajectory(time, qpos),

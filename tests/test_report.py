@@ -10,6 +10,16 @@ import numpy as np
 import pytest
 
 from humanoid_pose import report
+from humanoid_pose.figures import (
+    contact_sheet,
+    draw_skeleton,
+    plot_balance,
+    plot_level_poses,
+    plot_pca,
+    plot_purity,
+    plot_silhouettes,
+    plot_views_3d,
+)
 from humanoid_pose.skeleton import mirror, normalize
 from tests.utils import STANDING_2D
 
@@ -47,7 +57,7 @@ def test_silhouette_figure_draws_the_values_where_the_axes_say(tmp_path):
     """Known answer: the y axis is fixed to [-1, 1], so each plotted value has a pixel
     row: the threshold line and the first and last markers of both curves sit there
     (within 3 px, a marker's radius)."""
-    img = _rgb(report.plot_silhouettes([0.4, 0.6, 0.85], [0.3, 0.2, 0.1], 0.8, tmp_path / "s.png"))
+    img = _rgb(plot_silhouettes([0.4, 0.6, 0.85], [0.3, 0.2, 0.1], 0.8, tmp_path / "s.png"))
     rows, _ = _axes_frames(img)
     top, bottom = rows.min(), rows.max()
 
@@ -67,7 +77,7 @@ def test_purity_figure_draws_the_values_where_the_axes_say(tmp_path):
     the purity (blue) and recall (orange) curves and the final cluster's hollow
     markers after them sit at their values' pixel rows (within 3 px)."""
     img = _rgb(
-        report.plot_purity([0.6, 0.8, 0.9], [0.95, 0.85, 0.7], tmp_path / "p.png", final=(0.5, 1.0))
+        plot_purity([0.6, 0.8, 0.9], [0.95, 0.85, 0.7], tmp_path / "p.png", final=(0.5, 1.0))
     )
     rows, _ = _axes_frames(img)
     top, bottom = rows.min(), rows.max()
@@ -87,7 +97,7 @@ def test_balance_figure_puts_each_curve_on_its_side_of_its_limit(tmp_path):
     margin 4 cm over the 0 line: in each of the three panels the blue curve is a flat
     line on the right side of the red limit line."""
     img = _rgb(
-        report.plot_balance(
+        plot_balance(
             np.linspace(0, 5, 50),
             np.ones(50),
             np.zeros(50),
@@ -113,7 +123,7 @@ def test_balance_figure_puts_each_curve_on_its_side_of_its_limit(tmp_path):
 def test_level_poses_draw_the_skeleton_as_it_is(tmp_path):
     """A frontal standing pose: the person's left bones (blue) right of the centre
     line (green), the right bones (red) left of it; the body taller than wide."""
-    img = _rgb(report.plot_level_poses([normalize(STANDING_2D)], tmp_path / "levels.png"))
+    img = _rgb(plot_level_poses([normalize(STANDING_2D)], tmp_path / "levels.png"))
     x = {name: _where(img, c)[1] for name, c in (("l", _LEFT), ("r", _RIGHT), ("c", _CENTRE))}
     assert np.median(x["r"]) + 5 < np.median(x["c"]) < np.median(x["l"]) - 5
     ys = np.concatenate([_where(img, c)[0] for c in (_LEFT, _RIGHT)])
@@ -125,7 +135,7 @@ def test_views_figure_shows_the_three_views(tmp_path):
     on the image right), from the side a vertical line, from above a horizontal one
     with the left on the image left."""
     pose = np.c_[np.zeros(14), (STANDING_2D[:, 0] - 50) / 100, (170 - STANDING_2D[:, 1]) / 100]
-    img = _rgb(report.plot_views_3d(pose, tmp_path / "views.png"))
+    img = _rgb(plot_views_3d(pose, tmp_path / "views.png"))
     _, cols = _axes_frames(img)
     assert len(cols) == 6, f"three panels expected, frame columns {cols}"
     panels = cols.reshape(3, 2)
@@ -155,7 +165,7 @@ def test_pca_figure_colours_the_kept_poses(tmp_path):
     first = np.arange(60) < 30
     centres = []
     for k, kept in enumerate((first, ~first)):
-        img = _rgb(report.plot_pca(feats, kept, tmp_path / f"pca{k}.png"))
+        img = _rgb(plot_pca(feats, kept, tmp_path / f"pca{k}.png"))
         bluish = (img[..., 2] - img[..., 0] > 40) & (img[..., 2] > 150)
         bluish[: img.shape[0] // 6, : img.shape[1] // 3] = False  # The legend.
         ys, xs = np.nonzero(bluish)
@@ -167,7 +177,7 @@ def test_pca_figure_colours_the_kept_poses(tmp_path):
 def test_contact_sheet_marks_the_keypoints_where_they_are(tmp_path):
     """Each thumbnail is its image scaled to the tile, with white joint marks at the
     scaled keypoints; the one without keypoints is the plain image."""
-    path = report.contact_sheet(
+    path = contact_sheet(
         [np.full((200, 120, 3), 90, np.uint8)] * 3,
         [STANDING_2D, None, STANDING_2D],
         tmp_path / "sheet.png",
@@ -186,17 +196,17 @@ def test_contact_sheet_marks_the_keypoints_where_they_are(tmp_path):
 
 
 def test_level_poses_differ_when_poses_differ(tmp_path):
-    a = report.plot_level_poses([normalize(STANDING_2D)], tmp_path / "a.png")
+    a = plot_level_poses([normalize(STANDING_2D)], tmp_path / "a.png")
     moved = normalize(STANDING_2D).copy()
     moved[6] = [0.9, 0.1]  # raise the left wrist
-    b = report.plot_level_poses([moved], tmp_path / "b.png")
+    b = plot_level_poses([moved], tmp_path / "b.png")
     assert np.abs(_read(a).astype(int) - _read(b).astype(int)).sum() > 0
-    c = report.plot_level_poses([mirror(normalize(STANDING_2D), 0.5)], tmp_path / "c.png")
+    c = plot_level_poses([mirror(normalize(STANDING_2D), 0.5)], tmp_path / "c.png")
     assert _read(c).shape == _read(a).shape
 
 
 def test_report_is_self_contained(tmp_path):
-    fig = report.Figure("PCA", report.plot_pca(np.eye(5, 28), np.ones(5, bool), tmp_path / "p.png"))
+    fig = report.Figure("PCA", plot_pca(np.eye(5, 28), np.ones(5, bool), tmp_path / "p.png"))
     content = report.ReportContent(
         title="tree pose <run>",
         summary={"images": 3, "converged": True},
@@ -213,7 +223,7 @@ def test_report_is_self_contained(tmp_path):
 
 def test_bad_keypoints_rejected():
     with pytest.raises(ValueError):
-        report.draw_skeleton(np.zeros((10, 10, 3), np.uint8), np.zeros((13, 2)))
+        draw_skeleton(np.zeros((10, 10, 3), np.uint8), np.zeros((13, 2)))
 
 
 @pytest.mark.parametrize(
@@ -252,8 +262,8 @@ def test_figures_and_report_replace_planted_links(tmp_path):
     victim.write_bytes(b"precious")
     for name in ("p.png", "sheet.png", "report.html"):
         (tmp_path / name).symlink_to(victim)
-    fig = report.Figure("PCA", report.plot_pca(np.eye(5, 28), np.ones(5, bool), tmp_path / "p.png"))
-    report.contact_sheet([np.zeros((20, 20, 3), np.uint8)], [None], tmp_path / "sheet.png")
+    fig = report.Figure("PCA", plot_pca(np.eye(5, 28), np.ones(5, bool), tmp_path / "p.png"))
+    contact_sheet([np.zeros((20, 20, 3), np.uint8)], [None], tmp_path / "sheet.png")
     report.write_report(report.ReportContent(title="t", figures=[fig]), tmp_path / "report.html")
     assert victim.read_bytes() == b"precious"
     for name in ("p.png", "sheet.png", "report.html"):
@@ -265,7 +275,7 @@ def test_figures_and_report_replace_planted_links(tmp_path):
 
 def test_a_linked_figure_is_not_embedded(tmp_path):
     secret = tmp_path / "secret.png"
-    report.plot_pca(np.eye(5, 28), np.ones(5, bool), secret)
+    plot_pca(np.eye(5, 28), np.ones(5, bool), secret)
     (tmp_path / "fig.png").symlink_to(secret)
     content = report.ReportContent(title="t", figures=[report.Figure("F", tmp_path / "fig.png")])
     html = report.write_report(content, tmp_path / "report.html").read_text()
@@ -329,8 +339,8 @@ def test_figures_leave_the_callers_matplotlib_backend_alone(tmp_path):
 
     code = (
         "import sys, matplotlib; matplotlib.use('svg');"
-        "from humanoid_pose import report;"
-        f"report.plot_silhouettes([0.5, 0.7], [0.3, 0.2], 0.8, {str(tmp_path / 's.png')!r});"
+        "from humanoid_pose.figures import plot_silhouettes;"
+        f"plot_silhouettes([0.5, 0.7], [0.3, 0.2], 0.8, {str(tmp_path / 's.png')!r});"
         "assert matplotlib.get_backend() == 'svg', matplotlib.get_backend();"
         "assert 'matplotlib.pyplot' not in sys.modules"
     )

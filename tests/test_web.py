@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+from humanoid_pose.errors import InvalidQueryError
 from humanoid_pose.sources.base import ImageSource
-from humanoid_pose.sources.http import HttpClient, InvalidQueryError
+from humanoid_pose.sources.http import HttpClient
 from humanoid_pose.sources.openverse import OpenverseSource
 from humanoid_pose.sources.web import WebSource
 from humanoid_pose.sources.wikimedia import WikimediaSource

@@ -14,18 +14,18 @@ from multiprocessing import get_context
 import numpy as np
 import pytest
 
-from humanoid_pose.errors import SourceError, UnknownNameError
-from humanoid_pose.sources import ImageRecord, ImageSource, content_hash, get_source
-from humanoid_pose.sources.http import (
-    LOOPBACK_NETWORKS,
+from humanoid_pose.errors import (
     ContentTypeError,
-    HttpClient,
     HttpStatusError,
     InvalidQueryError,
     InvalidResponseError,
     NetworkError,
-    WebImageLoader,
+    SourceError,
+    UnknownNameError,
 )
+from humanoid_pose.sources import ImageRecord, ImageSource, content_hash, get_source
+from humanoid_pose.sources.http import HttpClient, WebImageLoader
+from humanoid_pose.sources.http_settings import LOOPBACK_NETWORKS
 from humanoid_pose.sources.openverse import OpenverseSource, format_licence
 from humanoid_pose.sources.wikimedia import WikimediaApiError, WikimediaSource, strip_html
 from tests.fake_web import (

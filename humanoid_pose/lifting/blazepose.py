@@ -8,13 +8,24 @@ from __future__ import annotations
 
 import numpy as np
 
+from humanoid_pose._deprecated import moved_names
 from humanoid_pose.errors import InvalidKeypointsError
 from humanoid_pose.lifting.camera import fit_camera
 from humanoid_pose.lifting.frames import canonicalize
-from humanoid_pose.lifting.people import umeyama_rotation, world_median
+from humanoid_pose.lifting.people import world_median
 from humanoid_pose.lifting.results import LiftCandidate, make_candidate
 
-__all__ = ["lift_blazepose", "umeyama_rotation"]
+__all__ = [
+    "lift_blazepose",
+]
+
+# Names that lived here before 0.2; each has one home now (see _deprecated).
+__getattr__ = moved_names(
+    __name__,
+    {
+        "umeyama_rotation": "humanoid_pose.lifting.people",
+    },
+)
 
 
 def lift_blazepose(

@@ -32,22 +32,30 @@ import warnings
 import numpy as np
 import numpy.typing as npt
 
+from humanoid_pose._deprecated import moved_names
 from humanoid_pose.errors import InvalidKeypointsError
 from humanoid_pose.lifting.camera import fit_camera
 from humanoid_pose.lifting.frames import canonicalize, flip_signature
 from humanoid_pose.lifting.metrics import similarity_transform
-from humanoid_pose.lifting.results import DEPTH_SOURCES, Pose3D
+from humanoid_pose.lifting.results import Pose3D
 from humanoid_pose.skeleton import MIRROR_PERMUTATION, NUM_KEYPOINTS
 
 __all__ = [
     "MIN_DECIDING_SPREAD",
-    "DEPTH_SOURCES",
     "view_spread",
     "world_median",
     "members_world",
     "depth_from_people",
     "umeyama_rotation",
 ]
+
+# Names that lived here before 0.2; each has one home now (see _deprecated).
+__getattr__ = moved_names(
+    __name__,
+    {
+        "DEPTH_SOURCES": "humanoid_pose.lifting.results",
+    },
+)
 
 MIN_DECIDING_SPREAD = 30.0
 """Spread of the members' azimuths [deg] (10th to 90th percentile) from which
@@ -94,7 +102,7 @@ def members_world(
             viewer-aligned frame of :mod:`humanoid_pose.estimation` (x towards
             the camera, y right, z up), NaN where missing.
         mirrored: (N,) bool, members whose image was mirrored for the clustering
-            (:func:`~humanoid_pose.clustering.align_mirror_images`).
+            (:func:`~humanoid_pose.mirror_alignment.align_mirror_images`).
         swapped: (N,) bool, members whose left/right labels were swapped back
             (the consensus step's or the views fit's), positions kept.
 

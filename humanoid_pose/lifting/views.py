@@ -29,7 +29,7 @@ member so that every member is explained:
 
 Inputs are the members' 2D keypoints (N, 14, 2), image y down, in normalized box
 units (as the clustering gives them) or pixels, NaN where missing, already
-brought to one handedness (:func:`~humanoid_pose.clustering.align_mirror_images`).
+brought to one handedness (:func:`~humanoid_pose.mirror_alignment.align_mirror_images`).
 
 Over CONTRIBUTING.md's 300 lines because it is one procedure: validation, the free
 shapes, the skeleton fits of each start and its reflection, the choice between them
@@ -322,7 +322,7 @@ def lift_views(
     Args:
         poses_2d: (N, 14, 2) member poses, image y down, in normalized box units or
             [px]; NaN for missing keypoints; one handedness
-            (:func:`~humanoid_pose.clustering.align_mirror_images`). Members with
+            (:func:`~humanoid_pose.mirror_alignment.align_mirror_images`). Members with
             fewer than 8 visible keypoints are skipped.
         weights: (N,) prior weights of the members (default 1); 0 leaves one out.
         noise: Expected 2D noise of a member (std per coordinate) as a fraction of

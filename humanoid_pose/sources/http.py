@@ -53,13 +53,13 @@ from urllib.parse import urljoin, urlsplit
 import numpy as np
 import requests
 
+from humanoid_pose._deprecated import moved_names
 from humanoid_pose.errors import (
     ContentTypeError,
     DisallowedAddressError,
     DisallowedSchemeError,
     HttpError,
     HttpStatusError,
-    InvalidQueryError,
     InvalidResponseError,
     InvalidUrlError,
     NetworkError,
@@ -73,14 +73,12 @@ from humanoid_pose.sources.http_cache import (
     DiskCache,
     cache_key,
     cached_failure,
-    default_cache_dir,
     failure_record,
     is_permanent,
 )
 from humanoid_pose.sources.http_settings import (
     DEFAULT_TIMEOUT,
     DEFAULT_USER_AGENT,
-    LOOPBACK_NETWORKS,
     SUPPORTED_SCHEMES,
     ClientSettings,
     ClientStats,
@@ -96,28 +94,19 @@ from humanoid_pose.sources.http_transport import (
 )
 
 __all__ = [
-    "DEFAULT_USER_AGENT",
-    "DEFAULT_TIMEOUT",
-    "SUPPORTED_SCHEMES",
-    "HttpError",
-    "NetworkError",
-    "HttpStatusError",
-    "DisallowedSchemeError",
-    "DisallowedAddressError",
-    "LOOPBACK_NETWORKS",
-    "InvalidUrlError",
-    "TooManyRedirectsError",
-    "ContentTypeError",
-    "ResponseTooLargeError",
-    "InvalidResponseError",
-    "InvalidQueryError",
-    "ClientSettings",
-    "ClientStats",
     "HttpClient",
     "WebImageLoader",
-    "default_cache_dir",
-    "parse_retry_after",
 ]
+
+# Names that lived here before 0.2; each has one home now (see _deprecated).
+__getattr__ = moved_names(
+    __name__,
+    {
+        "InvalidQueryError": "humanoid_pose.errors",
+        "LOOPBACK_NETWORKS": "humanoid_pose.sources.http_settings",
+        "default_cache_dir": "humanoid_pose.sources.http_cache",
+    },
+)
 
 logger = logging.getLogger(__name__)
 

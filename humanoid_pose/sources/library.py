@@ -39,8 +39,8 @@ holds, for evaluation only (the pipeline never reads it):
 ``keypoints_3d``   (14, 3) world keypoints [m] (NaN when empty)
 ``keypoints_2d``   (14, 2) projected keypoints [px], NaN outside the frame
 ``keypoints_2d_unclipped``  (14, 2) the same, kept where outside the frame
-``camera``         :class:`~humanoid_pose.render.Camera`
-``projection``     :class:`~humanoid_pose.render.Projection` (K, R, t)
+``camera``         :class:`~humanoid_pose.camera.Camera`
+``projection``     :class:`~humanoid_pose.camera.Projection` (K, R, t)
 ``person_height_px``  vertical extent of the projected keypoints [px]
 ``bbox_px``        (4,) x0, y0, x1, y1 of the projected keypoints [px]
 ``view``, ``framing``, ``variant``, ``body_model``
@@ -77,6 +77,8 @@ from humanoid_pose import render  # First: it sets MUJOCO_GL before mujoco is im
 import mujoco
 import numpy as np
 
+import humanoid_pose.sources.studio as studio
+from humanoid_pose import camera as hp_camera
 from humanoid_pose import model as hp_model
 from humanoid_pose.catalog import (
     CATALOG,
@@ -89,7 +91,6 @@ from humanoid_pose.catalog import (
 )
 from humanoid_pose.errors import RenderError, UnknownNameError
 from humanoid_pose.skeleton import KEYPOINT_INDEX, NUM_KEYPOINTS
-from humanoid_pose.sources import studio
 from humanoid_pose.sources.base import FINGERPRINT_KEY, ImageRecord
 
 __all__ = [
@@ -185,8 +186,8 @@ class LibraryConfig:
     joint_noise_deg: float = 10.0
     proportion_jitter: float = 0.10
     body_model: str = "humanoid"
-    width: int = render.DEFAULT_WIDTH
-    height: int = render.DEFAULT_HEIGHT
+    width: int = hp_camera.DEFAULT_WIDTH
+    height: int = hp_camera.DEFAULT_HEIGHT
     small_person_share: float = 0.10
     crop_share: float = 0.10
     side_view_share: float = 0.15
@@ -256,7 +257,7 @@ class RenderSpec:
     group: str
     variant: int
     qpos: np.ndarray
-    camera: render.Camera
+    camera: hp_camera.Camera
     floor: int
     wall: int
     colours: np.ndarray
@@ -626,8 +627,8 @@ class RenderedLibrary:
         joint_noise_deg: float = 10.0,
         proportion_jitter: float = 0.10,
         body_model: str | None = None,
-        width: int = render.DEFAULT_WIDTH,
-        height: int = render.DEFAULT_HEIGHT,
+        width: int = hp_camera.DEFAULT_WIDTH,
+        height: int = hp_camera.DEFAULT_HEIGHT,
         small_person_share: float = 0.10,
         crop_share: float = 0.10,
         side_view_share: float = 0.15,
@@ -837,7 +838,7 @@ class RenderedLibrary:
     # ------------------------------------------------------------ sampling helpers
     def _camera(
         self, rng: np.random.Generator, keypoints: np.ndarray
-    ) -> tuple[render.Camera, str, str]:
+    ) -> tuple[hp_camera.Camera, str, str]:
         """A camera for a body with these keypoints: view, elevation, lens and framing."""
         cfg = self.config
         front = np.rad2deg(_body_front(keypoints))
@@ -869,7 +870,7 @@ class RenderedLibrary:
             [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
         )
         extent = float(np.max(hi - lo))
-        cam = render.Camera(azimuth, elevation, 1.0, centre, fovy)
+        cam = hp_camera.Camera(azimuth, elevation, 1.0, centre, fovy)
         distance = extent / (fill * 2 * np.tan(np.deg2rad(fovy) / 2)) + 0.5 * extent
         for _ in range(3):  # Refine: size on screen scales ~ 1 / distance.
             cam = cam.replace(distance=max(distance, 0.6))

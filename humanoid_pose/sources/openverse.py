@@ -20,14 +20,9 @@ from collections.abc import Iterator
 from typing import Any
 from urllib.parse import urljoin
 
-from humanoid_pose.errors import UnknownNameError
+from humanoid_pose.errors import HttpStatusError, InvalidResponseError, UnknownNameError
 from humanoid_pose.sources.base import ImageRecord
-from humanoid_pose.sources.http import (
-    HttpClient,
-    HttpStatusError,
-    InvalidResponseError,
-    WebImageLoader,
-)
+from humanoid_pose.sources.http import HttpClient, WebImageLoader
 from humanoid_pose.sources.web import WebSource
 
 __all__ = ["OpenverseSource", "LICENSE_TYPES", "CATEGORIES", "format_licence"]

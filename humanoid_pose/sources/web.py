@@ -27,7 +27,9 @@ from PIL import Image
 
 from humanoid_pose.errors import HumanoidPoseError, InvalidQueryError, SourceError
 from humanoid_pose.sources.base import ImageRecord, UnreadableImageError, content_hash
-from humanoid_pose.sources.http import ClientSettings, HttpClient, default_cache_dir
+from humanoid_pose.sources.http import HttpClient
+from humanoid_pose.sources.http_cache import default_cache_dir
+from humanoid_pose.sources.http_settings import ClientSettings
 
 __all__ = ["WebSource", "check_query", "unique_records"]
 

@@ -30,9 +30,9 @@ from collections.abc import Iterator
 from html.parser import HTMLParser
 from typing import Any
 
-from humanoid_pose.errors import SourceError
+from humanoid_pose.errors import InvalidResponseError, SourceError
 from humanoid_pose.sources.base import ImageRecord
-from humanoid_pose.sources.http import HttpClient, InvalidResponseError, WebImageLoader
+from humanoid_pose.sources.http import HttpClient, WebImageLoader
 from humanoid_pose.sources.web import WebSource
 
 __all__ = ["WikimediaSource", "WikimediaApiError", "strip_html"]

@@ -1,0 +1,81 @@
+"""Old import paths (names that modules handed out before each had one home).
+
+Every moved name still resolves from its old module for one release, to the very
+object of its new home, with a DeprecationWarning that names the new home; any
+other missing name is an AttributeError as usual; and no module lists a moved name
+in its ``__all__`` or imports its new home only to hand it out (test_layers checks
+that no import loop is left).
+"""
+
+from __future__ import annotations
+
+import importlib
+import warnings
+
+import pytest
+
+from humanoid_pose._deprecated import REMOVED_IN, moved_names
+
+_OLD_MODULES = (
+    "clustering", "estimation", "extraction", "physics", "pipeline",
+    "render", "report", "run_folder", "lifting.people", "lifting.blazepose", "sources.http",
+)  # fmt: skip
+
+
+def _moved(old: str) -> dict[str, str]:
+    module = importlib.import_module(f"humanoid_pose.{old}")
+    return module.__getattr__.moved
+
+
+@pytest.mark.parametrize("old", _OLD_MODULES)
+def test_every_old_path_resolves_to_its_new_home_with_a_warning(old):
+    module = importlib.import_module(f"humanoid_pose.{old}")
+    moved = _moved(old)
+    assert moved
+    for name, home in moved.items():
+        assert name not in module.__all__, (old, name)
+        target = getattr(importlib.import_module(home), name)
+        with pytest.warns(DeprecationWarning, match=rf"import it from {home}.*{REMOVED_IN}"):
+            value = getattr(module, name)
+        assert value is target, (old, name)
+
+
+def test_the_warning_points_at_the_caller():
+    from humanoid_pose import clustering
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        clustering.silhouette_samples  # noqa: B018
+    assert caught and caught[0].filename == __file__
+
+
+def test_other_missing_names_are_attribute_errors():
+    from humanoid_pose import clustering
+
+    with pytest.raises(AttributeError, match="no attribute 'no_such_name'"):
+        clustering.no_such_name  # noqa: B018
+    lookup = moved_names("some.module", {"a": "humanoid_pose.errors"})
+    with pytest.raises(AttributeError, match="'some.module' has no attribute 'b'"):
+        lookup("b")
+    with pytest.warns(DeprecationWarning):
+        with pytest.raises(AttributeError):  # The new home lacks the name: not hidden.
+            lookup("a")
+
+
+def test_the_package_itself_uses_no_old_path():
+    """Importing and using the package's own modules raises no DeprecationWarning:
+    every internal import names the new home (seen failing with consensus importing
+    reference_median from clustering)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import warnings; warnings.simplefilter('error', DeprecationWarning)\n"
+        "import importlib, pkgutil, humanoid_pose\n"
+        "for m in pkgutil.walk_packages(humanoid_pose.__path__, 'humanoid_pose.'):\n"
+        "    if m.name.endswith('__main__'): continue\n"
+        "    importlib.import_module(m.name)\n"
+        "print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
