@@ -25,7 +25,6 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -34,10 +33,8 @@ from humanoid_pose._deprecated import moved_names
 from humanoid_pose._files import permissions, remove_entry, replace_atomically
 from humanoid_pose._json import write_json_atomic
 from humanoid_pose.errors import PartlySavedError, RenderError, RunFolderError
+from humanoid_pose.run_records import RunResult
 from humanoid_pose.run_schema import npz_arrays, to_document
-
-if TYPE_CHECKING:
-    from humanoid_pose.learned import LearnedPose
 
 __all__ = [
     "RUN_ENTRIES",
@@ -164,7 +161,7 @@ def locked_run_folder(out_dir: str | Path, *, wait: float = _LOCK_WAIT) -> Itera
         os.close(fd)  # Closing the descriptor releases the lock.
 
 
-def save_run(result: LearnedPose, out_dir: str | Path, *, video: bool = True) -> dict[str, Path]:
+def save_run(result: RunResult, out_dir: str | Path, *, video: bool = True) -> dict[str, Path]:
     """Write the run folder of ``result`` (see the module docstring).
 
     Args:
@@ -187,7 +184,7 @@ def save_run(result: LearnedPose, out_dir: str | Path, *, video: bool = True) ->
         return _save_locked(result, out, video)
 
 
-def _save_locked(result: LearnedPose, out: Path, video: bool) -> dict[str, Path]:
+def _save_locked(result: RunResult, out: Path, video: bool) -> dict[str, Path]:
     stage = Path(tempfile.mkdtemp(prefix=_STAGING_PREFIX, dir=out))
     render_failed = None
     try:
@@ -261,7 +258,7 @@ def _swap_figures(new: Path, old: Path) -> None:
         old.rmdir()
 
 
-def _render_outputs(result: LearnedPose, out: Path, *, video: bool) -> dict[str, Path]:
+def _render_outputs(result: RunResult, out: Path, *, video: bool) -> dict[str, Path]:
     """The still and the video, both drawn from the balance check's trajectory:
     the picture is the motion the verdict describes, not a re-simulation."""
     # MuJoCo and the renderer, imported only by a run that draws.

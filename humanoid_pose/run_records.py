@@ -4,17 +4,30 @@ A loaded run has what ``pose.json`` and ``pose.npz`` keep, not every field of th
 stage results that wrote them (no cameras, no lift candidates, no hierarchy), so
 each stage comes back as a frozen record with the fields the report, the summary
 table and the re-rendering read, named as on the live result.
+
+:class:`RunResult` is what the run folder's writers and the report read of a run,
+live or loaded (:class:`~humanoid_pose.learned.LearnedPose` is one): they take that
+protocol, so they do not import the result they save, and the result can import them.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+if TYPE_CHECKING:
+    from humanoid_pose.approximate import ApproximatePose
+    from humanoid_pose.balance_report import BalanceReport
+    from humanoid_pose.consensus import ConsensusResult
+    from humanoid_pose.lifting import Pose3D
+    from humanoid_pose.retarget import IKResult
+    from humanoid_pose.sources.base import ImageRecord
+
 __all__ = [
+    "RunResult",
     "SavedBalance",
     "SavedClustering",
     "SavedIK",
@@ -148,3 +161,36 @@ class SavedBalance:
     def to_dict(self) -> dict[str, Any]:
         """pose.json's ``balance``, as it was read."""
         return dict(self.document)
+
+
+class RunResult(Protocol):
+    """What saving, loading and the report read of one run (live or loaded).
+
+    The fields of :class:`~humanoid_pose.learned.LearnedPose`, which documents them;
+    each stage is its live result in a run in memory, its saved record above in a
+    loaded one.
+    """
+
+    query: str
+    source: str
+    seed: int
+    threshold: float
+    model: str
+    converged: bool
+    reason: str
+    joint_targets: dict[str, float] | None
+    joint_limits: dict[str, tuple[float, float]] | None
+    qpos: np.ndarray | None
+    pose_2d: ApproximatePose | SavedPose2D | None
+    level_poses: np.ndarray | None
+    pose_3d: Pose3D | SavedPose3D | None
+    pose_3d_approximate: Pose3D | SavedPose3D | None
+    ik: IKResult | SavedIK | None
+    clustering: ConsensusResult | SavedClustering | None
+    balance: BalanceReport | SavedBalance | None
+    images: list[dict[str, Any]]
+    counts: dict[str, int]
+    timings: dict[str, float]
+    arrays: dict[str, np.ndarray]
+    records: list[ImageRecord]
+    scores: dict[str, Any] | None

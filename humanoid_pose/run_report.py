@@ -16,7 +16,7 @@ import logging
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -41,10 +41,8 @@ from humanoid_pose.figures import (
 )
 from humanoid_pose.joint_table import joint_rows
 from humanoid_pose.pose_repair import MAX_REPAIR_DISTANCE
+from humanoid_pose.run_records import RunResult
 from humanoid_pose.run_schema import balance_arrays, consensus_document
-
-if TYPE_CHECKING:
-    from humanoid_pose.learned import LearnedPose
 
 __all__ = ["summary_table", "verdict_sentence", "write_contact_sheets", "write_run_report"]
 
@@ -54,7 +52,7 @@ _REPORT_THUMBS = 16  # Images per contact sheet (final cluster, discarded).
 _SHEETS = ("final_cluster", "discarded")
 
 
-def write_contact_sheets(result: LearnedPose, out: Path) -> dict[str, Path]:
+def write_contact_sheets(result: RunResult, out: Path) -> dict[str, Path]:
     """Thumbnails of final-cluster members (closest first) and of discarded poses.
 
     Needs the image records, so only a run in memory writes them; a loaded run
@@ -91,7 +89,7 @@ def write_contact_sheets(result: LearnedPose, out: Path) -> dict[str, Path]:
     return paths
 
 
-def _member_views(result: LearnedPose) -> dict[int, str]:
+def _member_views(result: RunResult) -> dict[int, str]:
     """Plausible-pose index -> where the 3D pose says its photo was taken from
     ("12/-3": azimuth/elevation [deg]; "*" marks a view the fit set aside), short
     enough for a thumbnail's caption."""
@@ -108,7 +106,7 @@ def _member_views(result: LearnedPose) -> dict[int, str]:
     return out
 
 
-def write_run_report(result: LearnedPose, out_dir: str | Path) -> Path:
+def write_run_report(result: RunResult, out_dir: str | Path) -> Path:
     """Write ``report.html`` and its figures into ``out_dir``; returns the HTML path.
 
     ``figures/`` is made a real folder (a symlink there is removed, its target
@@ -205,7 +203,7 @@ def write_run_report(result: LearnedPose, out_dir: str | Path) -> Path:
     return report.write_report(content, out / "report.html")
 
 
-def _lifting_figures(result: LearnedPose, fig_dir: Path, align: Any) -> list[report.Figure]:
+def _lifting_figures(result: RunResult, fig_dir: Path, align: Any) -> list[report.Figure]:
     pose_3d, approx = result.pose_3d, result.pose_3d_approximate
     views = pose_3d.method == "views"
     compare = align(approx.keypoints, pose_3d.keypoints) if views and approx is not None else None
@@ -259,9 +257,7 @@ def _lifting_figures(result: LearnedPose, fig_dir: Path, align: Any) -> list[rep
     return figures
 
 
-def _balance_figure(
-    result: LearnedPose, a: Mapping[str, np.ndarray], fig_dir: Path
-) -> report.Figure:
+def _balance_figure(result: RunResult, a: Mapping[str, np.ndarray], fig_dir: Path) -> report.Figure:
     b = result.balance
     phases = [(p["name"], float(p["start"])) for p in (b.phases if b is not None else ())]
     floor = a.get("balance_reference_height")
@@ -307,7 +303,7 @@ _PHASE_WORDS = {  # What the humanoid is doing in each phase of its motion.
 }
 
 
-def verdict_sentence(result: LearnedPose) -> str:
+def verdict_sentence(result: RunResult) -> str:
     """What happened, in one sentence: held or fell (when, in which phase), and
     whether a repair was needed (the report's first line)."""
     if not result.converged:
@@ -367,7 +363,7 @@ def _floor_failure(floor: Mapping[str, Any]) -> str:
     return "the pose was not reached or a joint left its range"
 
 
-def _report_summary(result: LearnedPose) -> dict[str, object]:
+def _report_summary(result: RunResult) -> dict[str, object]:
     verdict = "no balance check"
     b = result.balance
     if b is not None:
@@ -394,7 +390,7 @@ def _report_summary(result: LearnedPose) -> dict[str, object]:
     return summary
 
 
-def summary_table(result: LearnedPose, paths: Mapping[str, Path] | None = None) -> str:
+def summary_table(result: RunResult, paths: Mapping[str, Path] | None = None) -> str:
     """A plain-text summary: counts, levels, silhouette, balance verdict, outputs."""
     rows = [("query", result.query), ("source", result.source)]
     rows += [(f"images {k}", str(v)) for k, v in result.counts.items()]
@@ -425,7 +421,7 @@ def summary_table(result: LearnedPose, paths: Mapping[str, Path] | None = None) 
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
-def lifted_row(result: LearnedPose) -> str:
+def lifted_row(result: RunResult) -> str:
     """How the 3D pose was lifted, in words (summary table and report)."""
     pose_3d = result.pose_3d
     members = None if pose_3d is None else pose_3d.members

@@ -24,11 +24,10 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 from humanoid_pose import __version__
 from humanoid_pose._json import jsonable
 from humanoid_pose.balance_report import VERDICTS, verdict_of
-from humanoid_pose.run_records import SavedClustering, SavedPose3D
+from humanoid_pose.run_records import RunResult, SavedClustering, SavedPose3D
 from humanoid_pose.skeleton import KEYPOINTS
 
 if TYPE_CHECKING:
-    from humanoid_pose.learned import LearnedPose
     from humanoid_pose.lifting import Pose3D
 
 __all__ = [
@@ -270,7 +269,7 @@ def pose_json_schema() -> dict[str, Any]:
     }
 
 
-def to_document(result: LearnedPose) -> dict[str, Any]:
+def to_document(result: RunResult) -> dict[str, Any]:
     """The ``pose.json`` document of a run (JSON-ready), checked against
     :class:`PoseDocument` (a failure is a bug in the writer, raised as such)."""
     doc = jsonable(_document(result))
@@ -278,7 +277,7 @@ def to_document(result: LearnedPose) -> dict[str, Any]:
     return doc
 
 
-def _document(result: LearnedPose) -> dict[str, Any]:
+def _document(result: RunResult) -> dict[str, Any]:
     clustering = None
     c = result.clustering
     if c is not None:
@@ -358,7 +357,7 @@ def _document(result: LearnedPose) -> dict[str, Any]:
     }
 
 
-def consensus_document(result: LearnedPose) -> dict[str, Any] | None:
+def consensus_document(result: RunResult) -> dict[str, Any] | None:
     """pose.json's ``clustering.consensus``: what the consensus step made of the levels."""
     c = result.clustering
     if c is None:
@@ -378,7 +377,7 @@ def consensus_document(result: LearnedPose) -> dict[str, Any] | None:
     }
 
 
-def npz_arrays(result: LearnedPose) -> dict[str, np.ndarray]:
+def npz_arrays(result: RunResult) -> dict[str, np.ndarray]:
     """The arrays of ``pose.npz``."""
     arrays = dict(result.arrays)
     if result.qpos is not None:
@@ -408,7 +407,7 @@ def npz_arrays(result: LearnedPose) -> dict[str, np.ndarray]:
     return arrays
 
 
-def balance_arrays(result: LearnedPose) -> dict[str, np.ndarray]:
+def balance_arrays(result: RunResult) -> dict[str, np.ndarray]:
     """The balance trajectory's arrays as ``balance_<name>`` (empty without one)."""
     traj = None if result.balance is None else result.balance.trajectory
     if traj is None:
@@ -420,7 +419,7 @@ def balance_arrays(result: LearnedPose) -> dict[str, np.ndarray]:
     }
 
 
-def _level_scores(result: LearnedPose, i: int) -> dict[str, float]:
+def _level_scores(result: RunResult, i: int) -> dict[str, float]:
     """Purity and recall of level ``i`` (0-based), where ground truth exists."""
     sc = result.scores
     if not sc:
@@ -428,7 +427,7 @@ def _level_scores(result: LearnedPose, i: int) -> dict[str, float]:
     return {"purity": float(sc["purity"][i]), "recall": float(sc["recall"][i])}
 
 
-def _final_scores(result: LearnedPose) -> dict[str, Any]:
+def _final_scores(result: RunResult) -> dict[str, Any]:
     sc = result.scores
     if not sc:
         return {}
@@ -439,7 +438,7 @@ def _final_scores(result: LearnedPose) -> dict[str, Any]:
     }
 
 
-def _lifting_document(result: LearnedPose) -> dict[str, Any] | None:
+def _lifting_document(result: RunResult) -> dict[str, Any] | None:
     """pose.json's ``lifting``: which lift drove the humanoid, and both lifts."""
     pose_3d = result.pose_3d
     if pose_3d is None:

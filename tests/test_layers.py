@@ -2,8 +2,8 @@
 
 Every ``import humanoid_pose...`` of every module (at any depth in the module, lazy
 imports included) is read with :mod:`ast`; a module may import from its own layer and
-the layers below. The exceptions that exist today are listed with their reason; a new
-upward import or a new import loop fails here.
+the layers below. The upward imports that exist today are listed with their reason; a
+new one fails here, as does any import loop.
 """
 
 from __future__ import annotations
@@ -55,9 +55,6 @@ KNOWN_UPWARD = {
     ("lifting.skeleton_fit", "model"),
     ("lifting.views", "model"),
 }
-KNOWN_LOOPS = [  # Modules that import each other today (issue 27 removes them).
-    {"learned", "run_folder", "run_load", "run_report", "run_schema"},  # Result and its files.
-]
 
 
 def _modules() -> dict[str, Path]:
@@ -108,7 +105,10 @@ def test_no_new_upward_import():
     assert KNOWN_UPWARD - upward == set(), f"gone, remove from the list: {KNOWN_UPWARD - upward}"
 
 
-def test_no_new_import_loop():
+def test_the_import_graph_is_acyclic():
+    """No module imports another that imports it back, at any depth (lazy and
+    annotation-only imports included). Seen failing with run_schema's annotation
+    importing learned.LearnedPose again (learned imports run_schema)."""
     edges = _imports(_modules())
     index: dict[str, int] = {}
     low: dict[str, int] = {}
@@ -137,7 +137,7 @@ def test_no_new_import_loop():
     for v in sorted(edges):
         if v not in index:
             visit(v)
-    assert sorted(map(sorted, loops)) == sorted(map(sorted, KNOWN_LOOPS)), loops
+    assert not loops, loops
 
 
 _MUJOCO_USERS = ("mujoco", "mink", "dm_control")  # mink and dm_control import mujoco.
@@ -200,3 +200,17 @@ def test_importing_the_package_starts_no_process_and_changes_no_environment():
     first, then = proc.stdout.strip().splitlines()
     assert first == "[] True False", proc.stdout
     assert then.startswith("True "), proc.stdout  # The probe ran, with the model.
+
+
+def test_the_run_folder_protocol_is_the_result_s_fields():
+    """The run folder's writers take run_records.RunResult instead of importing the
+    result class (which imports them): the protocol must name exactly its fields."""
+    import dataclasses
+
+    from humanoid_pose.learned import LearnedPose
+    from humanoid_pose.run_records import RunResult
+
+    protocol = set(RunResult.__annotations__)
+    assert protocol == {f.name for f in dataclasses.fields(LearnedPose)}
+    for f in dataclasses.fields(LearnedPose):
+        assert RunResult.__annotations__[f.name] == f.type, f.name  # Same annotation text.
