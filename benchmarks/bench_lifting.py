@@ -47,7 +47,11 @@ from collections import defaultdict
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import bodies  # noqa: E402
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # The repository: tests' helpers.
+
 import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
@@ -55,6 +59,7 @@ from humanoid_pose import lifting  # noqa: E402
 from humanoid_pose.catalog import CATALOG, posture_keypoints  # noqa: E402
 from humanoid_pose.lifting.corpus import sample_configurations  # noqa: E402
 from humanoid_pose.model import load_humanoid  # noqa: E402
+from tests import bodies  # noqa: E402
 
 IMAGE_SIZE = (1920, 1080)
 FOCAL = lifting.TYPICAL_FOCAL_RATIO * max(IMAGE_SIZE)

@@ -30,11 +30,13 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # The repository: tests' helpers.
+
 import numpy as np  # noqa: E402
-import real_photos as rp  # noqa: E402
 
 from humanoid_pose import learn_pose  # noqa: E402
 from humanoid_pose.lifting import view_spread  # noqa: E402
+from tests import real_photos as rp  # noqa: E402
 
 
 def run(query: str, source: str, cache: Path, folder: str) -> dict:

@@ -31,11 +31,16 @@ import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # The repository: tests' helpers.
+
 import numpy as np  # noqa: E402
-import real_views as rv  # noqa: E402
 
 from humanoid_pose import lifting  # noqa: E402
 from humanoid_pose.lifting.camera import view_angles  # noqa: E402
+from tests import real_views as rv  # noqa: E402
 
 
 def single_lifts(real: rv.RealViews) -> tuple[dict[tuple[int, int], lifting.Pose3D], float]:

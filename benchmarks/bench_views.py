@@ -35,9 +35,8 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # The repository: tests' helpers.
 
-import bodies  # noqa: E402
 import numpy as np  # noqa: E402
 
 from humanoid_pose import lifting  # noqa: E402
@@ -47,6 +46,7 @@ from humanoid_pose.lifting.camera import upright_rotation  # noqa: E402
 from humanoid_pose.lifting.corpus import sample_configurations  # noqa: E402
 from humanoid_pose.model import load_humanoid  # noqa: E402
 from humanoid_pose.skeleton import normalize  # noqa: E402
+from tests import bodies  # noqa: E402
 
 TARGET = {"members": 30, "spread": 45.0, "noise": 0.02, "outliers": 0.1}
 VARIATIONS = {

@@ -25,8 +25,14 @@ import zipfile
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # The repository: tests' helpers.
+
 import numpy as np  # noqa: E402
-import real_views as rv  # noqa: E402
+
+from tests import real_views as rv  # noqa: E402
 
 LICENSE = rv.REAL_VIEWS.with_name("pose2sim_views_LICENSE.txt")
 

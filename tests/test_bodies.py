@@ -1,9 +1,8 @@
-"""Other bodies' ground-truth poses (benchmarks/bodies.py, tests/data/other_bodies.npz)."""
+"""Other bodies' ground-truth poses (tests/bodies.py, tests/data/other_bodies.npz)."""
 
 from __future__ import annotations
 
 import json
-import sys
 import zipfile
 from pathlib import Path
 
@@ -12,9 +11,7 @@ import pytest
 
 from humanoid_pose.skeleton import KEYPOINT_INDEX as K
 from humanoid_pose.skeleton import KEYPOINTS
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-import bodies  # noqa: E402
+from tests import bodies
 
 NPZ = Path(__file__).resolve().parent / "data" / "other_bodies.npz"
 # Ankle to sole and head keypoint to crown of our model [m] (0.075 + 0.095).
@@ -242,9 +239,7 @@ def test_deepmimic_walk_goes_forward_with_its_left_on_the_left(wheel):
 
 
 def test_shipped_deepmimic_rows_regenerate(wheel, shipped):
-    import make_other_bodies
-
-    arrays = make_other_bodies.build(str(wheel), seed=0)
+    arrays = bodies.other_body_arrays(str(wheel), seed=0)
     names, poses = shipped
     assert arrays["names"].tolist() == names
     np.testing.assert_allclose(arrays["poses"], poses, atol=1e-6)

@@ -9,6 +9,7 @@ new one fails here, as does any import loop.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "humanoid_pose"
@@ -214,3 +215,28 @@ def test_the_run_folder_protocol_is_the_result_s_fields():
     assert protocol == {f.name for f in dataclasses.fields(LearnedPose)}
     for f in dataclasses.fields(LearnedPose):
         assert RunResult.__annotations__[f.name] == f.type, f.name  # Same annotation text.
+
+
+def test_no_test_imports_benchmark_code():
+    """Shared helpers of tests and benchmarks live in tests/ (bodies, real_photos,
+    real_views) and the benchmarks import them from there, never the other way
+    round (issue 27, point 9): seen failing with test_bodies.py's old sys.path line
+    into benchmarks/."""
+    tests = Path(__file__).resolve().parent
+    benchmarks = {p.stem for p in (tests.parent / "benchmarks").glob("*.py")}
+    found = []
+    for path in sorted(tests.rglob("*.py")):
+        text = path.read_text(encoding="utf-8")
+        if path != Path(__file__).resolve() and re.search(
+            r"sys\.path\.(insert|append)\(.*benchmarks", text
+        ):
+            found.append(f"{path.name}: puts benchmarks/ on sys.path")
+        for node in ast.walk(ast.parse(text)):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name.split(".")[0] for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module.split(".")[0]]
+            banned = benchmarks | {"benchmarks"}
+            found += [f"{path.name}: imports {n}" for n in names if n in banned]
+    assert not found, found

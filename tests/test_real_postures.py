@@ -1,6 +1,6 @@
 """Learning postures from real photographs of real people (the development set).
 
-Data: ``../shared/data/real_postures`` (``benchmarks/real_photos.py``; 194 photos
+Data: ``../shared/data/real_postures`` (``tests/real_photos.py``; 194 photos
 of many people in four postures, read from there, never copied). CI sets
 ``HUMANOID_POSE_REQUIRE_DATA``: a missing set fails there instead of skipping.
 Figures of every posture, pure and contaminated: ``benchmarks/bench_real_photos.py``
@@ -10,7 +10,6 @@ and ``docs/real_photos.md``.
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +19,7 @@ from humanoid_pose import learn_pose
 from humanoid_pose.consensus import find_consensus
 from humanoid_pose.pipeline import retrieve_detections
 from humanoid_pose.skeleton import DEFAULT_SIGMA, KEYPOINT_INDEX, is_plausible, mid_hip
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-import real_photos as rp  # noqa: E402
+from tests import real_photos as rp
 
 pytestmark = pytest.mark.slow  # Each learns from tens of real photos.
 

@@ -1,6 +1,6 @@
 """Lifting real photos of a real person, against cameras the lift is not shown.
 
-Data: ``tests/data/pose2sim_views.npz`` (``benchmarks/real_views.py``, made by
+Data: ``tests/data/pose2sim_views.npz`` (``tests/real_views.py``, made by
 ``benchmarks/make_real_views.py`` from the Pose2Sim demo, BSD-3-Clause, licence
 beside it): BlazePose 2D of one person seen at the same instant by four
 calibrated cameras, 18 frames. The truth of a lift is the triangulation of the
@@ -10,16 +10,11 @@ cameras it is not given. Figures of every method and camera pair:
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from humanoid_pose import lifting
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-import real_views as rv  # noqa: E402
+from tests import real_views as rv
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,8 @@ shown.
 ``benchmarks/make_real_views.py`` keeps the detections of the frames the
 cameras agree on in ``tests/data/pose2sim_views.npz`` (with the licence beside
 it), so the tests need no wheel; ``benchmarks/bench_real_views.py`` measures the
-lifts on them. Import as ``bodies.py`` (``sys.path.insert(0, "benchmarks")``).
+lifts on them. Import as ``from tests import real_views`` (the repository root on
+``sys.path``; the benchmarks put it there).
 """
 
 from __future__ import annotations
@@ -38,10 +39,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from bodies import find_wheel
 
 from humanoid_pose.lifting import canonicalize
 from humanoid_pose.skeleton import MIRROR_PERMUTATION, NUM_KEYPOINTS
+from tests.bodies import find_wheel
 
 __all__ = [
     "CAMERAS",

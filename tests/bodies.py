@@ -25,12 +25,10 @@ neck, midway between the shoulder joints; ``head`` at the centre of the head
 (our model: the head sphere's centre, 0.15 m above the neck joint, 0.21 m above
 the neck keypoint).
 
-Import: ``benchmarks/`` is not a package. Scripts in it do ``import bodies``
-(Python puts a script's own folder on ``sys.path``); elsewhere (tests) put the
-folder on the path first::
-
-    sys.path.insert(0, str(REPO / "benchmarks"))
-    import bodies
+Import: ``from tests import bodies`` with the repository root on ``sys.path``
+(pytest puts it there; the benchmarks that use it do so themselves). It lives with
+the tests, which read it, and the benchmarks import it from here: no test imports
+benchmark code.
 """
 
 from __future__ import annotations
@@ -65,6 +63,7 @@ __all__ = [
     "find_wheel",
     "hand_made_poses",
     "load_other_bodies",
+    "other_body_arrays",
     "other_body_set",
     "our_segment_lengths",
     "segment_lengths",
@@ -844,3 +843,43 @@ def load_other_bodies(path: str | os.PathLike | None = None) -> tuple[list[str],
 
 
 assert set(_DM_KEYPOINTS) == set(KEYPOINTS)  # The DeepMimic map covers every keypoint.
+
+
+# --- The shipped set (tests/data/other_bodies.npz) ---
+
+N_DEEPMIMIC = 40  # Rows of the shipped set from DeepMimic clips...
+N_CMU = 20  # ...and from the CMU humanoid.
+
+
+def deepmimic_rows(clips: dict[str, np.ndarray], n: int) -> list[tuple[str, np.ndarray]]:
+    """``n`` frames spread over the clips: round-robin, evenly spaced in each clip."""
+    order = sorted(clips)
+    visits = {c: n // len(order) + (i < n % len(order)) for i, c in enumerate(order)}
+    rows = []
+    for clip in order:
+        frames = clips[clip]
+        for j in range(visits[clip]):
+            f = int((j + 0.5) / visits[clip] * len(frames))
+            rows.append((f"deepmimic/{clip}/{f}", frames[f]))
+    return rows
+
+
+def other_body_arrays(wheel: str | None, seed: int) -> dict[str, np.ndarray]:
+    """The arrays of ``tests/data/other_bodies.npz`` (``benchmarks/make_other_bodies.py``
+    says what they hold)."""
+    rng = np.random.default_rng(seed)
+    dm = deepmimic_rows(deepmimic_poses(wheel), N_DEEPMIMIC)
+    dm_factors = draw_proportions(len(dm), rng)
+    dm_poses = apply_proportions(np.asarray([p for _, p in dm]), dm_factors)
+    cmu = cmu_poses(N_CMU, seed=seed)
+    hand = hand_made_poses()
+    names = [n for n, _ in dm] + [f"cmu/{i}" for i in range(N_CMU)] + [f"hand/{k}" for k in hand]
+    poses = np.concatenate([dm_poses, cmu, np.asarray(list(hand.values()))])
+    factors = np.full((len(names), dm_factors.shape[1]), np.nan)
+    factors[: len(dm)] = dm_factors
+    return {
+        "poses": poses.astype(np.float64),
+        "names": np.asarray(names, dtype=str),
+        "varied": np.arange(len(names)) < len(dm),
+        "factors": factors,
+    }
