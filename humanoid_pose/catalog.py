@@ -29,7 +29,8 @@ import numpy as np
 
 from humanoid_pose._paths import DATA_DIR
 from humanoid_pose.errors import UnknownNameError
-from humanoid_pose.model import SUPPORTS, Humanoid, load_humanoid
+from humanoid_pose.humanoid import SUPPORTS, Humanoid
+from humanoid_pose.model import load_humanoid
 
 __all__ = [
     "Posture",

@@ -22,6 +22,8 @@ from humanoid_pose.errors import (
     RunFolderError,
     UnknownNameError,
 )
+from humanoid_pose.estimators import estimator_names
+from humanoid_pose.lifters import lifter_names
 from humanoid_pose.native_logs import NATIVE_LOGS_ENV
 from humanoid_pose.run_folder import check_output_folder
 from humanoid_pose.schemas import SCHEMAS
@@ -88,9 +90,16 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--seed", type=int, default=0, help="random seed (0)")
     learn.add_argument(
         "--lift",
-        choices=("views", "approximate"),
+        choices=lifter_names(),  # The registry's: a registered lifter is offered too.
         default="views",
-        help="3D from every photo of the cluster (views; default) or from the approximate pose",
+        help="3D from every photo of the cluster (views; default), from the approximate "
+        "pose (approximate), or one single-view method on it",
+    )
+    learn.add_argument(
+        "--estimator",
+        choices=estimator_names(),
+        default="blazepose",
+        help="2D pose estimator (blazepose: BlazePose full, offline; default)",
     )
     learn.add_argument("--cache-dir", type=Path, default=None, help="pose database and downloads")
     learn.add_argument("--no-video", action="store_true", help="skip the MP4")
@@ -189,7 +198,8 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         cache_dir=args.cache_dir,
         workers=args.workers,
         progress=not args.no_progress,
-        lift_method=args.lift,
+        lifter=args.lift,
+        estimator=args.estimator,
     )
     paths = result.save(args.out, video=not args.no_video)
     print(result.summary_table(paths))

@@ -49,10 +49,11 @@ import mujoco
 import numpy as np
 
 from humanoid_pose.floor import ContactPointTask, move_inside, part_geoms, point_world
-from humanoid_pose.model import Humanoid, convex_hull_xy, signed_margin
+from humanoid_pose.humanoid import Humanoid
 from humanoid_pose.motion import MotionPlan, Phase, slerp, smoothstep
 from humanoid_pose.retarget import self_collision_limit
 from humanoid_pose.skeleton import KEYPOINTS
+from humanoid_pose.support import convex_hull_xy, signed_margin
 
 __all__ = ["BalanceController", "CONTROL_HZ"]
 
@@ -379,7 +380,7 @@ class BalanceController:
 
         Returns:
             ``(targets, tau)``: (J,) servo targets [rad] and (J,) feed-forward
-            torques [N m], in :attr:`~humanoid_pose.model.Humanoid.joint_names` order.
+            torques [N m], in :attr:`~humanoid_pose.humanoid.Humanoid.joint_names` order.
         """
         h = self.h
         plan = self.plan

@@ -51,8 +51,8 @@ from humanoid_pose.errors import HumanoidPoseError, UnknownNameError
 from humanoid_pose.joint_table import joint_rows
 
 if TYPE_CHECKING:
+    from humanoid_pose.humanoid import Humanoid
     from humanoid_pose.learned import LearnedPose
-    from humanoid_pose.model import Humanoid
 
 __all__ = [
     "FORMATS",

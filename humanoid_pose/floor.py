@@ -40,8 +40,9 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from humanoid_pose.model import FLOOR_SUPPORTS, Humanoid, signed_margin
+from humanoid_pose.humanoid import FLOOR_SUPPORTS, Humanoid
 from humanoid_pose.skeleton import KEYPOINT_INDEX
+from humanoid_pose.support import signed_margin
 
 __all__ = [
     "PARTS",
@@ -107,7 +108,7 @@ FLOOR_CONTACTS: Mapping[str, FloorContacts] = MappingProxyType(
     }
 )
 """Floor support -> :class:`FloorContacts` (the supports of
-:data:`~humanoid_pose.model.FLOOR_SUPPORTS`)."""
+:data:`~humanoid_pose.humanoid.FLOOR_SUPPORTS`)."""
 
 _LOW = 0.12  # A knee, hip or shoulder this close above the lowest keypoint is down [m].
 # A wrist or an ankle this close: a plank's ankles are its toes' height above the floor

@@ -1,7 +1,7 @@
 """Motion plans from standing onto the floor: kneeling, on all fours, hands and feet, lying.
 
 :func:`plan_floor_motion` is :func:`humanoid_pose.motion.plan_motion` for the floor
-supports (:data:`humanoid_pose.model.FLOOR_SUPPORTS`). The body gets down the way a
+supports (:data:`humanoid_pose.humanoid.FLOOR_SUPPORTS`). The body gets down the way a
 person without a hand to hold does, on three or more points of the floor at every
 step after the hands are down:
 
@@ -52,7 +52,8 @@ from humanoid_pose.floor import (
     move_inside,
     point_world,
 )
-from humanoid_pose.model import Humanoid, convex_hull_xy, load_humanoid
+from humanoid_pose.humanoid import Humanoid
+from humanoid_pose.model import load_humanoid
 from humanoid_pose.motion import (
     MotionPlan,
     Phase,
@@ -63,6 +64,7 @@ from humanoid_pose.motion import (
 )
 from humanoid_pose.retarget import IKResult, solve_ik, yaw_quat
 from humanoid_pose.skeleton import KEYPOINT_INDEX
+from humanoid_pose.support import convex_hull_xy
 
 __all__ = ["plan_floor_motion", "FLOOR_PHASE_SECONDS"]
 
@@ -116,7 +118,7 @@ def plan_floor_motion(h: Humanoid, ik: IKResult, *, hold: float = 5.0) -> Motion
     Args:
         h: The humanoid ``ik`` was solved for.
         ik: A pose with a floor support (``ik.support_mode`` in
-            :data:`~humanoid_pose.model.FLOOR_SUPPORTS`).
+            :data:`~humanoid_pose.humanoid.FLOOR_SUPPORTS`).
         hold: Length of the final hold [s].
 
     Returns:

@@ -45,9 +45,10 @@ if TYPE_CHECKING:
 __all__ = ["LearnedPose"]
 
 
-@dataclass
+@dataclass(frozen=True)
 class LearnedPose:
-    """Everything one run learned, stage by stage.
+    """Everything one run learned, stage by stage (frozen: built once, when its last
+    stage is done; saving adds the video's and the report's times to ``timings``).
 
     A run in memory holds the stages' own results; a loaded run
     (:meth:`load`) their saved records, which have the same fields the report,

@@ -44,9 +44,10 @@ import mujoco
 import numpy as np
 
 from humanoid_pose.floor import FloorContacts, is_floor_support
-from humanoid_pose.model import Humanoid, signed_margin
+from humanoid_pose.humanoid import Humanoid
 from humanoid_pose.retarget import IKError, IKResult, solve_ik, yaw_quat, yaw_rotation
 from humanoid_pose.skeleton import KEYPOINT_INDEX
+from humanoid_pose.support import signed_margin
 
 __all__ = [
     "Phase",

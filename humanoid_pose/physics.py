@@ -63,19 +63,15 @@ from humanoid_pose.floor import (
     point_world,
 )
 from humanoid_pose.floor_motion import plan_floor_motion
+from humanoid_pose.humanoid import MODEL_NAMES, Humanoid
 from humanoid_pose.lifting import pa_mpjpe, procrustes_align
-from humanoid_pose.model import (
-    MODEL_NAMES,
-    Humanoid,
-    convex_hull_xy,
-    load_humanoid,
-    signed_margin,
-)
+from humanoid_pose.model import load_humanoid
 from humanoid_pose.motion import MotionPlan, plan_motion, slerp, smoothstep
 from humanoid_pose.pose_repair import MAX_REPAIR_DISTANCE, less_lean, repair_steps
 from humanoid_pose.retarget import IKResult, solve_ik
 from humanoid_pose.servos import ServoDriver, actuator_strength, static_torques
 from humanoid_pose.skeleton import KEYPOINT_INDEX
+from humanoid_pose.support import convex_hull_xy, signed_margin
 
 __all__ = [
     "TargetSchedule",
@@ -726,7 +722,7 @@ def judge_floor_hold(
     Args:
         humanoid: The humanoid the trajectory is of.
         trajectory: The recorded motion.
-        support: A floor support (:data:`~humanoid_pose.model.FLOOR_SUPPORTS`).
+        support: A floor support (:data:`~humanoid_pose.humanoid.FLOOR_SUPPORTS`).
         start: Time the hold starts [s]; earlier samples are not judged.
         limit_tol: Joint-limit excursion tolerated [rad].
 

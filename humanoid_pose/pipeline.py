@@ -13,10 +13,10 @@ arguments are most of it.
 
 from __future__ import annotations
 
-import functools
 import logging
 import time
-from collections.abc import Mapping, Sequence
+import warnings
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import contextmanager
 from itertools import islice
 from pathlib import Path
@@ -26,18 +26,20 @@ import numpy as np
 
 from humanoid_pose._deprecated import moved_names
 from humanoid_pose.cache import CACHE_ENV, cache_root
-from humanoid_pose.errors import HumanoidPoseError, InvalidKeypointsError, UnknownNameError
-from humanoid_pose.estimation import BlazePoseEstimator
+from humanoid_pose.errors import HumanoidPoseError
+from humanoid_pose.estimators import get_estimator
 from humanoid_pose.extraction import ANNOTATION_ESTIMATOR, ExtractionSummary, extract_poses
 from humanoid_pose.learned import LearnedPose
+from humanoid_pose.lifters import Lifter, LiftInputs, get_lifter
 from humanoid_pose.posedb import PoseArrays, PoseDatabase
 from humanoid_pose.skeleton import DEFAULT_SIGMA, is_plausible
-from humanoid_pose.sources import get_source
+from humanoid_pose.sources import open_source
 from humanoid_pose.sources.base import DETECTIONS_KEY
 from humanoid_pose.unimodality import DEFAULT_SPLIT_ALPHA, check_split_alpha
 
 if TYPE_CHECKING:
-    from humanoid_pose.sources.base import ImageRecord
+    from humanoid_pose.detection import PoseEstimator
+    from humanoid_pose.sources.base import ImageRecord, ImageSource
 
 __all__ = [
     "NoPoseFoundError",
@@ -54,6 +56,7 @@ __all__ = [
 __getattr__ = moved_names(
     __name__,
     {
+        "LIFT_METHODS": "humanoid_pose.lifters",
         "SCHEMA": "humanoid_pose.run_schema",
         "SCHEMA_VERSION": "humanoid_pose.run_schema",
     },
@@ -64,7 +67,6 @@ logger = logging.getLogger(__name__)
 MAX_IMAGES = 100_000
 """Most images one run retrieves: its image records (about 8 KiB each, with their
 provenance) and detections are held in memory until the run is saved."""
-_MIN_KEYPOINT_CONFIDENCE = 0.1  # BlazePose visibility below which a keypoint is missing.
 # Silhouette distance of learn_pose: squared Euclidean reproduces the paper's
 # convergence at 0.8 (see humanoid_pose.clustering's module docstring).
 _SILHOUETTE_METRIC = "sqeuclidean"
@@ -81,8 +83,6 @@ _LIFT_NOISE = 0.02
 # pose; told the approximate pose's 2 %, the priors and the pull towards its lift
 # outweighed the views (docs/lifting_views.md, "Member noise 1 %").
 _MEMBER_NOISE = 0.01
-LIFT_METHODS: tuple[str, ...] = ("views", "approximate", "default", "kinematic", "pmp", "blazepose")
-"""What ``learn_pose(lift_method=...)`` accepts: the views' lift, or a single-view one."""
 
 
 class NoPoseFoundError(HumanoidPoseError):
@@ -157,21 +157,21 @@ def _timed(timings: dict[str, float], stage: str):
 
 
 # --------------------------------------------------------------------- the job
-def _make_source(source: str, seed: int, cache_dir: Path):
-    kind = source.partition(":")[0]
-    if kind == "library":
-        return get_source(source, seed=seed)
-    if kind in ("openverse", "wikimedia"):
-        return get_source(source, cache_dir=cache_dir / "web")
-    return get_source(source)
+def _open_source(source: str | ImageSource, seed: int, cache_dir: Path) -> ImageSource:
+    if isinstance(source, str):
+        return open_source(source, seed=seed, cache_dir=cache_dir)
+    if not callable(getattr(source, "search", None)):
+        raise TypeError(
+            "source must be a spec (e.g. 'library', 'folder:PATH') or an ImageSource "
+            f"(with search(query, n)); got {type(source).__name__}."
+        )
+    return source
 
 
-def _estimator_factory():
-    # BlazePose's visibility is low for self-occluded wrists and ankles whose
-    # positions are still usable (on library renders: median error 5-6 % of the
-    # body height at visibility 0.1-0.5 against 17 % below 0.1), and a keypoint
-    # made NaN rejects the whole pose in the plausibility filter.
-    return functools.partial(BlazePoseEstimator, min_keypoint_confidence=_MIN_KEYPOINT_CONFIDENCE)
+def _source_name(source: str | ImageSource) -> str:
+    return (
+        source if isinstance(source, str) else str(getattr(source, "name", type(source).__name__))
+    )
 
 
 class Retrieved(NamedTuple):
@@ -190,7 +190,7 @@ class Retrieved(NamedTuple):
 
 def retrieve_detections(
     query: str,
-    source: str = "library",
+    source: str | ImageSource = "library",
     n_images: int = 300,
     *,
     seed: int = 0,
@@ -198,6 +198,7 @@ def retrieve_detections(
     workers: int | None = None,
     progress: bool = True,
     timings: dict[str, float] | None = None,
+    estimator: str | Callable[[], PoseEstimator] = "blazepose",
 ) -> Retrieved:
     """The first stages of :func:`learn_pose`: search the images, estimate their poses.
 
@@ -213,6 +214,7 @@ def retrieve_detections(
         workers: Estimator processes (None: every core; 0: in this process).
         progress: Show progress bars.
         timings: Where to add the wall time of ``search`` and ``estimation`` [s].
+        estimator: The 2D pose estimator (see :func:`learn_pose`).
 
     Returns:
         A :class:`Retrieved`.
@@ -222,24 +224,26 @@ def retrieve_detections(
     """
     timings = {} if timings is None else timings
     cache = _cache_folder(cache_dir)
-    src = _make_source(source, seed, cache)
+    entry = get_estimator(estimator)
+    src = _open_source(source, seed, cache)
     with _timed(timings, "search"):
         records = list(islice(src.search(query, n_images), n_images))
     if not records:
-        raise NoPoseFoundError(f"The source {source!r} returned no images for {query!r}.")
+        raise NoPoseFoundError(
+            f"The source {_source_name(source)!r} returned no images for {query!r}."
+        )
 
     db = PoseDatabase(cache / "poses.sqlite")
     try:
         with _timed(timings, "estimation"):
-            factory = _estimator_factory()
             summary = extract_poses(
                 records,
-                factory,
+                entry.factory,
                 db,
                 workers=workers,
                 progress=progress,
                 tag=query,
-                identity=BlazePoseEstimator.identity(**factory.keywords),
+                identity=None if entry.identity is None else entry.identity(),
             )
         ids = [r.id for r in records]
         # Only this estimator's results: the database also keeps other estimators'
@@ -280,7 +284,7 @@ def retrieve_detections(
 
 def learn_pose(
     query: str,
-    source: str = "library",
+    source: str | ImageSource = "library",
     n_images: int = 300,
     model: str | Path | None = None,
     threshold: float = 0.8,
@@ -290,7 +294,9 @@ def learn_pose(
     progress: bool = True,
     *,
     sigma: float | None = None,
-    lift_method: str = "views",
+    lifter: str | Lifter = "views",
+    estimator: str | Callable[[], PoseEstimator] = "blazepose",
+    lift_method: str | None = None,
     balance_duration: float = 5.0,
     silhouette_metric: str = _SILHOUETTE_METRIC,
     mirror_invariant: bool = True,
@@ -312,7 +318,9 @@ def learn_pose(
     Args:
         query: Posture keywords, e.g. ``"tree pose"``.
         source: ``"library"`` (rendered offline, the default), ``"folder:PATH"``,
-            ``"coco:PATH"``, ``"openverse"`` or ``"wikimedia"``.
+            ``"coco:PATH"``, ``"openverse"`` or ``"wikimedia"`` (any kind of
+            :data:`humanoid_pose.sources.SOURCE_KINDS`), or an
+            :class:`~humanoid_pose.sources.base.ImageSource` object.
         n_images: Images to retrieve.
         model: MJCF humanoid to drive: None or ``"humanoid"`` for
             ``models/humanoid.xml``, ``"dm_suite"``, ``"cmu"`` or a path.
@@ -323,8 +331,10 @@ def learn_pose(
         progress: Show progress bars.
         sigma: Plausibility threshold in normalized box units (default
             :data:`~humanoid_pose.skeleton.DEFAULT_SIGMA`).
-        lift_method: ``"views"`` (default): one 3D pose fitted to every member of
-            the final cluster, each with its own camera
+        lifter: A name from :data:`humanoid_pose.lifters.LIFTERS` or a
+            :class:`~humanoid_pose.lifters.Lifter` object. ``"views"`` (default):
+            one 3D pose fitted to every member of the final cluster, each with its
+            own camera
             (:func:`humanoid_pose.lifting.lift_views`), with depth from the
             members' BlazePose world keypoints where their views spread less than
             30 deg and so do not decide it
@@ -332,8 +342,14 @@ def learn_pose(
             ``depth_source`` says per keypoint); ``"approximate"``: the
             paper's single-view lift of the approximate pose; or a single-view
             method of :func:`humanoid_pose.lifting.lift` (``"kinematic"``,
-            ``"pmp"``, ``"blazepose"``) for that lift. The approximate pose's lift is
-            computed either way, for the report.
+            ``"pmp"``, ``"blazepose"``) for that lift. The approximate pose's lift
+            (by the lifter's ``single_view`` method) is computed either way, for the
+            report.
+        estimator: The 2D pose estimator: a name from
+            :data:`humanoid_pose.estimators.ESTIMATORS` (``"blazepose"``, default) or a
+            zero-argument factory of a :class:`~humanoid_pose.detection.PoseEstimator`
+            (built once per worker: it must pickle unless ``workers=0``).
+        lift_method: The old name of ``lifter`` (a name only); deprecated, goes in 0.3.
         lift_noise: Expected 2D error of the approximate pose as a fraction of the
             body height, passed to its single-view lift as ``noise``.
         member_noise: Expected 2D error of each member photo's keypoints (std per
@@ -390,8 +406,16 @@ def learn_pose(
         )
     if isinstance(cache_dir, str) and not cache_dir.strip():
         raise ValueError("cache_dir must name a folder; an empty string would be the current one.")
-    if lift_method not in LIFT_METHODS:
-        raise UnknownNameError("lifting method", lift_method, LIFT_METHODS)
+    if lift_method is not None:
+        warnings.warn(
+            "learn_pose(lift_method=...) is deprecated: pass lifter=... (the old name goes "
+            "in 0.3).",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        lifter = lift_method
+    lifter = get_lifter(lifter)
+    get_estimator(estimator)  # A bad name fails here, before any image is fetched.
     split_alpha = check_split_alpha(split_alpha)
     # Checked before any image is fetched: the lifts would refuse them after the estimation.
     lift_noise = lifting.lifter.validate_noise(lift_noise, "lift_noise")
@@ -403,7 +427,7 @@ def learn_pose(
     humanoid = load_humanoid(model)  # Fail early on a bad model, before any estimation.
     records, detections, summary, duplicates = retrieve_detections(
         query, source, n_images, seed=seed, cache_dir=cache, workers=workers,
-        progress=progress, timings=timings,
+        progress=progress, timings=timings, estimator=estimator,
     )  # fmt: skip
     ids = [r.id for r in records]
 
@@ -466,9 +490,10 @@ def learn_pose(
         "swapped": np.asarray(clustering.swapped),
         "features": np.asarray(clustering.features),
     }
-    result = LearnedPose(
+    # The result is built once, frozen, when the last stage it holds is done.
+    stages = dict(
         query=query,
-        source=source,
+        source=_source_name(source),
         seed=seed,
         threshold=threshold,
         model=str(model) if model is not None else "humanoid",
@@ -485,77 +510,55 @@ def learn_pose(
         scores=scores,
     )
     if not clustering.converged:
-        return result
+        return LearnedPose(**stages)
 
     # The lifting's corpus and start table live in the run's cache too (--cache-dir).
     with _timed(timings, "lifting"), lifting.corpus.use_cache_dir(cache):
-        world = detections.world_keypoints[plausible][clustering.indices]
+        rows = clustering.indices
+        world = detections.world_keypoints[plausible][rows]
         world = world if np.isfinite(world).all(axis=(1, 2)).any() else None
-        single = "default" if lift_method in ("views", "approximate") else lift_method
         approximate_3d = lifting.lift(
             pose_2d.keypoints,
-            method=single,
+            method=lifter.single_view,
             world_keypoints=world,
             humanoid=humanoid,
             noise=lift_noise,
         )
-        pose_3d = approximate_3d
-        if lift_method == "views":
-            # The members are phone photos seen from a few metres: their lenses (a
-            # typical focal length, the image centre) carried into the box units.
-            rows = clustering.indices
-            sizes = np.asarray(detections.image_sizes[plausible][rows], dtype=float)
-            lens = {}
-            if len(rows) and (sizes > 0).all():
-                focal, principal = lifting.box_lenses(
-                    kp_px[plausible][rows],
-                    sizes,
-                    lifting.TYPICAL_FOCAL_RATIO * sizes.max(axis=1),
-                    clustering.mirrored[rows],
-                )
-                lens = {"focal_length": focal, "principal_point": principal}
-            try:
-                pose_3d = lifting.lift_views(
-                    clustering.member_keypoints,
-                    noise=member_noise,
-                    humanoid=humanoid,
-                    initial=approximate_3d.keypoints,
-                    **lens,
-                )
-            except InvalidKeypointsError as err:  # Fewer than 2 usable members.
-                logger.warning(
-                    "lifting from the views failed (%s); using the approximate pose", err
-                )
-            else:
-                # Photos of people are mostly frontal: where the members' views do
-                # not decide depth, their BlazePose world keypoints (people's depth)
-                # do, in the handedness and labels their 2D poses were lifted in.
-                member_world = None
-                if world is not None:
-                    member_world = lifting.members_world(
-                        world,
-                        mirrored=clustering.mirrored[rows],
-                        swapped=clustering.swapped[rows] ^ pose_3d.members.swapped,
-                    )
-                pose_3d = lifting.depth_from_people(pose_3d, pose_2d.keypoints, member_world)
-    result.pose_3d_approximate = approximate_3d
+        pose_3d = lifter.lift(
+            LiftInputs(
+                approximate_2d=np.asarray(pose_2d.keypoints, dtype=float),
+                approximate_3d=approximate_3d,
+                members_2d=clustering.member_keypoints,
+                members_px=kp_px[plausible][rows],
+                image_sizes=np.asarray(detections.image_sizes[plausible][rows], dtype=float),
+                mirrored=np.asarray(clustering.mirrored)[rows],
+                swapped=np.asarray(clustering.swapped)[rows],
+                world_keypoints=world,
+                humanoid=humanoid,
+                member_noise=member_noise,
+            )
+        )
     with _timed(timings, "ik"):
         ik = retarget.solve_ik(pose_3d.keypoints, humanoid)
     with _timed(timings, "physics"):
         balance = physics.check_balance(ik, humanoid, duration=balance_duration)
     final_ik = balance.ik  # The repaired IK when the balance check had to repair it.
-    result.pose_3d = pose_3d
-    result.ik = final_ik
-    result.joint_targets = dict(final_ik.joint_targets)
-    result.joint_limits = {
-        n: (float(lo), float(hi))
-        for n, (lo, hi) in zip(humanoid.joint_names, humanoid.joint_ranges)
-        if n in result.joint_targets
-    }
-    result.qpos = np.asarray(final_ik.qpos)
-    result.balance = balance
-    result.arrays["humanoid_keypoints_3d"] = np.asarray(final_ik.keypoints)
-    return result
+    targets = dict(final_ik.joint_targets)
+    arrays["humanoid_keypoints_3d"] = np.asarray(final_ik.keypoints)
+    return LearnedPose(
+        **stages,
+        pose_3d_approximate=approximate_3d,
+        pose_3d=pose_3d,
+        ik=final_ik,
+        joint_targets=targets,
+        joint_limits={
+            n: (float(lo), float(hi))
+            for n, (lo, hi) in zip(humanoid.joint_names, humanoid.joint_ranges)
+            if n in targets
+        },
+        qpos=np.asarray(final_ik.qpos),
+        balance=balance,
+    )
 
 
 def render_saved_pose(

@@ -36,7 +36,8 @@ from humanoid_pose._files import write_png
 from humanoid_pose._gl import GL_BACKEND, GL_PROBE_ERRORS, configure_gl
 from humanoid_pose.camera import DEFAULT_HEIGHT, DEFAULT_WIDTH, Camera
 from humanoid_pose.errors import RenderError
-from humanoid_pose.model import MODEL_NAMES, load_humanoid
+from humanoid_pose.humanoid import MODEL_NAMES
+from humanoid_pose.model import load_humanoid
 
 __all__ = [
     # The backend choice made by the private _gl module: its public face is here.

@@ -25,8 +25,8 @@ Size (about 770 lines, over the 300-line guide): two concepts. The pose IK (the 
 problem, its starts, self-collision limit and result) is one; the skeleton geometry
 it reads (bone directions, facing, retargeting onto segment lengths, support
 detection, about 200 lines) is the other, kept here because the IK's costs are
-defined on it; it is the next to move out (the support-polygon margin,
-``signed_margin``, moved to :mod:`humanoid_pose.model` beside the support polygon).
+defined on it; it is the next to move out (the support-polygon geometry, ``signed_margin`` and
+the hull, is in :mod:`humanoid_pose.support`).
 """
 
 from __future__ import annotations
@@ -51,14 +51,17 @@ from humanoid_pose.floor import (
     is_floor_support,
     rest_on_floor,
 )
-from humanoid_pose.model import SUPPORTS, Humanoid, load_humanoid, signed_margin
+from humanoid_pose.humanoid import SUPPORTS, Humanoid
+from humanoid_pose.model import load_humanoid
 from humanoid_pose.skeleton import KEYPOINT_INDEX, KEYPOINTS, NUM_KEYPOINTS
+from humanoid_pose.support import signed_margin
 
 __all__ = [
     "BONES",
     "IKResult",
     "IKError",
     "solve_ik",
+    "solve_qpos",
     "retarget_keypoints",
     "facing_rotation",
     "detect_support",
@@ -296,6 +299,20 @@ def facing_rotation(keypoints: np.ndarray, up: npt.ArrayLike = (0.0, 0.0, 1.0)) 
     y = left / np.linalg.norm(left)
     x = np.cross(y, z)
     return np.stack([x, y, z])
+
+
+def solve_qpos(
+    keypoints_3d: npt.ArrayLike,
+    humanoid: Humanoid,
+    support: str | Sequence[str] | None = None,
+) -> np.ndarray:
+    """The configuration (nq,) that :func:`solve_ik` finds for 3D keypoints (14, 3) [m].
+
+    The rendered library's ``pose_solver`` for bodies other than the built-in humanoid
+    (:class:`~humanoid_pose.sources.library.RenderedLibrary`): it takes the IK as a
+    function rather than importing this module.
+    """
+    return np.array(solve_ik(keypoints_3d, humanoid, support=support).qpos)
 
 
 def retarget_keypoints(

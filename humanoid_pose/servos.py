@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import nnls
 
-from humanoid_pose.model import Humanoid
+from humanoid_pose.humanoid import Humanoid
 
 __all__ = ["ServoDriver", "actuator_strength", "static_torques"]
 
@@ -105,7 +105,7 @@ def actuator_strength(h: Humanoid) -> np.ndarray:
     joints without one: ``inf``.
 
     Returns:
-        (J,) in :attr:`~humanoid_pose.model.Humanoid.joint_names` order [N m].
+        (J,) in :attr:`~humanoid_pose.humanoid.Humanoid.joint_names` order [N m].
     """
     m = h.model
     out = np.full(len(h.joint_names), np.inf)
@@ -155,7 +155,7 @@ def static_torques(
             this 50 times a second keeps one); default a new one.
 
     Returns:
-        (J,) torques for :attr:`~humanoid_pose.model.Humanoid.joint_names` [N m].
+        (J,) torques for :attr:`~humanoid_pose.humanoid.Humanoid.joint_names` [N m].
     """
     m = h.model
     q = np.asarray(qpos, dtype=float)

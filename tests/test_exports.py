@@ -10,6 +10,7 @@ base position, 3-6 the base quaternion (x, y, z, w; taken to w, x, y, z by
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -228,8 +229,7 @@ def test_what_cannot_be_exported_says_so(humanoid, tmp_path):
     )  # fmt: skip
     with pytest.raises(exports.ExportError, match="no learned pose"):
         exports.export(failed, "joints-json", tmp_path / "x.json")
-    other = _run(humanoid, q)
-    other.qpos = q[:10]
+    other = dataclasses.replace(_run(humanoid, q), qpos=q[:10])
     with pytest.raises(exports.ExportError, match="nq"):
         exports.export(other, "mjcf-keyframe", tmp_path / "x.xml")
     assert not list(tmp_path.iterdir())  # Nothing half-written.

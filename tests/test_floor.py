@@ -24,7 +24,8 @@ from humanoid_pose.floor import (
     rest_on_floor,
 )
 from humanoid_pose.floor_motion import plan_floor_motion
-from humanoid_pose.model import FLOOR_SUPPORTS, load_humanoid
+from humanoid_pose.humanoid import FLOOR_SUPPORTS
+from humanoid_pose.model import load_humanoid
 from humanoid_pose.motion import PHASE_NAMES, plan_motion
 from humanoid_pose.physics import check_balance, judge_floor_hold, simulate
 from humanoid_pose.retarget import detect_support, solve_ik

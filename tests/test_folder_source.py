@@ -151,3 +151,42 @@ def test_byte_cap_checked_before_reading(tmp_path):
 
 def test_normalize_query():
     assert normalize_query("  Tree__pose-Yoga ") == "tree pose yoga"
+
+
+def test_the_source_registry_builds_every_kind_and_takes_new_ones(tmp_path):
+    """get_source and the run's open_source read one table (SOURCE_KINDS): a kind
+    registered from outside is a spec like the built-in ones, with its run settings."""
+    from humanoid_pose.errors import UnknownNameError
+    from humanoid_pose.sources import (
+        SOURCE_KINDS,
+        SOURCE_SPECS,
+        open_source,
+        register_source,
+        source_specs,
+    )
+
+    assert SOURCE_SPECS == ("library", "folder:PATH", "coco:PATH", "openverse", "wikimedia")
+    folder = open_source(f"folder:{tmp_path}", seed=0, cache_dir=tmp_path)
+    assert isinstance(folder, LocalFolderSource)
+    web = open_source("openverse", seed=0, cache_dir=tmp_path)  # Downloads beside the run's.
+    assert Path(web.client.settings.cache_dir) == tmp_path / "web"
+    for spec in ("folder", "library:x", "nowhere"):
+        with pytest.raises(UnknownNameError, match="folder:PATH"):
+            get_source(spec)
+    seen = []
+
+    def build(path, **kwargs):
+        seen.append((path, kwargs))
+        return LocalFolderSource(path)
+
+    register_source("shelf", build, takes_path=True, run_settings=lambda s, c: {"seed": s})
+    try:
+        assert "shelf:PATH" in source_specs()
+        assert isinstance(open_source(f"shelf:{tmp_path}", seed=7, cache_dir=tmp_path), ImageSource)
+        assert seen == [(str(tmp_path), {"seed": 7})]
+        with pytest.raises(ValueError, match="registered already"):
+            register_source("shelf", build)
+    finally:
+        SOURCE_KINDS.pop("shelf")
+    with pytest.raises(ValueError, match="identifier"):
+        register_source("two words", build)

@@ -20,16 +20,17 @@ LAYERS = {  # Bottom first, as CONTRIBUTING.md draws them top first.
         "_gl", "_deprecated",
     ],
     "images": [
-        "sources", "detection", "pose_models", "estimation", "extraction", "posedb", "executors",
+        "sources", "detection", "pose_models", "estimation", "estimators", "extraction",
+        "posedb", "executors",
     ],
     "consensus": [
         "silhouette", "unimodality", "clustering", "consensus", "approximate",
         "mirror_alignment",
     ],
-    "lifting": ["lifting"],
+    "lifting": ["lifting", "lifters"],
     "robot": [
-        "model", "robots", "catalog", "floor", "retarget", "motion", "floor_motion",
-        "controller", "servos",
+        "humanoid", "support", "model", "robots", "catalog", "floor", "retarget", "motion",
+        "floor_motion", "controller", "servos",
         "physics", "balance_report", "pose_repair",
     ],
     "pictures": ["render", "camera", "figures"],
@@ -45,16 +46,20 @@ KNOWN_UPWARD = {
     # The rendered library draws the catalog postures on the humanoid.
     ("sources.library", "camera"),
     ("sources.library", "catalog"),
+    ("sources.library", "humanoid"),
     ("sources.library", "model"),
     ("sources.library", "render"),
-    ("sources.library", "retarget"),
     # The kinematic fit's skeleton and joint-range priors are the Humanoid's.
     ("lifting.corpus", "model"),
-    ("lifting.initializer", "model"),
+    ("lifting.corpus", "humanoid"),
+    ("lifting.initializer", "humanoid"),
     ("lifting.kinematic", "model"),
-    ("lifting.lifter", "model"),
-    ("lifting.skeleton_fit", "model"),
+    ("lifting.kinematic", "humanoid"),
+    ("lifting.lifter", "humanoid"),
+    ("lifting.skeleton_fit", "humanoid"),
     ("lifting.views", "model"),
+    ("lifting.views", "humanoid"),
+    ("lifters", "humanoid"),  # LiftInputs carries that Humanoid (an annotation).
 }
 
 
@@ -240,3 +245,31 @@ def test_no_test_imports_benchmark_code():
             banned = benchmarks | {"benchmarks"}
             found += [f"{path.name}: imports {n}" for n in names if n in banned]
     assert not found, found
+
+
+def test_every_module_has_its_tests_in_the_file_of_its_name_or_in_the_readme_map():
+    """tests/README.md's "Where each module is tested" maps every module without a
+    test_<name>.py to the files that test it, and names only files that exist
+    (issue 27, point 9; seen failing with humanoid_pose/support.py unmapped)."""
+    tests = Path(__file__).resolve().parent
+    readme = (tests / "README.md").read_text(encoding="utf-8")
+    section = readme.split("## Where each module is tested", 1)[1].split("\n## ", 1)[0]
+    mapped = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 2 and cells[0].startswith("`"):
+            mapped[cells[0].strip("`")] = re.findall(r"`(test_\w+\.py)`", cells[1])
+    own = {p.stem.removeprefix("test_") for p in tests.glob("test_*.py")}
+    missing = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(PACKAGE).with_suffix("").as_posix()
+        stem = rel.rsplit("/", 1)[-1]
+        if stem == "__init__" and "/" in rel:  # A sub-package: test_<package>.py.
+            stem = rel.rsplit("/", 2)[-2]
+        if stem not in own and rel not in mapped:
+            missing.append(rel)
+    assert not missing, f"no test file of its name and not in tests/README.md: {missing}"
+    for module, files in mapped.items():
+        assert files, module
+        for f in files:
+            assert (tests / f).is_file(), (module, f)

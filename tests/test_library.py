@@ -481,8 +481,13 @@ class TestOtherBodies:
     @pytest.mark.slow
     @pytest.mark.parametrize("body_model", ["dm_suite", "cmu"])
     def test_other_body(self, body_model):
+        from humanoid_pose.retarget import solve_qpos
+
+        with pytest.raises(ValueError, match="pose_solver"):  # The library has no IK of its own.
+            RenderedLibrary(body_model=body_model)
         lib = RenderedLibrary(
             body_model=body_model,
+            pose_solver=solve_qpos,
             strong=1.0,
             weak=0.0,
             outlier=0.0,

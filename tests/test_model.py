@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from humanoid_pose.errors import InvalidModelError, UnknownNameError
+from humanoid_pose.humanoid import KeypointSite
 from humanoid_pose.model import (
     CMU_KEYPOINT_MAP,
     DM_SUITE_KEYPOINT_MAP,
     HUMANOID_KEYPOINT_MAP,
-    KeypointSite,
     load_humanoid,
 )
 from humanoid_pose.skeleton import KEYPOINTS

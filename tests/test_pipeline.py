@@ -7,6 +7,7 @@ query the API already learned answers from the cache.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -503,7 +504,17 @@ def test_bad_arguments():
             learn_pose("tree pose", **{name: bad})
     # Before any image is searched or estimated: the message lists the choices.
     with pytest.raises(UnknownNameError, match="approximate"):
-        learn_pose("tree pose", lift_method="triangulate")
+        learn_pose("tree pose", lifter="triangulate")
+    with pytest.raises(UnknownNameError, match="blazepose"):
+        learn_pose("tree pose", estimator="openpose")
+    with pytest.raises(TypeError, match="single_view"):
+        learn_pose("tree pose", lifter=object())
+    with pytest.raises(TypeError, match="ImageSource"):
+        learn_pose("tree pose", source=42, n_images=2)
+    # The old keyword still works for one release, with a warning.
+    with pytest.warns(DeprecationWarning, match="lifter"):
+        with pytest.raises(UnknownNameError):
+            learn_pose("tree pose", lift_method="triangulate")
 
 
 def test_a_cache_that_cannot_be_made_is_a_clear_usage_error(tmp_path, monkeypatch, capsys):
@@ -524,6 +535,104 @@ def test_a_cache_that_cannot_be_made_is_a_clear_usage_error(tmp_path, monkeypatc
     assert main(["learn", "tree pose", "--seed", "-1", "--out", str(tmp_path / "r")]) == 2
 
 
+class _MirroredLifter:
+    """A lifter written outside the package (issue 27, point 1): the approximate
+    pose's lift, reflected left-right. One class and one registry line."""
+
+    single_view = "default"
+    seen: list = []
+
+    def lift(self, inputs):
+        from humanoid_pose.lifting import mirror_3d
+
+        type(self).seen.append(inputs)
+        return dataclasses.replace(
+            inputs.approximate_3d, keypoints=mirror_3d(inputs.approximate_3d.keypoints)
+        )
+
+
+def test_a_lifter_from_outside_the_package_drives_the_humanoid(cache_dir, tmp_path):
+    """Registered by name, it is what learn_pose and the CLI's --lift use; the run's
+    3D pose is its answer (seen failing with learn_pose ignoring the registry and
+    lifting from the views)."""
+    from humanoid_pose.cli import main
+    from humanoid_pose.lifters import LIFTERS, lifter_names, register_lifter
+    from humanoid_pose.lifting import mirror_3d
+
+    register_lifter("mirrored-approximate", _MirroredLifter)
+    try:
+        assert "mirrored-approximate" in lifter_names()
+        result = learn_pose(
+            "warrior pose", n_images=N_IMAGES, cache_dir=cache_dir, workers=2,
+            progress=False, lifter="mirrored-approximate", balance_duration=1.0,
+        )  # fmt: skip
+        inputs = _MirroredLifter.seen[-1]
+        assert len(inputs.members_2d) == len(result.clustering.indices)
+        assert inputs.members_px.shape == inputs.members_2d.shape
+        np.testing.assert_array_equal(inputs.approximate_2d, result.pose_2d.keypoints)
+        np.testing.assert_allclose(
+            result.pose_3d.keypoints, mirror_3d(result.pose_3d_approximate.keypoints)
+        )
+        assert result.ik is not None and result.balance is not None
+        # An object works as well as a name.
+        again = learn_pose(
+            "warrior pose", n_images=N_IMAGES, cache_dir=cache_dir, workers=2,
+            progress=False, lifter=_MirroredLifter(), balance_duration=1.0,
+        )  # fmt: skip
+        np.testing.assert_allclose(again.pose_3d.keypoints, result.pose_3d.keypoints)
+        out = tmp_path / "run"
+        args = ["learn", "warrior pose", "--images", str(N_IMAGES), "--out", str(out)]
+        args += ["--cache-dir", str(cache_dir), "--lift", "mirrored-approximate", "--no-video"]
+        args += ["--no-progress"]
+        main(args)
+        assert (out / "pose.json").is_file() and len(_MirroredLifter.seen) == 3
+    finally:
+        LIFTERS.pop("mirrored-approximate", None)
+
+
+class _NobodyEstimator:
+    """An estimator written outside the package: finds no one, anywhere."""
+
+    name = "nobody"
+    version = "1"
+
+    def estimate(self, image_rgb):
+        return []
+
+    def close(self):
+        pass
+
+
+def test_an_estimator_and_a_source_object_from_outside_the_package(tmp_path):
+    """learn_pose(estimator=factory, source=ImageSource) uses both: every image is
+    estimated by the toy (it finds nobody, so the run says so) and the source's
+    name is the run's (seen failing with BlazePose hard-coded: it found the person)."""
+    import cv2
+
+    from humanoid_pose.pipeline import NoPoseFoundError
+    from humanoid_pose.sources.folder import LocalFolderSource
+
+    photos = tmp_path / "photos" / "tree_pose"
+    photos.mkdir(parents=True)
+    image = np.full((240, 160, 3), 200, np.uint8)
+    cv2.circle(image, (80, 60), 20, (30, 30, 30), -1)
+    for i in range(3):
+        cv2.imwrite(str(photos / f"p{i}.png"), image)
+    source = LocalFolderSource(tmp_path / "photos")
+    with pytest.raises(NoPoseFoundError, match="plausible"):
+        learn_pose(
+            "tree pose", source=source, n_images=3, cache_dir=tmp_path / "cache",
+            workers=0, progress=False, estimator=_NobodyEstimator,
+        )  # fmt: skip
+    from humanoid_pose.posedb import PoseDatabase
+
+    db = PoseDatabase(tmp_path / "cache" / "poses.sqlite")
+    try:
+        assert db.estimators() == [("nobody", "1")]
+    finally:
+        db.close()
+
+
 def test_approximate_lift_is_the_papers_route(cache_dir):
     result = learn_pose(
         "warrior pose",
@@ -531,7 +640,7 @@ def test_approximate_lift_is_the_papers_route(cache_dir):
         cache_dir=cache_dir,
         workers=2,
         progress=False,
-        lift_method="approximate",
+        lifter="approximate",
     )
     assert result.pose_3d is result.pose_3d_approximate
     assert result.pose_3d.method == "kinematic" and result.pose_3d.members is None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import dataclasses
 import re
 
 import cv2
@@ -324,8 +325,9 @@ def test_the_verdict_in_one_sentence():
         "Moved into the pose from standing and held it for 3 s, after a repair: the pose "
         "as lifted fell at 5.01 s in phase 'land'; posture changed: feet 30 % nearer their hips."
     )
-    nothing = _run_with_balance()
-    nothing.converged, nothing.reason = False, "no cluster reached silhouette 0.8"
+    nothing = dataclasses.replace(
+        _run_with_balance(), converged=False, reason="no cluster reached silhouette 0.8"
+    )
     assert verdict_sentence(nothing) == (
         "No consistent pose was found in the images: no cluster reached silhouette 0.8."
     )

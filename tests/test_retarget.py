@@ -9,7 +9,7 @@ import pytest
 
 from humanoid_pose.catalog import CATALOG, posture_keypoints, posture_support
 from humanoid_pose.errors import InvalidKeypointsError, UnknownNameError
-from humanoid_pose.model import load_humanoid, signed_margin
+from humanoid_pose.model import load_humanoid
 from humanoid_pose.retarget import (
     BONES,
     bone_directions,
@@ -19,6 +19,7 @@ from humanoid_pose.retarget import (
     retarget_keypoints,
     solve_ik,
 )
+from humanoid_pose.support import signed_margin
 from tests.utils import assert_close, kp
 
 # Round-trip tolerances on the bone direction error. Warrior II is the hardest: its

@@ -43,7 +43,7 @@ from humanoid_pose.model import load_humanoid
 from humanoid_pose.skeleton import NUM_KEYPOINTS, is_plausible
 
 if TYPE_CHECKING:
-    from humanoid_pose.model import Humanoid
+    from humanoid_pose.humanoid import Humanoid
 
 __all__ = [
     "build_corpus",

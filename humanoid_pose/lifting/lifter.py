@@ -28,7 +28,7 @@ from humanoid_pose.lifting.results import METHODS, LiftCandidate, Pose3D, rank_c
 from humanoid_pose.skeleton import KEYPOINTS, NUM_KEYPOINTS, as_keypoints
 
 if TYPE_CHECKING:
-    from humanoid_pose.model import Humanoid
+    from humanoid_pose.humanoid import Humanoid
 
 __all__ = [
     "DEFAULT_METHOD",

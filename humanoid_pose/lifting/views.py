@@ -48,6 +48,7 @@ import numpy.typing as npt
 from threadpoolctl import threadpool_limits
 
 from humanoid_pose.errors import InvalidKeypointsError, UnknownNameError
+from humanoid_pose.humanoid import Humanoid
 from humanoid_pose.lifting.affine import (
     TRUNCATION,
     affine_bundle_adjustment,
@@ -77,7 +78,7 @@ from humanoid_pose.lifting.skeleton_fit import (
     nearest_corpus_joints,
     upright_prior,
 )
-from humanoid_pose.model import Humanoid, load_humanoid
+from humanoid_pose.model import load_humanoid
 from humanoid_pose.skeleton import MIRROR_PERMUTATION, NUM_KEYPOINTS
 
 __all__ = ["lift_views"]

@@ -67,7 +67,7 @@ import logging
 import os
 import threading
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -90,6 +90,7 @@ from humanoid_pose.catalog import (
     related_postures,
 )
 from humanoid_pose.errors import RenderError, UnknownNameError
+from humanoid_pose.humanoid import Humanoid
 from humanoid_pose.skeleton import KEYPOINT_INDEX, NUM_KEYPOINTS
 from humanoid_pose.sources.base import FINGERPRINT_KEY, ImageRecord
 
@@ -119,9 +120,10 @@ ATTRIBUTION = "humanoid-pose rendered library"
 
 BODY_MODELS = ("humanoid", "dm_suite", "cmu")
 """Body models the library renders. Catalog postures are joint angles of ``humanoid``;
-for the dm_control suite and CMU humanoids they are retargeted by IK
-(:func:`~humanoid_pose.retarget.solve_ik`, once per posture, side and variant and
-process, about a second each for cmu), then varied by joint noise as usual."""
+for the dm_control suite and CMU humanoids they are retargeted by the IK the caller
+passes as ``pose_solver`` (e.g. :func:`~humanoid_pose.retarget.solve_qpos`, once per
+posture, side and variant and process, about a second each for cmu), then varied by
+joint noise as usual."""
 
 # Materials that take the sampled clothes/skin colours, by role; the dm_control
 # humanoids have one body material ("self"), which takes the shirt colour.
@@ -414,7 +416,7 @@ def _variant(body_model: str, jitter: float, variant: int, width: int, height: i
     model = spec.compile()
     shipped = hp_model.load_humanoid(body_model, scene=False)
     upright = shipped.neutral_qpos()[shipped.root_qpos_adr + 3 : shipped.root_qpos_adr + 7]
-    humanoid = hp_model.Humanoid(model, body_model, path, keypoint_map, neutral_root_quat=upright)
+    humanoid = Humanoid(model, body_model, path, keypoint_map, neutral_root_quat=upright)
 
     def ids(kind: mujoco.mjtObj, names: list[str]) -> np.ndarray:
         return np.array([mujoco.mj_name2id(model, kind, n) for n in names], dtype=int)
@@ -439,6 +441,10 @@ def _variant(body_model: str, jitter: float, variant: int, width: int, height: i
     )
 
 
+PoseSolver = Callable[[np.ndarray, Humanoid, Any], np.ndarray]
+"""IK for the library's other bodies: ``(keypoints (14, 3) [m], humanoid, support) -> qpos``."""
+
+
 @functools.lru_cache(maxsize=256)
 def _posture_qpos(
     body_model: str,
@@ -448,17 +454,22 @@ def _posture_qpos(
     height: int,
     posture: str,
     mirrored: bool,
+    pose_solver: PoseSolver | None,
 ) -> np.ndarray:
-    """A catalog posture on a body variant: its joint angles on ``humanoid``, by IK elsewhere."""
+    """A catalog posture on a body variant: its joint angles on ``humanoid``, by the
+    given IK elsewhere (the library does not import the robot stack's IK)."""
     humanoid = _variant(body_model, jitter, variant, width, height).humanoid
     if body_model == "humanoid":
         qpos = posture_qpos(posture, humanoid, mirrored=mirrored)
     else:
-        from humanoid_pose.retarget import solve_ik  # mink: only the other bodies need IK.
-
         keypoints = posture_keypoints(posture, mirrored=mirrored)
         support = posture_support(posture, mirrored=mirrored)
-        qpos = np.array(solve_ik(keypoints, humanoid, support=support).qpos)
+        qpos = np.array(pose_solver(keypoints, humanoid, support), dtype=float)
+        if qpos.shape != (humanoid.model.nq,) or not np.isfinite(qpos).all():
+            raise ValueError(
+                f"pose_solver must return a finite qpos of shape ({humanoid.model.nq},) for "
+                f"{body_model}. Got shape {qpos.shape}."
+            )
     qpos.setflags(write=False)
     return qpos
 
@@ -607,6 +618,12 @@ class RenderedLibrary:
             the rest are frontal (within +-45 deg).
         n_variants: Number of body-proportion variants (variant 0 is the model as
             shipped).
+        pose_solver: The IK that poses a catalog posture on a body other than the
+            built-in humanoid: ``pose_solver(keypoints (14, 3) [m], humanoid,
+            support) -> qpos (nq,)``, e.g. :func:`humanoid_pose.retarget.solve_qpos`;
+            required with ``body_model`` ``"dm_suite"`` or ``"cmu"`` (the built-in
+            humanoid's postures are the catalog's own joint angles). Passed in, so
+            that an image source does not depend on the robot stack.
 
     Raises:
         ValueError: For shares outside [0, 1], a mixture not summing to 1 or other
@@ -633,6 +650,7 @@ class RenderedLibrary:
         crop_share: float = 0.10,
         side_view_share: float = 0.15,
         n_variants: int = 4,
+        pose_solver: PoseSolver | None = None,
     ) -> None:
         self.config = LibraryConfig(
             seed=int(seed) if isinstance(seed, (int, np.integer)) else seed,
@@ -651,6 +669,12 @@ class RenderedLibrary:
             n_variants=int(n_variants),
         )
         self._default = self.config.digest == LibraryConfig().digest
+        if self.config.body_model != "humanoid" and not callable(pose_solver):
+            raise ValueError(
+                f"body_model={body_model!r}: the catalog postures are posed on that body by "
+                "IK, given as pose_solver (e.g. humanoid_pose.retarget.solve_qpos)."
+            )
+        self.pose_solver = pose_solver
 
     def __repr__(self) -> str:
         return f"RenderedLibrary({self.config})"
@@ -746,6 +770,7 @@ class RenderedLibrary:
                 cfg.height,
                 shown.name,
                 mirrored,
+                self.pose_solver,
             ).copy()
             noise = np.deg2rad(cfg.joint_noise_deg) * rng.uniform(-1, 1, len(humanoid.joint_names))
             joints = qpos[humanoid.qpos_adr] + noise
