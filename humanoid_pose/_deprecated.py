@@ -1,5 +1,8 @@
 """Old import paths that keep working for one release, with a DeprecationWarning.
 
+Moved names resolve through the old module's ``__getattr__`` (:func:`moved_names`);
+moved modules through a small file at the old path (:func:`moved_module`).
+
 Each name has one home (the module that defines it). Before 0.2 some modules also
 handed out names from the modules they build on (``clustering.silhouette_samples``,
 ``physics.Trajectory``, ``render.Camera``, ...); those paths still resolve, through
@@ -10,14 +13,24 @@ lists every one.
 from __future__ import annotations
 
 import importlib
+import sys
 import warnings
 from collections.abc import Callable, Mapping
 from typing import Any
 
-__all__ = ["REMOVED_IN", "moved_names"]
+__all__ = ["MOVED_MODULES", "REMOVED_IN", "moved_module", "moved_names"]
 
 REMOVED_IN = "0.3"
 """The release in which the old paths stop resolving."""
+
+MOVED_MODULES = {
+    "humanoid_pose.run_folder": "humanoid_pose.run.folder",
+    "humanoid_pose.run_load": "humanoid_pose.run.load",
+    "humanoid_pose.run_records": "humanoid_pose.run.records",
+    "humanoid_pose.run_report": "humanoid_pose.run.report",
+    "humanoid_pose.run_schema": "humanoid_pose.run.schema",
+}
+"""Old module path -> the module it now is (each old file calls :func:`moved_module`)."""
 
 
 def moved_names(module: str, moved: Mapping[str, str]) -> Callable[[str], Any]:
@@ -50,3 +63,22 @@ def moved_names(module: str, moved: Mapping[str, str]) -> Callable[[str], Any]:
 
     __getattr__.moved = table  # type: ignore[attr-defined]  # For tests and docs.
     return __getattr__
+
+
+def moved_module(old: str, new: str) -> None:
+    """Make the module being imported as ``old`` the module ``new``, with a warning.
+
+    Called from the old module's file: after it, ``import old`` gives the very module
+    ``new`` (private names included), so code that holds the old path keeps working.
+
+    Raises:
+        ValueError: When ``old`` -> ``new`` is not in :data:`MOVED_MODULES`.
+    """
+    if MOVED_MODULES.get(old) != new:
+        raise ValueError(f"{old} -> {new} is not a listed move (MOVED_MODULES).")
+    warnings.warn(
+        f"the module {old} is deprecated: import {new} (the old path goes in {REMOVED_IN}).",
+        DeprecationWarning,
+        stacklevel=3,
+    )
+    sys.modules[old] = importlib.import_module(new)

@@ -25,7 +25,7 @@ from humanoid_pose.errors import (
 from humanoid_pose.estimators import estimator_names
 from humanoid_pose.lifters import lifter_names
 from humanoid_pose.native_logs import NATIVE_LOGS_ENV
-from humanoid_pose.run_folder import check_output_folder
+from humanoid_pose.run.folder import check_output_folder
 from humanoid_pose.schemas import SCHEMAS
 
 # The catalog and the pipeline import MuJoCo, which reads MUJOCO_GL once: they are
@@ -218,9 +218,9 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from humanoid_pose import run_report
     from humanoid_pose.learned import LearnedPose
-    from humanoid_pose.run_folder import locked_run_folder
+    from humanoid_pose.run import report as run_report
+    from humanoid_pose.run.folder import locked_run_folder
 
     if args.index:
         from humanoid_pose.runs_index import write_runs_index
@@ -243,7 +243,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from humanoid_pose import exports
     from humanoid_pose.learned import LearnedPose
-    from humanoid_pose.run_folder import locked_run_folder
+    from humanoid_pose.run.folder import locked_run_folder
 
     if not Path(args.run_dir).is_dir():
         raise FileNotFoundError(f"{args.run_dir} is not a run folder.")

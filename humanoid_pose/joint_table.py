@@ -5,7 +5,7 @@ robot people read it: the robot's joint name, the target in radians and degrees,
 the joint's range, the margin to the nearer limit, and a flag where that margin is
 under :data:`NEAR_LIMIT` (a target a servo can barely hold, or a sign that the IK
 pressed the pose against the joint's stop). Pure: dicts and floats in, rows out;
-the report (:mod:`humanoid_pose.run_report`) and the exports
+the report (:mod:`humanoid_pose.run.report`) and the exports
 (:mod:`humanoid_pose.exports`) share it.
 """
 

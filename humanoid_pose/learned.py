@@ -1,7 +1,7 @@
 """What one run learned, stage by stage, and its run folder.
 
 :class:`LearnedPose` keeps every stage's result of :func:`~humanoid_pose.learn_pose`;
-:meth:`LearnedPose.save` writes the run folder (:mod:`humanoid_pose.run_folder`)::
+:meth:`LearnedPose.save` writes the run folder (:mod:`humanoid_pose.run.folder`)::
 
     pose.json     versioned schema: joint targets, keypoints, balance report, provenance
     pose.npz      the arrays: detected and normalized 2D poses, features, levels, 3D pose
@@ -10,7 +10,7 @@
     report.html   self-contained report; its PNG figures sit in figures/
 
 and :meth:`LearnedPose.load` reads one back, each stage as the typed record of
-:mod:`humanoid_pose.run_records` that stands for the live result.
+:mod:`humanoid_pose.run.records` that stands for the live result.
 """
 
 from __future__ import annotations
@@ -22,17 +22,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from humanoid_pose import run_report
-from humanoid_pose.run_folder import locked_run_folder, save_run
-from humanoid_pose.run_load import read_run
-from humanoid_pose.run_records import (
+from humanoid_pose.run import report as run_report
+from humanoid_pose.run.folder import locked_run_folder, save_run
+from humanoid_pose.run.load import read_run
+from humanoid_pose.run.records import (
     SavedBalance,
     SavedClustering,
     SavedIK,
     SavedPose2D,
     SavedPose3D,
 )
-from humanoid_pose.run_schema import to_document
+from humanoid_pose.run.schema import to_document
 
 if TYPE_CHECKING:
     from humanoid_pose.approximate import ApproximatePose
@@ -151,7 +151,7 @@ class LearnedPose:
         """Read a run folder written by :meth:`save`.
 
         The stage results come back as the typed records of
-        :mod:`humanoid_pose.run_records`: enough to re-render, rebuild the
+        :mod:`humanoid_pose.run.records`: enough to re-render, rebuild the
         report or read the targets.
 
         Raises:

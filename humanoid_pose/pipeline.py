@@ -3,8 +3,8 @@
 :func:`learn_pose` joins the stages; each stage lives in its own module and is
 called here only through its public API. It returns a
 :class:`~humanoid_pose.learned.LearnedPose`, whose :meth:`~LearnedPose.save`
-writes the run folder (:mod:`humanoid_pose.run_folder`, its report by
-:mod:`humanoid_pose.run_report`); :func:`render_saved_pose` draws a saved run again.
+writes the run folder (:mod:`humanoid_pose.run.folder`, its report by
+:mod:`humanoid_pose.run.report`); :func:`render_saved_pose` draws a saved run again.
 
 Over CONTRIBUTING.md's 300 lines because it is the one place the stages are composed:
 :func:`learn_pose`'s argument checks, counts, provenance and its documented
@@ -57,8 +57,8 @@ __getattr__ = moved_names(
     __name__,
     {
         "LIFT_METHODS": "humanoid_pose.lifters",
-        "SCHEMA": "humanoid_pose.run_schema",
-        "SCHEMA_VERSION": "humanoid_pose.run_schema",
+        "SCHEMA": "humanoid_pose.run.schema",
+        "SCHEMA_VERSION": "humanoid_pose.run.schema",
     },
 )
 

@@ -2,7 +2,7 @@
 
 Each file format is described once, as a pydantic model that the package reads the
 file with: the robot map (:class:`humanoid_pose.robots.mapfile.RobotMapDoc`) and a
-run's ``pose.json`` (:class:`humanoid_pose.run_schema.PoseDocument`, which its writer
+run's ``pose.json`` (:class:`humanoid_pose.run.schema.PoseDocument`, which its writer
 checks against too). The
 JSON Schema generated from it ships in ``humanoid_pose/data/schemas`` (a test keeps
 the shipped file equal to the generated one), so an editor can check a file as it is
@@ -31,7 +31,7 @@ def _robot_map() -> dict[str, Any]:
 
 
 def _pose() -> dict[str, Any]:
-    from humanoid_pose.run_schema import pose_json_schema
+    from humanoid_pose.run.schema import pose_json_schema
 
     return pose_json_schema()
 

@@ -14,11 +14,11 @@ import warnings
 
 import pytest
 
-from humanoid_pose._deprecated import REMOVED_IN, moved_names
+from humanoid_pose._deprecated import MOVED_MODULES, REMOVED_IN, moved_names
 
 _OLD_MODULES = (
     "clustering", "estimation", "extraction", "physics", "pipeline",
-    "render", "report", "run_folder", "lifting.people", "lifting.blazepose", "sources.http",
+    "render", "report", "run.folder", "lifting.people", "lifting.blazepose", "sources.http",
 )  # fmt: skip
 
 
@@ -72,9 +72,33 @@ def test_the_package_itself_uses_no_old_path():
     code = (
         "import warnings; warnings.simplefilter('error', DeprecationWarning)\n"
         "import importlib, pkgutil, humanoid_pose\n"
+        "from humanoid_pose._deprecated import MOVED_MODULES\n"
         "for m in pkgutil.walk_packages(humanoid_pose.__path__, 'humanoid_pose.'):\n"
-        "    if m.name.endswith('__main__'): continue\n"
+        "    if m.name.endswith('__main__') or m.name in MOVED_MODULES: continue\n"
         "    importlib.import_module(m.name)\n"
+        "print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
+
+
+@pytest.mark.parametrize("old", sorted(MOVED_MODULES))
+def test_a_moved_module_s_old_path_is_the_new_module_with_a_warning(old):
+    """``import humanoid_pose.run_folder`` (held by a user's code) gives the very module
+    ``humanoid_pose.run.folder``, private names included, and says where it went."""
+    import subprocess
+    import sys
+
+    new = MOVED_MODULES[old]
+    code = (
+        "import warnings, importlib, sys\n"
+        "with warnings.catch_warnings(record=True) as w:\n"
+        "    warnings.simplefilter('always')\n"
+        f"    old = importlib.import_module({old!r})\n"
+        f"new = importlib.import_module({new!r})\n"
+        "assert old is new, (old, new)\n"
+        f"assert any(issubclass(x.category, DeprecationWarning) and {new!r} in str(x.message)"
+        " for x in w), [str(x.message) for x in w]\n"
         "print('ok')\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -24,7 +24,7 @@ from humanoid_pose.errors import UnknownNameError
 from humanoid_pose.joint_table import NEAR_LIMIT, joint_rows
 from humanoid_pose.learned import LearnedPose
 from humanoid_pose.model import load_humanoid
-from humanoid_pose.run_records import SavedBalance, SavedTrajectory
+from humanoid_pose.run.records import SavedBalance, SavedTrajectory
 
 
 def _mjlab_read(path):

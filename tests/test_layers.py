@@ -35,8 +35,9 @@ LAYERS = {  # Bottom first, as CONTRIBUTING.md draws them top first.
     ],
     "pictures": ["render", "camera", "figures"],
     "run": [
-        "learned", "run_folder", "run_schema", "run_load", "run_report", "report",
-        "runs_index", "exports", "joint_table", "run_records", "schemas",
+        "learned", "run", "report", "runs_index", "exports", "joint_table", "schemas",
+        # The old paths of run/'s modules (humanoid_pose._deprecated.MOVED_MODULES).
+        "run_folder", "run_schema", "run_load", "run_report", "run_records",
     ],
     "entry": ["pipeline", "cli"],
 }  # fmt: skip
@@ -113,8 +114,8 @@ def test_no_new_upward_import():
 
 def test_the_import_graph_is_acyclic():
     """No module imports another that imports it back, at any depth (lazy and
-    annotation-only imports included). Seen failing with run_schema's annotation
-    importing learned.LearnedPose again (learned imports run_schema)."""
+    annotation-only imports included). Seen failing with run.schema's annotation
+    importing learned.LearnedPose again (learned imports run.schema)."""
     edges = _imports(_modules())
     index: dict[str, int] = {}
     low: dict[str, int] = {}
@@ -209,12 +210,12 @@ def test_importing_the_package_starts_no_process_and_changes_no_environment():
 
 
 def test_the_run_folder_protocol_is_the_result_s_fields():
-    """The run folder's writers take run_records.RunResult instead of importing the
+    """The run folder's writers take run.records.RunResult instead of importing the
     result class (which imports them): the protocol must name exactly its fields."""
     import dataclasses
 
     from humanoid_pose.learned import LearnedPose
-    from humanoid_pose.run_records import RunResult
+    from humanoid_pose.run.records import RunResult
 
     protocol = set(RunResult.__annotations__)
     assert protocol == {f.name for f in dataclasses.fields(LearnedPose)}

@@ -26,7 +26,7 @@ from humanoid_pose.lifting import (
 )
 from humanoid_pose.lifting.camera import upright_rotation, view_angles
 from humanoid_pose.model import load_humanoid
-from humanoid_pose.run_report import lifted_row
+from humanoid_pose.run.report import lifted_row
 from humanoid_pose.skeleton import MIRROR_PERMUTATION, mirror, normalize
 from tests.utils import kp
 

@@ -27,8 +27,8 @@ from humanoid_pose.learned import LearnedPose
 from humanoid_pose.lifting import mirror_3d, pa_mpjpe
 from humanoid_pose.model import load_humanoid
 from humanoid_pose.pipeline import NoPoseFoundError, learn_pose
-from humanoid_pose.run_folder import RUN_FIGURES
-from humanoid_pose.run_records import SavedBalance, SavedClustering, SavedIK, SavedPose3D
+from humanoid_pose.run.folder import RUN_FIGURES
+from humanoid_pose.run.records import SavedBalance, SavedClustering, SavedIK, SavedPose3D
 
 pytestmark = pytest.mark.slow
 

@@ -285,7 +285,7 @@ def test_a_linked_figure_is_not_embedded(tmp_path):
 
 def _run_with_balance(**balance):
     from humanoid_pose.learned import LearnedPose
-    from humanoid_pose.run_records import SavedBalance
+    from humanoid_pose.run.records import SavedBalance
 
     fields = {"upright": True, "fell_at": None, "fell_phase": None, "phases": (),
               "repaired": False, "duration": 12.0, "document": {"hold_duration": 5.0}}  # fmt: skip
@@ -297,7 +297,7 @@ def _run_with_balance(**balance):
 
 
 def test_the_verdict_in_one_sentence():
-    from humanoid_pose.run_report import verdict_sentence
+    from humanoid_pose.run.report import verdict_sentence
 
     assert verdict_sentence(_run_with_balance()) == (
         "Moved into the pose from standing and held it for 5 s."

@@ -501,7 +501,7 @@ def test_one_writer_at_a_time(tmp_path):
     import sys
     import time
 
-    from humanoid_pose.run_folder import RunFolderBusyError, locked_run_folder
+    from humanoid_pose.run.folder import RunFolderBusyError, locked_run_folder
 
     folder = tmp_path / "run"
     folder.mkdir()
