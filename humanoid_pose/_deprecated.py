@@ -65,17 +65,19 @@ def moved_names(module: str, moved: Mapping[str, str]) -> Callable[[str], Any]:
     return __getattr__
 
 
-def moved_module(old: str, new: str) -> None:
-    """Make the module being imported as ``old`` the module ``new``, with a warning.
+def moved_module(old: str) -> None:
+    """Make the module being imported as ``old`` its new home, with a warning.
 
     Called from the old module's file: after it, ``import old`` gives the very module
-    ``new`` (private names included), so code that holds the old path keeps working.
+    :data:`MOVED_MODULES` names (private names included), so code that holds the old
+    path keeps working.
 
     Raises:
-        ValueError: When ``old`` -> ``new`` is not in :data:`MOVED_MODULES`.
+        ValueError: When ``old`` is not in :data:`MOVED_MODULES`.
     """
-    if MOVED_MODULES.get(old) != new:
-        raise ValueError(f"{old} -> {new} is not a listed move (MOVED_MODULES).")
+    new = MOVED_MODULES.get(old)
+    if new is None:
+        raise ValueError(f"{old} is not a listed move (MOVED_MODULES).")
     warnings.warn(
         f"the module {old} is deprecated: import {new} (the old path goes in {REMOVED_IN}).",
         DeprecationWarning,

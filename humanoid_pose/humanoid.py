@@ -11,7 +11,7 @@ Conventions: world frame z up, [m]; at identity root orientation our humanoid
 faces +x and its left is +y. ``qpos`` is MuJoCo's generalised position; the root
 is a free joint ``(x, y, z, qw, qx, qy, qz)``.
 
-Over the 300-line guide (about 550 lines) because it is one concept: the compiled
+Over the 300-line guide (about 600 lines) because it is one concept: the compiled
 model's kinematic queries.
 """
 

@@ -32,7 +32,6 @@ if TYPE_CHECKING:
 __all__ = [
     "LIFTERS",
     "LIFT_METHODS",
-    "ApproximateLifter",
     "LiftInputs",
     "Lifter",
     "SingleViewLifter",
@@ -94,17 +93,9 @@ class Lifter(Protocol):
         ...
 
 
-class ApproximateLifter:
-    """The paper's route (section 4.4): the approximate pose's single-view lift."""
-
-    single_view = "default"
-
-    def lift(self, inputs: LiftInputs) -> Pose3D:
-        return inputs.approximate_3d
-
-
 class SingleViewLifter:
-    """One method of :func:`humanoid_pose.lifting.lift` on the approximate pose.
+    """One method of :func:`humanoid_pose.lifting.lift` on the approximate pose; with
+    ``"default"`` it is the paper's route (section 4.4, the ``"approximate"`` lifter).
 
     Args:
         method: ``"default"``, ``"kinematic"``, ``"pmp"`` or ``"blazepose"``.
@@ -169,7 +160,7 @@ class ViewsLifter:
 
 LIFTERS: dict[str, Callable[[], Lifter]] = {
     "views": ViewsLifter,
-    "approximate": ApproximateLifter,
+    "approximate": lambda: SingleViewLifter("default"),
     "default": lambda: SingleViewLifter("default"),
     "kinematic": lambda: SingleViewLifter("kinematic"),
     "pmp": lambda: SingleViewLifter("pmp"),

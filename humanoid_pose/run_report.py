@@ -3,4 +3,4 @@ and goes in 0.3 (see :mod:`humanoid_pose._deprecated`)."""
 
 from humanoid_pose._deprecated import moved_module
 
-moved_module(__name__, "humanoid_pose.run.report")
+moved_module(__name__)

@@ -41,6 +41,7 @@ def _run(h, plan, controller, seconds: float):
     every = int(round(1.0 / (CONTROL_HZ * m.opt.timestep)))
     start = h.joint_vector(plan.start_qpos)
     targets, margins, stance = [], [], []
+    single = next((p for p in plan.phases if len(p.planted) == 1), None)
     for step in range(int(round(seconds / m.opt.timestep))):
         if step % every == 0:
             if controller is None:
@@ -55,7 +56,6 @@ def _run(h, plan, controller, seconds: float):
             phase = next(p for p in plan.phases if data.time < p.end or p is plan.phases[-1])
             com = data.subtree_com[h.root_body_id][:2]
             margins.append(signed_margin(com, h.support_polygon(data.qpos, list(phase.planted))))
-            single = next((p for p in plan.phases if len(p.planted) == 1), None)
             if single is not None:  # Over the foot the body will stand on next.
                 foot = h.support_polygon(data.qpos, list(single.planted))
                 stance.append(signed_margin(com, foot))

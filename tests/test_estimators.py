@@ -30,9 +30,12 @@ def test_blazepose_is_registered_with_its_identity_and_the_cli_offers_it():
     # The identity without building an estimator is the built one's (test_estimation
     # checks BlazePoseEstimator.identity against a built estimator).
     assert entry.identity() == BlazePoseEstimator.identity(**entry.factory.keywords)
-    learn = build_parser()._subparsers._group_actions[0].choices["learn"]
-    choice = next(a for a in learn._actions if a.dest == "estimator")
-    assert tuple(choice.choices) == estimator_names() and choice.default == "blazepose"
+    learn = ["learn", "tree pose", "--out", "run"]
+    for name in estimator_names():
+        assert build_parser().parse_args([*learn, "--estimator", name]).estimator == name
+    assert build_parser().parse_args(learn).estimator == "blazepose"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args([*learn, "--estimator", "openpose"])
 
 
 def test_registering_and_resolving_estimators():

@@ -14,7 +14,6 @@ from humanoid_pose.errors import UnknownNameError
 from humanoid_pose.lifters import (
     LIFT_METHODS,
     LIFTERS,
-    ApproximateLifter,
     Lifter,
     LiftInputs,
     SingleViewLifter,
@@ -33,9 +32,12 @@ def test_the_built_in_lifters_are_lifters_and_the_cli_offers_them():
         lifter = get_lifter(name)
         assert isinstance(lifter, Lifter)
         assert lifter.single_view == ("default" if name in ("views", "approximate") else name)
-    learn = build_parser()._subparsers._group_actions[0].choices["learn"]
-    lift = next(a for a in learn._actions if a.dest == "lift")
-    assert tuple(lift.choices) == lifter_names()
+    learn = ["learn", "tree pose", "--out", "run"]
+    for name in lifter_names():  # The CLI reads the registry: every name parses.
+        assert build_parser().parse_args([*learn, "--lift", name]).lift == name
+    assert build_parser().parse_args(learn).lift == "views"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args([*learn, "--lift", "triangulate"])
 
 
 def test_registering_a_lifter():
@@ -105,7 +107,7 @@ def test_the_single_view_lifters_return_the_pipeline_s_lift_and_views_fall_back(
     with their method; the views' lifter with one member (nothing to fit) logs why
     and does the same."""
     inputs = _inputs(1)
-    assert ApproximateLifter().lift(inputs) is inputs.approximate_3d
+    assert get_lifter("approximate").lift(inputs) is inputs.approximate_3d
     assert SingleViewLifter("pmp").lift(inputs) is inputs.approximate_3d
     with caplog.at_level("WARNING", logger="humanoid_pose.lifters"):
         assert ViewsLifter().lift(inputs) is inputs.approximate_3d

@@ -71,4 +71,6 @@ def test_standing_statics_are_symmetric_and_need_a_support(h):
     # Standing symmetric: left and right legs need mirror torques of one size.
     legs = [i for i, n in enumerate(h.joint_names) if "knee" in n]
     assert len(legs) == 2
-    assert abs(abs(tau[legs[0]]) - abs(tau[legs[1]])) < 0.05 * max(abs(tau[legs]).max(), 1.0)
+    # Measured -30.976 and +30.980 N m (mirror hinges: opposite signs); 1 % bound.
+    assert abs(tau[legs]).min() > 10.0  # They carry the body: not a zero answer.
+    assert abs(tau[legs[0]] + tau[legs[1]]) < 0.01 * abs(tau[legs]).max()

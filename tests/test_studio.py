@@ -21,7 +21,8 @@ def _spec() -> mujoco.MjSpec:
 def test_strip_scene_removes_the_model_s_floor_and_lights():
     spec = _spec()
     before = spec.compile()
-    assert (before.geom_type == mujoco.mjtGeom.mjGEOM_PLANE).any() or before.nlight > 0
+    # The shipped scene has its own floor plane and two lights.
+    assert (before.geom_type == mujoco.mjtGeom.mjGEOM_PLANE).sum() == 1 and before.nlight == 2
     studio.strip_scene(spec)
     after = spec.compile()
     assert not (after.geom_type == mujoco.mjtGeom.mjGEOM_PLANE).any() and after.nlight == 0
