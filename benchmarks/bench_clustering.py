@@ -16,7 +16,7 @@ the exact silhouette also runs (N <= 10,000), the difference between the exact
 and the sampled silhouettes on the same k-means splits and the ratio of their
 times (of whole runs, which may differ in their number of levels).
 
-Last, the whole consensus step (:func:`humanoid_pose.consensus.find_consensus`:
+Last, the whole consensus step (:func:`humanoid_pose.consensus.find.find_consensus`:
 mirror alignment, left/right labels, the hierarchy, the consensus set, the
 approximate poses) on (N, 14, 2) keypoints shaped like search results: 55 % a
 tree pose (half of it mirrored, 10 % of it with left/right labels swapped), 27 %
@@ -47,8 +47,8 @@ from scipy.spatial.distance import cdist
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from humanoid_pose.clustering import binary_silhouette_clustering  # noqa: E402
-from humanoid_pose.consensus import find_consensus, purity_recall  # noqa: E402
+from humanoid_pose.consensus.clustering import binary_silhouette_clustering  # noqa: E402
+from humanoid_pose.consensus.find import find_consensus, purity_recall  # noqa: E402
 from humanoid_pose.skeleton import (  # noqa: E402
     KEYPOINT_INDEX,
     MIRROR_PERMUTATION,
@@ -304,7 +304,7 @@ def closed_form_silhouette(n: int = 8_000) -> None:
     against the pairwise sums and scikit-learn, on the same split of n poses."""
     from sklearn.metrics import silhouette_samples as sk_silhouette
 
-    from humanoid_pose import silhouette as sil
+    from humanoid_pose.consensus import silhouette as sil
 
     x = make_features(n, "structured")
     labels = (x[:, 0] > np.median(x[:, 0])).astype(int)

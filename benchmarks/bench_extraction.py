@@ -45,11 +45,11 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from humanoid_pose.estimation import BlazePoseEstimator  # noqa: E402
-from humanoid_pose.executors import LocalExecutor
-from humanoid_pose.extraction import extract_poses
-from humanoid_pose.posedb import PoseDatabase, open_read_only  # noqa: E402
-from humanoid_pose.sources.folder import FileLoader, LocalFolderSource  # noqa: E402
+from humanoid_pose.images.estimation import BlazePoseEstimator  # noqa: E402
+from humanoid_pose.images.executors import LocalExecutor
+from humanoid_pose.images.extraction import extract_poses
+from humanoid_pose.images.posedb import PoseDatabase, open_read_only  # noqa: E402
+from humanoid_pose.images.sources.folder import FileLoader, LocalFolderSource  # noqa: E402
 
 REAL_PEOPLE = Path(
     os.environ.get(
@@ -240,7 +240,7 @@ def section_throughput(n_images: int, repeats: int) -> None:
 
 
 def section_library(n_images: int, repeats: int) -> None:
-    from humanoid_pose.sources.library import RenderedLibrary
+    from humanoid_pose.images.sources.library import RenderedLibrary
 
     print(f"\n== rendered library: {n_images} records of 'standing' ==")
     render_rates = []
@@ -331,7 +331,7 @@ def _report(name: str, res: dict[str, np.ndarray]) -> None:
 
 
 def section_small(frames: int) -> None:
-    from humanoid_pose.sources.library import RenderedLibrary
+    from humanoid_pose.images.sources.library import RenderedLibrary
 
     print(f"\n== small people: {frames} rendered frames each ==")
     est, deep = BlazePoseEstimator(), BlazePoseEstimator(tile_levels=2)

@@ -14,7 +14,7 @@ Prints:
     no-motion baseline: the posture started in place and held by its servos alone;
   * other humanoids: which postures hold on the dm_control suite and CMU
     humanoids, and why not (actuators too weak to stand still) where they fall;
-  * rendering (humanoid_pose.render): frames/s at 640x480, with and without
+  * rendering (humanoid_pose.pictures.render): frames/s at 640x480, with and without
     multisampling, the H.264 encode, and the pose video of a whole trajectory.
 
 Run: ``python benchmarks/bench_humanoid.py [--quick]`` (MUJOCO_GL defaults to egl).
@@ -34,12 +34,12 @@ import bench_robots  # noqa: E402  (benchmarks/ is the script's folder, on sys.p
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from humanoid_pose.balance_report import verdict_short  # noqa: E402
-from humanoid_pose.catalog import CATALOG, posture_keypoints, posture_qpos  # noqa: E402
-from humanoid_pose.floor import is_floor_support  # noqa: E402
-from humanoid_pose.model import load_humanoid  # noqa: E402
-from humanoid_pose.physics import check_balance, judge_floor_hold, simulate  # noqa: E402
-from humanoid_pose.retarget import BONES, bone_directions, solve_ik  # noqa: E402
+from humanoid_pose.robot.balance_report import verdict_short  # noqa: E402
+from humanoid_pose.robot.catalog import CATALOG, posture_keypoints, posture_qpos  # noqa: E402
+from humanoid_pose.robot.floor import is_floor_support  # noqa: E402
+from humanoid_pose.robot.model import load_humanoid  # noqa: E402
+from humanoid_pose.robot.physics import check_balance, judge_floor_hold, simulate  # noqa: E402
+from humanoid_pose.robot.retarget import BONES, bone_directions, solve_ik  # noqa: E402
 
 FLOOR = [n for n, p in CATALOG.items() if is_floor_support(p.support)]
 STANDING = [n for n in CATALOG if n not in FLOOR]
@@ -190,8 +190,8 @@ def bench_other_models(quick: bool) -> None:
 
 
 def bench_render(h, reports: dict, quick: bool) -> None:
-    print("\n== Rendering (humanoid_pose.render, 640x480) ==")
-    from humanoid_pose import render
+    print("\n== Rendering (humanoid_pose.pictures.render, 640x480) ==")
+    from humanoid_pose.pictures import render
 
     traj = reports["tree pose"].trajectory
     n = 30 if quick else 60
@@ -235,7 +235,7 @@ def main() -> None:
 def bench_robots_table(quick: bool) -> None:
     """Per model (ours, G1, dm_suite, cmu): ``bench_robots.py``'s table."""
 
-    from humanoid_pose.robots.fetch import robots_cache_dir
+    from humanoid_pose.robot.fetch import robots_cache_dir
 
     print("\n== Per robot: IK per solve, physics real-time factor, postures held ==")
     models = ["humanoid", "g1", "dm_suite", "cmu"]

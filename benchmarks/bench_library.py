@@ -3,7 +3,7 @@
 Prints, for one process:
   * ground-truth records per second (FK + projection, no pixels),
   * rendered images per second (warm: models and GL contexts cached),
-  * BlazePose (humanoid_pose.estimation, full frame and with the small-person
+  * BlazePose (humanoid_pose.images.estimation, full frame and with the small-person
     passes) detection rate and mean keypoint error [px] against the ground-truth
     projection, per group and framing; false detections on empty frames.
 
@@ -21,7 +21,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from humanoid_pose.sources.library import RenderedLibrary  # noqa: E402
+from humanoid_pose.images.sources.library import RenderedLibrary  # noqa: E402
 
 
 def _error(det_kp: np.ndarray, truth_kp: np.ndarray) -> float:
@@ -84,7 +84,7 @@ def main() -> None:
     if args.no_blazepose:
         return
 
-    from humanoid_pose.estimation import BlazePoseEstimator
+    from humanoid_pose.images.estimation import BlazePoseEstimator
 
     stats: dict[tuple[str, str], dict[str, list]] = defaultdict(lambda: defaultdict(list))
     times = {"full": 0.0, "full+small": 0.0}

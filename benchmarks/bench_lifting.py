@@ -56,9 +56,9 @@ import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from humanoid_pose import lifting  # noqa: E402
-from humanoid_pose.catalog import CATALOG, posture_keypoints  # noqa: E402
 from humanoid_pose.lifting.corpus import sample_configurations  # noqa: E402
-from humanoid_pose.model import load_humanoid  # noqa: E402
+from humanoid_pose.robot.catalog import CATALOG, posture_keypoints  # noqa: E402
+from humanoid_pose.robot.model import load_humanoid  # noqa: E402
 from tests import bodies  # noqa: E402
 
 IMAGE_SIZE = (1920, 1080)

@@ -53,7 +53,7 @@ def _render_share(records: list) -> tuple[float, list[np.ndarray]]:
 
 def _blazepose_share(images: list[np.ndarray]) -> tuple[float, float]:
     """In a worker: (model loading [s], one full-frame pass per image [s])."""
-    from humanoid_pose.estimation import BlazePoseEstimator
+    from humanoid_pose.images.estimation import BlazePoseEstimator
 
     t0 = time.perf_counter()
     estimator = BlazePoseEstimator()
@@ -69,7 +69,7 @@ def _blazepose_share(images: list[np.ndarray]) -> tuple[float, float]:
 
 def stage_floors(query: str, n_images: int, workers: int, result) -> dict[str, float]:
     """The floors of the module docstring [s], measured now."""
-    from humanoid_pose.sources import get_source
+    from humanoid_pose.images.sources import get_source
 
     records = list(islice(get_source("library", seed=0).search(query, n_images), n_images))
     shares = [records[k::workers] for k in range(workers)]
@@ -98,9 +98,9 @@ def stage_floors(query: str, n_images: int, workers: int, result) -> dict[str, f
 
 def video_floors(result) -> dict[str, float]:
     """Draw the pose video's frames without encoding, then encode them without drawing."""
-    from humanoid_pose import camera as hp_camera
-    from humanoid_pose import render
-    from humanoid_pose.model import load_humanoid
+    from humanoid_pose.pictures import camera as hp_camera
+    from humanoid_pose.pictures import render
+    from humanoid_pose.robot.model import load_humanoid
 
     traj = result.balance.trajectory
     humanoid = load_humanoid(traj.model_name)

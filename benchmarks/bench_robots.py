@@ -19,11 +19,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from humanoid_pose.catalog import CATALOG, posture_keypoints  # noqa: E402
-from humanoid_pose.floor import is_floor_support  # noqa: E402
-from humanoid_pose.model import load_humanoid  # noqa: E402
-from humanoid_pose.physics import check_balance  # noqa: E402
-from humanoid_pose.retarget import solve_ik  # noqa: E402
+from humanoid_pose.robot.catalog import CATALOG, posture_keypoints  # noqa: E402
+from humanoid_pose.robot.floor import is_floor_support  # noqa: E402
+from humanoid_pose.robot.model import load_humanoid  # noqa: E402
+from humanoid_pose.robot.physics import check_balance  # noqa: E402
+from humanoid_pose.robot.retarget import solve_ik  # noqa: E402
 
 _MODELS = ("humanoid", "g1", "dm_suite", "cmu")
 

@@ -40,11 +40,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # The repository: 
 import numpy as np  # noqa: E402
 
 from humanoid_pose import lifting  # noqa: E402
-from humanoid_pose.approximate import approximate_pose
-from humanoid_pose.catalog import CATALOG, posture_qpos  # noqa: E402
+from humanoid_pose.consensus.approximate import approximate_pose
 from humanoid_pose.lifting.camera import upright_rotation  # noqa: E402
 from humanoid_pose.lifting.corpus import sample_configurations  # noqa: E402
-from humanoid_pose.model import load_humanoid  # noqa: E402
+from humanoid_pose.robot.catalog import CATALOG, posture_qpos  # noqa: E402
+from humanoid_pose.robot.model import load_humanoid  # noqa: E402
 from humanoid_pose.skeleton import normalize  # noqa: E402
 from tests import bodies  # noqa: E402
 

@@ -21,10 +21,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from humanoid_pose.sources.base import decode_image  # noqa: E402
-from humanoid_pose.sources.http import HttpClient
-from humanoid_pose.sources.http_settings import LOOPBACK_NETWORKS
-from humanoid_pose.sources.openverse import OpenverseSource  # noqa: E402
+from humanoid_pose.images.sources.base import decode_image  # noqa: E402
+from humanoid_pose.images.sources.http import HttpClient
+from humanoid_pose.images.sources.http_settings import LOOPBACK_NETWORKS
+from humanoid_pose.images.sources.openverse import OpenverseSource  # noqa: E402
 from tests.fake_web import FakeWeb, image_reply, json_reply  # noqa: E402
 
 

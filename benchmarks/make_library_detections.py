@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from humanoid_pose.catalog import CATALOG
 from humanoid_pose.pipeline import retrieve_detections
+from humanoid_pose.robot.catalog import CATALOG
 from humanoid_pose.skeleton import DEFAULT_SIGMA, is_plausible
 
 OUT = Path(__file__).resolve().parents[1] / "tests" / "data" / "library_detections.npz"

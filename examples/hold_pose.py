@@ -26,8 +26,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # Before mujoco is imported.
 
 import numpy as np  # noqa: E402
 
-from humanoid_pose import camera as hp_camera  # noqa: E402
-from humanoid_pose import render  # noqa: E402
+from humanoid_pose.pictures import camera as hp_camera
+from humanoid_pose.pictures import render
 from humanoid_pose.skeleton import KEYPOINTS  # noqa: E402
 
 
@@ -47,7 +47,7 @@ def read_keypoints(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def write_example(posture: str, path: Path) -> None:
     """Write the catalog posture's keypoints (world frame, z up) as an input file."""
-    from humanoid_pose.catalog import get_posture, posture_keypoints
+    from humanoid_pose.robot.catalog import get_posture, posture_keypoints
 
     kp = posture_keypoints(get_posture(posture))
     doc = {"posture": posture, "up": [0, 0, 1], "keypoints": dict(zip(KEYPOINTS, kp.tolist()))}
@@ -75,8 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.keypoints is None or args.video is None:
         parser.error("give the input JSON and the output video path")
 
-    from humanoid_pose.physics import check_balance, humanoid_for
-    from humanoid_pose.retarget import solve_ik
+    from humanoid_pose.robot.physics import check_balance, humanoid_for
+    from humanoid_pose.robot.retarget import solve_ik
 
     keypoints, up = read_keypoints(args.keypoints)
     ik = solve_ik(keypoints, up=up)

@@ -25,7 +25,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # Read once, when mujoco is imported.
 
 import numpy as np  # noqa: E402
 
-from humanoid_pose import clustering, learn_pose  # noqa: E402
+from humanoid_pose import learn_pose
+from humanoid_pose.consensus import clustering
 
 OUT = Path(__file__).parent / "out" / "paper"
 PAPER = {
@@ -57,8 +58,8 @@ def _levels(result, scores=None) -> str:
 
 def _errors(result) -> str:
     """PA-MPJPE [mm] of the lifts against the catalog posture the library drew from."""
-    from humanoid_pose.catalog import get_posture, posture_keypoints
     from humanoid_pose.lifting import flat_lift, mirror_3d, pa_mpjpe
+    from humanoid_pose.robot.catalog import get_posture, posture_keypoints
 
     gt = posture_keypoints(get_posture(result.query))
 

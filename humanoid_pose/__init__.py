@@ -1,18 +1,19 @@
 """humanoid-pose: teach a simulated humanoid what a posture word means.
 
-Pipeline (one module per stage): keyword -> images (:mod:`~humanoid_pose.sources`)
--> 2D skeletons (:mod:`~humanoid_pose.estimation`) -> plausibility filter and
+Pipeline (one module per stage): keyword -> images (:mod:`~humanoid_pose.images.sources`)
+-> 2D skeletons (:mod:`~humanoid_pose.images.estimation`) -> plausibility filter and
 features (:mod:`~humanoid_pose.skeleton`) -> hierarchical binary clustering and
-approximate pose (:mod:`~humanoid_pose.clustering`) -> 3D skeleton
-(:mod:`~humanoid_pose.lifting`) -> mink IK (:mod:`~humanoid_pose.retarget`) ->
-the motion from standing into the pose (:mod:`~humanoid_pose.motion`) under a
-balance controller (:mod:`~humanoid_pose.controller`), simulated once and judged
-(:mod:`~humanoid_pose.physics`) -> that trajectory drawn off-screen as the video
-(:mod:`~humanoid_pose.render`).
+approximate pose (:mod:`~humanoid_pose.consensus.clustering`) -> 3D skeleton
+(:mod:`~humanoid_pose.lifting`) -> mink IK (:mod:`~humanoid_pose.robot.retarget`) ->
+the motion from standing into the pose (:mod:`~humanoid_pose.robot.motion`) under a
+balance controller (:mod:`~humanoid_pose.robot.controller`), simulated once and judged
+(:mod:`~humanoid_pose.robot.physics`) -> that trajectory drawn off-screen as the video
+(:mod:`~humanoid_pose.pictures.render`).
 """
 
 from __future__ import annotations
 
+from humanoid_pose._deprecated import install_finder
 from humanoid_pose.errors import (
     EstimationError,
     HumanoidPoseError,
@@ -26,6 +27,10 @@ from humanoid_pose.errors import (
 from humanoid_pose.skeleton import KEYPOINTS, PARTS
 
 __version__ = "0.1.0"
+
+# The old one-folder module paths (humanoid_pose.model, ...) resolve for one release,
+# with a DeprecationWarning; the finder answers for those names only.
+install_finder()
 
 __all__ = [
     "__version__",

@@ -47,7 +47,7 @@ class SourceError(HumanoidPoseError):
     """An image source failed (network, API, unreadable folder)."""
 
 
-# The web sources' HTTP failures (humanoid_pose.sources.http raises them and
+# The web sources' HTTP failures (humanoid_pose.images.sources.http raises them and
 # re-exports them): each keeps the url, the status and the reason for debugging.
 
 

@@ -2,7 +2,7 @@
 
 :func:`learn_pose` joins the stages; each stage lives in its own module and is
 called here only through its public API. It returns a
-:class:`~humanoid_pose.learned.LearnedPose`, whose :meth:`~LearnedPose.save`
+:class:`~humanoid_pose.run.learned.LearnedPose`, whose :meth:`~LearnedPose.save`
 writes the run folder (:mod:`humanoid_pose.run.folder`, its report by
 :mod:`humanoid_pose.run.report`); :func:`render_saved_pose` draws a saved run again.
 
@@ -26,20 +26,20 @@ import numpy as np
 
 from humanoid_pose._deprecated import moved_names
 from humanoid_pose.cache import CACHE_ENV, cache_root
+from humanoid_pose.consensus.unimodality import DEFAULT_SPLIT_ALPHA, check_split_alpha
 from humanoid_pose.errors import HumanoidPoseError
-from humanoid_pose.estimators import get_estimator
-from humanoid_pose.extraction import ANNOTATION_ESTIMATOR, ExtractionSummary, extract_poses
-from humanoid_pose.learned import LearnedPose
-from humanoid_pose.lifters import Lifter, LiftInputs, get_lifter
-from humanoid_pose.posedb import PoseArrays, PoseDatabase
+from humanoid_pose.images.estimators import get_estimator
+from humanoid_pose.images.extraction import ANNOTATION_ESTIMATOR, ExtractionSummary, extract_poses
+from humanoid_pose.images.posedb import PoseArrays, PoseDatabase
+from humanoid_pose.images.sources import open_source
+from humanoid_pose.images.sources.base import DETECTIONS_KEY
+from humanoid_pose.lifting.lifters import Lifter, LiftInputs, get_lifter
+from humanoid_pose.run.learned import LearnedPose
 from humanoid_pose.skeleton import DEFAULT_SIGMA, is_plausible
-from humanoid_pose.sources import open_source
-from humanoid_pose.sources.base import DETECTIONS_KEY
-from humanoid_pose.unimodality import DEFAULT_SPLIT_ALPHA, check_split_alpha
 
 if TYPE_CHECKING:
-    from humanoid_pose.detection import PoseEstimator
-    from humanoid_pose.sources.base import ImageRecord, ImageSource
+    from humanoid_pose.images.detection import PoseEstimator
+    from humanoid_pose.images.sources.base import ImageRecord, ImageSource
 
 __all__ = [
     "NoPoseFoundError",
@@ -56,7 +56,7 @@ __all__ = [
 __getattr__ = moved_names(
     __name__,
     {
-        "LIFT_METHODS": "humanoid_pose.lifters",
+        "LIFT_METHODS": "humanoid_pose.lifting.lifters",
         "SCHEMA": "humanoid_pose.run.schema",
         "SCHEMA_VERSION": "humanoid_pose.run.schema",
     },
@@ -68,7 +68,7 @@ MAX_IMAGES = 100_000
 """Most images one run retrieves: its image records (about 8 KiB each, with their
 provenance) and detections are held in memory until the run is saved."""
 # Silhouette distance of learn_pose: squared Euclidean reproduces the paper's
-# convergence at 0.8 (see humanoid_pose.clustering's module docstring).
+# convergence at 0.8 (see humanoid_pose.consensus.clustering's module docstring).
 _SILHOUETTE_METRIC = "sqeuclidean"
 # Expected 2D error of the approximate pose, as a fraction of the body height, told
 # to the lifting: BlazePose error plus the blend of views makes it noisy, and a fit
@@ -180,9 +180,9 @@ class Retrieved(NamedTuple):
     records: list[ImageRecord]
     """The image records, in the source's order."""
     detections: PoseArrays
-    """:class:`~humanoid_pose.posedb.PoseArrays` of this estimator for those records."""
+    """:class:`~humanoid_pose.images.posedb.PoseArrays` of this estimator for those records."""
     summary: ExtractionSummary
-    """The :class:`~humanoid_pose.extraction.ExtractionSummary` of the estimation."""
+    """The :class:`~humanoid_pose.images.extraction.ExtractionSummary` of the estimation."""
     duplicates: dict[str, str]
     """Record id -> the id of the earlier record of this search with the same pixels
     (a copy under another name): its people are that record's, counted once."""
@@ -309,7 +309,7 @@ def learn_pose(
     keyword -> images (``source``) -> 2D skeletons (BlazePose, cached in a pose
     database) -> plausibility filter -> consensus (mirror alignment, left/right
     labels, hierarchical binary clustering, consensus set:
-    :func:`humanoid_pose.consensus.find_consensus`) -> approximate pose -> 3D
+    :func:`humanoid_pose.consensus.find.find_consensus`) -> approximate pose -> 3D
     skeleton -> mink IK -> physics balance check.
 
     Worker processes are spawned for the estimator: call this from under
@@ -319,8 +319,8 @@ def learn_pose(
         query: Posture keywords, e.g. ``"tree pose"``.
         source: ``"library"`` (rendered offline, the default), ``"folder:PATH"``,
             ``"coco:PATH"``, ``"openverse"`` or ``"wikimedia"`` (any kind of
-            :data:`humanoid_pose.sources.SOURCE_KINDS`), or an
-            :class:`~humanoid_pose.sources.base.ImageSource` object.
+            :data:`humanoid_pose.images.sources.SOURCE_KINDS`), or an
+            :class:`~humanoid_pose.images.sources.base.ImageSource` object.
         n_images: Images to retrieve.
         model: MJCF humanoid to drive: None or ``"humanoid"`` for
             ``models/humanoid.xml``, ``"dm_suite"``, ``"cmu"`` or a path.
@@ -331,8 +331,8 @@ def learn_pose(
         progress: Show progress bars.
         sigma: Plausibility threshold in normalized box units (default
             :data:`~humanoid_pose.skeleton.DEFAULT_SIGMA`).
-        lifter: A name from :data:`humanoid_pose.lifters.LIFTERS` or a
-            :class:`~humanoid_pose.lifters.Lifter` object. ``"views"`` (default):
+        lifter: A name from :data:`humanoid_pose.lifting.lifters.LIFTERS` or a
+            :class:`~humanoid_pose.lifting.lifters.Lifter` object. ``"views"`` (default):
             one 3D pose fitted to every member of the final cluster, each with its
             own camera
             (:func:`humanoid_pose.lifting.lift_views`), with depth from the
@@ -346,8 +346,8 @@ def learn_pose(
             (by the lifter's ``single_view`` method) is computed either way, for the
             report.
         estimator: The 2D pose estimator: a name from
-            :data:`humanoid_pose.estimators.ESTIMATORS` (``"blazepose"``, default) or a
-            zero-argument factory of a :class:`~humanoid_pose.detection.PoseEstimator`
+            :data:`humanoid_pose.images.estimators.ESTIMATORS` (``"blazepose"``, default) or a
+            zero-argument factory of a :class:`~humanoid_pose.images.detection.PoseEstimator`
             (built once per worker: it must pickle unless ``workers=0``).
         lift_method: The old name of ``lifter`` (a name only); deprecated, goes in 0.3.
         lift_noise: Expected 2D error of the approximate pose as a fraction of the
@@ -359,12 +359,12 @@ def learn_pose(
         balance_duration: How long the physics check holds the pose after moving
             into it from standing [s].
         silhouette_metric: ``"sqeuclidean"`` (default) or ``"euclidean"`` (equation 3
-            read literally); see :mod:`humanoid_pose.clustering` for why.
+            read literally); see :mod:`humanoid_pose.consensus.clustering` for why.
         mirror_invariant: Bring every pose to the majority's handedness before
-            clustering (:func:`~humanoid_pose.mirror_alignment.align_mirror_images`), so
+            clustering (:func:`~humanoid_pose.consensus.mirror_alignment.align_mirror_images`), so
             a tree pose on the left leg and one on the right count as one posture.
         split_alpha: Significance level of the clustering's unimodality stop
-            (:mod:`humanoid_pose.unimodality`; default 1e-4): a set whose 2-means
+            (:mod:`humanoid_pose.consensus.unimodality`; default 1e-4): a set whose 2-means
             split is not significant is one posture and converges. None: the
             paper's silhouette rule alone (``threshold``).
 
@@ -382,9 +382,10 @@ def learn_pose(
     # Deferred: these stages pull in MuJoCo, mink (about 2 s) and scikit-learn, which
     # importing the package (humanoid_pose.learn_pose is lazy) or the CLI's other
     # commands should not pay for.
-    from humanoid_pose import lifting, physics, retarget
-    from humanoid_pose.consensus import find_consensus, purity_recall
-    from humanoid_pose.model import load_humanoid
+    from humanoid_pose import lifting
+    from humanoid_pose.consensus.find import find_consensus, purity_recall
+    from humanoid_pose.robot import physics, retarget
+    from humanoid_pose.robot.model import load_humanoid
 
     if not isinstance(query, str) or not query.strip():
         raise ValueError(f"query must be a non-empty string. Got {query!r}.")
@@ -584,9 +585,10 @@ def render_saved_pose(
         HumanoidPoseError: When the run learned no pose, or ``out`` has another suffix.
     """
     # Deferred, as in learn_pose: MuJoCo, mink and the renderer.
-    from humanoid_pose import physics, render, retarget
-    from humanoid_pose.balance_report import verdict_short
-    from humanoid_pose.model import load_humanoid
+    from humanoid_pose.pictures import render
+    from humanoid_pose.robot import physics, retarget
+    from humanoid_pose.robot.balance_report import verdict_short
+    from humanoid_pose.robot.model import load_humanoid
 
     pose_json = Path(pose_json)
     run_dir = pose_json if pose_json.is_dir() else pose_json.parent

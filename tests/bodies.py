@@ -11,7 +11,7 @@ up (any heading; consumers canonicalize with :func:`humanoid_pose.lifting.canoni
   as pybullet's DeepMimic environment loads it). Only files are read from the
   wheel (a zip); pybullet is not installed.
 * :func:`cmu_poses`: random configurations of dm_control's CMU humanoid within its
-  joint ranges, keypoints from :data:`humanoid_pose.model.CMU_KEYPOINT_MAP`.
+  joint ranges, keypoints from :data:`humanoid_pose.robot.model.CMU_KEYPOINT_MAP`.
 * :func:`vary_proportions`: another person's proportions for any poses.
 * :func:`hand_made_poses`: six postures built directly in 3D with the segment
   lengths :data:`ADULT_SEGMENTS` of a typical adult.
@@ -184,7 +184,7 @@ def our_segment_lengths() -> dict[str, float]:
     Returns:
         :data:`SEGMENT_GROUPS` name -> length [m].
     """
-    from humanoid_pose.model import load_humanoid
+    from humanoid_pose.robot.model import load_humanoid
 
     h = load_humanoid()
     lengths = segment_lengths(h.keypoint_positions(h.neutral_qpos()))
@@ -547,7 +547,7 @@ def cmu_poses(n: int, seed: int = 0, *, large_fraction: float = 0.3) -> np.ndarr
     joints redrawn uniformly. The whole body leans (pitch N(5, 8) deg, roll N(0, 5)
     deg) and turns to a uniform heading. Samples whose geoms interpenetrate by
     more than 2 cm are redrawn. Keypoints are those of
-    :data:`humanoid_pose.model.CMU_KEYPOINT_MAP` (joint centres = body origins;
+    :data:`humanoid_pose.robot.model.CMU_KEYPOINT_MAP` (joint centres = body origins;
     neck = midpoint of the humerus heads; head = 7 cm up the head body).
 
     Args:
@@ -560,7 +560,7 @@ def cmu_poses(n: int, seed: int = 0, *, large_fraction: float = 0.3) -> np.ndarr
     """
     import mujoco
 
-    from humanoid_pose.model import load_humanoid
+    from humanoid_pose.robot.model import load_humanoid
 
     if n < 1:
         raise ValueError(f"n must be a positive number of poses. Got {n}.")

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from humanoid_pose.catalog import posture_keypoints
 from humanoid_pose.lifting import pa_mpjpe
+from humanoid_pose.robot.catalog import posture_keypoints
 
 REPO = Path(__file__).resolve().parents[1]
 DEV_SET = Path(

@@ -171,7 +171,7 @@ def video_frames(wheel: Path, camera: str) -> list[np.ndarray]:
 def detect(frames: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     """BlazePose on each frame: (F, 14, 2) keypoints [px], (F, 14, 3) its own 3D [m]
     (NaN where no person was found) and the (width, height) [px]."""
-    from humanoid_pose.estimation import BlazePoseEstimator
+    from humanoid_pose.images.estimation import BlazePoseEstimator
 
     uv = np.full((len(frames), NUM_KEYPOINTS, 2), np.nan)
     world = np.full((len(frames), NUM_KEYPOINTS, 3), np.nan)

@@ -11,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from humanoid_pose.catalog import posture_keypoints
 from humanoid_pose.lifting.affine import affine_factorization, typical_residual
 from humanoid_pose.lifting.metrics import pa_mpjpe
+from humanoid_pose.robot.catalog import posture_keypoints
 
 
 def _views(shape: np.ndarray, n: int, rng: np.random.Generator, noise: float = 0.0):

@@ -1,4 +1,4 @@
-"""The balance verdict's words (humanoid_pose.balance_report), on hand-made reports.
+"""The balance verdict's words (humanoid_pose.robot.balance_report), on hand-made reports.
 
 Known answers: a standing posture's report says upright or fell (when and in which
 phase), a floor posture's held / collapsed / not held, a repaired one says so, and a
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
-from humanoid_pose.balance_report import VERDICTS, verdict_of, verdict_short
+from humanoid_pose.robot.balance_report import VERDICTS, verdict_of, verdict_short
 
 
 def _report(**fields):

@@ -10,9 +10,9 @@ import pytest
 import humanoid_pose
 from humanoid_pose import pipeline
 from humanoid_pose.cache import cache_root
+from humanoid_pose.images.sources.http_cache import default_cache_dir as web_cache_dir
 from humanoid_pose.lifting import corpus
-from humanoid_pose.robots.fetch import robots_cache_dir
-from humanoid_pose.sources.http_cache import default_cache_dir as web_cache_dir
+from humanoid_pose.robot.fetch import robots_cache_dir
 
 PACKAGE = Path(humanoid_pose.__file__).parent
 ENV_NAMES = ("XDG_CACHE_HOME", "HUMANOID_POSE_CACHE")

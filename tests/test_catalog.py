@@ -1,4 +1,4 @@
-"""Tests of humanoid_pose.catalog: lookups, data sanity, floor contact, mirror images."""
+"""Tests of humanoid_pose.robot.catalog: lookups, data sanity, floor contact, mirror images."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from humanoid_pose.catalog import (
+from humanoid_pose.errors import UnknownNameError
+from humanoid_pose.robot.catalog import (
     CATALOG,
     CATALOG_PATH,
     Posture,
@@ -19,9 +20,8 @@ from humanoid_pose.catalog import (
     related_postures,
     root_quat_from_rpy,
 )
-from humanoid_pose.errors import UnknownNameError
-from humanoid_pose.floor import FLOOR_CONTACTS, is_floor_support, parts_on_floor
-from humanoid_pose.model import load_humanoid
+from humanoid_pose.robot.floor import FLOOR_CONTACTS, is_floor_support, parts_on_floor
+from humanoid_pose.robot.model import load_humanoid
 from humanoid_pose.skeleton import MIRROR_PERMUTATION
 from tests.utils import assert_close, kp
 

@@ -1,4 +1,5 @@
-"""Tests for humanoid_pose.clustering: silhouettes, binary clustering, approximate pose."""
+"""Tests for humanoid_pose.consensus.clustering: silhouettes, binary clustering, approximate
+pose."""
 
 from __future__ import annotations
 
@@ -7,17 +8,21 @@ import pytest
 from scipy.spatial.distance import cdist
 from sklearn.metrics import silhouette_samples as sk_silhouette_samples
 
-from humanoid_pose import clustering
-from humanoid_pose.approximate import (
+from humanoid_pose.consensus import clustering
+from humanoid_pose.consensus.approximate import (
     ApproximatePose,
     approximate_pose,
     approximate_poses_per_level,
     circular_median,
 )
-from humanoid_pose.clustering import ClusteringResult, binary_silhouette_clustering
+from humanoid_pose.consensus.clustering import ClusteringResult, binary_silhouette_clustering
+from humanoid_pose.consensus.mirror_alignment import (
+    align_mirror_images,
+    mirrored_features,
+    swapped_features,
+)
+from humanoid_pose.consensus.silhouette import cluster_silhouettes, silhouette_samples
 from humanoid_pose.errors import InvalidFeaturesError, InvalidKeypointsError
-from humanoid_pose.mirror_alignment import align_mirror_images, mirrored_features, swapped_features
-from humanoid_pose.silhouette import cluster_silhouettes, silhouette_samples
 from humanoid_pose.skeleton import (
     KEYPOINT_INDEX,
     PART_INDEX,
@@ -583,7 +588,7 @@ def test_sqeuclidean_closed_form_matches_the_pairwise_sums(rng):
     1e-14 from scikit-learn, 6 ms against the pairwise 0.8 s)."""
     from sklearn.metrics import silhouette_samples as sk_silhouette
 
-    from humanoid_pose import silhouette as sil
+    from humanoid_pose.consensus import silhouette as sil
 
     x = 1e3 + rng.normal(size=(200, 28))
     x[10:20] = x[0]  # Duplicates.

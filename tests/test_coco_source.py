@@ -1,4 +1,4 @@
-"""Tests of humanoid_pose.sources.coco: COCO-17 -> 14 keypoints, records, extraction."""
+"""Tests of humanoid_pose.images.sources.coco: COCO-17 -> 14 keypoints, records, extraction."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from humanoid_pose.errors import InvalidKeypointsError, SourceError
-from humanoid_pose.estimation import BlazePoseEstimator
-from humanoid_pose.extraction import ANNOTATION_ESTIMATOR, extract_poses
-from humanoid_pose.posedb import PoseDatabase
-from humanoid_pose.sources import ImageSource, UnreadableImageError, get_source
-from humanoid_pose.sources.coco import COCO_KEYPOINTS, CocoKeypointSource, coco_to_keypoints
+from humanoid_pose.images.estimation import BlazePoseEstimator
+from humanoid_pose.images.extraction import ANNOTATION_ESTIMATOR, extract_poses
+from humanoid_pose.images.posedb import PoseDatabase
+from humanoid_pose.images.sources import ImageSource, UnreadableImageError, get_source
+from humanoid_pose.images.sources.coco import COCO_KEYPOINTS, CocoKeypointSource, coco_to_keypoints
 from tests.utils import kp
 
 

@@ -1,4 +1,4 @@
-"""Tests for humanoid_pose.consensus: the consensus step on contaminated sets.
+"""Tests for humanoid_pose.consensus.find: the consensus step on contaminated sets.
 
 The sets are shaped like search results: 55 % one posture (tree pose, half of it
 mirrored, 10 % of its detections with left/right labels swapped), the rest
@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from humanoid_pose import clustering
-from humanoid_pose.consensus import (
+from humanoid_pose.consensus import clustering
+from humanoid_pose.consensus.find import (
     ConsensusResult,
     canonicalize_sides,
     find_consensus,
@@ -38,7 +38,7 @@ _LIMBS = [p.name for p in PARTS if p.parent is not None]
 
 
 def test_all_names_resolve():
-    from humanoid_pose import consensus
+    from humanoid_pose.consensus import find as consensus
 
     for name in consensus.__all__:
         assert hasattr(consensus, name), name
@@ -176,7 +176,7 @@ def test_result_indices_index_the_input_and_members_feed_the_lifting():
     assert scores.recall[0] == pytest.approx(
         target[result.levels[0].kept_indices].sum() / target.sum()
     )
-    with pytest.warns(DeprecationWarning, match="humanoid_pose.consensus"):  # The old path.
+    with pytest.warns(DeprecationWarning, match="humanoid_pose.consensus.find"):  # The old path.
         assert clustering.find_consensus is find_consensus
 
 

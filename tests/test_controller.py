@@ -1,4 +1,4 @@
-"""The balance controller on its own (humanoid_pose.controller), in a short loop.
+"""The balance controller on its own (humanoid_pose.robot.controller), in a short loop.
 
 Known answers: its feed-forward is the function it was given, called on the measured
 state with the planted feet (here: both, standing); its servo targets never leave the
@@ -14,13 +14,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from humanoid_pose.catalog import posture_keypoints
-from humanoid_pose.controller import CONTROL_HZ, BalanceController
-from humanoid_pose.model import load_humanoid
-from humanoid_pose.motion import plan_motion
-from humanoid_pose.retarget import solve_ik
-from humanoid_pose.servos import ServoDriver, static_torques
-from humanoid_pose.support import signed_margin
+from humanoid_pose.robot.catalog import posture_keypoints
+from humanoid_pose.robot.controller import CONTROL_HZ, BalanceController
+from humanoid_pose.robot.model import load_humanoid
+from humanoid_pose.robot.motion import plan_motion
+from humanoid_pose.robot.retarget import solve_ik
+from humanoid_pose.robot.servos import ServoDriver, static_torques
+from humanoid_pose.robot.support import signed_margin
 
 
 @pytest.fixture(scope="module")

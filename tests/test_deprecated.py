@@ -17,8 +17,10 @@ import pytest
 from humanoid_pose._deprecated import MOVED_MODULES, REMOVED_IN, moved_names
 
 _OLD_MODULES = (
-    "clustering", "estimation", "extraction", "physics", "pipeline",
-    "render", "report", "run.folder", "lifting.people", "lifting.blazepose", "sources.http",
+    "consensus.clustering", "images.estimation", "images.extraction", "robot.physics",
+    "pipeline", "pictures.render", "run.html", "run.folder", "lifting.people",
+    "lifting.blazepose", "images.sources.http",
+    "consensus",  # The package that took the old module's name hands out its names.
 )  # fmt: skip
 
 
@@ -41,7 +43,7 @@ def test_every_old_path_resolves_to_its_new_home_with_a_warning(old):
 
 
 def test_the_warning_points_at_the_caller():
-    from humanoid_pose import clustering
+    from humanoid_pose.consensus import clustering
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -50,7 +52,7 @@ def test_the_warning_points_at_the_caller():
 
 
 def test_other_missing_names_are_attribute_errors():
-    from humanoid_pose import clustering
+    from humanoid_pose.consensus import clustering
 
     with pytest.raises(AttributeError, match="no attribute 'no_such_name'"):
         clustering.no_such_name  # noqa: B018
@@ -84,7 +86,7 @@ def test_the_package_itself_uses_no_old_path():
 
 @pytest.mark.parametrize("old", sorted(MOVED_MODULES))
 def test_a_moved_module_s_old_path_is_the_new_module_with_a_warning(old):
-    """``import humanoid_pose.run_folder`` (held by a user's code) gives the very module
+    """``import humanoid_pose.run.folder`` (held by a user's code) gives the very module
     ``humanoid_pose.run.folder``, private names included, and says where it went."""
     import subprocess
     import sys
@@ -92,11 +94,15 @@ def test_a_moved_module_s_old_path_is_the_new_module_with_a_warning(old):
     new = MOVED_MODULES[old]
     code = (
         "import warnings, importlib, sys\n"
+        "from humanoid_pose._deprecated import OLD_PACKAGES\n"
         "with warnings.catch_warnings(record=True) as w:\n"
         "    warnings.simplefilter('always')\n"
         f"    old = importlib.import_module({old!r})\n"
         f"new = importlib.import_module({new!r})\n"
-        "assert old is new, (old, new)\n"
+        # An old package whose new home is a module is a package that hands out
+        # the module's names (its old submodules import too).
+        f"assert old is new or ({old!r} in OLD_PACKAGES and"
+        " all(getattr(old, n) is getattr(new, n) for n in new.__all__)), (old, new)\n"
         f"assert any(issubclass(x.category, DeprecationWarning) and {new!r} in str(x.message)"
         " for x in w), [str(x.message) for x in w]\n"
         "print('ok')\n"

@@ -1,4 +1,4 @@
-"""Tests of humanoid_pose.estimation: BlazePose on real photographs (against
+"""Tests of humanoid_pose.images.estimation: BlazePose on real photographs (against
 hand-checked keypoints), small people (against the rendered library's exact 2D),
 the 33 -> 14 landmark mapping, input validation."""
 
@@ -11,9 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
-from humanoid_pose.detection import PoseDetection, PoseEstimator, validate_image
 from humanoid_pose.errors import EstimationError, InvalidKeypointsError
-from humanoid_pose.estimation import (
+from humanoid_pose.images.detection import PoseDetection, PoseEstimator, validate_image
+from humanoid_pose.images.estimation import (
     BLAZEPOSE_TO_KEYPOINTS,
     WORLD_FROM_BLAZEPOSE,
     BlazePoseEstimator,
@@ -113,7 +113,7 @@ def _small_person_canvas(image, truth, height_px, x0, y0, size=(640, 480)):
 def _library_person(query: str, index: int) -> tuple[np.ndarray, np.ndarray]:
     """A fully framed library image and its exact projected keypoints [px]."""
     from humanoid_pose.errors import RenderError
-    from humanoid_pose.sources.library import RenderedLibrary
+    from humanoid_pose.images.sources.library import RenderedLibrary
 
     record = RenderedLibrary(**_SMALL_LIBRARY).record(query, index)
     truth = record.metadata["ground_truth"]
@@ -355,7 +355,7 @@ def test_rendered_library_frames(estimator):
     """On the rendered library, most fully framed people are found within a few
     pixels of the ground-truth projection, and empty frames give no detection."""
     from humanoid_pose.errors import RenderError
-    from humanoid_pose.sources.library import RenderedLibrary
+    from humanoid_pose.images.sources.library import RenderedLibrary
 
     records = list(RenderedLibrary(seed=0).search("standing", 24))
     errors, empty = [], 0
@@ -388,7 +388,7 @@ def test_rendered_library_frames(estimator):
 
 def test_tiles_cover_the_frame():
     """Every box up to half a tile's side lies wholly inside some tile, at each level."""
-    from humanoid_pose.estimation import _tiles
+    from humanoid_pose.images.estimation import _tiles
 
     rng = np.random.default_rng(1)
     for width, height in ((640, 480), (540, 960), (1000, 300)):

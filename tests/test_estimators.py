@@ -1,4 +1,4 @@
-"""The estimation stage's registry (humanoid_pose.estimators).
+"""The estimation stage's registry (humanoid_pose.images.estimators).
 
 That learn_pose uses a factory given from outside the package:
 tests/test_pipeline.py::test_an_estimator_and_a_source_object_from_outside_the_package.
@@ -11,8 +11,8 @@ import functools
 import pytest
 
 from humanoid_pose.errors import UnknownNameError
-from humanoid_pose.estimation import BlazePoseEstimator
-from humanoid_pose.estimators import (
+from humanoid_pose.images.estimation import BlazePoseEstimator
+from humanoid_pose.images.estimators import (
     ESTIMATORS,
     EstimatorEntry,
     estimator_names,

@@ -1,4 +1,5 @@
-"""Tests of the joint table and the exports (humanoid_pose.joint_table, humanoid_pose.exports).
+"""Tests of the joint table and the exports (humanoid_pose.run.joint_table and
+humanoid_pose.run.exports).
 
 Known answers on hand-made runs (a trajectory written here, so each exported value
 has one right answer); the exports of a real run are tested in test_pipeline.py.
@@ -18,12 +19,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from humanoid_pose import exports, robots
 from humanoid_pose.cli import _EXPORT_FORMATS
 from humanoid_pose.errors import UnknownNameError
-from humanoid_pose.joint_table import NEAR_LIMIT, joint_rows
-from humanoid_pose.learned import LearnedPose
-from humanoid_pose.model import load_humanoid
+from humanoid_pose.robot import fetch as robot_fetch
+from humanoid_pose.robot.model import load_humanoid
+from humanoid_pose.run import exports
+from humanoid_pose.run.joint_table import NEAR_LIMIT, joint_rows
+from humanoid_pose.run.learned import LearnedPose
 from humanoid_pose.run.records import SavedBalance, SavedTrajectory
 
 
@@ -74,7 +76,7 @@ def humanoid():
 
 @pytest.fixture(scope="module")
 def g1():
-    if not robots.is_fetched("g1"):
+    if not robot_fetch.is_fetched("g1"):
         pytest.skip("the G1 model is not fetched: run `humanoid-pose robots fetch g1`")
     return load_humanoid("g1")
 

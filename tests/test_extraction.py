@@ -1,4 +1,4 @@
-"""Tests of humanoid_pose.extraction: skips, caching, resuming after SIGKILL, the
+"""Tests of humanoid_pose.images.extraction: skips, caching, resuming after SIGKILL, the
 local process pool and the Dask executor."""
 
 from __future__ import annotations
@@ -17,14 +17,14 @@ import cv2
 import numpy as np
 import pytest
 
-from humanoid_pose.detection import PoseDetection
 from humanoid_pose.errors import HumanoidPoseError
-from humanoid_pose.estimation import BlazePoseEstimator
-from humanoid_pose.executors import DaskExecutor, LocalExecutor
-from humanoid_pose.extraction import ANNOTATION_ESTIMATOR, extract_poses
-from humanoid_pose.posedb import PoseDatabase, open_read_only
-from humanoid_pose.sources.base import DETECTIONS_KEY, ImageRecord, content_hash
-from humanoid_pose.sources.folder import FileLoader, LocalFolderSource
+from humanoid_pose.images.detection import PoseDetection
+from humanoid_pose.images.estimation import BlazePoseEstimator
+from humanoid_pose.images.executors import DaskExecutor, LocalExecutor
+from humanoid_pose.images.extraction import ANNOTATION_ESTIMATOR, extract_poses
+from humanoid_pose.images.posedb import PoseDatabase, open_read_only
+from humanoid_pose.images.sources.base import DETECTIONS_KEY, ImageRecord, content_hash
+from humanoid_pose.images.sources.folder import FileLoader, LocalFolderSource
 from tests.test_folder_source import write_bad_files
 from tests.utils import STANDING_2D
 
@@ -84,7 +84,7 @@ def photo_folder(real_people_dir, tmp_path_factory) -> Path:
 def test_skips_logged_and_cached(photo_folder, tmp_path, caplog):
     src = LocalFolderSource(photo_folder)
     db = PoseDatabase(tmp_path / "poses.sqlite")
-    with caplog.at_level(logging.WARNING, logger="humanoid_pose.extraction"):
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.images.extraction"):
         summary = extract_poses(
             src.search("walking", 100), _FAST, db, workers=0, progress=False, tag="walking"
         )
@@ -276,9 +276,9 @@ _KILLED_RUN = textwrap.dedent(
     # passes SIGINT on ignored, and Python then installs no KeyboardInterrupt handler.
     signal.signal(signal.SIGINT, signal.default_int_handler)
     sys.path.insert(0, {repo!r})
-    from humanoid_pose.extraction import extract_poses
-    from humanoid_pose.posedb import PoseDatabase
-    from humanoid_pose.sources.folder import LocalFolderSource
+    from humanoid_pose.images.extraction import extract_poses
+    from humanoid_pose.images.posedb import PoseDatabase
+    from humanoid_pose.images.sources.folder import LocalFolderSource
     from tests.test_extraction import LoggingEstimator
 
     if __name__ == "__main__":

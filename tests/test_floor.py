@@ -9,9 +9,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from humanoid_pose.balance_report import MAX_CONTACT_SLIP, verdict_of, verdict_short
-from humanoid_pose.catalog import CATALOG, get_posture, posture_keypoints, posture_qpos
-from humanoid_pose.floor import (
+from humanoid_pose.robot.balance_report import MAX_CONTACT_SLIP, verdict_of, verdict_short
+from humanoid_pose.robot.catalog import CATALOG, get_posture, posture_keypoints, posture_qpos
+from humanoid_pose.robot.floor import (
     FLOOR_CONTACTS,
     PARTS,
     ContactPointTask,
@@ -23,12 +23,12 @@ from humanoid_pose.floor import (
     point_world,
     rest_on_floor,
 )
-from humanoid_pose.floor_motion import plan_floor_motion
-from humanoid_pose.humanoid import FLOOR_SUPPORTS
-from humanoid_pose.model import load_humanoid
-from humanoid_pose.motion import PHASE_NAMES, plan_motion
-from humanoid_pose.physics import check_balance, judge_floor_hold, simulate
-from humanoid_pose.retarget import detect_support, solve_ik
+from humanoid_pose.robot.floor_motion import plan_floor_motion
+from humanoid_pose.robot.humanoid import FLOOR_SUPPORTS
+from humanoid_pose.robot.model import load_humanoid
+from humanoid_pose.robot.motion import PHASE_NAMES, plan_motion
+from humanoid_pose.robot.physics import check_balance, judge_floor_hold, simulate
+from humanoid_pose.robot.retarget import detect_support, solve_ik
 
 FLOOR = [n for n, p in CATALOG.items() if is_floor_support(p.support)]
 
@@ -73,7 +73,7 @@ def test_features_are_where_their_names_say(humanoid):
     knee = at("left_shin", "knee")
     assert knee[0] > 0.04 and knee[1] > 0.0  # In front of the left knee.
     palm = at("right_hand", "palm")  # The end of the hanging hand: its lowest point.
-    from humanoid_pose.floor import part_geoms
+    from humanoid_pose.robot.floor import part_geoms
 
     low = humanoid.geom_points(data, part_geoms(humanoid, ["right_hand"])["right_hand"])
     assert palm[1] < 0.0 and palm[2] == pytest.approx(low[:, 2].min(), abs=1e-6)
@@ -280,7 +280,7 @@ def test_floor_posture_is_learned_from_the_library(query, tmp_path):
 def test_move_inside_known_answers():
     """A unit square: a point on its edge moved 0.1 in; one deep inside left; the depth
     capped at half the centre's (0.25 of a 0.5 margin asked)."""
-    from humanoid_pose.floor import move_inside
+    from humanoid_pose.robot.floor import move_inside
 
     square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
     np.testing.assert_allclose(move_inside([1.0, 0.5], square, 0.1), [0.9, 0.5], atol=1e-12)

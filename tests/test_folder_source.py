@@ -1,4 +1,4 @@
-"""Tests of humanoid_pose.sources.folder: query folders, ordering, bad files."""
+"""Tests of humanoid_pose.images.sources.folder: query folders, ordering, bad files."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from humanoid_pose.errors import SourceError
-from humanoid_pose.sources import ImageSource, UnreadableImageError, get_source
-from humanoid_pose.sources.folder import FileLoader, LocalFolderSource, normalize_query
+from humanoid_pose.images.sources import ImageSource, UnreadableImageError, get_source
+from humanoid_pose.images.sources.folder import FileLoader, LocalFolderSource, normalize_query
 
 
 def png_header(width: int, height: int) -> bytes:
@@ -157,7 +157,7 @@ def test_the_source_registry_builds_every_kind_and_takes_new_ones(tmp_path):
     """get_source and the run's open_source read one table (SOURCE_KINDS): a kind
     registered from outside is a spec like the built-in ones, with its run settings."""
     from humanoid_pose.errors import UnknownNameError
-    from humanoid_pose.sources import (
+    from humanoid_pose.images.sources import (
         SOURCE_KINDS,
         SOURCE_SPECS,
         open_source,

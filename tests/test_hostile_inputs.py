@@ -22,15 +22,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from humanoid_pose.detection import PoseDetection
 from humanoid_pose.errors import HttpError, NetworkError, SourceError
-from humanoid_pose.extraction import extract_poses
-from humanoid_pose.posedb import PoseDatabase, PoseDatabaseError, StoredResult
-from humanoid_pose.sources.base import UnreadableImageError
-from humanoid_pose.sources.coco import COCO_KEYPOINTS, CocoKeypointSource
-from humanoid_pose.sources.folder import FileLoader, LocalFolderSource
-from humanoid_pose.sources.http import HttpClient, WebImageLoader
-from humanoid_pose.sources.http_settings import ClientSettings
+from humanoid_pose.images.detection import PoseDetection
+from humanoid_pose.images.extraction import extract_poses
+from humanoid_pose.images.posedb import PoseDatabase, PoseDatabaseError, StoredResult
+from humanoid_pose.images.sources.base import UnreadableImageError
+from humanoid_pose.images.sources.coco import COCO_KEYPOINTS, CocoKeypointSource
+from humanoid_pose.images.sources.folder import FileLoader, LocalFolderSource
+from humanoid_pose.images.sources.http import HttpClient, WebImageLoader
+from humanoid_pose.images.sources.http_settings import ClientSettings
 from tests.fake_web import FakeWeb, Reply, image_reply, json_reply, make_image
 
 PNG = make_image(7)
@@ -315,7 +315,7 @@ def test_a_file_rewritten_in_place_with_its_old_mtime_is_estimated_again(tmp_pat
 def test_a_query_matching_no_subfolder_says_so(tmp_path, caplog):
     write_bmp(tmp_path / "tree_pose" / "a.bmp", 10)
     write_bmp(tmp_path / "squat" / "b.bmp", 20)
-    with caplog.at_level(logging.WARNING, logger="humanoid_pose.sources.folder"):
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.images.sources.folder"):
         ids = [r.id for r in LocalFolderSource(tmp_path).search("warrior pose", 10)]
     assert ids == ["squat/b.bmp", "tree_pose/a.bmp"]  # Still every image, as documented...
     [message] = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
@@ -323,7 +323,7 @@ def test_a_query_matching_no_subfolder_says_so(tmp_path, caplog):
     assert "no subfolder matching 'warrior pose'" in message
     assert "squat, tree_pose" in message and "every image" in message
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="humanoid_pose.sources.folder"):
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.images.sources.folder"):
         list(LocalFolderSource(tmp_path).search("Tree-Pose", 10))
         list(LocalFolderSource(tmp_path / "squat").search("anything", 10))  # No subfolders.
     assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
@@ -430,7 +430,7 @@ def coco_records(path: Path, data) -> list:
 def test_a_malformed_annotation_is_skipped_with_a_warning(tmp_path, caplog, field, value):
     data = coco_dataset()
     data["annotations"][1][field] = value
-    with caplog.at_level(logging.WARNING, logger="humanoid_pose.sources.coco"):
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.images.sources.coco"):
         records = coco_records(tmp_path / "k.json", data)
     people = {r.id: len(r.metadata["detections"]) for r in records}
     # The others keep their person; the bad one is gone, and a warning names it.
@@ -456,7 +456,7 @@ def test_a_malformed_annotation_is_skipped_with_a_warning(tmp_path, caplog, fiel
 def test_an_image_with_a_malformed_entry_is_skipped_with_a_warning(tmp_path, caplog, field, value):
     data = coco_dataset()
     data["images"][1][field] = value
-    with caplog.at_level(logging.WARNING, logger="humanoid_pose.sources.coco"):
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.images.sources.coco"):
         records = coco_records(tmp_path / "k.json", data)
     assert [r.id for r in records] == ["k/0", "k/2"]
     assert "skipped image" in caplog.text
@@ -467,7 +467,7 @@ def test_entries_that_are_not_objects_are_skipped(tmp_path, caplog):
     data["images"].insert(1, "1.jpg")
     data["annotations"][1:1] = [None, 7, ["x"]]
     data["licenses"].append("CC0")
-    with caplog.at_level(logging.WARNING, logger="humanoid_pose.sources.coco"):
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.images.sources.coco"):
         records = coco_records(tmp_path / "k.json", data)
     assert [r.id for r in records] == ["k/0", "k/1", "k/2"]
     assert all(len(r.metadata["detections"]) == 1 for r in records)
@@ -782,7 +782,7 @@ def test_an_mjcf_without_hinge_joints_is_refused_at_load(tmp_path):
     # Every keypoint site present, a free root, but nothing to pose: before, it loaded
     # (0 joints) and failed later inside the IK or the physics.
     from humanoid_pose.errors import InvalidModelError
-    from humanoid_pose.model import load_humanoid
+    from humanoid_pose.robot.model import load_humanoid
 
     path = tmp_path / "brick.xml"
     path.write_text(
@@ -797,7 +797,7 @@ def test_a_file_named_like_a_built_in_model_is_loaded_as_that_file(tmp_path):
     # models/humanoid.xml's name on another file: the file is read (and here refused
     # for its missing sites), never swapped for the built-in humanoid.
     from humanoid_pose.errors import InvalidModelError
-    from humanoid_pose.model import load_humanoid
+    from humanoid_pose.robot.model import load_humanoid
 
     for stem in ("humanoid", "cmu", "dm_suite", "g1"):
         path = tmp_path / stem / f"{stem}.xml"
@@ -848,7 +848,7 @@ def test_a_coco_file_name_cannot_lead_out_of_its_folder(tmp_path, caplog):
     names = ["../secret.png", str(secret), "link.png", "inside.png"]
     for image, name in zip(data["images"], names):
         image["file_name"] = name
-    with caplog.at_level(logging.WARNING, logger="humanoid_pose.sources.coco"):
+    with caplog.at_level(logging.WARNING, logger="humanoid_pose.images.sources.coco"):
         records = coco_records(folder / "ann.json", data)
     assert len(records) == 4
     for record in records[:3]:

@@ -24,10 +24,10 @@ from humanoid_pose.errors import (
     TooManyRedirectsError,
     UnknownNameError,
 )
-from humanoid_pose.sources.base import UnreadableImageError
-from humanoid_pose.sources.http import HttpClient, WebImageLoader
-from humanoid_pose.sources.http_cache import default_cache_dir
-from humanoid_pose.sources.http_settings import (
+from humanoid_pose.images.sources.base import UnreadableImageError
+from humanoid_pose.images.sources.http import HttpClient, WebImageLoader
+from humanoid_pose.images.sources.http_cache import default_cache_dir
+from humanoid_pose.images.sources.http_settings import (
     DEFAULT_USER_AGENT,
     LOOPBACK_NETWORKS,
     ClientSettings,

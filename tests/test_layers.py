@@ -19,48 +19,35 @@ LAYERS = {  # Bottom first, as CONTRIBUTING.md draws them top first.
         "errors", "skeleton", "cache", "native_logs", "_arrays", "_files", "_json", "_paths",
         "_gl", "_deprecated",
     ],
-    "images": [
-        "sources", "detection", "pose_models", "estimation", "estimators", "extraction",
-        "posedb", "executors",
-    ],
-    "consensus": [
-        "silhouette", "unimodality", "clustering", "consensus", "approximate",
-        "mirror_alignment",
-    ],
-    "lifting": ["lifting", "lifters"],
-    "robot": [
-        "humanoid", "support", "model", "robots", "catalog", "floor", "retarget", "motion",
-        "floor_motion", "controller", "servos",
-        "physics", "balance_report", "pose_repair",
-    ],
-    "pictures": ["render", "camera", "figures"],
-    "run": [
-        "learned", "run", "report", "runs_index", "exports", "joint_table", "schemas",
-        # The old paths of run/'s modules (humanoid_pose._deprecated.MOVED_MODULES).
-        "run_folder", "run_schema", "run_load", "run_report", "run_records",
-    ],
+    # One package per stage, in the order of the pipeline (the README's diagram).
+    "images": ["images"],
+    "consensus": ["consensus"],
+    "lifting": ["lifting"],
+    "robot": ["robot"],
+    "pictures": ["pictures"],
+    "run": ["run"],
     "entry": ["pipeline", "cli"],
 }  # fmt: skip
 
 # (importer, imported) upward imports that exist today (issue 27 removes them).
 KNOWN_UPWARD = {
     # The rendered library draws the catalog postures on the humanoid.
-    ("sources.library", "camera"),
-    ("sources.library", "catalog"),
-    ("sources.library", "humanoid"),
-    ("sources.library", "model"),
-    ("sources.library", "render"),
+    ("images.sources.library", "pictures.camera"),
+    ("images.sources.library", "robot.catalog"),
+    ("images.sources.library", "robot.humanoid"),
+    ("images.sources.library", "robot.model"),
+    ("images.sources.library", "pictures.render"),
     # The kinematic fit's skeleton and joint-range priors are the Humanoid's.
-    ("lifting.corpus", "model"),
-    ("lifting.corpus", "humanoid"),
-    ("lifting.initializer", "humanoid"),
-    ("lifting.kinematic", "model"),
-    ("lifting.kinematic", "humanoid"),
-    ("lifting.lifter", "humanoid"),
-    ("lifting.skeleton_fit", "humanoid"),
-    ("lifting.views", "model"),
-    ("lifting.views", "humanoid"),
-    ("lifters", "humanoid"),  # LiftInputs carries that Humanoid (an annotation).
+    ("lifting.corpus", "robot.model"),
+    ("lifting.corpus", "robot.humanoid"),
+    ("lifting.initializer", "robot.humanoid"),
+    ("lifting.kinematic", "robot.model"),
+    ("lifting.kinematic", "robot.humanoid"),
+    ("lifting.lifter", "robot.humanoid"),
+    ("lifting.skeleton_fit", "robot.humanoid"),
+    ("lifting.views", "robot.model"),
+    ("lifting.views", "robot.humanoid"),
+    ("lifting.lifters", "robot.humanoid"),  # LiftInputs carries that Humanoid (an annotation).
 }
 
 
@@ -80,8 +67,12 @@ def _imports(modules: dict[str, Path]) -> dict[str, set[str]]:
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             found = []
             if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-                found.append(node.module)
-                found += [f"{node.module}.{a.name}" for a in node.names]
+                names = [f"{node.module}.{a.name}" for a in node.names]
+                found += names
+                # ``from humanoid_pose.robot import model`` imports the package's
+                # module, not a name of the package's __init__.
+                if not all(n.removeprefix("humanoid_pose.") in modules for n in names):
+                    found.append(node.module)
             elif isinstance(node, ast.Import):
                 found += [a.name for a in node.names]
             for full in found:
@@ -197,7 +188,7 @@ def test_importing_the_package_starts_no_process_and_changes_no_environment():
         "subprocess.Popen.__init__ = spy\n"
         "import humanoid_pose\n"
         "print(started, dict(os.environ) == env, 'mujoco' in sys.modules)\n"
-        "import humanoid_pose.model\n"
+        "import humanoid_pose.robot.model\n"
         "print(bool(started), os.environ.get('MUJOCO_GL'))\n"
     )
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
@@ -214,7 +205,7 @@ def test_the_run_folder_protocol_is_the_result_s_fields():
     result class (which imports them): the protocol must name exactly its fields."""
     import dataclasses
 
-    from humanoid_pose.learned import LearnedPose
+    from humanoid_pose.run.learned import LearnedPose
     from humanoid_pose.run.records import RunResult
 
     protocol = set(RunResult.__annotations__)
@@ -251,7 +242,7 @@ def test_no_test_imports_benchmark_code():
 def test_every_module_has_its_tests_in_the_file_of_its_name_or_in_the_readme_map():
     """tests/README.md's "Where each module is tested" maps every module without a
     test_<name>.py to the files that test it, and names only files that exist
-    (issue 27, point 9; seen failing with humanoid_pose/support.py unmapped)."""
+    (issue 27, point 9; seen failing with humanoid_pose/robot/support.py unmapped)."""
     tests = Path(__file__).resolve().parent
     readme = (tests / "README.md").read_text(encoding="utf-8")
     section = readme.split("## Where each module is tested", 1)[1].split("\n## ", 1)[0]

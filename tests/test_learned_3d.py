@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 
 from humanoid_pose import learn_pose
-from humanoid_pose.catalog import CATALOG, get_posture, posture_keypoints
 from humanoid_pose.lifting import flat_lift, mirror_3d, pa_mpjpe
+from humanoid_pose.robot.catalog import CATALOG, get_posture, posture_keypoints
 
 N_IMAGES = 200
 TARGET = 0.040  # [m] the bound for every catalog posture.

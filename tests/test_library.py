@@ -1,4 +1,4 @@
-"""Tests for humanoid_pose.sources.library (the rendered image library)."""
+"""Tests for humanoid_pose.images.sources.library (the rendered image library)."""
 
 from __future__ import annotations
 
@@ -9,18 +9,18 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from humanoid_pose import render
-from humanoid_pose.catalog import CATALOG, posture_qpos, related_postures
 from humanoid_pose.errors import UnknownNameError
-from humanoid_pose.skeleton import KEYPOINT_INDEX
-from humanoid_pose.sources import ImageSource, get_source
-from humanoid_pose.sources.library import (
+from humanoid_pose.images.sources import ImageSource, get_source
+from humanoid_pose.images.sources.library import (
     GROUPS,
     LICENCE,
     LibraryImageLoader,
     RenderedLibrary,
     _variant,
 )
+from humanoid_pose.pictures import render
+from humanoid_pose.robot.catalog import CATALOG, posture_qpos, related_postures
+from humanoid_pose.skeleton import KEYPOINT_INDEX
 from tests.utils import needs_gl, skip_or_fail_without_gl
 
 N_MIX = 200  # Records per mixture check (metadata only, no pixels).
@@ -280,7 +280,7 @@ class TestProportionVariants:
         return np.array([np.linalg.norm(kp[k[a]] - kp[k[b]]) for a, b in pairs])
 
     def test_variant_zero_is_the_model_as_shipped(self):
-        from humanoid_pose.model import load_humanoid
+        from humanoid_pose.robot.model import load_humanoid
 
         shipped = self._bones(load_humanoid())
         np.testing.assert_allclose(
@@ -481,7 +481,7 @@ class TestOtherBodies:
     @pytest.mark.slow
     @pytest.mark.parametrize("body_model", ["dm_suite", "cmu"])
     def test_other_body(self, body_model):
-        from humanoid_pose.retarget import solve_qpos
+        from humanoid_pose.robot.retarget import solve_qpos
 
         with pytest.raises(ValueError, match="pose_solver"):  # The library has no IK of its own.
             RenderedLibrary(body_model=body_model)
@@ -522,7 +522,7 @@ def test_a_record_names_what_its_picture_is_drawn_from():
     """The fingerprint the pose database checks: the same for the same picture (another
     library instance), another when what is drawn changes under the same record id
     (here the pose by a hundredth of a radian), so no stale skeleton is served."""
-    from humanoid_pose.sources.base import FINGERPRINT_KEY
+    from humanoid_pose.images.sources.base import FINGERPRINT_KEY
 
     a = next(iter(RenderedLibrary().search("tree pose", 1)))
     b = next(iter(RenderedLibrary().search("tree pose", 1)))

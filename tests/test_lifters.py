@@ -1,4 +1,4 @@
-"""The lift stage's registry and its built-in lifters (humanoid_pose.lifters).
+"""The lift stage's registry and its built-in lifters (humanoid_pose.lifting.lifters).
 
 The end-to-end proof that a lifter from outside the package drives the humanoid
 is tests/test_pipeline.py::test_a_lifter_from_outside_the_package_drives_the_humanoid.
@@ -9,9 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from humanoid_pose.catalog import posture_keypoints
 from humanoid_pose.errors import UnknownNameError
-from humanoid_pose.lifters import (
+from humanoid_pose.lifting.lifters import (
     LIFT_METHODS,
     LIFTERS,
     Lifter,
@@ -22,6 +21,7 @@ from humanoid_pose.lifters import (
     lifter_names,
     register_lifter,
 )
+from humanoid_pose.robot.catalog import posture_keypoints
 
 
 def test_the_built_in_lifters_are_lifters_and_the_cli_offers_them():
@@ -82,7 +82,7 @@ def test_an_object_without_the_protocol_is_refused():
 
 def _inputs(n_members: int) -> LiftInputs:
     from humanoid_pose.lifting import lift
-    from humanoid_pose.model import load_humanoid
+    from humanoid_pose.robot.model import load_humanoid
 
     truth = posture_keypoints("warrior ii")
     pose_2d = np.column_stack([truth[:, 1], -truth[:, 2]])
@@ -109,6 +109,6 @@ def test_the_single_view_lifters_return_the_pipeline_s_lift_and_views_fall_back(
     inputs = _inputs(1)
     assert get_lifter("approximate").lift(inputs) is inputs.approximate_3d
     assert SingleViewLifter("pmp").lift(inputs) is inputs.approximate_3d
-    with caplog.at_level("WARNING", logger="humanoid_pose.lifters"):
+    with caplog.at_level("WARNING", logger="humanoid_pose.lifting.lifters"):
         assert ViewsLifter().lift(inputs) is inputs.approximate_3d
     assert "lifting from the views failed" in caplog.text

@@ -46,7 +46,7 @@ def _camera(az=20.0, el=10.0, model="weak-perspective", focal=1.0, depth=4.0) ->
 
 @pytest.fixture(scope="module")
 def humanoid():
-    from humanoid_pose.model import load_humanoid
+    from humanoid_pose.robot.model import load_humanoid
 
     return load_humanoid()
 
@@ -745,7 +745,7 @@ def test_an_unwritable_start_table_cache_is_a_warning_not_a_failure(tmp_path):
     (tmp_path / "file").write_text("not a folder")
     code = (
         "from humanoid_pose.lifting import lift\n"
-        "from humanoid_pose.catalog import posture_keypoints\n"
+        "from humanoid_pose.robot.catalog import posture_keypoints\n"
         "pose = posture_keypoints('t-pose')\n"
         "print(lift(pose[:, 1:] * [1.0, -1.0]).method)\n"
     )

@@ -13,9 +13,7 @@ import logging
 import numpy as np
 import pytest
 
-from humanoid_pose.catalog import posture_keypoints
 from humanoid_pose.errors import InvalidKeypointsError
-from humanoid_pose.learned import LearnedPose
 from humanoid_pose.lifting import (
     Pose3D,
     box_lenses,
@@ -25,7 +23,9 @@ from humanoid_pose.lifting import (
     pa_mpjpe,
 )
 from humanoid_pose.lifting.camera import upright_rotation, view_angles
-from humanoid_pose.model import load_humanoid
+from humanoid_pose.robot.catalog import posture_keypoints
+from humanoid_pose.robot.model import load_humanoid
+from humanoid_pose.run.learned import LearnedPose
 from humanoid_pose.run.report import lifted_row
 from humanoid_pose.skeleton import MIRROR_PERMUTATION, mirror, normalize
 from tests.utils import kp

@@ -1,4 +1,4 @@
-"""Tests of humanoid_pose.model: loading, keypoint maps, kinematics, floor and support."""
+"""Tests of humanoid_pose.robot.model: loading, keypoint maps, kinematics, floor and support."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from humanoid_pose.errors import InvalidModelError, UnknownNameError
-from humanoid_pose.humanoid import KeypointSite
-from humanoid_pose.model import (
+from humanoid_pose.robot.humanoid import KeypointSite
+from humanoid_pose.robot.model import (
     CMU_KEYPOINT_MAP,
     DM_SUITE_KEYPOINT_MAP,
     HUMANOID_KEYPOINT_MAP,
@@ -220,7 +220,7 @@ def test_custom_keypoint_map_offsets():
 
 def test_user_neutral_stance():
     """The CMU model from its path with a user map and neutral, as a user would."""
-    from humanoid_pose.model import model_path
+    from humanoid_pose.robot.model import model_path
 
     h = load_humanoid(
         model_path("cmu"),

@@ -110,8 +110,8 @@ def test_the_installed_wheel_loads_its_humanoid_outside_the_checkout(wheel, tmp_
     assert proc.returncode == 0, proc.stderr[-2000:]
     code = (
         "import humanoid_pose, humanoid_pose._paths as p\n"
-        "from humanoid_pose.model import load_humanoid\n"
-        "from humanoid_pose.catalog import CATALOG\n"
+        "from humanoid_pose.robot.model import load_humanoid\n"
+        "from humanoid_pose.robot.catalog import CATALOG\n"
         "h = load_humanoid()\n"
         "print(humanoid_pose.__file__, p.MODELS_DIR, len(h.joint_names), len(CATALOG))\n"
     )
@@ -178,10 +178,11 @@ def test_no_module_uses_another_modules_private_names():
 def test_the_private_name_check_catches_a_planted_use(tmp_path):
     probe = tmp_path / "probe.py"
     probe.write_text(
-        "from humanoid_pose.model import _robot_map_for\ndef f(h):\n    return h._root_body_id\n"
+        "from humanoid_pose.robot.model import _robot_map_for\n"
+        "def f(h):\n    return h._root_body_id\n"
     )
     assert [u.split(": ")[1] for u in _private_uses(probe)] == [
-        "from humanoid_pose.model import _robot_map_for",
+        "from humanoid_pose.robot.model import _robot_map_for",
         "h._root_body_id",
     ]
 
@@ -235,7 +236,7 @@ def test_one_opencv_and_no_jax():
     names = {(d.metadata["Name"] or "").lower().replace("_", "-") for d in metadata.distributions()}
     unused = {"jax", "jaxlib", "ml-dtypes", "opt-einsum", "sentencepiece", "sounddevice"}
     assert not names & unused, sorted(names & unused)
-    code = "import sys, mink, humanoid_pose.retarget; print('jax' in sys.modules)"
+    code = "import sys, mink, humanoid_pose.robot.retarget; print('jax' in sys.modules)"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert proc.stdout.strip() == "False", proc.stdout
 
@@ -254,7 +255,7 @@ def test_the_estimator_opens_no_internet_socket(tmp_path, real_people_dir):
     photo = sorted(real_people_dir.glob("*.jpg"))[0]
     code = (
         "import time, cv2, numpy as np\n"
-        "from humanoid_pose.estimation import BlazePoseEstimator\n"
+        "from humanoid_pose.images.estimation import BlazePoseEstimator\n"
         f"image = np.ascontiguousarray(cv2.imread({str(photo)!r})[:, :, ::-1])\n"
         "with BlazePoseEstimator() as e:\n"
         "    found = [len(e.estimate(image)) for _ in range(10)]\n"

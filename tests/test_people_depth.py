@@ -7,7 +7,6 @@ import dataclasses
 import numpy as np
 import pytest
 
-from humanoid_pose.catalog import posture_keypoints
 from humanoid_pose.lifting import (
     depth_from_people,
     lift_views,
@@ -16,6 +15,7 @@ from humanoid_pose.lifting import (
     view_spread,
 )
 from humanoid_pose.lifting.people import world_median
+from humanoid_pose.robot.catalog import posture_keypoints
 from humanoid_pose.skeleton import MIRROR_PERMUTATION, mirror
 
 

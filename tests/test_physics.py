@@ -1,4 +1,4 @@
-"""Tests of humanoid_pose.physics: balance check, simulation, transitions."""
+"""Tests of humanoid_pose.robot.physics: balance check, simulation, transitions."""
 
 from __future__ import annotations
 
@@ -8,19 +8,19 @@ import mujoco
 import numpy as np
 import pytest
 
-from humanoid_pose.balance_report import Trajectory
-from humanoid_pose.catalog import get_posture, posture_keypoints, posture_names
-from humanoid_pose.floor import is_floor_support
-from humanoid_pose.model import load_humanoid
-from humanoid_pose.motion import PHASE_NAMES, plan_motion
-from humanoid_pose.physics import (
+from humanoid_pose.robot.balance_report import Trajectory
+from humanoid_pose.robot.catalog import get_posture, posture_keypoints, posture_names
+from humanoid_pose.robot.floor import is_floor_support
+from humanoid_pose.robot.model import load_humanoid
+from humanoid_pose.robot.motion import PHASE_NAMES, plan_motion
+from humanoid_pose.robot.physics import (
     MAX_TILT,
     UPRIGHT_HEIGHT_RATIO,
     check_balance,
     simulate,
     static_torques,
 )
-from humanoid_pose.retarget import solve_ik
+from humanoid_pose.robot.retarget import solve_ik
 from humanoid_pose.skeleton import MIRROR_PERMUTATION
 from tests.utils import assert_close
 
@@ -417,9 +417,9 @@ def test_joint_limit_violation_is_reported():
 def test_public_names_resolve(module):
     import importlib
 
-    mod = importlib.import_module(f"humanoid_pose.{module}")
+    mod = importlib.import_module(f"humanoid_pose.robot.{module}")
     for name in mod.__all__:
-        assert hasattr(mod, name), f"humanoid_pose.{module}.__all__ lists missing {name!r}"
+        assert hasattr(mod, name), f"humanoid_pose.robot.{module}.__all__ lists missing {name!r}"
 
 
 @pytest.mark.slow
@@ -442,7 +442,7 @@ def test_each_phase_stays_within_its_measured_bounds(catalog_report, name, mirro
 
 
 def _estimate(frames):
-    from humanoid_pose.estimation import BlazePoseEstimator
+    from humanoid_pose.images.estimation import BlazePoseEstimator
 
     with BlazePoseEstimator() as estimator:
         return [estimator.estimate(f) for f in frames]
@@ -455,7 +455,7 @@ def test_every_phase_of_the_video_is_the_motion(humanoid, catalog_report, name, 
     trajectory's sample at that time seen by that frame's camera (a still rendered
     anew, within the codec's error), and in the hold the estimator finds a person
     where the humanoid's keypoints project, in the posture's shape."""
-    from humanoid_pose import render
+    from humanoid_pose.pictures import render
 
     traj = catalog_report(name, False).trajectory
     path = render.render_pose_video(traj, tmp_path / "motion.mp4", humanoid=humanoid)

@@ -20,14 +20,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from humanoid_pose import render
-from humanoid_pose.catalog import CATALOG, get_posture, posture_keypoints
 from humanoid_pose.errors import UnknownNameError
-from humanoid_pose.learned import LearnedPose
 from humanoid_pose.lifting import mirror_3d, pa_mpjpe
-from humanoid_pose.model import load_humanoid
+from humanoid_pose.pictures import render
 from humanoid_pose.pipeline import NoPoseFoundError, learn_pose
+from humanoid_pose.robot.catalog import CATALOG, get_posture, posture_keypoints
+from humanoid_pose.robot.model import load_humanoid
 from humanoid_pose.run.folder import RUN_FIGURES
+from humanoid_pose.run.learned import LearnedPose
 from humanoid_pose.run.records import SavedBalance, SavedClustering, SavedIK, SavedPose3D
 
 pytestmark = pytest.mark.slow
@@ -160,7 +160,7 @@ def test_run_folder_round_trip(learned, tmp_path):
     # The balance figure of a run in memory (its trajectory not yet in pose.npz).
     assert (tmp_path / "tree" / "figures" / "balance.png").is_file()
     assert "from standing into the pose and held" in paths["report.html"].read_text()
-    from humanoid_pose.render import read_video
+    from humanoid_pose.pictures.render import read_video
 
     frames, fps = read_video(paths["video.mp4"])
     assert frames.shape[1:] == (480, 640, 3) and fps == pytest.approx(30.0)
@@ -175,7 +175,7 @@ def test_run_folder_round_trip(learned, tmp_path):
     # The file as an editor or another tool checks it: the shipped JSON Schema.
     import jsonschema
 
-    from humanoid_pose.schemas import shipped_schema_path
+    from humanoid_pose.run.schemas import shipped_schema_path
 
     schema = json.loads(shipped_schema_path("pose").read_text())
     assert not list(jsonschema.Draft202012Validator(schema).iter_errors(doc))
@@ -249,8 +249,8 @@ def test_video_shows_the_humanoid_standing_at_the_end(learned, tmp_path):
     """Decode the saved video and look at its last frame with the estimator: a person,
     head above hips above ankles (image y grows downwards), so no test can pass
     while the video shows a fall."""
-    from humanoid_pose.estimation import BlazePoseEstimator
-    from humanoid_pose.render import read_video
+    from humanoid_pose.images.estimation import BlazePoseEstimator
+    from humanoid_pose.pictures.render import read_video
     from humanoid_pose.skeleton import KEYPOINT_INDEX as K
 
     paths = learned["warrior pose"].save(tmp_path / "warrior", video=True)
@@ -556,8 +556,8 @@ def test_a_lifter_from_outside_the_package_drives_the_humanoid(cache_dir, tmp_pa
     3D pose is its answer (seen failing with learn_pose ignoring the registry and
     lifting from the views)."""
     from humanoid_pose.cli import main
-    from humanoid_pose.lifters import LIFTERS, lifter_names, register_lifter
     from humanoid_pose.lifting import mirror_3d
+    from humanoid_pose.lifting.lifters import LIFTERS, lifter_names, register_lifter
 
     register_lifter("mirrored-approximate", _MirroredLifter)
     try:
@@ -609,8 +609,8 @@ def test_an_estimator_and_a_source_object_from_outside_the_package(tmp_path):
     name is the run's (seen failing with BlazePose hard-coded: it found the person)."""
     import cv2
 
+    from humanoid_pose.images.sources.folder import LocalFolderSource
     from humanoid_pose.pipeline import NoPoseFoundError
-    from humanoid_pose.sources.folder import LocalFolderSource
 
     photos = tmp_path / "photos" / "tree_pose"
     photos.mkdir(parents=True)
@@ -624,7 +624,7 @@ def test_an_estimator_and_a_source_object_from_outside_the_package(tmp_path):
             "tree pose", source=source, n_images=3, cache_dir=tmp_path / "cache",
             workers=0, progress=False, estimator=_NobodyEstimator,
         )  # fmt: skip
-    from humanoid_pose.posedb import PoseDatabase
+    from humanoid_pose.images.posedb import PoseDatabase
 
     db = PoseDatabase(tmp_path / "cache" / "poses.sqlite")
     try:
@@ -832,9 +832,9 @@ def test_coco_annotations_skip_estimation(tmp_path, cache_dir):
     """Annotated skeletons (COCO-17) go straight to clustering: no estimator runs."""
     from itertools import islice
 
+    from humanoid_pose.images.sources.coco import COCO_KEYPOINTS
+    from humanoid_pose.images.sources.library import RenderedLibrary
     from humanoid_pose.skeleton import KEYPOINT_INDEX
-    from humanoid_pose.sources.coco import COCO_KEYPOINTS
-    from humanoid_pose.sources.library import RenderedLibrary
 
     images, annotations = [], []
     for i, rec in enumerate(islice(RenderedLibrary(seed=3).search("warrior pose", 80), 80)):
@@ -924,8 +924,8 @@ def test_cli_unexpected_failure_is_one_sentence(tmp_path, capsys, monkeypatch):
 def test_a_run_whose_still_cannot_be_rendered_is_still_saved(learned, tmp_path, monkeypatch):
     """Issue 30, finding 5: with no working OpenGL backend the whole pipeline ran,
     then exited 1 with an empty run folder: no pose.json, no joint targets."""
-    from humanoid_pose import render
     from humanoid_pose.errors import PartlySavedError, RenderError
+    from humanoid_pose.pictures import render
 
     def no_gl(*args, **kwargs):
         raise RenderError("no OpenGL backend works (test)")
@@ -988,7 +988,7 @@ def test_copies_are_reported_and_keep_their_own_provenance(real_people_dir, tmp_
 
 
 def test_content_hashes_of_records(tmp_path):
-    from humanoid_pose.posedb import PoseDatabase
+    from humanoid_pose.images.posedb import PoseDatabase
 
     with PoseDatabase(tmp_path / "p.sqlite") as db:
         for i, h in enumerate(["h0", "h1", "h0"]):

@@ -1,13 +1,13 @@
-"""Tests for humanoid_pose.pose_repair: the posture changes the balance repair tries."""
+"""Tests for humanoid_pose.robot.pose_repair: the posture changes the balance repair tries."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from humanoid_pose.catalog import posture_keypoints
 from humanoid_pose.lifting import pa_mpjpe
-from humanoid_pose.pose_repair import (
+from humanoid_pose.robot.catalog import posture_keypoints
+from humanoid_pose.robot.pose_repair import (
     MAX_REPAIR_DISTANCE,
     RepairStep,
     arms_nearer,

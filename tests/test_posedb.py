@@ -1,4 +1,4 @@
-"""Tests of humanoid_pose.posedb: round trips, queries, export, durability."""
+"""Tests of humanoid_pose.images.posedb: round trips, queries, export, durability."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import sqlite3
 import numpy as np
 import pytest
 
-from humanoid_pose.detection import PoseDetection
-from humanoid_pose.posedb import (
+from humanoid_pose.images.detection import PoseDetection
+from humanoid_pose.images.posedb import (
     PoseDatabase,
     PoseDatabaseError,
     StoredResult,
@@ -234,11 +234,11 @@ def test_unloadable_hash_is_stable_and_distinct():
 @pytest.mark.parametrize(
     "module",
     [
-        "humanoid_pose.estimation",
-        "humanoid_pose.posedb",
-        "humanoid_pose.extraction",
-        "humanoid_pose.sources.folder",
-        "humanoid_pose.sources.coco",
+        "humanoid_pose.images.estimation",
+        "humanoid_pose.images.posedb",
+        "humanoid_pose.images.extraction",
+        "humanoid_pose.images.sources.folder",
+        "humanoid_pose.images.sources.coco",
     ],
 )
 def test_all_names_resolve(module):

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from humanoid_pose import learn_pose
-from humanoid_pose.consensus import find_consensus
+from humanoid_pose.consensus.find import find_consensus
 from humanoid_pose.pipeline import retrieve_detections
 from humanoid_pose.skeleton import DEFAULT_SIGMA, KEYPOINT_INDEX, is_plausible, mid_hip
 from tests import real_photos as rp

@@ -1,4 +1,4 @@
-"""Tests for humanoid_pose.render: projection, stills, trajectories, MP4."""
+"""Tests for humanoid_pose.pictures.render: projection, stills, trajectories, MP4."""
 
 from __future__ import annotations
 
@@ -6,9 +6,10 @@ import mujoco  # conftest has set MUJOCO_GL before any test module imports it.
 import numpy as np
 import pytest
 
-from humanoid_pose import _gl, render
-from humanoid_pose import camera as hp_camera
+from humanoid_pose import _gl
 from humanoid_pose.errors import RenderError
+from humanoid_pose.pictures import camera as hp_camera
+from humanoid_pose.pictures import render
 from tests.utils import assert_close, needs_gl
 
 # A small world: floor, light, a box "torso" and a hinged "arm" so a qpos change moves pixels.
@@ -315,10 +316,10 @@ def test_pose_video_draws_the_balance_trajectory(tmp_path):
     """The pose video is the balance check's trajectory, frame for frame: no physics of
     its own. Each decoded frame matches a still of the trajectory sample at that time,
     seen by the same camera, within the codec's error."""
-    from humanoid_pose.catalog import posture_keypoints
-    from humanoid_pose.model import load_humanoid
-    from humanoid_pose.physics import check_balance
-    from humanoid_pose.retarget import solve_ik
+    from humanoid_pose.robot.catalog import posture_keypoints
+    from humanoid_pose.robot.model import load_humanoid
+    from humanoid_pose.robot.physics import check_balance
+    from humanoid_pose.robot.retarget import solve_ik
 
     humanoid = load_humanoid()
     ik = solve_ik(posture_keypoints("t-pose"), humanoid)
@@ -421,7 +422,7 @@ class TestBackendChoice:
         (site / "sitecustomize.py").write_text('import sys\nsys.modules["OpenGL.osmesa"] = None\n')
         env["PYTHONPATH"] = os.pathsep.join([str(site), env.get("PYTHONPATH", "")])
         code = (
-            "from humanoid_pose import render\n"
+            "from humanoid_pose.pictures import render\n"
             "import mujoco\n"
             "if render.GL_BACKEND is not None: raise SystemExit(3)\n"
             "try:\n"
@@ -451,7 +452,7 @@ def test_probe_reports_a_bad_backend():
 
 
 def test_all_names_resolve():
-    from humanoid_pose.sources import library
+    from humanoid_pose.images.sources import library
 
     for module in (render, _gl, library):
         for name in module.__all__:
@@ -487,7 +488,7 @@ def test_hold_pose_example(tmp_path, capsys):
     # neutral stance (mean grey-level difference; measured 0.13 against 1.02).
     import cv2
 
-    from humanoid_pose.model import load_humanoid
+    from humanoid_pose.robot.model import load_humanoid
 
     still = cv2.imread(str(video.with_suffix(".png")))[:, :, ::-1].astype(int)
     humanoid = load_humanoid()
@@ -510,7 +511,7 @@ def test_pngs_go_to_folders_whose_names_are_not_utf8(tmp_path):
 
     import cv2
 
-    from humanoid_pose.figures import save_image
+    from humanoid_pose.pictures.figures import save_image
 
     folder = tmp_path / os.fsdecode(b"run_\xff\xfe")
     image = np.zeros((8, 12, 3), dtype=np.uint8)

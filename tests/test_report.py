@@ -1,4 +1,4 @@
-"""Tests for humanoid_pose.report: each figure draws its data where its axes say."""
+"""Tests for humanoid_pose.run.html: each figure draws its data where its axes say."""
 
 from __future__ import annotations
 
@@ -10,8 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from humanoid_pose import report
-from humanoid_pose.figures import (
+from humanoid_pose.pictures.figures import (
     contact_sheet,
     draw_skeleton,
     plot_balance,
@@ -21,6 +20,7 @@ from humanoid_pose.figures import (
     plot_silhouettes,
     plot_views_3d,
 )
+from humanoid_pose.run import html as report
 from humanoid_pose.skeleton import mirror, normalize
 from tests.utils import STANDING_2D
 
@@ -284,7 +284,7 @@ def test_a_linked_figure_is_not_embedded(tmp_path):
 
 
 def _run_with_balance(**balance):
-    from humanoid_pose.learned import LearnedPose
+    from humanoid_pose.run.learned import LearnedPose
     from humanoid_pose.run.records import SavedBalance
 
     fields = {"upright": True, "fell_at": None, "fell_phase": None, "phases": (),
@@ -341,7 +341,7 @@ def test_figures_leave_the_callers_matplotlib_backend_alone(tmp_path):
 
     code = (
         "import sys, matplotlib; matplotlib.use('svg');"
-        "from humanoid_pose.figures import plot_silhouettes;"
+        "from humanoid_pose.pictures.figures import plot_silhouettes;"
         f"plot_silhouettes([0.5, 0.7], [0.3, 0.2], 0.8, {str(tmp_path / 's.png')!r});"
         "assert matplotlib.get_backend() == 'svg', matplotlib.get_backend();"
         "assert 'matplotlib.pyplot' not in sys.modules"

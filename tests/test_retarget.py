@@ -1,4 +1,4 @@
-"""Tests of humanoid_pose.retarget: mink IK from 3D keypoints."""
+"""Tests of humanoid_pose.robot.retarget: mink IK from 3D keypoints."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from humanoid_pose.catalog import CATALOG, posture_keypoints, posture_support
 from humanoid_pose.errors import InvalidKeypointsError, UnknownNameError
-from humanoid_pose.model import load_humanoid
-from humanoid_pose.retarget import (
+from humanoid_pose.robot.catalog import CATALOG, posture_keypoints, posture_support
+from humanoid_pose.robot.model import load_humanoid
+from humanoid_pose.robot.retarget import (
     BONES,
     bone_directions,
     detect_support,
@@ -19,7 +19,7 @@ from humanoid_pose.retarget import (
     retarget_keypoints,
     solve_ik,
 )
-from humanoid_pose.support import signed_margin
+from humanoid_pose.robot.support import signed_margin
 from tests.utils import assert_close, kp
 
 # Round-trip tolerances on the bone direction error. Warrior II is the hardest: its

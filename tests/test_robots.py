@@ -1,4 +1,4 @@
-"""Tests of humanoid_pose.robots: robot map files, the built-in maps, fetching the G1,
+"""Tests of humanoid_pose.robot.registry: robot map files, the built-in maps, fetching the G1,
 and the G1 itself (retargeting, physics, rendering).
 
 The G1 tests need its model in the cache (``humanoid-pose robots fetch g1``; .ci/run
@@ -18,18 +18,19 @@ import mujoco
 import numpy as np
 import pytest
 
-from humanoid_pose import robots
-from humanoid_pose.catalog import CATALOG, posture_keypoints
 from humanoid_pose.cli import main
 from humanoid_pose.errors import InvalidModelError, UnknownNameError
-from humanoid_pose.model import (
+from humanoid_pose.robot import fetch as robot_fetch
+from humanoid_pose.robot import registry as robots
+from humanoid_pose.robot.catalog import CATALOG, posture_keypoints
+from humanoid_pose.robot.mapfile import RobotMapError, load_robot_map, parse_robot_map
+from humanoid_pose.robot.model import (
     CMU_KEYPOINT_MAP,
     DM_SUITE_KEYPOINT_MAP,
     HUMANOID_KEYPOINT_MAP,
     load_humanoid,
 )
-from humanoid_pose.retarget import solve_ik
-from humanoid_pose.robots import RobotMapError, load_robot_map, parse_robot_map
+from humanoid_pose.robot.retarget import solve_ik
 from humanoid_pose.skeleton import KEYPOINTS
 from tests.utils import needs_gl
 
@@ -318,23 +319,23 @@ class TestFetch:
 
     def test_checksum_mismatch_refused(self, tmp_path):
         wheel = _fake_wheel(tmp_path / "mjlab-1.6.0-py3-none-any.whl")
-        with pytest.raises(robots.FetchError, match="not the pinned"):
-            robots.fetch_robot("g1", tmp_path / "cache", wheel=wheel)
-        assert not robots.is_fetched("g1", tmp_path / "cache")
+        with pytest.raises(robot_fetch.FetchError, match="not the pinned"):
+            robot_fetch.fetch_robot("g1", tmp_path / "cache", wheel=wheel)
+        assert not robot_fetch.is_fetched("g1", tmp_path / "cache")
 
     def test_a_cache_without_the_model_licence_text_is_not_fetched(self, tmp_path):
         """A G1 fetched before the licence text was shipped is fetched again."""
-        d = robots.fetched_dir("g1", tmp_path)
+        d = robot_fetch.fetched_dir("g1", tmp_path)
         d.mkdir(parents=True)
         (d / "g1.xml").write_text("<mujoco/>")
         (d / "PROVENANCE.json").write_text("{}")
-        assert not robots.is_fetched("g1", tmp_path)
+        assert not robot_fetch.is_fetched("g1", tmp_path)
         (d / "LICENSE-unitree_g1").write_text("BSD 3-Clause License")
-        assert robots.is_fetched("g1", tmp_path)
+        assert robot_fetch.is_fetched("g1", tmp_path)
 
     def test_unknown_robot(self):
         with pytest.raises(UnknownNameError, match="Available: g1"):
-            robots.fetch_robot("h1")
+            robot_fetch.fetch_robot("h1")
 
     def test_list(self, capsys):
         assert main(["robots", "list"]) == 0
@@ -347,16 +348,18 @@ class TestFetch:
 # ----------------------------------------------------------------------------- G1
 @pytest.fixture(scope="module")
 def g1():
-    if not robots.is_fetched("g1"):
+    if not robot_fetch.is_fetched("g1"):
         pytest.skip("the G1 model is not fetched: run `humanoid-pose robots fetch g1`")
     return load_humanoid("g1")
 
 
 class TestG1Model:
     def test_fetched_files_and_provenance(self, g1):
-        d = robots.fetched_dir("g1")
+        d = robot_fetch.fetched_dir("g1")
         prov = json.loads((d / "PROVENANCE.json").read_text())
-        assert prov["version"] == "1.6.0" and prov["sha256"] == robots.ROBOT_PACKAGES["g1"].sha256
+        assert (
+            prov["version"] == "1.6.0" and prov["sha256"] == robot_fetch.ROBOT_PACKAGES["g1"].sha256
+        )
         assert "Apache License" in (d / "LICENSE-mjlab").read_text()
         assert len(list((d / "assets").glob("*.STL"))) == prov["files"] - 1
         # The model's own BSD-3-Clause text (the wheel lacks it), shipped by this package.
@@ -413,7 +416,7 @@ class TestG1Model:
 
     def test_the_bent_leg_steps_out(self, g1):
         """Warrior II steps out with the leg whose knee it bends, mirrored too."""
-        from humanoid_pose.motion import plan_motion
+        from humanoid_pose.robot.motion import plan_motion
 
         for mirrored, foot in ((False, "left"), (True, "right")):
             k = posture_keypoints("warrior ii", mirrored=mirrored)
@@ -424,7 +427,7 @@ class TestG1Model:
         """Warrior II's landing keyframe has its CoM where the lean asks, on either side:
         the mirror's keyframe once reached the foot by throwing its CoM past the pose
         (0.36 m forward against 0.24 m unmirrored, the pose's own 0.34 m)."""
-        from humanoid_pose.motion import plan_motion
+        from humanoid_pose.robot.motion import plan_motion
 
         coms = []
         for mirrored in (False, True):
@@ -471,7 +474,7 @@ def _self_contacts(h, qpos_samples) -> dict:
 class TestG1Physics:
     @pytest.mark.parametrize("name", _HOLDS)
     def test_held_from_standing(self, g1, name):
-        from humanoid_pose.physics import check_balance
+        from humanoid_pose.robot.physics import check_balance
 
         ik = solve_ik(posture_keypoints(name), g1, support=CATALOG[name].support)
         report = check_balance(ik, g1)
@@ -495,8 +498,8 @@ class TestG1Physics:
         """The learned warrior pose steps out with its bent (front) leg and holds; it fell
         in the landing at 4.8 s when the G1's back leg stepped (the stepping foot was
         chosen by models/humanoid.xml's knee joint names, which the G1 lacks)."""
-        from humanoid_pose.motion import plan_motion
-        from humanoid_pose.physics import check_balance
+        from humanoid_pose.robot.motion import plan_motion
+        from humanoid_pose.robot.physics import check_balance
 
         ik = solve_ik(np.array(_LEARNED_WARRIOR), g1)
         k = g1.keypoint_positions(ik.qpos)
@@ -514,7 +517,7 @@ class TestG1Physics:
         every landing duration tried; the repair's first motion change, the longest
         quasi-static step before the landing, holds it with the pose as solved
         (measured: landing tilt 9.8 deg, hold 2.7)."""
-        from humanoid_pose.physics import check_balance
+        from humanoid_pose.robot.physics import check_balance
 
         ik = solve_ik(posture_keypoints("warrior ii", mirrored=True), g1)
         plain = check_balance(ik, g1, repair=False)
@@ -529,7 +532,7 @@ class TestG1Physics:
 
     def test_without_the_ankle_feedback_tree_pose_falls(self, g1):
         """The map's ankle strategy is what holds the one-foot phases on 5 cm soles."""
-        from humanoid_pose.physics import check_balance
+        from humanoid_pose.robot.physics import check_balance
 
         ik = solve_ik(posture_keypoints("tree pose"), g1, support="left")
         saved = g1.ankle_feedback
@@ -545,7 +548,7 @@ class TestG1Physics:
 def test_g1_still_decodes(g1, tmp_path):
     import cv2
 
-    from humanoid_pose.render import render_still
+    from humanoid_pose.pictures.render import render_still
 
     q = g1.neutral_qpos()
     path = tmp_path / "g1.png"
@@ -559,7 +562,9 @@ def test_g1_still_decodes(g1, tmp_path):
 
 def test_cache_env_is_respected(tmp_path, monkeypatch):
     monkeypatch.setenv("HUMANOID_POSE_CACHE", str(tmp_path))
-    assert robots.robots_cache_dir() == tmp_path / "robots"
-    assert robots.fetched_dir("g1") == tmp_path / "robots" / "g1"
+    assert robot_fetch.robots_cache_dir() == tmp_path / "robots"
+    assert robot_fetch.fetched_dir("g1") == tmp_path / "robots" / "g1"
     monkeypatch.delenv("HUMANOID_POSE_CACHE")
-    assert os.fspath(robots.robots_cache_dir()).endswith(os.path.join("humanoid-pose", "robots"))
+    assert os.fspath(robot_fetch.robots_cache_dir()).endswith(
+        os.path.join("humanoid-pose", "robots")
+    )

@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from humanoid_pose import cli
 from humanoid_pose.errors import HumanoidPoseError
-from humanoid_pose.learned import LearnedPose
+from humanoid_pose.run.learned import LearnedPose
 from humanoid_pose.skeleton import normalize
 from tests.fake_web import make_image
 from tests.utils import STANDING_2D

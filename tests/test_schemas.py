@@ -11,16 +11,16 @@ import sys
 import jsonschema
 import pytest
 
-from humanoid_pose import robots
 from humanoid_pose.errors import UnknownNameError
-from humanoid_pose.robots.mapfile import RobotMapError, parse_robot_map
-from humanoid_pose.schemas import SCHEMAS, json_schema, schema_text, shipped_schema_path
+from humanoid_pose.robot import registry as robots
+from humanoid_pose.robot.mapfile import RobotMapError, parse_robot_map
+from humanoid_pose.run.schemas import SCHEMAS, json_schema, schema_text, shipped_schema_path
 from tests.test_run_folder_hostile import _TAMPERED, _document, _edit
 
 
 @pytest.mark.parametrize("name", sorted(SCHEMAS))
 def test_the_shipped_schema_is_the_generated_one(name):
-    """Regenerate with: python -c "from humanoid_pose.schemas import *;
+    """Regenerate with: python -c "from humanoid_pose.run.schemas import *;
     [shipped_schema_path(n).write_text(schema_text(n)) for n in SCHEMAS]"."""
     assert shipped_schema_path(name).read_text() == schema_text(name)
     jsonschema.Draft202012Validator.check_schema(json_schema(name))

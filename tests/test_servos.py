@@ -1,4 +1,4 @@
-"""Actuators on their own (humanoid_pose.servos): targets to ``ctrl``, strengths, statics.
+"""Actuators on their own (humanoid_pose.robot.servos): targets to ``ctrl``, strengths, statics.
 
 Known answers: a position servo's ``ctrl`` is its target (plus torque / kp), clipped to
 its range; a dict of targets leaves every other joint at its neutral angle; the static
@@ -12,8 +12,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from humanoid_pose.model import load_humanoid
-from humanoid_pose.servos import ServoDriver, actuator_strength, static_torques
+from humanoid_pose.robot.model import load_humanoid
+from humanoid_pose.robot.servos import ServoDriver, actuator_strength, static_torques
 
 
 @pytest.fixture(scope="module")

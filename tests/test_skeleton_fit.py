@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from humanoid_pose.catalog import posture_keypoints
 from humanoid_pose.lifting.metrics import pa_mpjpe
 from humanoid_pose.lifting.skeleton_fit import (
     HumanoidViewsFit,
     nearest_corpus_joints,
     upright_prior,
 )
-from humanoid_pose.model import load_humanoid
+from humanoid_pose.robot.catalog import posture_keypoints
+from humanoid_pose.robot.model import load_humanoid
 
 # Body -> camera of a camera in front of the body (body +x towards it), level, at its
 # height: camera x = body -y (image right is the body's right), camera y = -z (down),

@@ -1,4 +1,4 @@
-"""The rendered library's room (humanoid_pose.sources.studio), on its own.
+"""The rendered library's room (humanoid_pose.images.sources.studio), on its own.
 
 Known answers: the geometry the module documents (a square room 80 m across, walls
 60 m high at its edges, a floor plane at z = 0, two directional lights), none of it
@@ -10,8 +10,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from humanoid_pose.model import model_path
-from humanoid_pose.sources import studio
+from humanoid_pose.images.sources import studio
+from humanoid_pose.robot.model import model_path
 
 
 def _spec() -> mujoco.MjSpec:

@@ -1,4 +1,4 @@
-"""Tests for humanoid_pose.unimodality: the G-means test of one cluster."""
+"""Tests for humanoid_pose.consensus.unimodality: the G-means test of one cluster."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from humanoid_pose.clustering import binary_silhouette_clustering
-from humanoid_pose.unimodality import (
+from humanoid_pose.consensus.clustering import binary_silhouette_clustering
+from humanoid_pose.consensus.unimodality import (
     DEFAULT_SPLIT_ALPHA,
     anderson_darling_normal,
     anderson_darling_p_value,

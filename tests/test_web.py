@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 
 from humanoid_pose.errors import InvalidQueryError
-from humanoid_pose.sources.base import ImageSource
-from humanoid_pose.sources.http import HttpClient
-from humanoid_pose.sources.openverse import OpenverseSource
-from humanoid_pose.sources.web import WebSource
-from humanoid_pose.sources.wikimedia import WikimediaSource
+from humanoid_pose.images.sources.base import ImageSource
+from humanoid_pose.images.sources.http import HttpClient
+from humanoid_pose.images.sources.openverse import OpenverseSource
+from humanoid_pose.images.sources.web import WebSource
+from humanoid_pose.images.sources.wikimedia import WikimediaSource
 
 SOURCES = [
     (OpenverseSource, "base_url", "http://127.0.0.1:1/v1/"),

@@ -23,11 +23,11 @@ from humanoid_pose.errors import (
     SourceError,
     UnknownNameError,
 )
-from humanoid_pose.sources import ImageRecord, ImageSource, content_hash, get_source
-from humanoid_pose.sources.http import HttpClient, WebImageLoader
-from humanoid_pose.sources.http_settings import LOOPBACK_NETWORKS
-from humanoid_pose.sources.openverse import OpenverseSource, format_licence
-from humanoid_pose.sources.wikimedia import WikimediaApiError, WikimediaSource, strip_html
+from humanoid_pose.images.sources import ImageRecord, ImageSource, content_hash, get_source
+from humanoid_pose.images.sources.http import HttpClient, WebImageLoader
+from humanoid_pose.images.sources.http_settings import LOOPBACK_NETWORKS
+from humanoid_pose.images.sources.openverse import OpenverseSource, format_licence
+from humanoid_pose.images.sources.wikimedia import WikimediaApiError, WikimediaSource, strip_html
 from tests.fake_web import (
     FakeWeb,
     Reply,
@@ -531,6 +531,6 @@ def test_records_load_in_a_spawned_worker(web, tmp_path):
 def test_all_names_resolve(module):
     import importlib
 
-    mod = importlib.import_module(f"humanoid_pose.sources.{module}")
+    mod = importlib.import_module(f"humanoid_pose.images.sources.{module}")
     for name in mod.__all__:
         assert hasattr(mod, name), f"{module}.__all__ lists missing {name!r}"

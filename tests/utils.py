@@ -50,7 +50,7 @@ GL_REQUIRED = bool(os.environ.get("HUMANOID_POSE_REQUIRE_GL"))
 
 
 def _gl_missing() -> str | None:
-    from humanoid_pose import render
+    from humanoid_pose.pictures import render
 
     return None if render.GL_BACKEND is not None else f"No OpenGL backend: {render.GL_PROBE_ERRORS}"
 

@@ -39,11 +39,11 @@ from scipy.spatial.transform import Rotation
 
 from humanoid_pose.cache import CACHE_ENV, cache_root
 from humanoid_pose.errors import InvalidKeypointsError
-from humanoid_pose.model import load_humanoid
+from humanoid_pose.robot.model import load_humanoid
 from humanoid_pose.skeleton import NUM_KEYPOINTS, is_plausible
 
 if TYPE_CHECKING:
-    from humanoid_pose.humanoid import Humanoid
+    from humanoid_pose.robot.humanoid import Humanoid
 
 __all__ = [
     "build_corpus",

@@ -30,9 +30,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from humanoid_pose.humanoid import Humanoid
 from humanoid_pose.lifting.corpus import cache_dir, sample_configurations
 from humanoid_pose.lifting.frames import mirror_3d
+from humanoid_pose.robot.humanoid import Humanoid
 
 __all__ = ["ScaleFunction", "StartTable", "joint_mirror", "nearest_starts", "start_table"]
 

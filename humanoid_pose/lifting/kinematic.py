@@ -47,12 +47,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 
-from humanoid_pose.humanoid import Humanoid
 from humanoid_pose.lifting.camera import NOMINAL_DEPTH, ProjectionCamera, fit_camera
 from humanoid_pose.lifting.frames import TORSO_MASK, flip_signature, mirror_3d, recanonicalize
 from humanoid_pose.lifting.initializer import nearest_starts, start_table
 from humanoid_pose.lifting.results import LiftCandidate
-from humanoid_pose.model import load_humanoid
+from humanoid_pose.robot.humanoid import Humanoid
+from humanoid_pose.robot.model import load_humanoid
 from humanoid_pose.skeleton import KEYPOINT_INDEX, MIRROR_PERMUTATION, mirror
 
 __all__ = [

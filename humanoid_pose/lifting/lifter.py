@@ -28,7 +28,7 @@ from humanoid_pose.lifting.results import METHODS, LiftCandidate, Pose3D, rank_c
 from humanoid_pose.skeleton import KEYPOINTS, NUM_KEYPOINTS, as_keypoints
 
 if TYPE_CHECKING:
-    from humanoid_pose.humanoid import Humanoid
+    from humanoid_pose.robot.humanoid import Humanoid
 
 __all__ = [
     "DEFAULT_METHOD",
@@ -146,7 +146,7 @@ def lift(
             members [m]; required by ``"blazepose"``. Members with a missing
             keypoint are skipped.
         world_up: The vertical of ``world_keypoints``: (0, 0, 1) for the
-            viewer-aligned frame of :mod:`humanoid_pose.estimation` (default),
+            viewer-aligned frame of :mod:`humanoid_pose.images.estimation` (default),
             (0, -1, 0) for raw BlazePose world landmarks (y down).
         humanoid: The model for ``"kinematic"``; default our humanoid.
         noise: Expected 2D noise of ``pose_2d`` (std per coordinate) as a fraction

@@ -99,10 +99,10 @@ def members_world(
 
     Args:
         world_keypoints: (N, 14, 3) BlazePose world keypoints [m] in the
-            viewer-aligned frame of :mod:`humanoid_pose.estimation` (x towards
+            viewer-aligned frame of :mod:`humanoid_pose.images.estimation` (x towards
             the camera, y right, z up), NaN where missing.
         mirrored: (N,) bool, members whose image was mirrored for the clustering
-            (:func:`~humanoid_pose.mirror_alignment.align_mirror_images`).
+            (:func:`~humanoid_pose.consensus.mirror_alignment.align_mirror_images`).
         swapped: (N,) bool, members whose left/right labels were swapped back
             (the consensus step's or the views fit's), positions kept.
 

@@ -26,7 +26,6 @@ import numpy as np
 from scipy import optimize
 from scipy.spatial.transform import Rotation
 
-from humanoid_pose.humanoid import Humanoid
 from humanoid_pose.lifting.affine import member_weights
 from humanoid_pose.lifting.corpus import sample_configurations
 from humanoid_pose.lifting.frames import TORSO_MASK
@@ -39,6 +38,7 @@ from humanoid_pose.lifting.kinematic import (
     skew,
 )
 from humanoid_pose.lifting.metrics import pa_mpjpe, similarity_transform
+from humanoid_pose.robot.humanoid import Humanoid
 from humanoid_pose.skeleton import NUM_KEYPOINTS
 
 __all__ = [

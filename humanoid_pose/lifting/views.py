@@ -29,7 +29,7 @@ member so that every member is explained:
 
 Inputs are the members' 2D keypoints (N, 14, 2), image y down, in normalized box
 units (as the clustering gives them) or pixels, NaN where missing, already
-brought to one handedness (:func:`~humanoid_pose.mirror_alignment.align_mirror_images`).
+brought to one handedness (:func:`~humanoid_pose.consensus.mirror_alignment.align_mirror_images`).
 
 Over CONTRIBUTING.md's 300 lines because it is one procedure: validation, the free
 shapes, the skeleton fits of each start and its reflection, the choice between them
@@ -48,7 +48,6 @@ import numpy.typing as npt
 from threadpoolctl import threadpool_limits
 
 from humanoid_pose.errors import InvalidKeypointsError, UnknownNameError
-from humanoid_pose.humanoid import Humanoid
 from humanoid_pose.lifting.affine import (
     TRUNCATION,
     affine_bundle_adjustment,
@@ -78,7 +77,8 @@ from humanoid_pose.lifting.skeleton_fit import (
     nearest_corpus_joints,
     upright_prior,
 )
-from humanoid_pose.model import load_humanoid
+from humanoid_pose.robot.humanoid import Humanoid
+from humanoid_pose.robot.model import load_humanoid
 from humanoid_pose.skeleton import MIRROR_PERMUTATION, NUM_KEYPOINTS
 
 __all__ = ["lift_views"]
@@ -323,7 +323,7 @@ def lift_views(
     Args:
         poses_2d: (N, 14, 2) member poses, image y down, in normalized box units or
             [px]; NaN for missing keypoints; one handedness
-            (:func:`~humanoid_pose.mirror_alignment.align_mirror_images`). Members with
+            (:func:`~humanoid_pose.consensus.mirror_alignment.align_mirror_images`). Members with
             fewer than 8 visible keypoints are skipped.
         weights: (N,) prior weights of the members (default 1); 0 leaves one out.
         noise: Expected 2D noise of a member (std per coordinate) as a fraction of

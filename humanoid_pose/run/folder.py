@@ -262,8 +262,8 @@ def _render_outputs(result: RunResult, out: Path, *, video: bool) -> dict[str, P
     """The still and the video, both drawn from the balance check's trajectory:
     the picture is the motion the verdict describes, not a re-simulation."""
     # MuJoCo and the renderer, imported only by a run that draws.
-    from humanoid_pose import render
-    from humanoid_pose.model import load_humanoid
+    from humanoid_pose.pictures import render
+    from humanoid_pose.robot.model import load_humanoid
 
     humanoid = load_humanoid(result.model)
     traj = None if result.balance is None else result.balance.trajectory

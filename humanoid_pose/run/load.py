@@ -115,7 +115,7 @@ def _array(value: Any) -> np.ndarray | None:
 
 
 def read_run(run_dir: str | Path) -> dict[str, Any]:
-    """The fields of a :class:`~humanoid_pose.learned.LearnedPose` saved in ``run_dir``.
+    """The fields of a :class:`~humanoid_pose.run.learned.LearnedPose` saved in ``run_dir``.
 
     Args:
         run_dir: A folder written by :meth:`LearnedPose.save`.

@@ -6,7 +6,7 @@ each stage comes back as a frozen record with the fields the report, the summary
 table and the re-rendering read, named as on the live result.
 
 :class:`RunResult` is what the run folder's writers and the report read of a run,
-live or loaded (:class:`~humanoid_pose.learned.LearnedPose` is one): they take that
+live or loaded (:class:`~humanoid_pose.run.learned.LearnedPose` is one): they take that
 protocol, so they do not import the result they save, and the result can import them.
 """
 
@@ -19,12 +19,12 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 if TYPE_CHECKING:
-    from humanoid_pose.approximate import ApproximatePose
-    from humanoid_pose.balance_report import BalanceReport
-    from humanoid_pose.consensus import ConsensusResult
+    from humanoid_pose.consensus.approximate import ApproximatePose
+    from humanoid_pose.consensus.find import ConsensusResult
+    from humanoid_pose.images.sources.base import ImageRecord
     from humanoid_pose.lifting import Pose3D
-    from humanoid_pose.retarget import IKResult
-    from humanoid_pose.sources.base import ImageRecord
+    from humanoid_pose.robot.balance_report import BalanceReport
+    from humanoid_pose.robot.retarget import IKResult
 
 __all__ = [
     "RunResult",
@@ -166,7 +166,7 @@ class SavedBalance:
 class RunResult(Protocol):
     """What saving, loading and the report read of one run (live or loaded).
 
-    The fields of :class:`~humanoid_pose.learned.LearnedPose`, which documents them;
+    The fields of :class:`~humanoid_pose.run.learned.LearnedPose`, which documents them;
     each stage is its live result in a run in memory, its saved record above in a
     loaded one.
     """

@@ -1,4 +1,4 @@
-"""The report of one run: which figures of :mod:`humanoid_pose.report` it draws, from
+"""The report of one run: which figures of :mod:`humanoid_pose.run.html` it draws, from
 which of the run's results, and the summary table the console prints.
 
 :func:`write_run_report` writes ``report.html`` and ``figures/*.png`` into a run
@@ -6,7 +6,7 @@ folder; :func:`summary_table` is the plain-text summary of ``humanoid-pose learn
 A loaded run (its results the records of :mod:`humanoid_pose.run.records`) draws the
 same report as the run in memory that saved it, less the contact sheets, which
 need the images: those and the still are embedded only as regular PNG files
-(:func:`humanoid_pose.report.write_report` refuses links). Just over 300 lines:
+(:func:`humanoid_pose.run.html.write_report` refuses links). Just over 300 lines:
 the report of one run and its console summary share their rows.
 """
 
@@ -20,16 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from humanoid_pose import report
 from humanoid_pose._files import real_directory
-from humanoid_pose.balance_report import (
-    CONTACT_KEPT,
-    MAX_CONTACT_SLIP,
-    verdict_of,
-    verdict_short,
-)
 from humanoid_pose.errors import HumanoidPoseError
-from humanoid_pose.figures import (
+from humanoid_pose.pictures.figures import (
     contact_sheet,
     plot_balance,
     plot_level_poses,
@@ -39,8 +32,15 @@ from humanoid_pose.figures import (
     plot_silhouettes,
     plot_views_3d,
 )
-from humanoid_pose.joint_table import joint_rows
-from humanoid_pose.pose_repair import MAX_REPAIR_DISTANCE
+from humanoid_pose.robot.balance_report import (
+    CONTACT_KEPT,
+    MAX_CONTACT_SLIP,
+    verdict_of,
+    verdict_short,
+)
+from humanoid_pose.robot.pose_repair import MAX_REPAIR_DISTANCE
+from humanoid_pose.run import html as report
+from humanoid_pose.run.joint_table import joint_rows
 from humanoid_pose.run.records import RunResult
 from humanoid_pose.run.schema import balance_arrays, consensus_document
 

@@ -23,7 +23,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from humanoid_pose import __version__
 from humanoid_pose._json import jsonable
-from humanoid_pose.balance_report import VERDICTS, verdict_of
+from humanoid_pose.robot.balance_report import VERDICTS, verdict_of
 from humanoid_pose.run.records import RunResult, SavedClustering, SavedPose3D
 from humanoid_pose.skeleton import KEYPOINTS
 
@@ -329,7 +329,8 @@ def _document(result: RunResult) -> dict[str, Any]:
         "converged": result.converged,
         "reason": result.reason,
         "upright": None if result.balance is None else bool(result.balance.upright),
-        # upright / held / fell / collapsed / not held (humanoid_pose.balance_report.VERDICTS).
+        # upright / held / fell / collapsed / not held
+        # (humanoid_pose.robot.balance_report.VERDICTS).
         "verdict": None if result.balance is None else verdict_of(result.balance)[0],
         "joint_targets": result.joint_targets,
         # Each target's joint range [rad], so the joint table needs no model.
