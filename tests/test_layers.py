@@ -202,16 +202,24 @@ def test_importing_the_package_starts_no_process_and_changes_no_environment():
 
 def test_the_run_folder_protocol_is_the_result_s_fields():
     """The run folder's writers take run.records.RunResult instead of importing the
-    result class (which imports them): the protocol must name exactly its fields."""
+    result classes (which import them): the protocol names exactly their fields, each
+    stage as the union of the live result (LearnedPose) and its saved record
+    (SavedRun), each other field as both classes annotate it."""
     import dataclasses
 
-    from humanoid_pose.run.learned import LearnedPose
+    from humanoid_pose.run.learned import LearnedPose, SavedRun
     from humanoid_pose.run.records import RunResult
 
-    protocol = set(RunResult.__annotations__)
-    assert protocol == {f.name for f in dataclasses.fields(LearnedPose)}
-    for f in dataclasses.fields(LearnedPose):
-        assert RunResult.__annotations__[f.name] == f.type, f.name  # Same annotation text.
+    live = {f.name: f.type for f in dataclasses.fields(LearnedPose)}
+    saved = {f.name: f.type for f in dataclasses.fields(SavedRun)}
+    assert set(RunResult.__annotations__) == set(live) == set(saved)
+    for name, text in RunResult.__annotations__.items():
+        if live[name] == saved[name]:
+            assert text == live[name], name  # Same annotation text.
+        else:
+            stage = (live[name].removesuffix(" | None"), saved[name].removesuffix(" | None"))
+            assert text == f"{stage[0]} | {stage[1]} | None", name
+            assert saved[name].startswith("Saved"), name
 
 
 def test_no_test_imports_benchmark_code():

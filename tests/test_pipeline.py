@@ -27,7 +27,7 @@ from humanoid_pose.pipeline import NoPoseFoundError, learn_pose
 from humanoid_pose.robot.catalog import CATALOG, get_posture, posture_keypoints
 from humanoid_pose.robot.model import load_humanoid
 from humanoid_pose.run.folder import RUN_FIGURES
-from humanoid_pose.run.learned import LearnedPose
+from humanoid_pose.run.learned import LearnedPose, SavedRun
 from humanoid_pose.run.records import SavedBalance, SavedClustering, SavedIK, SavedPose3D
 
 pytestmark = pytest.mark.slow
@@ -216,6 +216,9 @@ def test_run_folder_round_trip(learned, tmp_path):
     assert [p["name"] for p in phases][0] == "settle" and phases[-1]["name"] == "hold"
     assert doc["balance"]["fell_at"] is None and doc["balance"]["fell_phase"] is None
     loaded = LearnedPose.load(tmp_path / "tree")
+    # A loaded run is its own frozen type; the live result holds no saved records.
+    assert isinstance(loaded, SavedRun) and not isinstance(loaded, LearnedPose)
+    assert not isinstance(result.pose_3d, SavedPose3D)
     # Typed records of the saved results, not untyped stand-ins.
     assert isinstance(loaded.clustering, SavedClustering)
     assert isinstance(loaded.pose_3d, SavedPose3D) and isinstance(loaded.ik, SavedIK)

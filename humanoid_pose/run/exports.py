@@ -1,7 +1,8 @@
 """A run's pose and motion in the formats the next tool reads.
 
-``humanoid-pose export RUN --format FORMAT`` and :func:`export` (on a loaded or a
-fresh :class:`~humanoid_pose.run.learned.LearnedPose`) write one of :data:`FORMATS`:
+``humanoid-pose export RUN --format FORMAT`` and :func:`export` (on a
+fresh :class:`~humanoid_pose.run.learned.LearnedPose` or a loaded
+:class:`~humanoid_pose.run.learned.SavedRun`) write one of :data:`FORMATS`:
 
 ``mjcf-keyframe``
     The robot's MJCF (as the run compiled it: keypoint sites, floor) with the
@@ -52,7 +53,7 @@ from humanoid_pose.run.joint_table import joint_rows
 
 if TYPE_CHECKING:
     from humanoid_pose.robot.humanoid import Humanoid
-    from humanoid_pose.run.learned import LearnedPose
+    from humanoid_pose.run.records import RunResult
 
 __all__ = [
     "FORMATS",
@@ -138,7 +139,7 @@ def keyframe_name(query: str) -> str:
 
 
 def export(
-    result: LearnedPose,
+    result: RunResult,
     fmt: str,
     out: str | Path | None = None,
     *,
@@ -198,7 +199,7 @@ def export(
 
 
 # --------------------------------------------------------------- joints
-def _write_joints(result: LearnedPose, fmt: str, path: Path) -> None:
+def _write_joints(result: RunResult, fmt: str, path: Path) -> None:
     rows = joint_rows(result.joint_targets or {}, result.joint_limits)
     schema, version = SCHEMAS[fmt]
     if fmt == "joints-json":
@@ -276,7 +277,7 @@ def _servo_ctrl(h: Humanoid, qpos: np.ndarray) -> np.ndarray | None:
     return ctrl
 
 
-def _write_keyframe(result: LearnedPose, h: Humanoid, path: Path) -> None:
+def _write_keyframe(result: RunResult, h: Humanoid, path: Path) -> None:
     spec = h.spec_copy()
     if spec is None:
         raise ExportError(f"{h.name}: the model it was compiled from is not at hand.")
@@ -328,7 +329,7 @@ def csv_joint_names(h: Humanoid) -> tuple[str, ...]:
     return tuple(m.joint(j).name for j in ordered)
 
 
-def motion_frames(result: LearnedPose, fps: float, h: Humanoid) -> np.ndarray:
+def motion_frames(result: RunResult, fps: float, h: Humanoid) -> np.ndarray:
     """The balance trajectory resampled to ``fps``: (F, nq) ``qpos``.
 
     Frames at ``0, 1/fps, ...`` up to the trajectory's last sample; positions and
