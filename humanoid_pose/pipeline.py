@@ -450,12 +450,16 @@ def learn_pose(
             f"({summary}); at least 2 are needed to cluster."
         )
     with _timed(timings, "clustering"):
+        # The estimator's 3D keypoints, where it gives them, for the consensus
+        # set's joint-angle check (an estimator without them: NaN, no check).
+        world_all = np.asarray(detections.world_keypoints[plausible], dtype=float)
         clustering = find_consensus(
             kp_px[plausible],
             threshold=threshold,
             metric=silhouette_metric,
             mirror_invariant=mirror_invariant,
             split_alpha=split_alpha,
+            world_keypoints=world_all if np.isfinite(world_all).any() else None,
             random_state=seed,
         )
         normalized = clustering.keypoints

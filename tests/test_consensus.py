@@ -238,7 +238,11 @@ def library_detections():
     (``benchmarks/make_library_detections.py``)."""
     with np.load(_LIBRARY) as data:
         return {
-            key.split("/")[0]: (data[key], data[key.replace("keypoints", "group")])
+            key.split("/")[0]: (
+                data[key],
+                data[key.replace("keypoints", "group")],
+                data[key.replace("keypoints", "world")],
+            )
             for key in data.files
             if key.endswith("/keypoints")
         }
@@ -250,8 +254,8 @@ def test_library_postures_meet_the_purity_and_recall_targets(library_detections)
     by the paper's rule (section 5: it fails); with the unimodality stop (the
     default) it converges at level 3, short of the targets (measured purity 0.881,
     recall 0.787): both asserted, not hidden."""
-    for posture, (keypoints, group) in library_detections.items():
-        result = find_consensus(keypoints)
+    for posture, (keypoints, group, world) in library_detections.items():
+        result = find_consensus(keypoints, world_keypoints=world)
         if posture == "sitting":
             assert not find_consensus(keypoints, split_alpha=None).converged
             assert result.converged and result.stopping_rule == "unimodal", result.reason
@@ -267,7 +271,7 @@ def test_the_first_split_keeps_related_postures_out_of_the_consensus_set(library
     """Squat's first split sets the weak lunge and standing poses apart; by the
     radius alone the consensus set took 18 of them back (purity 0.82). With the
     first split's rival side they stay out, and recall holds."""
-    keypoints, group = library_detections["squat"]
+    keypoints, group, _ = library_detections["squat"]
     target = group == "strong:squat"
     related = np.isin(group, ["weak:lunge", "weak:standing"])
     alone = find_consensus(keypoints, rival_ratio=None)

@@ -38,12 +38,15 @@ def cache(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("real-postures-cache")
 
 
-def _consensus(query: str, source: str, cache: Path):
+def _consensus(query: str, source: str, cache: Path, **kw):
+    """The consensus as learn_pose finds it (with BlazePose's world keypoints)."""
     r = retrieve_detections(query, source, 300, cache_dir=cache, workers=2, progress=False)
     keypoints = r.detections.keypoints
     plausible = is_plausible(keypoints, DEFAULT_SIGMA)
     ids = [str(i) for i in r.detections.record_ids[plausible]]
-    return find_consensus(keypoints[plausible]), ids, keypoints[plausible]
+    world = r.detections.world_keypoints[plausible]
+    result = find_consensus(keypoints[plausible], world_keypoints=world, **kw)
+    return result, ids, keypoints[plausible]
 
 
 @pytest.mark.parametrize("query", ["downward dog", "warrior pose"])
@@ -57,16 +60,27 @@ def test_a_set_that_is_all_the_posture_converges(dev_set, cache, query):
     assert not paper.converged  # The paper's rule: no consensus (measured: level 6).
 
 
-def test_a_contaminated_tree_set_keeps_its_purity(dev_set, cache, tmp_path):
-    """Tree pose 55 %, warrior II, goddess and downward dog 45 % (seed 0): measured
-    purity 0.90, recall 1.0."""
-    root = rp.contaminated_folder("tree pose", tmp_path)
-    result, ids, _ = _consensus("tree pose", f"folder:{root}", cache)
-    assert result.converged, result.reason
-    target = np.array([Path(i).name.startswith("tree_pose__") for i in ids])
+def _purity_recall(result, ids: list[str], folder: str) -> tuple[float, float]:
+    target = np.array([Path(i).name.startswith(f"{folder}__") for i in ids])
     final = result.indices
-    purity, recall = target[final].mean(), target[final].sum() / target.sum()
-    assert purity >= 0.9 and recall >= 0.8, (purity, recall)
+    return float(target[final].mean()), float(target[final].sum() / target.sum())
+
+
+@pytest.mark.parametrize("query", ["tree pose", "warrior pose"])
+def test_a_contaminated_set_keeps_its_purity(dev_set, cache, tmp_path, query):
+    """The posture 55 %, the other three 45 % (seed 0). Measured: tree pose purity
+    0.96, recall 0.96; warrior II 0.90, 0.98. Seen failing without the consensus
+    set's joint-angle check: warrior II 0.83 (9 goddess photos kept, their back knee
+    and hip bent where warrior II's are straight)."""
+    folder = rp.QUERIES[query][0]
+    root = rp.contaminated_folder(query, tmp_path)
+    result, ids, _ = _consensus(query, f"folder:{root}", cache)
+    assert result.converged, result.reason
+    purity, recall = _purity_recall(result, ids, folder)
+    assert purity >= 0.9 and recall >= 0.8, (purity, recall, result.reason)
+    if query == "warrior pose":
+        unchecked, _, _ = _consensus(query, f"folder:{root}", cache, angle_limit=None)
+        assert _purity_recall(unchecked, ids, folder)[0] < 0.9
 
 
 @pytest.fixture(scope="module")

@@ -10,6 +10,8 @@
   handedness;
 * :mod:`~humanoid_pose.consensus.approximate`: the approximate (per-joint median)
   pose of a cluster;
+* :mod:`~humanoid_pose.consensus.joint_angles`: the consensus set's check of how its
+  members' joints bend in 3D (another posture's shape taken out);
 * :mod:`~humanoid_pose.consensus.find`: the whole step as one call,
   :func:`~humanoid_pose.consensus.find.find_consensus`.
 

@@ -43,6 +43,10 @@ it:
    judged by the radius alone. Without that test the squat's set on the rendered
    library took back the weak lunge and standing poses its first split had set
    apart (purity 0.82);
+   4b. with the poses' 3D keypoints (BlazePose's world keypoints), the **joint-angle
+   check** (:mod:`~humanoid_pose.consensus.joint_angles`): a member three of whose
+   knee, elbow and hip angles lie far from the set's takes another posture's shape
+   (goddess pose among warrior IIs: purity 0.83 -> 0.90 on the real-photo set);
 5. the **approximate pose** (section 4.3) of the consensus set and of every level.
 
 Rows are kept in input order throughout: ``indices`` index the input. Ground
@@ -70,6 +74,11 @@ from humanoid_pose.consensus.clustering import (
     ClusteringLevel,
     ClusteringResult,
     binary_silhouette_clustering,
+)
+from humanoid_pose.consensus.joint_angles import (
+    DEFAULT_ANGLE_LIMIT,
+    angle_outliers,
+    joint_angles,
 )
 from humanoid_pose.consensus.mirror_alignment import (
     align_mirror_images,
@@ -259,6 +268,8 @@ class ConsensusResult:
     """Consensus radius in feature units (NaN when the set was not refined)."""
     refinements: int
     """Rounds the consensus set took (0 when not refined)."""
+    angle_outliers: int = 0
+    """Poses the joint-angle check (step 4b) took out of the consensus set."""
 
     def __post_init__(self) -> None:
         n = self.clustering.n_input
@@ -291,12 +302,15 @@ class ConsensusResult:
     def reason(self) -> str:
         """Why the hierarchy stopped, and what the consensus set made of it."""
         c = self.clustering
-        if self.refinements == 0:
-            return c.reason
-        return (
-            f"{c.reason}; consensus set of {len(self.indices)} poses within radius "
-            f"{self.radius:.3f} of the median (hierarchy: {len(c.indices)})"
-        )
+        reason = c.reason
+        if self.refinements:
+            reason += (
+                f"; consensus set of {len(self.indices) + self.angle_outliers} poses within "
+                f"radius {self.radius:.3f} of the median (hierarchy: {len(c.indices)})"
+            )
+        if self.angle_outliers:
+            reason += f"; {self.angle_outliers} bending a joint unlike the set taken out"
+        return reason
 
     @property
     def stopping_rule(self) -> str:
@@ -388,6 +402,8 @@ def find_consensus(
     swap_margin: float = DEFAULT_SWAP_MARGIN,
     rival_ratio: float | None = DEFAULT_RIVAL_RATIO,
     split_alpha: float | None = DEFAULT_SPLIT_ALPHA,
+    world_keypoints: npt.ArrayLike | None = None,
+    angle_limit: float | None = DEFAULT_ANGLE_LIMIT,
     random_state: int = 0,
     **clustering_kwargs,
 ) -> ConsensusResult:
@@ -421,6 +437,14 @@ def find_consensus(
             :data:`~humanoid_pose.consensus.unimodality.DEFAULT_MAX_UNIMODAL_SPREAD`, which
             ``clustering_kwargs`` may override). None: the paper's silhouette
             rule alone.
+        world_keypoints: (N, 14, 3) each pose's 3D keypoints [m] as its estimator
+            gave them (BlazePose world keypoints, NaN where missing), for the
+            joint-angle check (step 4b); None: no check.
+        angle_limit: > 0; with ``world_keypoints``, a member of the consensus set
+            three of whose knee, elbow and hip angles are more than this many robust
+            deviations from the set's median is taken out
+            (:func:`~humanoid_pose.consensus.joint_angles.angle_outliers`); None: no
+            check.
         random_state: Seed of k-means and of the sampled silhouette.
         **clustering_kwargs: Passed on to
             :func:`~humanoid_pose.consensus.clustering.binary_silhouette_clustering`
@@ -440,7 +464,16 @@ def find_consensus(
         raise ValueError(f"radius_factor must be None or > 0. Got {radius_factor!r}.")
     if rival_ratio is not None and not (np.isfinite(rival_ratio) and rival_ratio > 0):
         raise ValueError(f"rival_ratio must be None or > 0. Got {rival_ratio!r}.")
+    if angle_limit is not None and not (np.isfinite(angle_limit) and angle_limit > 0):
+        raise ValueError(f"angle_limit must be None or > 0. Got {angle_limit!r}.")
     arr, batched = as_keypoints(keypoints_2d, dim=2)
+    if world_keypoints is not None:
+        world = np.asarray(world_keypoints, dtype=float)
+        if world.shape != (len(arr), 14, 3):
+            raise InvalidKeypointsError(
+                f"world_keypoints must have shape ({len(arr)}, 14, 3), one per pose. "
+                f"Got {world.shape}."
+            )
     if not batched:
         raise InvalidKeypointsError(
             f"keypoints_2d must have shape (N, 14, 2). Got {np.shape(keypoints_2d)}."
@@ -489,6 +522,13 @@ def find_consensus(
             first,
             rival_ratio,
         )
+    n_angle_out = 0
+    if hierarchy.converged and world_keypoints is not None and angle_limit is not None:
+        # Step 4b: the members' 3D joints, labelled as their 2D poses now are.
+        angles = joint_angles(world, relabel=mirrored ^ swapped)
+        out = angle_outliers(angles, members, angle_limit)
+        if (~out).sum() >= 2:
+            members, n_angle_out = members[~out], int(out.sum())
     sil = float("nan")
     if 0 < len(members) < len(arr):
         labels = np.zeros(len(arr), dtype=int)
@@ -516,6 +556,7 @@ def find_consensus(
         consensus_silhouette=sil,
         radius=radius,
         refinements=rounds,
+        angle_outliers=n_angle_out,
     )
     _log.info(
         "Consensus of %d poses: %d members (%d swapped back, %d mirrored); %s",

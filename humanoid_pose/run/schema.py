@@ -129,6 +129,8 @@ class ConsensusDoc(_Section):
     silhouette: _Finite | None = None
     swapped_labels_all: _Count | None = None
     mirrored: _Count | None = None
+    # Taken out by the joint-angle check (consensus.joint_angles); absent before it.
+    angle_outliers: _Count | None = None
 
 
 class ClusteringDoc(_Section):
@@ -375,6 +377,7 @@ def consensus_document(result: RunResult) -> dict[str, Any] | None:
         "swapped_labels": int(c.n_swapped),
         "swapped_labels_all": int(np.sum(c.swapped)),
         "mirrored": int(c.n_mirrored),
+        "angle_outliers": int(c.angle_outliers),
     }
 
 
