@@ -273,3 +273,21 @@ def test_every_module_has_its_tests_in_the_file_of_its_name_or_in_the_readme_map
         assert files, module
         for f in files:
             assert (tests / f).is_file(), (module, f)
+
+
+def test_the_docs_name_files_that_exist():
+    """Every ``path.py`` README.md and CONTRIBUTING.md name in backticks is a file of the
+    repository (a module path may leave out the folders above it): seen failing with the
+    README's table still naming ``robots/mapfile.py`` after the move into ``robot/``."""
+    root = PACKAGE.parent
+    files = [
+        p.relative_to(root).as_posix()
+        for top in ("humanoid_pose", "tests", "benchmarks", "examples")
+        for p in (root / top).rglob("*.py")
+    ]
+    missing = []
+    for doc in ("README.md", "CONTRIBUTING.md"):
+        for name in re.findall(r"`([\w./]+\.py)`", (root / doc).read_text(encoding="utf-8")):
+            if not any(f == name or f.endswith("/" + name) for f in files):
+                missing.append(f"{doc}: {name}")
+    assert not missing, missing
