@@ -174,17 +174,22 @@ class MovedModuleFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
 
 def _caller_level() -> int:
     """The stack level, for :func:`warnings.warn` in :meth:`MovedModuleFinder.create_module`,
-    of the first frame outside the import system and this module (the importer)."""
+    of the first frame outside the import system and this module (the importer).
+
+    :func:`warnings.warn` itself passes over the import system's frozen frames
+    without counting them, so they are skipped here uncounted too.
+    """
     machinery = (__file__, importlib.__file__)
     here = inspect.currentframe()
-    frame = here.f_back if here is not None else None
+    frame = here.f_back if here is not None else None  # create_module: level 1.
     level = 1
-    while frame is not None and (
-        frame.f_code.co_filename.startswith("<frozen importlib")
-        or frame.f_code.co_filename in machinery
-    ):
+    while frame is not None:
+        name = frame.f_code.co_filename
+        frozen = "importlib" in name and "_bootstrap" in name
+        if not frozen and name not in machinery:
+            return level
         frame = frame.f_back
-        level += 1
+        level += 0 if frozen else 1
     return level
 
 

@@ -109,3 +109,25 @@ def test_a_moved_module_s_old_path_is_the_new_module_with_a_warning(old):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
+
+
+def test_a_moved_module_s_warning_points_at_the_importer(tmp_path):
+    """The warning names the line that imports the old path, through ``import`` and
+    ``importlib.import_module`` alike, an old package's submodule too (seen failing
+    with the import system's frozen frames counted: the warning said ``sys:1``)."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "user_code.py"
+    script.write_text(
+        "import importlib, warnings\n"
+        "with warnings.catch_warnings(record=True) as w:\n"
+        "    warnings.simplefilter('always')\n"
+        "    import humanoid_pose.model\n"
+        "    from humanoid_pose.sources import folder\n"
+        "    importlib.import_module('humanoid_pose.retarget')\n"
+        "print(sorted({(x.filename, x.lineno) for x in w}))\n"
+    )
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == str([(str(script), 4), (str(script), 5), (str(script), 6)])
