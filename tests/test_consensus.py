@@ -283,3 +283,20 @@ def test_the_first_split_keeps_related_postures_out_of_the_consensus_set(library
     assert related[first.discarded_indices].sum() >= 15  # The first split set them apart.
     scores = purity_recall(ruled, target)
     assert scores.final_purity >= 0.95 and scores.final_recall >= 0.85, scores
+
+
+def test_world_keypoints_that_say_nothing_change_nothing(library_detections):
+    """An estimator without 3D keypoints (NaN) leaves the consensus as without the
+    check; a wrong shape is a clear error, not a silent skip."""
+    keypoints, _, world = library_detections["standing"]
+    plain = find_consensus(keypoints, angle_limit=None)
+    blind = find_consensus(keypoints, world_keypoints=np.full_like(world, np.nan))
+    np.testing.assert_array_equal(blind.indices, plain.indices)
+    assert blind.angle_outliers == 0
+    checked = find_consensus(keypoints, world_keypoints=world)
+    assert checked.angle_outliers == 1 and "bending a joint unlike the set" in checked.reason
+    assert set(checked.indices) < set(plain.indices)
+    with pytest.raises(InvalidKeypointsError, match="one per pose"):
+        find_consensus(keypoints, world_keypoints=world[:-1])
+    with pytest.raises(ValueError, match="angle_limit"):
+        find_consensus(keypoints, world_keypoints=world, angle_limit=-1.0)
