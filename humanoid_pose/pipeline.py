@@ -520,7 +520,7 @@ def learn_pose(
     # The lifting's corpus and start table live in the run's cache too (--cache-dir).
     with _timed(timings, "lifting"), lifting.corpus.use_cache_dir(cache):
         rows = clustering.indices
-        world = detections.world_keypoints[plausible][rows]
+        world = world_all[rows]  # The members' (their consensus check read them too).
         world = world if np.isfinite(world).all(axis=(1, 2)).any() else None
         approximate_3d = lifting.lift(
             pose_2d.keypoints,

@@ -19,7 +19,7 @@ from humanoid_pose._deprecated import MOVED_MODULES, REMOVED_IN, moved_names
 _OLD_MODULES = (
     "consensus.clustering", "images.estimation", "images.extraction", "robot.physics",
     "pipeline", "pictures.render", "run.html", "run.folder", "lifting.people",
-    "lifting.blazepose", "images.sources.http",
+    "lifting.blazepose", "images.sources.http", "robot.registry",
     "consensus",  # The package that took the old module's name hands out its names.
 )  # fmt: skip
 

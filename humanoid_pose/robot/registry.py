@@ -13,8 +13,9 @@ from pathlib import Path
 from humanoid_pose._deprecated import moved_names
 from humanoid_pose._paths import DATA_DIR
 from humanoid_pose.errors import UnknownNameError
-from humanoid_pose.robot.fetch import ROBOT_PACKAGES, is_fetched
-from humanoid_pose.robot.mapfile import RobotMap, load_robot_map
+
+# As modules: this one holds none of their names, so each old path through it warns.
+from humanoid_pose.robot import fetch, mapfile
 
 __all__ = ["BUILTIN_MAPS_DIR", "BUILTIN_ROBOTS", "builtin_map", "builtin_map_path", "robot_status"]
 
@@ -63,9 +64,9 @@ def builtin_map_path(name: str) -> Path:
     return BUILTIN_MAPS_DIR / f"{name}.json"
 
 
-def builtin_map(name: str) -> RobotMap:
+def builtin_map(name: str) -> mapfile.RobotMap:
     """The parsed built-in robot map ``name``."""
-    return load_robot_map(builtin_map_path(name))
+    return mapfile.load_robot_map(builtin_map_path(name))
 
 
 def robot_status(name: str) -> dict[str, str]:
@@ -76,8 +77,8 @@ def robot_status(name: str) -> dict[str, str]:
         installed with a dependency), "fetched", "not fetched" or "missing".
     """
     m = builtin_map(name)
-    if name in ROBOT_PACKAGES:
-        status = "fetched" if is_fetched(name) else "not fetched"
+    if name in fetch.ROBOT_PACKAGES:
+        status = "fetched" if fetch.is_fetched(name) else "not fetched"
     else:
         status = "built in" if m.mjcf.is_file() else "missing"
     return {"name": name, "mjcf": str(m.mjcf), "status": status, "map": str(m.path)}
